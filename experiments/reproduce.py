@@ -122,16 +122,16 @@ def ch5(out: Path, s: Summary):
     s.row("Fig. 5.2 IDP tracks the whole Ch.5 trajectory (torque mode)", "tracks; delay 0.077 Tc",
           f"RMS = {md['rms_error']:.4f} rad, max error {md['max_error']:.3f} rad, max |tau| = {md['max_abs_torque']:.2f} N m, "
           f"balanced = {md['balanced']}", f"{CMD} ch5")
-    # motor mode (Sec. 4.4.4 chain) with 5 ms IMU latency. With the thesis's Kp = 0.008 V/(rad/s) and
-    # our estimated DCX22L constants the servo is too soft to balance; Kp = 0.2 is used and stated.
-    pm = p.set("actuator.Kp", 0.2)
-    tr, m, info = _run(pm, cmd, plant="ideal", controller="point", actuation="motor", imu_latency_ms=5.0)
-    mdm = _save(out, "fig5_2_motor", pm, tr, m, info, "Ch.5 trajectory, motor mode, 5 ms IMU latency, Kp = 0.2")
+    # motor mode (Sec. 4.4.4 chain) with 5 ms IMU latency, the thesis's Kp = 0.008 read as PWM duty
+    # per rad/s (actuator.Kp_units = "duty": 0.192 V/(rad/s) on 24 V; motor.servo_gain says why)
+    tr, m, info = _run(p, cmd, plant="ideal", controller="point", actuation="motor", imu_latency_ms=5.0)
+    mdm = _save(out, "fig5_2_motor", p, tr, m, info, "Ch.5 trajectory, motor mode, 5 ms IMU latency, Kp = 0.008 duty/(rad/s)")
     s.metrics["fig5_2_motor"] = mdm
-    s.row("Ch.5 in motor mode, 5 ms IMU latency (Kp = 0.2 V/(rad/s), NOT the thesis's 0.008: see README)",
+    s.row("Ch.5 in motor mode, 5 ms IMU latency, Kp = 0.008 read as PWM duty/(rad/s) (= 0.192 V/(rad/s) at 24 V; "
+          "the literal 0.008 V/(rad/s) falls with the estimated DCX22L: README)",
           "tracked, voltage within the battery", f"RMS = {mdm['rms_error']:.4f} rad, max |V| = "
           f"{mdm['max_abs_voltage']:.1f} V (battery {float(p.actuator.battery):g} V), balanced = {mdm['balanced']}",
-          f"skippy simulate idp --command ch5 --actuation motor --imu-latency 5 --set actuator.Kp=0.2 --out DIR")
+          f"skippy simulate idp --command ch5 --actuation motor --imu-latency 5 --out DIR")
     a = np.load(out / "fig5_2" / "trajectory.npz")
     q2, qt, t = a["y"][:, 1], a["qt"], a["t"]
     lags = np.arange(0, 200)

@@ -35,6 +35,7 @@ Array = jax.Array
 ArrayLike = Any
 
 __all__ = [
+    "servo_gain",
     "DCMotor",
     "MotorOutputs",
     "ServoState",
@@ -282,6 +283,28 @@ def motor_velocity(motor: DCMotor, joint_velocity: ArrayLike) -> Array:
 
 class ServoState(NamedTuple):
     voltage: Array  # V, (...): the last voltage command (held between servo ticks)
+
+
+def servo_gain(actuator) -> Array:
+    """The velocity servo's voltage gain (V/(rad/s)) from a model's ``[actuator]`` section.
+
+    ``Kp_units = "V"``: ``Kp`` is already V/(rad/s). ``Kp_units = "duty"``: ``Kp`` is the PWM duty
+    cycle per motor rad/s and the voltage gain is ``Kp * battery``. Why the second reading exists:
+    Sec. 4.4.4 writes "Kp = 0.008 V/(rad/s)" but also says "the low-level controller output
+    consists of the proportional PWM signal and the motor's direction of rotation": the firmware's
+    servo output is a duty cycle. Read as a voltage gain, 0.008 gives the estimated DCX22L
+    (:func:`dcx22l_capstan`) a velocity stiffness of only 0.070 N m s/rad at the crossbar and the
+    Ch.5 robot falls with 5 ms of IMU latency (tests/test_motor_loop.py); read as a duty gain on a
+    24 V battery it is 0.192 V/(rad/s), which balances the whole Ch.5 trajectory. The
+    double-pendulum model files use "duty"; skippy2d keeps "V" (the thesis gives no Ch.7 gain).
+    """
+    Kp = actuator.Kp
+    units = actuator.get("Kp_units", "V")
+    if units == "duty":
+        return Kp * actuator.battery
+    if units == "V":
+        return Kp
+    raise ValueError(f"actuator.Kp_units = {units!r} is not valid: one of 'V', 'duty'")
 
 
 def velocity_servo(Kp: float = 0.008) -> Filter:

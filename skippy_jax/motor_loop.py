@@ -41,13 +41,13 @@ depend on H22 (rows 0-1 of eq. 4.22), only its torque does, which motor mode doe
 
 Findings that shape the defaults (numbers in ``tests/test_motor_loop.py``)
 --------------------------------------------------------------------------
-* **Servo gain.** With the thesis's ``Kp = 0.008 V/(rad/s)`` and the estimated DCX22L of
-  :func:`motor.dcx22l_capstan` (kt 14.6 mN m/A, R 0.70 ohm), the servo's velocity stiffness at the
-  joint is ``eta G^2 kt (Kp + ke) / R = 0.070 N m s/rad``: a ~0.13 s time constant on idp's
-  crossbar, and the loop does not balance with 5 ms of IMU latency. It balances the Ch.5
-  trajectory from ``Kp = 0.08`` (5 ms) and over 4-6 ms of latency at ``Kp = 0.2``; the tests use
-  0.2 (``p.set("actuator.Kp", 0.2)``). Either the motor estimates or the thesis's gain (its units)
-  are off by about an order of magnitude.
+* **Servo gain.** ``V = Kp_V (w_cmd - w_est) + ke w_cmd`` with ``Kp_V = motor.servo_gain(p.actuator)``.
+  The model files read the thesis's ``Kp = 0.008`` as PWM duty per motor rad/s (``Kp_units =
+  "duty"``: 0.192 V/(rad/s) on 24 V), because read literally as V/(rad/s) with the estimated
+  DCX22L of :func:`motor.dcx22l_capstan` (kt 14.6 mN m/A, R 0.70 ohm) the servo's velocity
+  stiffness at the joint, ``eta G^2 kt (Kp + ke) / R = 0.070 N m s/rad``, is a ~0.13 s time
+  constant on idp's crossbar and the loop does not balance with 5 ms of IMU latency (it balances
+  from 0.08 V/(rad/s)). ``--set actuator.Kp_units=V`` gives the literal reading.
 * **Latency consistency.** The momentum ``L = H11 q1d + H12 q2d`` must not mix samples of
   different ages: with ``q1, q1d`` 5 ms late and ``q2d`` exact the loop is unstable even in torque
   mode. The thesis's motor-velocity estimate (``q2d_source="motor"``: 400 rad/s Butterworth,
@@ -250,7 +250,7 @@ def closed_loop(plant: pl.Plant, tree: DPModel, p: Params, ctrl_params: Params, 
     dtype = jnp.result_type(p.contact.radius)
     motor = motor_from_params(p) if motor is None else motor
     gear = motor.gear
-    Kp = p.actuator.Kp
+    Kp = mot.servo_gain(p.actuator)  # V/(rad/s) (Kp_units: 'V' or PWM 'duty' x battery)
     servo_dt = control_dt / substeps
     Ts = tc_star(tree, ctrl_params, contact)
     lam23 = jnp.where(ctrl_params.control.lambda23 < 0, ctrl_params.control.lambda23, -1.0 / Ts)

@@ -202,7 +202,11 @@ _COMMON = {
     "actuator.gear": _pos("1", "motor-to-joint transmission ratio", default=12.5),
     "actuator.slip_torque": _pos("N m", "capstan slip limit (Sec. 4.4.1)", default=3.0),
     "actuator.battery": _pos("V", "battery voltage", default=24.0),
-    "actuator.Kp": _pos("V/(rad/s)", "velocity servo gain (Sec. 4.4.4)", default=0.008),
+    "actuator.Kp": _pos("V/(rad/s) or 1/(rad/s)", "velocity servo gain (Sec. 4.4.4); its unit is "
+                        "actuator.Kp_units", default=0.008),
+    "actuator.Kp_units": Spec("", type="str", choices=("V", "duty"), default="V",
+                              doc="'V': Kp in V/(rad/s); 'duty': Kp in PWM duty per rad/s, the "
+                                  "voltage gain is Kp * actuator.battery (motor.servo_gain)"),
 }
 
 _DP = {

@@ -1,15 +1,16 @@
 """Motor-mode closed loop (Sec. 4.4.4): wiring, rotor inertia, and the Ch.5 trajectory in motor mode.
 
-Servo gain. The thesis gives Kp = 0.008 V/(rad/s) (Sec. 4.4.4, the model files' actuator.Kp).
-With the DCX22L numbers of motor.dcx22l_capstan (kt = 14.6 mN m/A, R = 0.70 ohm: estimates, the
-data sheet was not found) the voltage-mode P servo with back-EMF feed-forward gives the crossbar a
-velocity stiffness eta G^2 kt (Kp + ke) / R = 0.070 N m s/rad, a time constant of ~0.13 s on
-idp's crossbar (0.009 kg m^2 effective): far slower than the balance loop (lambda4 = -20 1/s),
-and the loop does not balance with 5 ms of IMU latency (measured: it falls within 2 s at
-Kp = 0.008, 0.02, 0.05 and 0.06 on the Ch.5 trajectory; it balances from Kp = 0.08, and at
-4-6 ms of latency from Kp = 0.2). The tests therefore run the servo at KP_MOTOR = 0.2 V/(rad/s)
-(time constant ~14 ms), the thesis's value being inconsistent with the estimated motor by about
-an order of magnitude; the finding is the servo's, not the controller's (torque mode balances).
+Servo gain. The thesis gives "Kp = 0.008 V/(rad/s)" (Sec. 4.4.4) and says the servo's output
+is "the proportional PWM signal". The model files read the 0.008 as PWM duty per motor rad/s
+(``actuator.Kp_units = "duty"``, :func:`skippy_jax.motor.servo_gain`): 0.192 V/(rad/s) on the
+24 V battery. Read literally as a voltage gain, with the DCX22L numbers of motor.dcx22l_capstan
+(kt = 14.6 mN m/A, R = 0.70 ohm: estimates, the data sheet was not found) the P servo with
+back-EMF feed-forward gives the crossbar a velocity stiffness eta G^2 kt (Kp + ke) / R =
+0.070 N m s/rad, a ~0.13 s time constant on idp's crossbar (0.009 kg m^2 effective), far slower
+than the balance loop (lambda4 = -20 1/s): the Ch.5 robot falls with 5 ms of IMU latency
+(:func:`test_literal_voltage_reading_of_kp_falls` shows it; measured before: it falls at 0.008,
+0.02, 0.05 and 0.06 V/(rad/s), balances from 0.08). The duty reading's 0.192 V/(rad/s) gives a
+~15 ms servo time constant.
 
 IMU latency. With the IMU's q1, q1d delayed 5 ms but q2d exact, even the torque-mode loop is
 unstable (the momentum L = H11 q1d + H12 q2d mixes samples 5 ms apart, an algebraic loop through
@@ -31,7 +32,6 @@ from skippy_jax import motor_loop as ml
 from skippy_jax import plants as pl
 from skippy_jax import rollout as ro
 
-KP_MOTOR = 0.2  # V/(rad/s): see the module docstring
 
 
 def test_options_are_checked_before_compiling():
@@ -115,10 +115,26 @@ def test_torque_mode_with_exact_sensors_is_rollout_closed_loop():
     assert float(ml.metrics(a).max_abs_voltage) == 0.0
 
 
-def test_ch5_trajectory_in_motor_mode_on_idp():
+@pytest.fixture(scope="module")
+def ch5_motor():
+    """The Ch.5 trajectory on idp's ideal plant in motor mode with 5 ms IMU latency, one jitted
+    function of the (traced) parameters, shared by the tests below."""
+    p = sj.load("models/idp.toml")
+    tree = mjcf.build_tree(p)
+    plant = pl.make_plant(p, "ideal")
+    pc, contact = controller.controller_params(p, "rolling")
+    c = commands.get_command("ch5", 1e-3)
+    qc, dqc, ddqc = map(jnp.asarray, (c.q, c.dq, c.ddq))
+    opts = ml.LoopOptions(actuation="motor", imu_latency=5)
+    f = jax.jit(lambda p, pc: ml.closed_loop(plant, tree, p, pc, contact, qc, dqc, ddqc,
+                                             options=opts))
+    return p, pc, qc, f
+
+
+def test_ch5_trajectory_in_motor_mode_on_idp(ch5_motor):
     """The whole Ch.5 trajectory (commands ch5: slow 3 pi/4 sine, 2 Hz sines about 0 and -pi/2,
     three pi/2 ramps in 0.35 s; 24.75 s) on idp's ideal plant in motor mode: 1 kHz controller ->
-    integrated acceleration -> 5 kHz velocity servo (KP_MOTOR) -> DCX22L with 24 V battery, 30 A
+    integrated acceleration -> 5 kHz velocity servo (the model file's Kp = 0.008 duty/(rad/s) = 0.192 V/(rad/s)) -> DCX22L with 24 V battery, 30 A
     limit, friction, 3 N m slip clip, rotor inertia; 5 ms IMU latency; 19-bit q2, 4096-count
     motor encoder, Butterworth velocity estimate.
 
@@ -130,15 +146,9 @@ def test_ch5_trajectory_in_motor_mode_on_idp():
     finite servo stiffness the rest. Bounds: RMS < 0.1 rad (2.1 % of the 4.71 rad motion, 1.5x the
     measured value), max < 0.4 rad; the voltage command never reaches the battery (no
     saturation) and the torque stays below the capstan's 3 N m slip limit."""
-    p = sj.load("models/idp.toml").set("actuator.Kp", KP_MOTOR)
-    tree = mjcf.build_tree(p)
-    plant = pl.make_plant(p, "ideal")
-    pc, contact = controller.controller_params(p, "rolling")
-    c = commands.get_command("ch5", 1e-3)
-    qc, dqc, ddqc = map(jnp.asarray, (c.q, c.dq, c.ddq))
-    opts = ml.LoopOptions(actuation="motor", imu_latency=5)
-    tr = jax.jit(lambda p, pc: ml.closed_loop(plant, tree, p, pc, contact, qc, dqc, ddqc,
-                                              options=opts))(p, pc)
+    p, pc, qc, f = ch5_motor
+    assert float(mot.servo_gain(p.actuator)) == pytest.approx(0.192)  # 0.008 duty/(rad/s) x 24 V
+    tr = f(p, pc)
     m = ml.metrics(tr)
     motion = float(jnp.max(qc) - jnp.min(qc))
     assert motion == pytest.approx(1.5 * np.pi)
@@ -151,6 +161,18 @@ def test_ch5_trajectory_in_motor_mode_on_idp():
     assert abs(float(tr.y[-1, 1])) < 0.02  # back upright at the end
 
 
+def test_literal_voltage_reading_of_kp_falls(ch5_motor):
+    """The other reading of Sec. 4.4.4's gain: Kp = 0.008 V/(rad/s) literally (here as
+    0.008/24 duty/(rad/s), the same voltage gain through the same compiled function). With the
+    estimated DCX22L the servo is too soft and idp falls on the Ch.5 trajectory with 5 ms latency:
+    the finding that makes the model files use the duty reading (module doc)."""
+    p, pc, qc, f = ch5_motor
+    lit = p.set("actuator.Kp", 0.008 / 24.0)
+    assert float(mot.servo_gain(lit.actuator)) == pytest.approx(0.008)
+    m = ml.metrics(f(lit, pc))
+    assert not bool(m.balanced)
+
+
 def test_motor_mode_on_the_mjx_plant():
     """A -0.5 rad smooth step of idp's crossbar (0.35 s rise at 1.2 s, 2.5 s) on the mjx plant
     (foot contact with friction, Euler at 0.2 ms, armature through mx.replace(dof_armature)) in
@@ -158,7 +180,7 @@ def test_motor_mode_on_the_mjx_plant():
     0.021; the difference is the soft contact), max |V| = 1.5 V, final q2 = -0.4945 rad (the
     P servo's slow settling under the crossbar's gravity load). Bounds: RMS < 6 % of the step,
     within 0.01 rad of the command at 2.5 s, no voltage saturation, balanced."""
-    p = sj.load("models/idp.toml").set("actuator.Kp", KP_MOTOR)
+    p = sj.load("models/idp.toml")
     tree = mjcf.build_tree(p)
     plant = pl.make_plant(p, "mjx")
     pc, contact = controller.controller_params(p, "rolling")

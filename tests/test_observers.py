@@ -29,7 +29,6 @@ from skippy_jax import plants as pl
 from skippy_jax import rwp
 
 DT = 1e-3  # s: the controller rate the observers run at
-KP_MOTOR = 0.2  # V/(rad/s): see tests/test_motor_loop.py (the thesis's 0.008 does not balance here)
 
 
 def _synthetic_rwp(n=6001, Tc=0.182, Gw=-0.071, q_o=0.02):
@@ -129,7 +128,7 @@ def test_general_observer_matches_the_rwp_form_4_35_in_closed_loop():
 
 @pytest.fixture(scope="module")
 def idp():
-    p = sj.load("models/idp.toml").set("actuator.Kp", KP_MOTOR)
+    p = sj.load("models/idp.toml")  # Kp 0.008 duty/(rad/s): tests/test_motor_loop.py
     tree = mjcf.build_tree(p)
     plant = pl.make_plant(p, "ideal")
     pc, contact = controller.controller_params(p, "rolling")
