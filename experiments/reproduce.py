@@ -1,4 +1,4 @@
-"""``skippy reproduce ch4|ch5|ch6|tables``: the thesis's tables and simulation figures, side by side.
+"""``skippy reproduce ch4|ch5|ch6|ch7|tables``: the thesis's tables and simulation figures, side by side.
 
 Each part writes PNG figures, ``metrics.json`` and appends rows to ``summary.md``: the thesis's
 number, ours, and the command that made it. Sweeps (radius, slope) are one vmapped call each.
@@ -266,7 +266,86 @@ def _plot_qr(path, t, y, p, slopes):
     fig.savefig(path)
 
 
-PARTS = {"tables": tables, "ch4": ch4, "ch5": ch5, "ch6": ch6}
+# --------------------------------------------------------------------------------------------
+# Ch.7: Skippy 2D (springs, balance on the springy leg, the hop) on the MJX plant
+# --------------------------------------------------------------------------------------------
+
+STIFF_ANKLE_F25 = 9550.0  # N: Table 7.2's ankle spring x 10 (tests/test_skippy_control.py says why)
+
+
+def ch7(out: Path, s: Summary):
+    """Springs (Fig. 7.9), the 10 s motor-mode balance with latency and CoM offset, and the hop of
+    Sec. 7.4 (Figs. 7.16-7.19) with both re-engagement rules and with the main springs."""
+    from skippy_jax import skippy_sim as K
+    from skippy_jax import springs as sp
+
+    jax.config.update("jax_enable_x64", True)  # the Skippy plant's numbers (tests and tuning: float64)
+    steps = tqdm(total=6, desc="ch7", unit="run")
+    # Fig. 7.9: force vs compression with the hysteresis loop
+    (out / "fig7_9").mkdir(parents=True, exist_ok=True)
+    sp.plot_force_compression(out / "fig7_9" / "springs.png")
+    rows = []
+    for name, spring in (("Ankle", sp.ankle_spring()), ("Main", sp.main_spring())):
+        F = float(sp.elastic_force(spring, 0.75 * spring.L_R))
+        rows.append(f"{name} F(0.75 L_R) = {F:.1f} N (x{spring.n_parallel})")
+    s.row("Fig. 7.9 springs: F(0.75 L_R) = F25 (Table 7.2: 955 N ankle, 4 x 550 N main)", "955 / 2200 N",
+          "; ".join(rows), f"{CMD} ch7")
+    steps.update()
+
+    nominal = sj.load("models/skippy2d.toml")
+    stiff = nominal.set("springs.ankle_F25", STIFF_ANKLE_F25)
+    # balance: 10 s at q10 = 0.048 m, 5 ms IMU latency, 5 mm CoM-estimate offset, observer on
+    bal_cmd = ("skippy simulate models/skippy2d.toml --command balance --cx-offset 0.005 "
+               f"--set springs.ankle_F25={STIFF_ANKLE_F25:g} --out DIR")
+    tr, m, info = K.run_balance(stiff, duration=10.0, imu_latency_ms=5.0, cx_offset=0.005)
+    md = K.write_outputs(out / "fig7_balance", stiff, tr, m, info,
+                         title="Skippy balances 10 s at q10 = 48 mm (5 ms IMU latency, 5 mm CoM offset; ankle F25 x10)")
+    s.metrics["ch7_balance"] = md
+    s.row("Sec. 7.4 balance 10 s at q10 = 0.048 m, motor mode, MJX plant, 5 ms latency, 5 mm CoM offset "
+          "(ankle spring stiffened x10: see README)", "balances; observer removes the offset",
+          f"balanced = {md['balanced']}; law c_x - true c_x after 10 s = {md['final_cx_error'] * 1e3:.3f} mm; "
+          f"observer {md['final_cxo'] * 1e3:.2f} mm; max loop residual {md['max_residual']:.1e} m; "
+          f"max |V| commanded {md['max_abs_voltage_cmd']:.1f} V (battery 24 V)", bal_cmd)
+    steps.update()
+    tr, m, info = K.run_balance(nominal, duration=10.0, imu_latency_ms=5.0, cx_offset=0.005)
+    md = K.write_outputs(out / "fig7_balance_nominal_ankle", nominal, tr, m, info,
+                         title="Table 7.2's ankle spring: the rigid-ankle controller does not hold it")
+    s.metrics["ch7_balance_nominal_ankle"] = md
+    q4 = np.asarray(tr.q4)
+    bad = np.flatnonzero(~np.isfinite(q4) | (np.abs(q4 - q4[0]) > 0.5))
+    t_fall = f"{bad[0] * 1e-3:.2f} s" if bad.size else "never"
+    s.row("Same balance with Table 7.2's ankle spring (F25 = 955 N; q5 = 0.19 rad under load)",
+          "balances (the thesis's ankle 'almost doesn't compress')",
+          f"balanced = {md['balanced']} (|q4 - q4_ref| > 0.5 rad at {t_fall}): a growing 0.8 Hz ankle "
+          f"oscillation, linearised pair 1.6 +- 4.9j 1/s (tests/test_skippy_control.py)",
+          "skippy simulate models/skippy2d.toml --command balance --cx-offset 0.005 --out DIR")
+    steps.update()
+
+    # the hop: touchdown re-engagement, timed re-engagement, main springs
+    hop_cmd = f"skippy simulate models/skippy2d.toml --command hop --set springs.ankle_F25={STIFF_ANKLE_F25:g}"
+    for key, p, kw, what, cmd in (
+        ("fig7_18_hop", stiff, {"reengage": "touchdown"}, "rigid links, controller on at the detected touchdown",
+         f"{hop_cmd} --out DIR"),
+        ("fig7_18_hop_timed", stiff, {"reengage": "time", "t_off": 0.22},
+         "rigid links, controller on 0.22 s after the push (a set time, as in the thesis)",
+         f"{hop_cmd} --reengage time --out DIR"),
+        ("fig7_19_hop_main_springs", stiff.set("springs.main_enabled", True), {"reengage": "touchdown"},
+         "main springs in series with the push rods", f"{hop_cmd} --set springs.main_enabled=true --out DIR"),
+    ):
+        tr, m, info = K.run_hop(p, t_total=4.0, imu_latency_ms=5.0, **kw)
+        md = K.write_outputs(out / key, p, tr, m, info, title=f"Skippy's hop (Sec. 7.4): {what}")
+        s.metrics[key] = md
+        s.row(f"Sec. 7.4 hop, {what}: take-off CoM vz (smooth, at the push's end) / at lift-off",
+              "1 m/s", f"{md['v_takeoff']:.3f} / {md['vz_liftoff']:.3f} m/s", cmd)
+        s.row(f"Sec. 7.4 hop, {what}: apex rise, flight, landing", "about 5 cm; lands and balances",
+              f"rise {md['apex_measured'] * 100:.2f} cm (v^2/2g {md['apex_ballistic'] * 100:.2f} cm), flight "
+              f"{md['flight_time']:.3f} s, touchdown {md['t_touchdown']:.3f} s, rebalanced = {md['rebalanced']}, "
+              f"fell = {md['fell']}, max loop residual {md['max_residual']:.1e} m", cmd)
+        steps.update()
+    steps.close()
+
+
+PARTS = {"tables": tables, "ch4": ch4, "ch5": ch5, "ch6": ch6, "ch7": ch7}
 
 
 def reproduce(parts, out):

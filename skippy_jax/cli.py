@@ -3,7 +3,8 @@
     skippy info MODEL [--set key=value ...] [--json] [--out DIR]
     skippy model MODEL [--set key=value ...] --xml FILE [--tree]
     skippy simulate MODEL --command NAME|FILE [--plant ideal|mjx] [--controller KIND] [--sweep k=v1,v2] --out DIR
-    skippy reproduce ch4|ch5|ch6|tables --out DIR
+    skippy simulate models/skippy2d.toml --command hop|balance [--reengage touchdown|time] [--cx-offset M] --out DIR
+    skippy reproduce ch4|ch5|ch6|ch7|tables --out DIR
 
 MODEL is a parameter file path or the name of a shipped model (``rolling_dp``). Bad parameters are
 reported (key, value, unit, valid range) before anything is compiled, with exit status 2.
@@ -150,9 +151,15 @@ def cmd_simulate(args) -> int:
     for k in sweep:  # validate every swept value like a --set, before compiling
         for v in sweep[k]:
             load(args.model, **{**_overrides(args.set), k: v})
-    if p.kind != "double_pendulum":
-        raise ParamError(f"{p.source}: `skippy simulate` runs the double-pendulum machines; "
-                         f"skippy2d's hop is skippy_jax.hop (issue 4)")
+    if p.kind == "skippy2d":
+        return _simulate_skippy(args, p)
+    if args.profile or args.reengage or args.cx_offset or args.duration is not None:
+        raise ParamError("--profile, --reengage, --cx-offset and --duration are skippy2d options "
+                         f"(model {p.machine!r} is a double pendulum)")
+    if args.imu_latency is None:
+        args.imu_latency = 0.0
+    args.plant = args.plant or "ideal"
+    args.actuation = args.actuation or "torque"
     cmd = S.load_command(args.command, float(p.sim.control_dt))
     tr, m, info = S.run(p, cmd, plant=args.plant, controller=args.controller, actuation=args.actuation,
                         sweep=sweep or None, imu_latency_ms=args.imu_latency, imu_offset=args.imu_offset)
@@ -160,6 +167,43 @@ def cmd_simulate(args) -> int:
     keys = ("rms_error", "max_error", "max_abs_torque", "max_abs_voltage", "max_abs_q1", "balanced")
     print(json.dumps({k: md[k] for k in keys if k in md}))
     print(f"wrote {args.out}/trajectory.npz, metrics.json, tracking.png")
+    return 0
+
+
+def _simulate_skippy(args, p) -> int:
+    import jax
+
+    jax.config.update("jax_enable_x64", True)  # the application's choice (the hop is tuned in float64)
+    from . import skippy_sim as K
+
+    if args.sweep:
+        raise ParamError("--sweep is not supported for skippy2d yet (the hop is one rollout)")
+    if args.plant not in (None, "mjx") or args.actuation not in (None, "motor") or args.controller:
+        raise ParamError("skippy2d runs on --plant mjx with --actuation motor and its own balance "
+                         "controller (Sec. 7.4); leave --plant/--actuation/--controller at their defaults")
+    p = _load(args)  # reload after enabling float64
+    lat = 5.0 if args.imu_latency is None else args.imu_latency
+    if args.command == "hop":
+        prof = K.load_profile(args.profile) if args.profile else None
+        tr, m, info = K.run_hop(p, profile=prof, reengage=args.reengage or "touchdown",
+                                t_total=4.0 if args.duration is None else args.duration,
+                                imu_latency_ms=lat, cx_offset=args.cx_offset)
+        keys = ("v_takeoff", "vz_liftoff", "apex_ballistic", "apex_measured", "t_touchdown", "flight_time",
+                "rebalanced", "fell", "max_abs_voltage", "max_abs_voltage_cmd", "max_residual")
+        png = "hop.png"
+    elif args.command == "balance":
+        tr, m, info = K.run_balance(p, duration=10.0 if args.duration is None else args.duration,
+                                    imu_latency_ms=lat, cx_offset=args.cx_offset)
+        keys = ("balanced", "max_q4_error", "max_residual", "max_abs_voltage", "max_abs_voltage_cmd", "final_cxo",
+                "final_cx_error",
+                "final_q10_error")
+        png = "balance.png"
+    else:
+        raise ParamError(f"--command {args.command!r} is unknown for skippy2d: must be one of "
+                         f"{', '.join(K.COMMANDS)}")
+    md = K.write_outputs(args.out, p, tr, m, info)
+    print(json.dumps({k: md[k] for k in keys}))
+    print(f"wrote {args.out}/trajectory.npz, metrics.json, {png}")
     return 0
 
 
@@ -204,21 +248,31 @@ def build_parser() -> argparse.ArgumentParser:
 
     sp = sub.add_parser("simulate", help="closed-loop run: trajectory.npz, metrics.json, tracking.png")
     common(sp)
-    sp.add_argument("--command", required=True, help="ch4, ch5, ch6, smooth_step, constant_velocity, hold or a CSV file (t,q)")
-    sp.add_argument("--plant", choices=("ideal", "mjx"), default="ideal")
+    sp.add_argument("--command", required=True, help="ch4, ch5, ch6, smooth_step, constant_velocity, hold or a "
+                    "CSV file (t,q); skippy2d: hop, balance")
+    sp.add_argument("--plant", choices=("ideal", "mjx"), default=None, help="default: ideal (skippy2d: mjx)")
     sp.add_argument("--controller", choices=("rwp", "point", "rolling", "slope"), default=None,
                     help="default: the machine's own")
-    sp.add_argument("--actuation", choices=("torque", "motor"), default="torque")
-    sp.add_argument("--imu-latency", type=float, default=0.0, metavar="MS", help="IMU latency, ms (4-5.6 on the robot)")
+    sp.add_argument("--actuation", choices=("torque", "motor"), default=None,
+                    help="default: torque (skippy2d: motor)")
+    sp.add_argument("--imu-latency", type=float, default=None, metavar="MS",
+                    help="IMU latency, ms (4-5.6 on the robot; default 0, skippy2d 5)")
     sp.add_argument("--imu-offset", type=float, default=0.0, metavar="RAD",
                     help="constant IMU offset on q1, rad (switches the balance-offset observer on)")
+    sp.add_argument("--cx-offset", type=float, default=0.0, metavar="M",
+                    help="skippy2d: CoM-estimate offset, m (removed by the CoM observer, Sec. 7.3)")
+    sp.add_argument("--profile", metavar="CSV", help="skippy2d hop: voltage samples over the push (header V)")
+    sp.add_argument("--reengage", choices=("touchdown", "time"), default=None,
+                    help="skippy2d hop: controller back on at the detected touchdown (default) or after a set time")
+    sp.add_argument("--duration", type=float, default=None, metavar="S",
+                    help="skippy2d: simulated time (hop 4 s, balance 10 s)")
     sp.add_argument("--sweep", action="append", metavar="KEY=V1,V2,...",
                     help="batch over values of a dotted key (one vmapped call)")
     sp.add_argument("--out", required=True)
     sp.set_defaults(func=cmd_simulate)
 
     sp = sub.add_parser("reproduce", help="the thesis's tables and figures with summary.md")
-    sp.add_argument("parts", nargs="+", help="ch4 ch5 ch6 tables")
+    sp.add_argument("parts", nargs="+", help="ch4 ch5 ch6 ch7 tables")
     sp.add_argument("--out", required=True)
     sp.set_defaults(func=cmd_reproduce)
 

@@ -40,3 +40,26 @@ def test_simulate_bad_input(args, words, tmp_path, capsys):
     for w in words:
         assert w in err, err
     assert not (tmp_path / "x").exists()  # nothing half-written
+
+
+@pytest.mark.parametrize("args,words", [
+    (["--command", "jump"], ["--command", "'jump'", "hop", "balance"]),
+    (["--command", "hop", "--cx-offset", "0.5"], ["--cx-offset", "0.5", "m", "0.02"]),
+    (["--command", "hop", "--imu-latency", "40"], ["--imu-latency", "40", "ms", "<= 20"]),
+    (["--command", "hop", "--plant", "ideal"], ["--plant mjx"]),
+    (["--command", "hop", "--set", "motor.battery=-3"], ["motor.battery", "-3", "V", "> 0"]),
+    (["--command", "hop", "--duration", "0.2"], ["--duration", "0.2", "s", ">= 1"]),
+    (["--command", "hop", "--profile", "PROFILE"], ["--profile", "30", "motor.battery", "24"]),
+])
+def test_simulate_skippy_bad_input(args, words, tmp_path, capsys):
+    """skippy2d's hop/balance options are checked (name, value, unit, range) before any compile,
+    and nothing is written."""
+    prof = tmp_path / "prof.csv"
+    prof.write_text("V\n5\n30\n2\n")
+    args = [str(prof) if a == "PROFILE" else a for a in args]
+    rc = cli.main(["simulate", "models/skippy2d.toml", "--out", str(tmp_path / "x"), *args])
+    err = capsys.readouterr().err
+    assert rc == 2
+    for w in words:
+        assert w in err, err
+    assert not (tmp_path / "x").exists()

@@ -1,0 +1,478 @@
+"""Skippy's hop (thesis Sec. 7.4) as a phase machine inside one ``lax.scan``.
+
+The experiment: balance at the leg-angle command q10 = 0.048 m; switch the balance controller off
+and apply a feed-forward voltage profile to the main motor (the push); 0 V in flight; switch the
+controller back on, after a set time (the thesis: "a time interval determined experimentally")
+or on detected touchdown; balanced again. Phases (``HopTrajectory.phase``):
+
+====  ==========  ========================================================================
+0     balance     t < t_balance: the balance controller of :mod:`skippy_jax.skippy_control`
+1     push        t_balance <= t < t_balance + t_push: V(t) = the profile (traced)
+2     off         0 V until the controller comes back on
+3     rebalance   the controller on again, the q10 command returning to q_ref
+====  ==========  ========================================================================
+
+Every switch is a ``jnp.where`` on traced flags (no Python control flow on traced values), so the
+whole hop jits, vmaps over profiles and designs, and differentiates.
+
+The profile. ``profile`` (K,) V: K samples spread uniformly over the push, sample i at
+t_balance + i t_push / (K - 1), linearly interpolated at every 0.2 ms physics step; the design
+variable (traced). The plant clips it to +-battery (a hard clip: zero gradient beyond it).
+
+Switching the controller back on. ``reengage = "time"``: at t_balance + t_push + t_off;
+``"touchdown"``: the first control period whose toe height falls below ``touch_height`` after the
+toe has been above ``lift_height`` (a height test on the toe sphere; the plant's contact has no
+force sensor). The acceleration integrator restarts bumplessly (the servo's first voltage supplies
+the law's nut force, :func:`skippy_control.bumpless_velocity_command`), the CoM observer resumes
+from its value before the push, and the q10 command returns from where the nut is at that moment
+to q_ref along q_c(s) = q_ref + (q_on - q_ref) exp(-s / t_return), fed to the law as
+u = q_c + alpha1 q_c' + alpha2 q_c'' (4.19 with the zeros at lambda2 = lambda3; causal: the
+landing is not known in advance).
+
+Metrics, smooth where gradients need them (DESIGN.md "Numerics": contact switches with a hard
+``dist < 0`` test, so objectives must not hang on the instant of a contact event):
+
+* ``v_takeoff`` (m/s): the CoM's vertical velocity at the fixed time t_balance + t_push +
+  ``t_measure`` (a smooth function of the profile as long as no contact switches before it);
+* ``apex_ballistic`` (m): ``v_takeoff^2 / (2 g)``, the CoM's rise after take-off for that velocity;
+* ``apex_from_measure`` (m): z(t_m) + vz(t_m)^2 / (2 g) - z_0, the ballistic apex above the standing
+  CoM height z_0 from the state at t_m (exact for any t_m in flight: the ballistic invariant);
+* event-based, for reporting and checks (not differentiated): lift-off time and the CoM's
+  velocity there (``vz_liftoff``, ``vx_liftoff``), the measured rise from lift-off to the highest
+  CoM point (``apex_measured``), the touchdown and re-engagement times, the flight time, and
+  ``rebalanced`` (no fall through the whole run, the toe back on the ground, and at the end the
+  CoM within ``settle_cx`` of the toe and q10 within ``settle_q10`` of q_ref).
+
+Default profile: :data:`DEFAULT_PROFILE` (see its comment for how it was found).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import filters
+from . import skippy_control as SC
+from . import skippy_plant as SP
+from .params import Params
+from ._compat import mjx
+
+__all__ = ["HopConfig", "HopTrajectory", "HopMetrics", "profile_voltage", "hop_rollout",
+           "hop_metrics", "push_rollout", "PushResult", "DEFAULT_PROFILE", "DEFAULT_T_PUSH",
+           "REENGAGE"]
+
+REENGAGE = ("time", "touchdown")
+
+DEFAULT_T_PUSH = 0.24  # s: the default profile's duration
+# V, 11 samples 24 ms apart over DEFAULT_T_PUSH. Found on the MJX plant (float64, iterations = 1,
+# pyramidal cone) with the ankle spring stiffened to springs.ankle_F25 = 9550 N (the balance
+# tests' setting: see tests/test_skippy_control.py for why), pushing from the static
+# equilibrium at q10 = 0.048 m, by scipy.optimize.least_squares (trust-region reflective, bounds
+# +-23.5 V, <= 40 evaluations, Jacobians by jax.jacfwd through the push rollout) on residuals:
+#   5 (vz(t_pe) - 1.0 m/s), t_pe the push's end (= HopMetrics.v_takeoff with t_measure = 0);
+#   3 vx and 3 L_cm (kg m^2/s, about the CoM), 30 ms after t_pe (in flight: both conserved; a
+#     landing the balance controller can catch needs both near 0);
+#   50 max(0, toe(t_pe) + 0.1 mm) and 50 max(0, 2 mm - toe(t_pe + 10 ms)): in contact at the
+#     push's end, airborne 10 ms later (so v_takeoff is the lift-off velocity);
+#   W max(0, toe(t) + margin) every 1 ms of the push: the toe stays in contact (the gradient path);
+#   0.003 x the differences of neighbouring samples.
+# First W = 50, margin 0.15 mm from three random starts N(8, 7) V (seed 1; the best one left the
+# toe 0.06 mm off the ground for 5 ms mid-push), then refined from it with W = 300, margin
+# 0.3 mm; values rounded to 0.01 V. On that plant: v_takeoff 1.000 m/s, lift-off vz 0.986 m/s,
+# vx 0.055 m/s, apex 5.0 cm, flight 0.20 s, re-balanced after the landing.
+DEFAULT_PROFILE = np.array([6.52, 0.79, 6.53, 1.9, 8.11, 3.29, 9.33, 6.41, 7.32, 20.99, -2.1])
+
+
+@dataclasses.dataclass(frozen=True)
+class HopConfig:
+    """Static options of the hop (hashable: a ``jit`` static argument). Times in s, lengths in m.
+
+    balance: the balance loop's options (:class:`skippy_control.BalanceConfig`).
+    t_balance: balancing before the push; t_push: the profile's duration.
+    reengage: "time" (at t_push end + ``t_off``) or "touchdown" (toe height test, then
+      ``t_settle`` more).
+    lift_height, touch_height: the toe-height thresholds of the touchdown test.
+    t_return: time constant of the q10 command's return to q_ref after re-engagement.
+    t_measure: after the push's end, when ``v_takeoff`` is read.
+    t_total: the whole run.
+    settle_cx, settle_q10: the end-of-run tolerances of ``rebalanced``; fall_height: the CoM below
+      this height counts as a fall.
+    """
+
+    balance: SC.BalanceConfig = SC.BalanceConfig(observer_delay=0.3)
+    t_balance: float = 0.2
+    t_push: float = DEFAULT_T_PUSH
+    reengage: str = "touchdown"
+    t_off: float = 0.3
+    t_settle: float = 0.0
+    lift_height: float = 2e-3
+    touch_height: float = 2e-4
+    t_return: float = 0.5
+    t_measure: float = 0.0
+    t_total: float = 4.0
+    settle_cx: float = 5e-3
+    settle_q10: float = 5e-3
+    fall_height: float = 0.35
+
+    def __post_init__(self):
+        if self.reengage not in REENGAGE:
+            raise ValueError(f"HopConfig.reengage = {self.reengage!r} is not valid: one of {REENGAGE}")
+        if not self.t_push > 0:
+            raise ValueError(f"HopConfig.t_push = {self.t_push} s is out of range: must be > 0")
+        h = self.balance.control_dt
+        for name in ("t_balance", "t_push", "t_measure", "t_total"):
+            v = getattr(self, name)
+            if abs(round(v / h) * h - v) > 1e-9:
+                raise ValueError(f"HopConfig.{name} = {v} s must be a whole number of controller "
+                                 f"periods ({h} s)")
+
+
+def profile_voltage(profile, t_push, s):
+    """V at time ``s`` (s) into the push: linear interpolation of the K samples of ``profile`` (V)
+    spread over [0, t_push]; 0 outside the push."""
+    profile = jnp.asarray(profile)
+    K = profile.shape[0]
+    x = jnp.clip(s / t_push, 0.0, 1.0) * (K - 1)
+    i = jnp.clip(jnp.floor(x), 0, K - 2).astype(jnp.int32)
+    w = x - i
+    v = (1.0 - w) * profile[i] + w * profile[i + 1]
+    return jnp.where((s >= 0) & (s < t_push), v, jnp.zeros_like(v))
+
+
+class HopTrajectory(NamedTuple):
+    """One row per control period (N,), the state at the start of the period."""
+
+    t: jax.Array  # s
+    phase: jax.Array  # int: 0 balance, 1 push, 2 off, 3 rebalance
+    com: jax.Array  # (N, 2) m: CoM (x, z), world
+    vcom: jax.Array  # (N, 2) m/s
+    x_toe: jax.Array  # m: toe sphere centre x
+    toe_z: jax.Array  # m: max toe height over the period
+    q4: jax.Array  # rad
+    q5: jax.Array  # rad
+    q10: jax.Array  # m
+    u: jax.Array  # m: the law's input
+    voltage: jax.Array  # V: mean applied voltage over the period (signed; clipped at the battery)
+    voltage_cmd: jax.Array  # V: max |V| commanded over the period's substeps (before the clip)
+    residual: jax.Array  # m: max loop residual over the period
+    cxo: jax.Array  # m
+
+
+class HopMetrics(NamedTuple):
+    v_takeoff: jax.Array  # m/s: vz of the CoM at t_balance + t_push + t_measure (smooth)
+    apex_ballistic: jax.Array  # m: v_takeoff^2 / (2 g)
+    apex_from_measure: jax.Array  # m: ballistic apex from the state at t_m, above the standing CoM
+    vz_liftoff: jax.Array  # m/s: CoM vz at the first lift-off (event)
+    vx_liftoff: jax.Array  # m/s
+    t_liftoff: jax.Array  # s (nan: never)
+    apex_measured: jax.Array  # m: highest CoM after lift-off minus the CoM height at lift-off
+    t_touchdown: jax.Array  # s (nan: never)
+    t_reengage: jax.Array  # s (nan: never)
+    flight_time: jax.Array  # s
+    rebalanced: jax.Array  # bool
+    fell: jax.Array  # bool
+    max_residual: jax.Array  # m
+    max_abs_voltage: jax.Array  # V: max |applied voltage| (<= battery)
+    max_abs_voltage_cmd: jax.Array  # V: max |commanded voltage| (> battery: saturated)
+    final_cx: jax.Array  # m: mean CoM x relative to the toe over the last 0.5 s
+    final_q10: jax.Array  # m: mean q10 over the last 0.5 s
+
+
+class _Carry(NamedTuple):
+    d: mjx.Data
+    ctrl: SC.ControllerState
+    airborne: jax.Array  # bool: the toe has been above lift_height since the push began
+    on: jax.Array  # bool: controller re-engaged
+    t_on: jax.Array  # s
+    q_on: jax.Array  # m: q10 at re-engagement
+    landed: jax.Array  # bool: touchdown detected
+    t_td: jax.Array  # s: touchdown time
+
+
+def _u_return(q_ref, q_on, s, T, a1, a2):
+    """4.19's input for q_c(s) = q_ref + (q_on - q_ref) exp(-s/T) (s >= 0)."""
+    e = (q_on - q_ref) * jnp.exp(-jnp.maximum(s, 0.0) / T)
+    return q_ref + e * (1.0 - a1 / T + a2 / T**2)
+
+
+def hop_rollout(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *,
+                q_ref=SC.REFERENCE_Q10, cx_offset=0.0, d0: mjx.Data | None = None,
+                config: HopConfig = HopConfig()):
+    """The whole hop (balance, push, flight, landing, balance) as one ``lax.scan`` over 1 kHz
+    control periods with ``config.balance.substeps`` plant steps each.
+
+    ``profile`` (K,) V (traced, the design variable); ``q_ref`` (m) the leg-angle command;
+    ``cx_offset`` (m) the CoM-estimate offset. Returns (:class:`HopTrajectory`,
+    :class:`HopMetrics`). Jit with ``plant`` and ``config`` static.
+    """
+    bc = config.balance
+    h, n_sub = bc.control_dt, bc.substeps
+    dt = h / n_sub
+    N = int(round(config.t_total / h))
+    t_b, t_p = config.t_balance, config.t_push
+    ref = SC.reference_state(plant, p, q_ref)
+    d0 = ref.d if d0 is None else d0
+    dtype = d0.qpos.dtype
+    q_ref = jnp.asarray(q_ref, dtype)
+    ctrl = SC.balance_controller(mx_tree, bc)
+    s0 = ctrl.init(p, SC.measure(plant, p, d0), q_ref)
+    l23 = p.control.lambda23
+    a1, a2 = filters.feedforward_gains(l23, l23)
+    f = jnp.zeros((), bool)
+    z = jnp.zeros((), dtype)
+    c0 = _Carry(d=d0, ctrl=s0, airborne=f, on=f, t_on=z, q_on=q_ref, landed=f, t_td=z)
+    sub_t = jnp.arange(n_sub) * dt
+
+    def period(c: _Carry, k):
+        t = k * h
+        meas = SC.measure(plant, p, c.d)
+        pushing = (t >= t_b - 1e-9) & (t < t_b + t_p - 1e-9)
+        before = t < t_b - 1e-9
+        after_push = t >= t_b + t_p - 1e-9
+        if config.reengage == "time":
+            trigger = after_push & (t >= t_b + t_p + config.t_off - 1e-9)
+        else:
+            landed = after_push & c.airborne & (meas.toe_z < config.touch_height)
+            t_td = jnp.where(landed & ~c.landed, t, c.t_td)
+            trigger = (landed | c.landed) & (t >= t_td + config.t_settle - 1e-9)
+        start = trigger & jnp.logical_not(c.on)
+        on = c.on | start
+        t_on = jnp.where(start, t, c.t_on)
+        q_on = jnp.where(start, meas.q10, c.q_on)
+        active = before | on
+        u = jnp.where(on, _u_return(q_ref, q_on, t - t_on, config.t_return, a1, a2), q_ref)
+        s, st = ctrl.update(c.ctrl, p, meas, u, cx_offset, active=active, restart=start)
+        v_ff = profile_voltage(profile, t_p, t + sub_t - t_b).astype(dtype)
+        cm, vc = SC.plant_com(plant, p, c.d.qpos, c.d.qvel)
+        d, (vmean, vmax, rmax, zmax) = SC.motor_substeps(plant, p, c.d, st.w_cmd, active, v_ff, n_sub)
+        airborne = c.airborne | ((t >= t_b - 1e-9) & (zmax > config.lift_height))
+        phase = jnp.where(before, 0, jnp.where(pushing, 1, jnp.where(on, 3, 2)))
+        row = HopTrajectory(t=t, phase=phase, com=cm, vcom=vc, x_toe=c.d.qpos[plant.qpos["x"]],
+                            toe_z=zmax, q4=meas.q4, q5=meas.q5, q10=meas.q10, u=u, voltage=vmean, voltage_cmd=vmax,
+                            residual=rmax, cxo=st.cxo)
+        if config.reengage == "time":
+            landed_c, t_td_c = c.landed, c.t_td
+        else:
+            landed_c, t_td_c = c.landed | landed, t_td
+        return _Carry(d=d, ctrl=s, airborne=airborne, on=on, t_on=t_on, q_on=q_on,
+                      landed=landed_c, t_td=t_td_c), row
+
+    _, tr = jax.lax.scan(period, c0, jnp.arange(N))
+    return tr, hop_metrics(tr, p, q_ref, config)
+
+
+def _first(mask, values, default):
+    """values at the first True of mask (default if none)."""
+    i = jnp.argmax(mask)
+    return jnp.where(jnp.any(mask), values[i], default)
+
+
+def hop_metrics(tr: HopTrajectory, p: Params, q_ref, config: HopConfig) -> HopMetrics:
+    """The hop's metrics from its trajectory (see the module doc)."""
+    h = config.balance.control_dt
+    g = p.sim.gravity
+    nan = jnp.asarray(jnp.nan, tr.com.dtype)
+    k_m = int(round((config.t_balance + config.t_push + config.t_measure) / h))
+    k_b = int(round(config.t_balance / h))
+    z0 = tr.com[k_b, 1]
+    vz_m, z_m = tr.vcom[k_m, 1], tr.com[k_m, 1]
+    v_to = vz_m
+    apex_from_m = z_m + vz_m**2 / (2 * g) - z0
+    # events (reporting): the flight is the first excursion of the toe above lift_height after
+    # the push began; lift-off is the end of the last control period before it that the toe
+    # spent in contact throughout (micro-lifts of a fraction of a mm do not count), touchdown the
+    # first period after it with the toe back below touch_height
+    k = jnp.arange(tr.t.shape[0])
+    after = tr.t >= config.t_balance - 1e-9
+    high = after & (tr.toe_z > config.lift_height)
+    any_hi = jnp.any(high)
+    i_hi = jnp.argmax(high)
+    contact = after & (tr.toe_z <= 0.0) & (k < i_hi)
+    i_lo = jnp.max(jnp.where(contact, k, -1)) + 1
+    any_lo = any_hi & (i_lo > 0)
+    i_lo = jnp.clip(i_lo, 0, tr.t.shape[0] - 1)
+    t_lo = jnp.where(any_lo, tr.t[i_lo], nan)
+    vz_lo = jnp.where(any_lo, tr.vcom[i_lo, 1], nan)
+    vx_lo = jnp.where(any_lo, tr.vcom[i_lo, 0], nan)
+    down = (k > i_hi) & any_hi & (tr.toe_z < config.touch_height)
+    i_td = jnp.argmax(down)
+    any_td = jnp.any(down)
+    t_td = jnp.where(any_td, tr.t[i_td], nan)
+    in_flight = (k >= i_lo) & jnp.where(any_td, k <= i_td, True) & any_lo
+    apex = jnp.max(jnp.where(in_flight, tr.com[:, 1], -jnp.inf)) - jnp.where(any_lo, tr.com[i_lo, 1], nan)
+    on = tr.phase == 3
+    t_on = jnp.where(jnp.any(on), tr.t[jnp.argmax(on)], nan)
+    fell = jnp.any(tr.com[:, 1] < config.fall_height) | ~jnp.all(jnp.isfinite(tr.com))
+    n_last = max(1, int(round(0.5 / h)))
+    cx = tr.com[:, 0] - tr.x_toe
+    final_cx = jnp.mean(cx[-n_last:])
+    final_q10 = jnp.mean(tr.q10[-n_last:])
+    on_ground = jnp.all(tr.toe_z[-n_last:] < config.touch_height)
+    rebalanced = (~fell & jnp.any(on) & on_ground & (jnp.abs(final_cx) < config.settle_cx)
+                  & (jnp.abs(final_q10 - q_ref) < config.settle_q10)
+                  & jnp.all(jnp.isfinite(tr.q4)))
+    return HopMetrics(v_takeoff=v_to, apex_ballistic=v_to**2 / (2 * g),
+                      apex_from_measure=apex_from_m, vz_liftoff=vz_lo, vx_liftoff=vx_lo,
+                      t_liftoff=t_lo, apex_measured=apex, t_touchdown=t_td, t_reengage=t_on,
+                      flight_time=t_td - t_lo, rebalanced=rebalanced, fell=fell,
+                      max_residual=jnp.max(jnp.where(jnp.isfinite(tr.residual), tr.residual, jnp.inf)),
+                      max_abs_voltage=jnp.minimum(jnp.max(tr.voltage_cmd), p.motor.battery),
+                      max_abs_voltage_cmd=jnp.max(tr.voltage_cmd), final_cx=final_cx, final_q10=final_q10)
+
+
+class PushResult(NamedTuple):
+    com: jax.Array  # (2,) m: CoM at the end
+    vcom: jax.Array  # (2,) m/s: CoM velocity at the end
+    min_contact_depth: jax.Array  # m: the toe's smallest penetration over the push (> 0: in contact)
+    d: mjx.Data
+
+
+def push_rollout(plant: SP.SkippyPlant, p: Params, profile, d0: mjx.Data, t_push: float,
+                 t_after: float = 0.0, *, checkpoint: bool = True) -> PushResult:
+    """The push alone, open loop from ``d0``: the profile for ``t_push`` s then 0 V for
+    ``t_after`` s (static durations), at the plant's step. The gradient path of the hop: the CoM's
+    velocity at the end is :class:`HopMetrics` ``v_takeoff`` for a hop that starts from ``d0``
+    (with ``t_measure = t_after``). ``min_contact_depth`` > 0 says the toe stayed in contact
+    (penetrating) at every step, i.e. no contact switched. Each 1 ms of steps is checkpointed for
+    reverse mode (``jax.checkpoint``)."""
+    dt = float(np.asarray(p.sim.dt))
+    n = int(round((t_push + t_after) / dt))
+    n_chunk = 5
+    n = (n // n_chunk) * n_chunk
+    dtype = d0.qpos.dtype
+    ts = (jnp.arange(n) * dt).reshape(-1, n_chunk)
+
+    def chunk(c, tc):
+        d, depth = c
+
+        def one(c, t):
+            d, depth = c
+            d = SP.skippy_step(plant, p, d, profile_voltage(profile, t_push, t).astype(dtype))
+            return (d, jnp.minimum(depth, -SC.measure(plant, p, d).toe_z)), None
+
+        return jax.lax.scan(one, (d, depth), tc)[0], None
+
+    body = jax.checkpoint(chunk) if checkpoint else chunk
+    (d, depth), _ = jax.lax.scan(body, (d0, jnp.asarray(jnp.inf, dtype)), ts)
+    cm, vc = SC.plant_com(plant, p, d.qpos, d.qvel)
+    return PushResult(com=cm, vcom=vc, min_contact_depth=depth, d=d)
+
+
+def plant_momentum(plant: SP.SkippyPlant, p: Params, qpos, qvel):
+    """CoM (x, z) (m), its velocity (m/s) and the angular momentum about the CoM (kg m^2/s, CCW
+    positive) of the plant's bodies, from the planar kinematics (:func:`skippy_plant.planar_frames`,
+    the MJCF's numbers; the nut and push rod slide without rotating relative to their parents).
+    In flight the last two are conserved (gravity has no moment about the CoM): smooth objectives
+    for a take-off that leads to a recoverable landing."""
+    D = SP._design(p)
+    dtype = qpos.dtype
+
+    def bodies(qp):
+        o, th = SP.planar_frames(plant, p, qp)
+        nb = o.shape[0]
+        c = o + jnp.einsum("bij,bj->bi", jax.vmap(SP._rot)(th), D.com[:nb].astype(dtype))
+        return c, th
+
+    (c, th), (v, w) = jax.jvp(bodies, (qpos,), (qvel.astype(dtype),))
+    nb = c.shape[0]
+    m = D.mass[:nb].astype(dtype)
+    I = D.inertia[:nb].astype(dtype)
+    M_ = jnp.sum(m)
+    com = jnp.sum(m[:, None] * c, 0) / M_
+    vcom = jnp.sum(m[:, None] * v, 0) / M_
+    r, dv = c - com, v - vcom
+    L = jnp.sum(m * (r[:, 0] * dv[:, 1] - r[:, 1] * dv[:, 0]) + I * w)
+    return com, vcom, L
+
+
+# --------------------------------------------------------------------------------------------
+# A simply tuned profile (least squares through the push; gradient *optimisation* of the
+# profile against hop objectives is the optimise/ package's job)
+# --------------------------------------------------------------------------------------------
+
+
+class TakeoffFeatures(NamedTuple):
+    """What the tuner's residuals read from one push (all smooth in the profile while the toe
+    stays in contact during the push)."""
+
+    vz_end: jax.Array  # m/s: CoM vz at the push's end (v_takeoff with t_measure = 0)
+    vx_after: jax.Array  # m/s: CoM vx t_after into the flight (conserved in flight)
+    L_after: jax.Array  # kg m^2/s: angular momentum about the CoM then (conserved in flight)
+    toe_push: jax.Array  # (n_ms,) m: toe height at the end of every 1 ms of the push
+    toe_end: jax.Array  # m: toe height at the push's end
+    toe_10ms: jax.Array  # m: toe height 10 ms after it
+
+
+def takeoff_features(plant: SP.SkippyPlant, p: Params, profile, d0: mjx.Data, t_push: float,
+                     t_after: float = 0.03) -> TakeoffFeatures:
+    """Open-loop push from ``d0`` (the profile for ``t_push`` s, then 0 V for ``t_after`` s, both
+    static and whole ms) with the toe height sampled every 1 ms; see :class:`TakeoffFeatures`."""
+    dt = float(np.asarray(p.sim.dt))
+    n_chunk = int(round(1e-3 / dt))
+    n_push = int(round(t_push / 1e-3))
+    n_all = n_push + int(round(t_after / 1e-3))
+    dtype = d0.qpos.dtype
+    ts = (jnp.arange(n_all * n_chunk) * dt).reshape(n_all, n_chunk)
+
+    def chunk(d, tc):
+        def one(d, t):
+            return SP.skippy_step(plant, p, d, profile_voltage(profile, t_push, t).astype(dtype)), None
+
+        d = jax.lax.scan(one, d, tc)[0]
+        _, vc, _ = plant_momentum(plant, p, d.qpos, d.qvel)
+        return d, (SC.measure(plant, p, d).toe_z, vc)
+
+    d, (toe, vc) = jax.lax.scan(jax.checkpoint(chunk), d0, ts)
+    _, vcom, L = plant_momentum(plant, p, d.qpos, d.qvel)
+    return TakeoffFeatures(vz_end=vc[n_push - 1, 1], vx_after=vcom[0], L_after=L,
+                           toe_push=toe[:n_push], toe_end=toe[n_push - 1],
+                           toe_10ms=toe[min(n_push + 9, n_all - 1)])
+
+
+def tune_residuals(f: TakeoffFeatures, profile, v_target=1.0, w_contact=50.0, margin=1.5e-4,
+                   smooth=0.003):
+    """Residuals of the hand-tuning problem (units: m/s, kg m^2/s, mm-scaled heights, V):
+
+    5 (vz - v_target); 3 vx and 3 L after the push (a landing the controller can catch needs both
+    near 0); 50 max(0, toe_end + 0.1 mm) and 50 max(0, 2 mm - toe_10ms) (in contact at the push's
+    end, airborne 10 ms later: v_takeoff is the lift-off velocity); ``w_contact`` max(0, toe +
+    margin) every 1 ms of the push (the toe stays down: the gradient path); ``smooth`` x the
+    differences of neighbouring samples. Heights enter in mm."""
+    mm = 1e3
+    return jnp.concatenate([
+        jnp.stack([5.0 * (f.vz_end - v_target), 3.0 * f.vx_after, 3.0 * f.L_after,
+                   50.0 * jnp.maximum(0.0, (f.toe_end + 1e-4) * mm),
+                   50.0 * jnp.maximum(0.0, (2e-3 - f.toe_10ms) * mm)]),
+        w_contact * jnp.maximum(0.0, (f.toe_push + margin) * mm),
+        smooth * jnp.diff(profile),
+    ])
+
+
+def tune_profile(plant: SP.SkippyPlant, p: Params, x0, *, t_push: float = DEFAULT_T_PUSH,
+                 q_ref=SC.REFERENCE_Q10, v_target: float = 1.0, max_nfev: int = 40,
+                 stages=((50.0, 1.5e-4), (300.0, 3e-4)), bound: float | None = None,
+                 verbose: int = 0):
+    """A simply tuned push profile: :func:`scipy.optimize.least_squares` (trust-region reflective,
+    bounds +-``bound`` V, default 98 % of the battery) on :func:`tune_residuals`, Jacobians by
+    ``jax.jacfwd`` through :func:`takeoff_features`, from the static equilibrium at ``q_ref``.
+    ``stages``: (w_contact, margin) pairs run one after the other, each from the previous result.
+    Returns (profile (K,) numpy V, TakeoffFeatures of the result)."""
+    from scipy.optimize import least_squares
+
+    ref = SC.reference_state(plant, p, q_ref)
+    bound = 0.98 * float(np.asarray(p.motor.battery)) if bound is None else bound
+    feats = jax.jit(lambda x: takeoff_features(plant, p, x, ref.d, t_push))
+    x = np.clip(np.asarray(x0, float), -bound, bound)
+    for w, margin in stages:
+        res = jax.jit(lambda x, w=w, margin=margin: tune_residuals(feats(x), x, v_target, w, margin))
+        jac = jax.jit(jax.jacfwd(lambda x, w=w, margin=margin: tune_residuals(
+            takeoff_features(plant, p, x, ref.d, t_push), x, v_target, w, margin)))
+        sol = least_squares(lambda x: np.asarray(res(jnp.asarray(x))),
+                            x, jac=lambda x: np.asarray(jac(jnp.asarray(x))),
+                            bounds=(-bound, bound), method="trf", max_nfev=max_nfev, verbose=verbose)
+        x = sol.x
+    return np.round(x, 2), feats(jnp.asarray(np.round(x, 2)))

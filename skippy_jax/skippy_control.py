@@ -1,0 +1,577 @@
+"""Skippy's balance controller on the MJX plant (thesis Secs. 7.2-7.4, with 4.16-4.22 and 6.27).
+
+The controller of Ch.7 balances Skippy on its toe with two independent variables: the foot angle
+y1 = q4 (passive, the reference for balancing) and the nut travel y2 = q10 (actuated). The ankle
+is treated as rigid by the controller: the measured q5 places the bodies, but q5' = 0 and q5 is
+not an independent variable (eq. 7.1). Every control step (1 kHz):
+
+1. the measured state (delayed q4 / q4' through the IMU latency) is made consistent with the
+   loops by :func:`~skippy_jax.kinematics.hopper_gq` (q1 = q2 = 0, dependents q3, q6..q9);
+2. H, C of the controller's kinematic tree (:mod:`skippy_jax.skippy_model`, from MJX) are reduced
+   with the columns (q1, q4, q10) of G: thesis q1 (the contact point's x) plays the fictitious
+   joint 0 of eq. 4.8 (:func:`skippy_jax.skippy_info.skippy_controller_model`); H_R adds the
+   rolling term m rtoe (6.18);
+3. L = H_R11 q4' + H_R12 q10' (7.5), L' = -m g c_x (7.6) with c_x the CoM's x relative to the
+   toe's contact point (-rtoe q4 in the tree: the rolling term of 6.8), corrected by the CoM
+   observer (7.8), L'' = -g (H_R01 q4' + H_R02 q10') (4.10 / 6.20);
+4. the law 4.16 with pole-placement gains 4.17-4.18 for lambda1 = -1/Tc(q), lambda2 = lambda3 =
+   ``control.lambda23`` (-4.5 1/s), lambda4 = ``control.lambda4`` (-6 1/s) (Sec. 7.4);
+5. eq. 4.22 / 6.27 solved for the nut force and the q10 acceleration.
+
+Motor mode (Sec. 4.4.4, DESIGN.md "Actuation modes"): the q10 acceleration is integrated at 1 kHz
+to a nut-velocity command, multiplied by the screw's 2 pi/lead (rad/m) to a motor-velocity
+command, tracked by the 5 kHz velocity servo (Kp = 0.008 V/(rad/s) plus back-EMF feed-forward,
+:func:`skippy_jax.motor.velocity_servo`) whose voltage drives :func:`skippy_step`. The servo
+measures the motor's own speed (the plant's q10 dof: with main springs that is the nut, not the
+hip); the controller's q10 is the hip's (thesis q10 from the 4-bar, Sec. 7.1.9).
+
+The CoM observer (7.9) is an ``(init, update)`` pair: c_xo = LPF_{1 rad/s}(c_x_hat + (dL/dt)/(m g)),
+dL/dt the backward difference of the controller's L at 1 kHz; the controller uses c_x_hat - c_xo.
+
+Bumpless start. The velocity servo without an integral term needs a velocity error to push: at
+rest it holds the nut's static load F only with a command v_c = F / k_s above the nut's speed,
+k_s = eta kt G^2 (Kp + ke) / R (6.1 kN/(m/s) nominal). The integrator therefore starts (and,
+in :mod:`skippy_jax.hop`, restarts) at v + F / k_s with F the controller's own nut force
+(:func:`bumpless_velocity_command`), so the first servo voltage is the one that supplies it
+(2.09 V at q10 = 0.048 m) instead of dropping the robot from 0 V.
+
+Sensor options (:class:`BalanceConfig`, static): the IMU latency delays q4 and q4' by
+``round(imu_latency / control_dt)`` samples (:func:`skippy_jax.filters.delay_line`); the CoM
+offset ``cx_offset`` (m, traced) is added to the controller's c_x estimate (a mis-estimated CoM),
+which the observer is meant to remove.
+
+Numbers: everything here runs in the dtype of the plant data (float64 in the tests; the MJX plant
+costs the same in float32 on CPU).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import filters
+from . import motor as M
+from . import skippy_plant as SP
+from .controller import gains
+from .kinematics import hopper_gq_checked
+from .params import Params
+from .skippy_info import skippy_controller_model
+from .skippy_model import skippy_tree_model
+from ._compat import mjx
+
+__all__ = [
+    "REFERENCE_Q10", "BalanceConfig", "Measurement", "SkippyControlOutput", "ComObserverState",
+    "ControllerState", "BalanceTrajectory", "BalanceMetrics", "controller_params",
+    "build_controller_tree", "skippy_motor", "servo_stiffness", "bumpless_velocity_command",
+    "measure", "controller_q", "control_law", "com_observer", "balance_controller",
+    "motor_substeps", "reference_state", "balance_rollout", "balance_metrics", "plant_com",
+]
+
+REFERENCE_Q10 = 0.048  # m: the leg-angle command of the Sec. 7.4 experiment
+LATENCY_ON = ("torso", "q4")
+
+
+# --------------------------------------------------------------------------------------------
+# Options (static) and the controller's own model
+# --------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class BalanceConfig:
+    """Static options of the Skippy balance loop (hashable: a ``jit`` static argument).
+
+    imu_latency: s, latency of the IMU, rounded to whole controller samples (5 ms -> 5 samples at
+      1 kHz; 0 = none).
+    latency_on: what the latency delays. "torso" (default): the IMU's own signals, the torso's
+      absolute angle and rate; q4 is then derived from them and the *current* encoders,
+      q4 = theta_torso(t - latency) - q5(t) - q67(t) (Sec. 7.1.9: "q4 is a combination of the
+      torso absolute orientation measured via IMU, q5 and q67"). "q4": the whole foot angle and
+      rate delayed (the ankle's fast motion too; see the test module for what that does).
+    observer: run the CoM observer (7.9) and use c_x_hat - c_xo.
+    observer_aligned: the observer's c_x_hat and L come from time-aligned sensors (the encoders
+      delayed by the IMU's latency too), so that L' = -m g c_x holds between them; False: the
+      law's own c_x_hat and L (the IMU's torso angle delayed, the encoders current), whose
+      mismatch during motion leaks into the estimate (see the test module).
+    observer_T: s, time constant of the observer's low-pass (1 rad/s cutoff: 1 s).
+    observer_delay: s, the observer's estimate is held for this long after the controller
+      (re)starts (after a landing the first dL/dt samples carry the impact, not the offset).
+    fall_angle: rad, |q4 - q4_ref| beyond this counts as a fall.
+    residual_limit: m, loop-closure residual beyond this counts as a constraint failure.
+    control_dt: s, controller period (1 kHz); substeps: physics steps (and servo ticks) per
+      controller period (5: sim.dt = servo_dt = 0.2 ms). Rates are structure (static): build the
+      config with :meth:`from_params` to take them from ``p.sim`` and check them.
+    """
+
+    imu_latency: float = 0.005
+    latency_on: str = "torso"
+    observer: bool = True
+    observer_aligned: bool = True
+    observer_T: float = 1.0
+    observer_delay: float = 0.0
+    fall_angle: float = 0.5
+    residual_limit: float = 1e-3
+    control_dt: float = 1e-3
+    substeps: int = 5
+
+    @classmethod
+    def from_params(cls, p: Params, **kw) -> "BalanceConfig":
+        """A config with the rates of ``p.sim`` (concrete values; raises ``ValueError`` when
+        ``control_dt`` is not a whole multiple of ``dt`` or the servo does not run every step)."""
+        n = _n_substeps(p)
+        return cls(control_dt=float(np.asarray(p.sim.control_dt)), substeps=n, **kw)
+
+
+def controller_params(p: Params) -> Params:
+    """The controller's model: the plant's parameters with the toe radius of the plant's toe sphere
+    (``max(contact.radius, R_MIN)``; the knife edge is a 1 mm ball in the plant), so that the
+    controller's tree and the plant place every point identically (skippy_plant module doc)."""
+    return p.set("contact.radius", jnp.maximum(p.contact.radius, SP.R_MIN))
+
+
+def build_controller_tree(p: Params) -> mjx.Model:
+    """The controller's kinematic tree (no contacts, no loops) as an MJX model, built from
+    :func:`controller_params` (static numbers: the nominal design)."""
+    pc = controller_params(p)
+    return mjx.put_model(skippy_tree_model(pc))
+
+
+def skippy_motor(p: Params) -> M.DCMotor:
+    """The main motor of ``p.motor`` as a :class:`skippy_jax.motor.DCMotor` (gear 2 pi/lead rad/m,
+    ke = kt; friction zero, as in the plant's actuator)."""
+    m = p.motor
+    z = jnp.zeros_like(m.kt)
+    return M.DCMotor(kt=m.kt, ke=m.kt, R=m.R, rotor_inertia=m.rotor_inertia, viscous_friction=z,
+                     static_friction=z, stiction_velocity=jnp.ones_like(m.kt),
+                     battery_voltage=m.battery, current_limit=m.current_limit,
+                     gear=2.0 * jnp.pi / m.lead, efficiency=m.efficiency)
+
+
+def servo_stiffness(p: Params) -> jax.Array:
+    """k_s (N/(m/s)): nut force per nut-velocity error of the velocity servo driving the DC motor,
+    eta kt G^2 (Kp + ke) / R (unsaturated; 6113 N/(m/s) nominal)."""
+    m = p.motor
+    G = 2.0 * jnp.pi / m.lead
+    return m.efficiency * m.kt * G**2 * (M.servo_gain(p.actuator) + m.kt) / m.R
+
+
+def bumpless_velocity_command(p: Params, force, nut_velocity) -> jax.Array:
+    """Nut-velocity command (m/s) at which the servo's voltage supplies ``force`` (N) at the nut
+    moving at ``nut_velocity`` (m/s): v + F / k_s (:func:`servo_stiffness`)."""
+    return nut_velocity + force / servo_stiffness(p)
+
+
+# --------------------------------------------------------------------------------------------
+# Measurement and the control law
+# --------------------------------------------------------------------------------------------
+
+
+class Measurement(NamedTuple):
+    """What the robot's sensors give (Sec. 7.1.9), from the plant state (shapes ())."""
+
+    q4: jax.Array  # rad: foot angle (IMU + q5 + q67)
+    q5: jax.Array  # rad: ankle angle (AksIM-2)
+    q10: jax.Array  # m: thesis nut travel from the hip (q10 + qs with main springs)
+    q67: jax.Array  # rad: hip angle q6 + q7 (AksIM-2 on q7 through the 4-bar)
+    q4d: jax.Array  # rad/s
+    q5d: jax.Array  # rad/s
+    q67d: jax.Array  # rad/s
+    q10d: jax.Array  # m/s
+    nut: jax.Array  # m: the motor's nut position (plant q10 dof: motor encoder)
+    nutd: jax.Array  # m/s: its speed (the servo's feedback, times 2 pi/lead)
+    toe_z: jax.Array  # m: lowest point of the toe sphere above the ground (< 0: penetrating)
+
+
+def measure(plant: SP.SkippyPlant, p: Params, d: mjx.Data) -> Measurement:
+    """Sensor values at the plant state ``d`` (flat ground: toe height = centre z - r)."""
+    qp, qv = d.qpos, d.qvel
+    i10, j10 = plant.qpos["q10"], plant.dof["q10"]
+    q10, q10d = qp[i10], qv[j10]
+    if plant.main_springs:
+        q10 = q10 + qp[plant.qpos["qs"]]
+        q10d = q10d + qv[plant.dof["qs"]]
+    r = jnp.maximum(p.contact.radius, SP.R_MIN).astype(qp.dtype)
+    return Measurement(q4=qp[plant.qpos["q4"]], q5=qp[plant.qpos["q5"]], q10=q10,
+                       q4d=qv[plant.dof["q4"]], q5d=qv[plant.dof["q5"]], q10d=q10d,
+                       q67=qp[plant.qpos["q6"]] + qp[plant.qpos["q7"]],
+                       q67d=qv[plant.dof["q6"]] + qv[plant.dof["q7"]], nut=qp[i10], nutd=qv[j10],
+                       toe_z=qp[plant.qpos["z"]] - r)
+
+
+def controller_q(pc: Params, y, yd, q5):
+    """Consistent (10,) q, qd of the controller's model from y = (q4, q10), yd and the held q5.
+
+    q1 = q2 = 0 (the controller's frame is at the contact point), q5' = 0 (ankle rigid, eq. 7.1);
+    the dependents from :func:`hopper_gq_checked`. Returns (q, qd, valid)."""
+    dt = jnp.result_type(y, float)
+    z = jnp.zeros(10, dt)
+    q = z.at[3].set(y[0]).at[4].set(q5).at[9].set(y[1])
+    qd = z.at[3].set(yd[0]).at[9].set(yd[1])
+    q, qd, _, _, valid = hopper_gq_checked(q, qd, pc.kine, pc.contact.radius)
+    return q, qd, valid
+
+
+class SkippyControlOutput(NamedTuple):
+    """One evaluation of the balance controller (shapes ())."""
+
+    qdd: jax.Array  # m/s^2: q10 acceleration (4.22 / 6.27)
+    force: jax.Array  # N: nut force (4.22 / 6.27; rigid-body model, rotor inertia not included)
+    L: jax.Array  # kg m^2/s: angular momentum about the contact point (7.5)
+    Ld: jax.Array  # N m: -m g c_x (7.6)
+    Ldd: jax.Array  # N m/s (4.10 / 6.20)
+    Lddd: jax.Array  # N m/s^2: the law 4.16
+    cx: jax.Array  # m: c_x used by the law (relative to the contact point, with cx_bias)
+    m: jax.Array  # kg: total mass of the controller's model
+    D: jax.Array  # D of 6.23 (0: unable to balance)
+    Tc: jax.Array  # s: toppling time constant in the current configuration
+    valid: jax.Array  # bool: the loops close at the measured q10
+
+
+def control_law(mx_tree: mjx.Model, pc: Params, y, yd, q5, u, *, cx_bias=0.0,
+                lam23=None, lam4=None) -> SkippyControlOutput:
+    """The balance controller of Sec. 7.4 at the measured state (eqs. 7.1-7.6, 4.16-4.18, 4.22).
+
+    y = (q4 rad, q10 m), yd = (q4' rad/s, q10' m/s), q5 (rad, held), u the controller input
+    (4.19, m). ``pc``: the controller's parameters (:func:`controller_params`), ``mx_tree`` its
+    tree (:func:`build_controller_tree`). ``cx_bias`` (m) is added to the model's c_x: a CoM
+    estimate offset minus the observer's c_xo (7.8). Poles: lambda1 = -1/Tc(q), lambda2 = lambda3
+    = ``lam23`` (default ``control.lambda23``), lambda4 = ``lam4`` (default ``control.lambda4``).
+    """
+    g = pc.sim.gravity
+    q, qd, valid = controller_q(pc, y, yd, q5)
+    cm = skippy_controller_model(mx_tree, pc, q, qd)
+    HX, CG, m, bal = cm.bal.HX, cm.CG, cm.m, cm.bal
+    x_contact = q[0] + q[2]  # q1 + q3 = -rtoe q4: the rolling contact point (6.8)
+    cx_hat = cm.com[0] - x_contact + cx_bias
+    L = HX[1, 1] * yd[0] + HX[1, 2] * yd[1]  # 7.5 (H_R, 6.11)
+    Ld = -m * g * cx_hat  # 7.6
+    Ldd = -g * (HX[0, 1] * yd[0] + HX[0, 2] * yd[1])  # 4.10 / 6.20
+    l23 = pc.control.lambda23 if lam23 is None else lam23
+    l4 = pc.control.lambda4 if lam4 is None else lam4
+    kdd, kd, kL, kq = gains(bal, -1.0 / bal.Tc, l23, l23, l4)
+    Lddd = kdd * Ldd + kd * Ld + kL * L + kq * (y[1] - u)  # 4.16
+    A = jnp.array([[0.0, HX[0, 1], HX[0, 2]], [0.0, HX[1, 1], HX[1, 2]], [-1.0, HX[2, 1], HX[2, 2]]])
+    b = jnp.stack([-Lddd / g - CG[0], -CG[1], -CG[2]])
+    sol = jnp.linalg.solve(A, b)  # [tau10, q4'', q10''] (4.22 / 6.27)
+    return SkippyControlOutput(qdd=sol[2], force=sol[0], L=L, Ld=Ld, Ldd=Ldd, Lddd=Lddd,
+                               cx=cx_hat, m=m, D=bal.D, Tc=bal.Tc, valid=valid)
+
+
+# --------------------------------------------------------------------------------------------
+# CoM observer (7.5-7.9)
+# --------------------------------------------------------------------------------------------
+
+
+class ComObserverState(NamedTuple):
+    lp: filters.LowPassState  # low-pass of c_x_hat + (dL/dt)/(m g), m, ()
+    L_prev: jax.Array  # kg m^2/s, (): the previous L (backward difference)
+
+
+def com_observer(T: float = 1.0) -> filters.Filter:
+    """CoM observer of Sec. 7.3 (eq. 7.9) as an ``(init, update)`` pair.
+
+    ``c_xo = LPF(c_x_hat + (dL/dt)/(m g))``, LPF a first-order low-pass of time constant ``T``
+    (s; 1 s = the thesis's 1 rad/s cutoff), dL/dt the backward difference of L. Since
+    L' = -m g c_x (7.6), the filter's input is c_x_hat - c_x, the estimate's offset.
+
+    ``init(L0, cxo0=0.0) -> ComObserverState`` (at rest, L0 kg m^2/s);
+    ``update(state, cx_hat, L, m, g, dt) -> (state, c_xo)``: cx_hat m, L kg m^2/s, m kg,
+    g m/s^2, dt s (the controller period); c_xo m.
+    """
+    lp = filters.low_pass(hold="zoh")
+    T = float(T)
+
+    def init(L0, cxo0=0.0) -> ComObserverState:
+        L0 = jnp.asarray(L0)
+        return ComObserverState(lp=lp.init(jnp.asarray(cxo0, L0.dtype)), L_prev=L0)
+
+    def update(state: ComObserverState, cx_hat, L, m, g, dt):
+        Ldot = (L - state.L_prev) / dt
+        s, cxo = lp.update(state.lp, cx_hat + Ldot / (m * g), T, dt)
+        return ComObserverState(lp=s, L_prev=jnp.asarray(L, state.L_prev.dtype)), cxo
+
+    return filters.Filter(init, update)
+
+
+# --------------------------------------------------------------------------------------------
+# The controller as an (init, update) pair: sensors, law, observer, acceleration integrator
+# --------------------------------------------------------------------------------------------
+
+
+class ControllerState(NamedTuple):
+    delay: filters.DelayState  # (n, 8): q4, q5, q10, q67 and rates in the IMU's latency
+    observer: ComObserverState
+    cxo: jax.Array  # m, (): the observer's current offset estimate
+    integ: M.IntegratorState  # nut-velocity command, m/s
+    age: jax.Array  # s, (): time since the controller (re)started
+
+
+class ControllerStep(NamedTuple):
+    out: SkippyControlOutput
+    w_cmd: jax.Array  # rad/s: motor-velocity command for the servo
+    cxo: jax.Array  # m: observer estimate after this step
+    y: jax.Array  # (2,): (q4, q10) the law saw (q4 delayed)
+
+
+def _n_delay(config: BalanceConfig) -> int:
+    return filters.latency_samples(config.imu_latency, 1.0 / config.control_dt)
+
+
+def balance_controller(mx_tree: mjx.Model, config: BalanceConfig = BalanceConfig()) -> filters.Filter:
+    """Skippy's 1 kHz balance controller in motor mode as an ``(init, update)`` pair.
+
+    ``init(p, meas, u0) -> ControllerState``: at rest at the measurement ``meas``
+    (:class:`Measurement`), the IMU delay line filled with the current q4, the observer at 0 and the
+    integrator at the bumpless velocity command for the controller's own force at ``u0`` (m).
+
+    ``update(state, p, meas, u, cx_offset=0.0, active=True, restart=False) -> (state,
+    ControllerStep)``: one control period: delayed q4/q4', the law with c_x_hat = c_x +
+    ``cx_offset`` - c_xo, the observer (7.9), and the integration of q10'' (forward Euler at
+    ``config.control_dt``) to the motor-velocity command G v_cmd (G = 2 pi/lead, rad/m).
+    ``active`` (traced bool) False: the controller is off (the IMU delay line keeps running, the
+    observer and the integrator are frozen); ``restart`` True: the integrator restarts at the
+    bumpless command for the law's force at this state (switching the controller back on).
+    """
+    obs = com_observer(config.observer_T)
+
+    if config.latency_on not in LATENCY_ON:
+        raise ValueError(f"BalanceConfig.latency_on = {config.latency_on!r} is not valid: one of {LATENCY_ON}")
+
+    def pack(meas):
+        """The sensor vector that goes through the delay line (8,)."""
+        return jnp.stack([meas.q4, meas.q5, meas.q10, meas.q67,
+                          meas.q4d, meas.q5d, meas.q10d, meas.q67d])
+
+    def law_inputs(meas, z):
+        """(q4, q4') for the law from the delayed sensor vector ``z`` and the current encoders:
+        ``latency_on="torso"``: theta_torso(t - latency) - q5(t) - q67(t) (and rates);
+        ``"q4"``: the delayed foot angle itself."""
+        if config.latency_on == "torso":
+            return (z[0] + z[1] + z[3] - meas.q5 - meas.q67,
+                    z[4] + z[5] + z[7] - meas.q5d - meas.q67d)
+        return z[0], z[4]
+
+    def law(p, q4, q5, q10, q4d, q10d, u, bias):
+        pc = controller_params(p)
+        y = jnp.stack([q4, q10])
+        yd = jnp.stack([q4d, q10d])
+        return control_law(mx_tree, pc, y, yd, q5, u, cx_bias=bias), y
+
+    def init(p: Params, meas: Measurement, u0, cxo0=0.0) -> ControllerState:
+        dl = filters.delay_line(_n_delay(config))
+        out, _ = law(p, meas.q4, meas.q5, meas.q10, meas.q4d, meas.q10d, u0, -cxo0)
+        v0 = bumpless_velocity_command(p, out.force, meas.nutd)
+        dt = meas.q4.dtype
+        return ControllerState(delay=dl.init(pack(meas)),
+                               observer=obs.init(out.L), cxo=jnp.asarray(cxo0, dt),
+                               integ=M.IntegratorState(qd_cmd=v0.astype(dt)),
+                               age=jnp.zeros((), dt))
+
+    def update(state: ControllerState, p: Params, meas: Measurement, u, cx_offset=0.0,
+               active=True, restart=False):
+        dl = filters.delay_line(_n_delay(config))
+        h = config.control_dt
+        sd, z = dl.update(state.delay, pack(meas))
+        q4, q4d = law_inputs(meas, z)
+        cxo = state.cxo if config.observer else jnp.zeros_like(state.cxo)
+        out, y = law(p, q4, meas.q5, meas.q10, q4d, meas.q10d, u, cx_offset - cxo)
+        if config.observer_aligned:
+            # the observer's c_x_hat and L from time-aligned (all delayed) sensors
+            ob, _ = law(p, z[0], z[1], z[2], z[4], z[6], u, cx_offset)
+            cx_hat, L_obs = ob.cx, ob.L
+        else:
+            cx_hat, L_obs = out.cx + cxo, out.L
+        so, cxo_new = obs.update(state.observer, cx_hat, L_obs, out.m, p.sim.gravity, h)
+        # freeze the estimate (keeping L_prev current) while the controller is off (in flight
+        # L' = -m g c_x does not hold), at a restart, and for observer_delay after a (re)start
+        # (a landing's impact is no slow offset)
+        act = active & jnp.logical_not(restart) & (state.age >= config.observer_delay)
+        so = jax.tree_util.tree_map(lambda a, b: jnp.where(act, a, b), so,
+                                    state.observer._replace(L_prev=so.L_prev))
+        cxo_new = jnp.where(act, cxo_new, state.cxo)
+        qdd = jnp.where(jnp.isfinite(out.qdd), out.qdd, 0.0)  # a singular D reports, never NaNs
+        # restart: bumpless velocity command for the law's own force (see the module doc)
+        v_restart = bumpless_velocity_command(p, jnp.where(jnp.isfinite(out.force), out.force, 0.0),
+                                              meas.nutd)
+        integ = M.IntegratorState(qd_cmd=jnp.where(restart, v_restart.astype(state.integ.qd_cmd.dtype),
+                                                   state.integ.qd_cmd))
+        integ, w_cmd = M.acceleration_integrator().update(integ, qdd, 2.0 * jnp.pi / p.motor.lead, h)
+        integ = M.IntegratorState(qd_cmd=jnp.where(active, integ.qd_cmd, state.integ.qd_cmd))
+        age = jnp.where(active, state.age + h, jnp.zeros_like(state.age))
+        new = ControllerState(delay=sd, observer=so, cxo=cxo_new.astype(state.cxo.dtype),
+                              integ=integ, age=age)
+        return new, ControllerStep(out=out, w_cmd=w_cmd, cxo=cxo_new, y=y)
+
+    return filters.Filter(init, update)
+
+
+def motor_substeps(plant: SP.SkippyPlant, p: Params, d: mjx.Data, w_cmd, servo_on, v_ff, n: int):
+    """``n`` physics steps with the 5 kHz velocity servo (or a feed-forward voltage).
+
+    Each step: V = Kp (w_cmd - G q10'_nut) + ke w_cmd (:func:`skippy_jax.motor.velocity_servo`)
+    where ``servo_on``, else ``v_ff`` (V, () or (n,): one value per step); the plant clips V to
+    +-battery (its ctrlrange).
+    Returns (d, (mean applied V over the steps (signed, clipped at +-motor.battery), max |V|
+    commanded (V), max loop residual (m), max toe height (m))).
+    """
+    servo = M.velocity_servo()  # Kp passed traced (p.actuator.Kp)
+    mot = skippy_motor(p)
+    G = 2.0 * jnp.pi / p.motor.lead
+    dt = d.qpos.dtype
+    batt = jnp.asarray(p.motor.battery, dt)
+
+    def sub(c, vff):
+        d, vsum, vmax, rmax, zmax = c
+        w = G * d.qvel[plant.dof["q10"]]
+        _, v_servo = servo.update(servo.init((), dt), w_cmd, w, mot, Kp=M.servo_gain(p.actuator))
+        V = jnp.where(servo_on, v_servo, vff)
+        d = SP.skippy_step(plant, p, d, V)
+        res = jnp.max(SP.loop_residual(plant, d))
+        toe = measure(plant, p, d).toe_z
+        return (d, vsum + jnp.clip(V, -batt, batt), jnp.maximum(vmax, jnp.abs(V)), jnp.maximum(rmax, res),
+                jnp.maximum(zmax, toe)), None
+
+    z = jnp.zeros((), dt)
+    v_ff = jnp.broadcast_to(jnp.asarray(v_ff, dt), (n,))
+    (d, vsum, vmax, rmax, zmax), _ = jax.lax.scan(sub, (d, z, z, z, jnp.asarray(-jnp.inf, dt)), v_ff)
+    return d, (vsum / n, vmax, rmax, zmax)
+
+
+def _n_substeps(p: Params) -> int:
+    dt, cdt, sdt = (float(np.asarray(x)) for x in (p.sim.dt, p.sim.control_dt, p.sim.servo_dt))
+    n = int(round(cdt / dt))
+    if abs(n * dt - cdt) > 1e-9 * cdt or n < 1:
+        raise ValueError(f"sim.control_dt = {cdt} s must be a whole multiple of sim.dt = {dt} s")
+    if abs(sdt - dt) > 1e-12:
+        raise ValueError(f"sim.servo_dt = {sdt} s: the velocity servo runs every physics step here, "
+                         f"so it must equal sim.dt = {dt} s")
+    return n
+
+
+# --------------------------------------------------------------------------------------------
+# Rollout
+# --------------------------------------------------------------------------------------------
+
+
+def plant_com(plant: SP.SkippyPlant, p: Params, qpos, qvel):
+    """Whole-robot CoM (x, z) (m) and its velocity (m/s) from the plant's planar kinematics
+    (:func:`skippy_plant.planar_frames`, the same numbers as the MJCF); velocity by a JVP."""
+    D = SP._design(p)
+
+    def com(qp):
+        o, th = SP.planar_frames(plant, p, qp)
+        nb = o.shape[0]
+        c = o + jnp.einsum("bij,bj->bi", jax.vmap(SP._rot)(th), D.com[:nb].astype(qp.dtype))
+        m = D.mass[:nb].astype(qp.dtype)
+        return jnp.sum(m[:, None] * c, 0) / jnp.sum(m)
+
+    return jax.jvp(com, (qpos,), (qvel.astype(qpos.dtype),))
+
+
+class BalanceTrajectory(NamedTuple):
+    """Balance rollout, one row per control period (N,) (state at the start of the period)."""
+
+    t: jax.Array  # s
+    q4: jax.Array  # rad: true foot angle
+    q5: jax.Array  # rad
+    q10: jax.Array  # m: thesis q10 (hip)
+    u: jax.Array  # m: controller input
+    cx_true: jax.Array  # m: true CoM x relative to the toe's lowest point
+    cx_ctrl: jax.Array  # m: the c_x the law used
+    cxo: jax.Array  # m: the observer's estimate
+    qdd: jax.Array  # m/s^2: commanded q10''
+    force: jax.Array  # N: the law's nut force
+    voltage: jax.Array  # V: mean applied voltage over the period (signed; clipped at the battery)
+    voltage_cmd: jax.Array  # V: max |V| commanded over the period's substeps (before the clip)
+    residual: jax.Array  # m: max loop residual over the period
+    toe_z: jax.Array  # m: max toe height over the period (> 0: the toe left the ground)
+    D: jax.Array  # D of 6.23
+    Tc: jax.Array  # s
+
+
+class BalanceMetrics(NamedTuple):
+    balanced: jax.Array  # bool: finite, |q4 - q4_ref| < fall_angle, toe on the ground, loops closed
+    max_q4_error: jax.Array  # rad: max |q4 - q4_ref| (q4_ref: the static balance at the reference)
+    max_residual: jax.Array  # m: max loop-closure residual
+    max_abs_voltage: jax.Array  # V: max |applied voltage| (<= battery: the plant clips)
+    max_abs_voltage_cmd: jax.Array  # V: max |commanded voltage| (> battery: the servo saturated)
+    final_cxo: jax.Array  # m: the observer's estimate at the end
+    final_cx_error: jax.Array  # m: mean over the last second of (c_x used by the law - true c_x)
+    final_q10_error: jax.Array  # m: mean over the last second of (q10 - u)
+    max_toe_z: jax.Array  # m: highest the toe got above the ground (lift-off check)
+
+
+class _Ref(NamedTuple):
+    d: mjx.Data
+    q4: jax.Array
+    voltage: jax.Array
+
+
+def reference_state(plant: SP.SkippyPlant, p: Params, q10=REFERENCE_Q10):
+    """Static equilibrium at ``q10`` (m) as plant data (forward-filled) and its q4 (rad)."""
+    d = SP.skippy_init(plant, p, q10)
+    d = mjx.forward(SP.plant_model(plant, p), d)
+    return _Ref(d=d, q4=d.qpos[plant.qpos["q4"]], voltage=d.ctrl[0])
+
+
+def balance_rollout(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, u, *, cx_offset=0.0,
+                    d0: mjx.Data | None = None, config: BalanceConfig = BalanceConfig()):
+    """Closed-loop balance of Skippy on the MJX plant in motor mode, as one ``lax.scan``.
+
+    ``u`` (N,): the controller input per 1 kHz period (m; a constant q10 command is its own
+    input, 4.19 with zero derivatives); ``cx_offset`` (m) the CoM-estimate offset; ``d0`` the start
+    (default: the static equilibrium at ``u[0]``, :func:`reference_state`). Each period: measure,
+    controller update (:func:`balance_controller`), ``config.substeps`` plant substeps
+    with the velocity servo (:func:`motor_substeps`). Returns (:class:`BalanceTrajectory`,
+    :class:`BalanceMetrics`); jit with ``plant`` and ``config`` static.
+    """
+    u = jnp.asarray(u)
+    n_sub = config.substeps
+    ref = reference_state(plant, p, u[0])
+    d0 = ref.d if d0 is None else d0
+    ctrl = balance_controller(mx_tree, config)
+    s0 = ctrl.init(p, measure(plant, p, d0), u[0])
+    h = config.control_dt
+
+    def period(c, xs):
+        d, s = c
+        k, uk = xs
+        meas = measure(plant, p, d)
+        s, st = ctrl.update(s, p, meas, uk, cx_offset)
+        cm, _ = plant_com(plant, p, d.qpos, d.qvel)
+        x_toe = d.qpos[plant.qpos["x"]]
+        d, (vmean, vmax, rmax, zmax) = motor_substeps(plant, p, d, st.w_cmd, True, 0.0, n_sub)
+        row = BalanceTrajectory(t=k * h, q4=meas.q4, q5=meas.q5, q10=meas.q10, u=uk,
+                                cx_true=cm[0] - x_toe, cx_ctrl=st.out.cx, cxo=st.cxo,
+                                qdd=st.out.qdd, force=st.out.force, voltage=vmean, voltage_cmd=vmax, residual=rmax,
+                                toe_z=zmax, D=st.out.D, Tc=st.out.Tc)
+        return (d, s), row
+
+    ks = jnp.arange(u.shape[0])
+    _, tr = jax.lax.scan(period, (d0, s0), (ks, u))
+    return tr, balance_metrics(tr, ref.q4, config, h, p.motor.battery)
+
+
+def balance_metrics(tr: BalanceTrajectory, q4_ref, config: BalanceConfig, control_dt,
+                    battery=jnp.inf) -> BalanceMetrics:
+    """Metrics of a balance rollout; NaNs become a False ``balanced`` flag, never NaN metrics."""
+    def clean(x, fill):
+        return jnp.where(jnp.isfinite(x), x, fill)
+
+    finite = jnp.all(jnp.isfinite(tr.q4)) & jnp.all(jnp.isfinite(tr.q10)) & jnp.all(jnp.isfinite(tr.voltage))
+    e4 = jnp.max(jnp.abs(clean(tr.q4 - q4_ref, jnp.inf)))
+    res = jnp.max(clean(tr.residual, jnp.inf))
+    n_last = max(1, int(round(1.0 / float(np.asarray(control_dt)))))
+    n_last = min(n_last, tr.q4.shape[0])
+    cx_err = jnp.mean(clean(tr.cx_ctrl - tr.cx_true, 0.0)[-n_last:])
+    q10_err = jnp.mean(clean(tr.q10 - tr.u, 0.0)[-n_last:])
+    max_toe = jnp.max(clean(tr.toe_z, jnp.inf))
+    balanced = finite & (e4 < config.fall_angle) & (res < config.residual_limit) & (max_toe < 1e-3)
+    return BalanceMetrics(balanced=balanced, max_q4_error=e4, max_residual=res,
+                          max_abs_voltage=jnp.minimum(jnp.max(clean(tr.voltage_cmd, jnp.inf)), battery),
+                          max_abs_voltage_cmd=jnp.max(clean(tr.voltage_cmd, jnp.inf)),
+                          final_cxo=clean(tr.cxo[-1], jnp.nan), final_cx_error=cx_err,
+                          final_q10_error=q10_err, max_toe_z=max_toe)

@@ -1,0 +1,239 @@
+"""``skippy simulate models/skippy2d.toml``: Skippy's balance and hop (Sec. 7.4) on the MJX plant.
+
+Commands (``--command``):
+
+* ``hop``: balance at q10 = 0.048 m, the feed-forward voltage profile (controller off), 0 V in
+  flight, the controller back on at the detected touchdown (``reengage="touchdown"``) or after a
+  set time (``"time"``), balanced again (:func:`skippy_jax.hop.hop_rollout`). The profile is
+  :data:`hop.DEFAULT_PROFILE` (rigid links) or :data:`hop.DEFAULT_PROFILE_MAIN_SPRINGS`
+  (``springs.main_enabled = true``), or a CSV file of samples (``--profile``, header ``V``).
+* ``balance``: ``duration`` s of balance at a constant q10 (:func:`skippy_control.balance_rollout`).
+
+Both run in motor mode (1 kHz controller -> integrated q10 acceleration -> 5 kHz velocity servo ->
+the DC motor in the plant), with the IMU latency and CoM-estimate offset given, the CoM observer
+on. Numbers are float64 (the application enables it, as ``skippy info`` does): the hop's contact
+and stiff loops were tuned and tested in float64.
+
+Outputs: ``trajectory.npz`` (one row per 1 kHz control period), ``metrics.json`` (the hop's
+take-off CoM velocity, apex rise, touchdown time, re-balanced or fell, ...) and a PNG in the style
+of Figs. 7.16-7.19: q10 with the phases shaded, the voltage, the CoM height.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .motor import servo_gain
+from .params import ParamError, Params
+
+COMMANDS = ("hop", "balance")
+PHASES = ("balance", "push", "flight (0 V)", "rebalance")
+PHASE_COLORS = ("0.92", "#f6c9a6", "#bcd7f0", "#cfe8c4")
+
+
+def _check_common(imu_latency_ms: float, cx_offset: float):
+    if not (0.0 <= imu_latency_ms <= 20.0):
+        raise ParamError(f"--imu-latency {imu_latency_ms!r} ms is out of range: must be >= 0 and <= 20 "
+                         f"(the VN-100's is 4-5.6 ms, Sec. 4.4.3)")
+    if not (-0.02 <= cx_offset <= 0.02):
+        raise ParamError(f"--cx-offset {cx_offset!r} m is out of range: must be within +-0.02 m "
+                         f"(a CoM-estimate offset the observer of Sec. 7.3 removes)")
+
+
+def load_profile(path: str) -> np.ndarray:
+    """Voltage samples (V) from a CSV file with a header line ``V`` (one sample per line)."""
+    try:
+        a = np.genfromtxt(path, delimiter=",", names=True)
+    except OSError as e:
+        raise ParamError(f"--profile {path!r}: {e}") from None
+    if a.dtype.names is None or a.dtype.names[0] != "V":
+        raise ParamError(f"--profile {path!r}: expected a header line 'V' and one voltage per line")
+    v = np.atleast_1d(np.asarray(a["V"], float))
+    if v.size < 2 or not np.all(np.isfinite(v)):
+        raise ParamError(f"--profile {path!r}: needs >= 2 finite samples (V), got {v.size}")
+    return v
+
+
+def default_profile(p: Params) -> np.ndarray:
+    from . import hop as H
+
+    return np.asarray(H.DEFAULT_PROFILE_MAIN_SPRINGS if bool(p.springs.main_enabled) else H.DEFAULT_PROFILE)
+
+
+def run_hop(p: Params, *, profile=None, t_push: float | None = None, reengage: str = "touchdown",
+            t_off: float = 0.3, t_total: float = 4.0, imu_latency_ms: float = 5.0, cx_offset: float = 0.0):
+    """The hop on the MJX plant; returns (HopTrajectory, HopMetrics, info). Checks every option
+    (ParamError, naming it) before compiling."""
+    import jax
+    import jax.numpy as jnp
+
+    from . import hop as H
+    from . import skippy_control as SC
+    from . import skippy_plant as SP
+
+    _check_common(imu_latency_ms, cx_offset)
+    if reengage not in H.REENGAGE:
+        raise ParamError(f"--reengage {reengage!r} is unknown: must be one of {', '.join(H.REENGAGE)}")
+    prof = default_profile(p) if profile is None else np.asarray(profile, float)
+    batt = float(np.asarray(p.motor.battery))
+    if np.any(np.abs(prof) > batt):
+        raise ParamError(f"--profile: samples up to {np.max(np.abs(prof)):.3g} V exceed motor.battery = "
+                         f"{batt:g} V (valid: within +-battery)")
+    if t_push is None:
+        t_push = H.DEFAULT_T_PUSH
+    if not (0.01 <= t_push <= 1.0):
+        raise ParamError(f"--t-push {t_push!r} s is out of range: must be >= 0.01 and <= 1")
+    if not (1.0 <= t_total <= 30.0):
+        raise ParamError(f"--duration {t_total!r} s is out of range: must be >= 1 and <= 30 for a hop")
+    if not (0.05 <= t_off <= 2.0):
+        raise ParamError(f"--t-off {t_off!r} s is out of range: must be >= 0.05 and <= 2")
+    try:
+        bc = SC.BalanceConfig.from_params(p, imu_latency=imu_latency_ms * 1e-3, observer_delay=0.3)
+        cfg = H.HopConfig(balance=bc, t_push=round(t_push, 3), reengage=reengage, t_off=t_off,
+                          t_total=round(t_total, 3))
+    except ValueError as e:
+        raise ParamError(str(e)) from None
+    plant = SP.build_skippy_plant(p)
+    tree = SC.build_controller_tree(p)
+    f = jax.jit(lambda p, prof, off: H.hop_rollout(plant, tree, p, prof, cx_offset=off, config=cfg))
+    tr, m = f(p, jnp.asarray(prof), jnp.asarray(cx_offset))
+    info = {"command": "hop", "plant": "mjx", "actuation": "motor", "reengage": reengage,
+            "t_balance": cfg.t_balance, "t_push": cfg.t_push, "t_off": cfg.t_off, "t_total": cfg.t_total,
+            "profile_V": prof.tolist(), "imu_latency_ms": imu_latency_ms, "cx_offset": cx_offset,
+            "main_springs": bool(p.springs.main_enabled),
+            "ankle_F25": float(np.asarray(p.springs.ankle_F25)),
+            "servo_gain_V_per_rad_s": float(np.asarray(servo_gain(p.actuator)))}
+    return tr, m, info
+
+
+def run_balance(p: Params, *, q10: float = 0.048, duration: float = 10.0, imu_latency_ms: float = 5.0,
+                cx_offset: float = 0.0):
+    """Balance at a constant q10 (m) for ``duration`` s; returns (BalanceTrajectory, BalanceMetrics,
+    info)."""
+    import jax
+    import jax.numpy as jnp
+
+    from . import kinematics as K
+    from . import skippy_control as SC
+    from . import skippy_plant as SP
+
+    _check_common(imu_latency_ms, cx_offset)
+    lo, hi = (float(x) for x in K.q10_valid_range(p.kine))
+    if not (lo < q10 < hi):
+        raise ParamError(f"--q10 {q10!r} m is out of range: must be > {lo:.4f} and < {hi:.4f} m")
+    if not (0.1 <= duration <= 60.0):
+        raise ParamError(f"--duration {duration!r} s is out of range: must be >= 0.1 and <= 60")
+    try:
+        cfg = SC.BalanceConfig.from_params(p, imu_latency=imu_latency_ms * 1e-3)
+    except ValueError as e:
+        raise ParamError(str(e)) from None
+    plant = SP.build_skippy_plant(p)
+    tree = SC.build_controller_tree(p)
+    n = int(round(duration / cfg.control_dt))
+    f = jax.jit(lambda p, u, off: SC.balance_rollout(plant, tree, p, u, cx_offset=off, config=cfg))
+    tr, m = f(p, jnp.full(n, q10), jnp.asarray(cx_offset))
+    info = {"command": "balance", "plant": "mjx", "actuation": "motor", "q10": q10, "duration": duration,
+            "imu_latency_ms": imu_latency_ms, "cx_offset": cx_offset,
+            "main_springs": bool(p.springs.main_enabled),
+            "ankle_F25": float(np.asarray(p.springs.ankle_F25))}
+    return tr, m, info
+
+
+def _py(x):
+    a = np.asarray(x)
+    if a.dtype == bool:
+        return a.tolist()
+    a = a.astype(float)
+    if a.ndim == 0:
+        v = a.item()
+        return v if np.isfinite(v) else None
+    return [v if np.isfinite(v) else None for v in a.tolist()]
+
+
+def write_outputs(out, p: Params, tr, m, info: dict, title: str = "") -> dict:
+    """trajectory.npz, metrics.json and hop.png / balance.png (``--out DIR``)."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    arrays = {k: np.asarray(v) for k, v in tr._asdict().items()}
+    np.savez(out / "trajectory.npz", **arrays)
+    md = {k: _py(v) for k, v in m._asdict().items()}
+    md.update({"machine": p.machine, **info})
+    if info["command"] == "hop":
+        md["units"] = {"v_takeoff": "m/s", "apex_ballistic": "m", "apex_measured": "m", "t_touchdown": "s",
+                       "t_liftoff": "s", "flight_time": "s", "max_residual": "m", "max_abs_voltage": "V"}
+        (out / "metrics.json").write_text(json.dumps(md, indent=2))
+        plot_hop(out / "hop.png", arrays, title or f"{p.machine}: hop (Sec. 7.4), MJX plant, motor mode")
+    else:
+        (out / "metrics.json").write_text(json.dumps(md, indent=2))
+        plot_balance(out / "balance.png", arrays, title or f"{p.machine}: balance, MJX plant, motor mode")
+    return md
+
+
+def _shade(ax, t, phase):
+    """Shade the phases of a hop (Figs. 7.18-7.19) on ``ax``."""
+    edges = np.flatnonzero(np.diff(phase)) + 1
+    starts = np.concatenate([[0], edges])
+    ends = np.concatenate([edges, [len(t) - 1]])
+    seen = set()
+    for a, b in zip(starts, ends):
+        k = int(phase[a])
+        ax.axvspan(t[a], t[b], color=PHASE_COLORS[k], lw=0, label=PHASES[k] if k not in seen else None)
+        seen.add(k)
+
+
+def plot_hop(path, a: dict, title: str):
+    """q10 with the phases shaded, the voltage, the CoM height (Figs. 7.16-7.19)."""
+    from matplotlib.figure import Figure
+
+    t, ph = a["t"], a["phase"]
+    fig = Figure(figsize=(10, 8), dpi=110)
+    axs = fig.subplots(3, 1, sharex=True)
+    for ax in axs:
+        _shade(ax, t, ph)
+    axs[0].plot(t, a["q10"] * 1e3, "b", lw=1, label="$q_{10}$")
+    axs[0].plot(t, a["u"] * 1e3, "k--", lw=0.8, label="controller input u")
+    axs[0].set_ylabel("$q_{10}$ [mm]")
+    axs[0].legend(loc="best", fontsize=8, ncol=3)
+    axs[0].set_title(title)
+    axs[1].plot(t, a["voltage"], "r", lw=1, label="applied (mean over each 1 ms)")
+    axs[1].plot(t, np.minimum(a["voltage_cmd"], 60.0), color="0.5", lw=0.6, ls=":",
+                label="max |commanded| (clipped at the battery; axis capped at 60 V)")
+    axs[1].set_ylabel("voltage [V]")
+    axs[1].legend(loc="best", fontsize=8)
+    axs[2].plot(t, a["com"][:, 1], "g", lw=1, label="CoM height")
+    axs[2].plot(t, a["toe_z"] * 10 + a["com"][0, 1] - 0.1, color="0.3", lw=0.8,
+                label="toe height x10 (offset)")
+    axs[2].set_ylabel("height [m]")
+    axs[2].set_xlabel("time [s]")
+    axs[2].legend(loc="best", fontsize=8)
+    for ax in axs:
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path)
+
+
+def plot_balance(path, a: dict, title: str):
+    from matplotlib.figure import Figure
+
+    t = a["t"]
+    fig = Figure(figsize=(10, 7), dpi=110)
+    axs = fig.subplots(3, 1, sharex=True)
+    axs[0].plot(t, a["q10"] * 1e3, "b", lw=1, label="$q_{10}$")
+    axs[0].plot(t, a["u"] * 1e3, "k--", lw=0.8, label="command")
+    axs[0].set_ylabel("$q_{10}$ [mm]")
+    axs[0].legend(fontsize=8)
+    axs[0].set_title(title)
+    axs[1].plot(t, a["cxo"] * 1e3, "m", lw=1, label="CoM observer $c_{xo}$")
+    axs[1].plot(t, (a["cx_ctrl"] - a["cx_true"]) * 1e3, "c", lw=1, label="law's $c_x$ - true $c_x$")
+    axs[1].set_ylabel("[mm]")
+    axs[1].legend(fontsize=8)
+    axs[2].plot(t, a["voltage"], "r", lw=1)
+    axs[2].set_ylabel("voltage [V]")
+    axs[2].set_xlabel("time [s]")
+    for ax in axs:
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path)

@@ -1,0 +1,129 @@
+"""Tests of skippy_jax.hop: Skippy's hop of Sec. 7.4 on the MJX plant.
+
+What each test compares against:
+
+* the thesis's target: "the desired vertical velocity of the CoM is 1 m/s, corresponding to a
+  vertical hop of 5 cm" (v^2 / 2 g = 5.1 cm), checked on the smooth metric (the CoM's vz at the
+  push's end), on the event-based lift-off velocity and on the measured rise of the CoM;
+* ballistics: the measured rise from lift-off to apex against v_liftoff^2 / (2 g);
+* the balance controller's own criteria after the landing (back on the ground, the CoM over the
+  toe, q10 back at the command, no fall);
+* central finite differences of the MJX rollout for ``jax.grad`` of the take-off velocity.
+
+Setting: the ankle spring stiffened ten times (springs.ankle_F25 = 9550 N), as in the balance
+tests (tests/test_skippy_control.py explains why the nominal ankle cannot be balanced by the
+rigid-ankle controller); 5 ms IMU latency, CoM observer on; float64 (conftest). Each jitted
+function compiles once; compile time dominates on 2 CPU cores.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import skippy_jax
+from skippy_jax import hop as H
+from skippy_jax import skippy_control as SC
+from skippy_jax import skippy_plant as SP
+
+STIFF_F25 = 9550.0  # N
+G = 9.81
+
+
+@pytest.fixture(scope="module")
+def p():
+    return skippy_jax.load("models/skippy2d.toml", **{"springs.ankle_F25": STIFF_F25})
+
+
+@pytest.fixture(scope="module")
+def plant(p):
+    return SP.build_skippy_plant(p)
+
+
+@pytest.fixture(scope="module")
+def tree(p):
+    return SC.build_controller_tree(p)
+
+
+@pytest.fixture(scope="module")
+def hop_run(plant, tree, p):
+    cfg = H.HopConfig()  # touchdown re-engagement, the default profile's t_push
+    f = jax.jit(lambda p, prof: H.hop_rollout(plant, tree, p, prof, config=cfg))
+    return f(p, jnp.asarray(H.DEFAULT_PROFILE))
+
+
+def test_profile_voltage_interpolates_the_samples():
+    """K samples spread over [0, t_push], linear in between, 0 outside the push (V)."""
+    prof = jnp.array([0.0, 10.0, -4.0])
+    s = jnp.array([-0.01, 0.0, 0.05, 0.1, 0.15, 0.1999, 0.2, 0.3])
+    v = np.asarray(H.profile_voltage(prof, 0.2, s))
+    np.testing.assert_allclose(v, [0.0, 0.0, 5.0, 10.0, 3.0, -4.0 + 14.0 * 1e-4 / 0.1, 0.0, 0.0], atol=1e-9)
+
+
+def test_default_hop_takes_off_at_1m_s_rises_5cm_lands_and_rebalances(hop_run):
+    """The default profile (balance 0.2 s at q10 = 0.048 m, 0.24 s push, 0 V in flight, the
+    controller back on at the detected touchdown):
+
+    * take-off: the smooth metric (CoM vz at the push's end) and the lift-off velocity (event)
+      within 5 % of 1.0 m/s (the brief's tolerance);
+    * apex: v_takeoff^2/(2 g) is 5.1 cm +- 0.5 cm ("about 5 cm"); the measured rise from lift-off
+      to the highest CoM point within 3 mm of v_liftoff^2 / (2 g) (ballistics; the lift-off is
+      located within one 1 ms control period, ~1 mm of rise) and within 4-6 cm;
+    * a real flight (0.15-0.25 s; 2 v / g = 0.20 s), a touchdown and a re-engagement;
+    * balanced again: no fall, toe on the ground over the last 0.5 s, CoM within 5 mm of the
+      toe and q10 within 5 mm of 0.048 m at the end (4 s);
+    * the loops stay closed (< 1e-4 m) through the push and the landing."""
+    tr, m = hop_run
+    v_to, v_lo = float(m.v_takeoff), float(m.vz_liftoff)
+    assert abs(v_to - 1.0) < 0.05, v_to
+    assert abs(v_lo - 1.0) < 0.05, v_lo
+    assert 0.046 < float(m.apex_ballistic) < 0.056, float(m.apex_ballistic)
+    assert abs(float(m.apex_measured) - v_lo**2 / (2 * G)) < 3e-3, (float(m.apex_measured), v_lo)
+    assert 0.04 < float(m.apex_measured) < 0.06
+    assert 0.15 < float(m.flight_time) < 0.25, float(m.flight_time)
+    assert np.isfinite(float(m.t_touchdown)) and np.isfinite(float(m.t_reengage))
+    assert not bool(m.fell)
+    assert bool(m.rebalanced), m
+    assert float(m.max_residual) < 1e-4, float(m.max_residual)
+    assert float(np.max(np.abs(np.asarray(tr.voltage_cmd)[np.asarray(tr.phase) == 1]))) <= 24.0  # the profile fits the battery
+    print(f"\nhop: v_takeoff {v_to:.4f} m/s, lift-off vz {v_lo:.4f} vx {float(m.vx_liftoff):.4f} m/s, "
+          f"apex ballistic {float(m.apex_ballistic) * 100:.2f} cm, measured {float(m.apex_measured) * 100:.2f} cm, "
+          f"flight {float(m.flight_time):.3f} s, touchdown {float(m.t_touchdown):.3f} s, "
+          f"final cx {float(m.final_cx) * 1e3:.2f} mm, q10 {float(m.final_q10) * 1e3:.2f} mm, "
+          f"max residual {float(m.max_residual):.1e} m, max |V| commanded {float(m.max_abs_voltage_cmd):.1f} V (applied {float(m.max_abs_voltage):.1f} V)")
+
+
+def test_takeoff_velocity_gradient_matches_central_differences(plant, p):
+    """jax.grad (reverse mode, checkpointed every 1 ms) of the take-off CoM velocity (vz at the
+    push's end) wrt the 11 profile samples, on the MJX plant with iterations = 1 and the
+    pyramidal cone (the gradient path, DESIGN.md), against central differences with h = 1e-4 V.
+    The toe stays in contact through the whole push (no contact switches: where MJX's hard
+    ``dist < 0`` test would make the loss jagged). The push is only piecewise smooth in the
+    profile: a step of h = 1e-3 V straddles a kink at the default profile (not a contact switch:
+    the penetration stays > 0 and the actuator is far from its force limit; most likely an
+    active-set change of the pyramid's friction facets in the constraint solver, not identified) (measured: FD then differs from grad by 1.7e-2 relative, one-sided slopes
+    disagree; FD with h = 3e-4 and 1e-4 agree with grad to 4e-9 and with each other). Tolerance
+    1e-2 relative to the largest component (the brief's); FD truncation at h = 1e-4 is ~h^2."""
+    assert plant.mj.opt.iterations == 1
+    assert plant.mj.opt.cone == 0  # mjCONE_PYRAMIDAL
+    ref = SC.reference_state(plant, p, SC.REFERENCE_Q10)
+
+    def run(prof):
+        r = H.push_rollout(plant, p, prof, ref.d, H.DEFAULT_T_PUSH, 0.0)
+        return r.vcom[1], r.min_contact_depth
+
+    f = jax.jit(run)
+    grad = jax.jit(jax.grad(lambda x: run(x)[0]))
+    x = jnp.asarray(H.DEFAULT_PROFILE)
+    v, depth = f(x)
+    assert float(depth) > 0.0, float(depth)  # in contact at every step of the push
+    assert abs(float(v) - 1.0) < 0.05
+    g = np.asarray(grad(x))
+    assert np.all(np.isfinite(g))
+    h = 1e-4
+    fd = np.array([(float(f(x.at[i].add(h))[0]) - float(f(x.at[i].add(-h))[0])) / (2 * h)
+                   for i in range(x.shape[0])])
+    err = np.max(np.abs(g - fd)) / np.max(np.abs(fd))
+    assert err < 1e-2, (g, fd)
+    print(f"\ngrad d v_takeoff / d profile (m/s/V): {np.round(g, 5)}; max rel. error vs FD {err:.1e}; "
+          f"min contact depth {float(depth) * 1e3:.3f} mm")

@@ -1,0 +1,263 @@
+"""Tests of skippy_jax.skippy_control: Skippy's balance controller (Secs. 7.2-7.4) on the MJX plant.
+
+What each test compares against:
+
+* pole placement on the controller's own model: the law 4.16 closed around the rigid-ankle
+  model it assumes must put the linearised poles exactly at lambda1 = -1/Tc, lambda2 = lambda3 =
+  -4.5 and lambda4 = -6 1/s (an independent check of 7.1-7.6, 4.17-4.18 and 4.22);
+* the CoM observer (7.9) against its closed form on synthetic signals obeying L' = -m g c_x;
+* the MJX plant (contact, loops, springs, DC motor) for the 10 s motor-mode balance with a 5 ms
+  IMU latency and a 5 mm CoM-estimate offset (the must-show), and the loop closure residual;
+* a linearisation of the controller on the tree with the ankle free on a torsional spring of the
+  plant's stiffness, which explains why the nominal ankle fails (and the simulation agrees).
+
+Finding (reported, not hidden). With Table 7.2's ankle spring on Table 7.3's P8/P9 the plant's
+ankle is soft: 67 N m/rad at the operating point (3.6 cm lever arm; q5 = 0.189 rad under load).
+The rigid-ankle controller with the thesis's poles is then unstable on it: a growing 0.8 Hz
+oscillation (linearised pair 1.6 +- 4.9j 1/s), and the plant falls after ~5 s even without
+latency. The balance tests therefore stiffen the ankle spring ten times (springs.ankle_F25 =
+9550 N, q5 = 0.097 rad under load), which the linearisation puts well inside the stable region
+(boundary near 7.5x the nominal stiffness). The thesis says its ankle spring "almost doesn't
+compress while balancing", which the table values do not reproduce (skippy_plant's module doc).
+
+Numerics: float64 (conftest). One jitted balance rollout (``config`` and the plant static, the
+parameters traced) serves every simulation here; compile time dominates on 2 CPU cores.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import skippy_jax
+from skippy_jax import skippy_control as SC
+from skippy_jax import skippy_plant as SP
+from skippy_jax import springs as S
+from skippy_jax.kinematics import hopper_gq_checked
+from skippy_jax.skippy_model import skippy_H_C
+
+Q10 = 0.048  # m: the thesis's leg-angle command (Sec. 7.4)
+STIFF_F25 = 9550.0  # N: the ankle spring stiffened ten times (see the module doc)
+T_BALANCE = 10.0  # s
+OFFSET = 0.005  # m: CoM-estimate offset
+
+
+@pytest.fixture(scope="module")
+def p_nominal():
+    return skippy_jax.load("models/skippy2d.toml")
+
+
+@pytest.fixture(scope="module")
+def p(p_nominal):
+    return p_nominal.set("springs.ankle_F25", STIFF_F25)
+
+
+@pytest.fixture(scope="module")
+def plant(p_nominal):
+    # the ankle spring is not a model field (passive_forces reads p), so one plant serves both
+    return SP.build_skippy_plant(p_nominal)
+
+
+@pytest.fixture(scope="module")
+def tree(p_nominal):
+    return SC.build_controller_tree(p_nominal)
+
+
+CONFIG = SC.BalanceConfig(imu_latency=0.005, observer=True)
+
+
+@pytest.fixture(scope="module")
+def rollout(plant, tree):
+    f = jax.jit(lambda p, u, off: SC.balance_rollout(plant, tree, p, u, cx_offset=off, config=CONFIG))
+    n = int(round(T_BALANCE / CONFIG.control_dt))
+    return lambda p, off: f(p, jnp.full(n, Q10), jnp.asarray(off))
+
+
+@pytest.fixture(scope="module")
+def balanced_run(rollout, p):
+    return rollout(p, OFFSET)
+
+
+# --------------------------------------------------------------------------------------------
+# The law on its own model, the observer
+# --------------------------------------------------------------------------------------------
+
+
+def test_law_places_the_poles_on_its_own_model(p, tree, plant):
+    """Closed around the rigid-ankle model it assumes (q10'' imposed, q4'' from the q4 row of
+    7.3), the law's linearisation at the balanced state has eigenvalues -1/Tc(q), -4.5, -4.5, -6
+    (1/s). Tolerance 1e-3 1/s: the double pole at -4.5 splits by sqrt(round-off) (~3e-5 seen)."""
+    pc = SC.controller_params(p)
+    q5 = SP.static_equilibrium(plant, p, Q10).qpos[3]
+
+    def f(x):
+        y, yd = x[:2], x[2:]
+        out = SC.control_law(tree, pc, y, yd, q5, Q10)
+        q, qd, _ = SC.controller_q(pc, y, yd, q5)
+        cm = skippy_jax.skippy_info.skippy_controller_model(tree, pc, q, qd)
+        H, C = cm.bal.HX, cm.CG
+        q4dd = (-C[1] - H[1, 2] * out.qdd) / H[1, 1]
+        return jnp.concatenate([yd, jnp.stack([q4dd, out.qdd])]), out.Tc
+
+    F = jax.jit(lambda x: f(x)[0])
+    J = jax.jit(jax.jacfwd(lambda x: f(x)[0]))
+    x = jnp.array([float(SP.static_equilibrium(plant, p, Q10).qpos[2]), Q10, 0.0, 0.0])
+    for _ in range(4):  # Newton on q4: the rigid model's own balance (c_x = 0)
+        x = x.at[0].add(-F(x)[2] / J(x)[2, 0])
+    Tc = float(jax.jit(lambda x: f(x)[1])(x))
+    ev = np.sort(np.linalg.eigvals(np.asarray(J(x))).real)
+    np.testing.assert_allclose(ev, np.sort([-1 / Tc, -4.5, -4.5, -6.0]), atol=1e-3)
+
+
+def test_com_observer_closed_form():
+    """7.9 on synthetic signals: c_x = A sin(w t), L = (m g A / w) cos(w t) (so L' = -m g c_x
+    exactly) and c_x_hat = c_x + offset. The input c_x_hat + (dL/dt)/(m g) is then the offset up
+    to the backward difference's error (m g A w dt / 2 over m g: A w dt / 2 = 1.5e-5 m here), so
+    the estimate follows offset (1 - exp(-t/T)) of the zero-order-hold low-pass. Tolerance
+    5e-5 m: that error filtered, plus nothing else."""
+    obs = SC.com_observer(1.0)
+    m, g, dt, A, w, off = 5.47, 9.81, 1e-3, 0.01, 3.0, 0.005
+    t = np.arange(1, 5001) * dt
+    cx = A * np.sin(w * t)
+    L = m * g * A / w * np.cos(w * t)
+    s = obs.init(jnp.asarray(m * g * A / w))
+
+    def step(s, xs):
+        return obs.update(s, xs[0], xs[1], m, g, dt)
+
+    _, cxo = jax.lax.scan(step, s, (jnp.asarray(cx + off), jnp.asarray(L)))
+    expect = off * (1 - np.exp(-t))
+    np.testing.assert_allclose(np.asarray(cxo), expect, atol=5e-5)
+
+
+# --------------------------------------------------------------------------------------------
+# The must-show: 10 s in motor mode on the MJX plant with latency and a CoM offset
+# --------------------------------------------------------------------------------------------
+
+
+def test_balances_10s_with_latency_and_offset_removed_by_observer(balanced_run, plant, p):
+    """skippy2d (stiffened ankle, see the module doc) balances 10 s at q10 = 0.048 m in motor mode
+    (1 kHz law -> integrated velocity -> 5 kHz servo -> DC motor in the MJX plant) with a 5 ms IMU
+    latency and a 5 mm CoM-estimate offset that the observer removes. Checks:
+
+    * balanced: never fell (|q4 - q4_ref| < 0.5 rad), toe never left the ground, loops closed;
+    * the observer's estimate ends within 0.3 mm of the offset plus the model's own c_x error
+      (the plant's 1 g follower/rocker/nut, absent from the controller's tree, put the true CoM
+      ~0.05 mm from the model's: a real offset the observer sees too; measured end: 5.052 mm);
+    * the c_x the law uses ends within 0.1 mm of the true c_x (mean over the last second;
+      measured ~2 um): the offset is removed;
+    * q10 ends within 1 mm of the command (mean over the last second; without the observer a
+      5 mm offset holds it ~30 mm away);
+    * the servo never saturates (max |V| < 24 V).
+    Tolerances are a few times the settled values: the observer is still converging (1 s time
+    constant) from the start transient."""
+    tr, m = balanced_run
+    assert bool(m.balanced), m
+    model_offset = float(np.mean(np.asarray(tr.cx_ctrl - tr.cx_true - OFFSET + tr.cxo)[:50]))
+    assert abs(model_offset) < 2e-4  # the controller's tree vs the plant (1 g bodies)
+    assert abs(float(m.final_cxo) - (OFFSET + model_offset)) < 3e-4, (float(m.final_cxo), model_offset)
+    assert abs(float(m.final_cx_error)) < 1e-4, float(m.final_cx_error)
+    assert abs(float(m.final_q10_error)) < 1e-3, float(m.final_q10_error)
+    assert float(m.max_abs_voltage_cmd) < 24.0  # the servo never saturates
+    print(f"\nresidual CoM offset after 10 s: law c_x - true c_x = {float(m.final_cx_error) * 1e3:.4f} mm; "
+          f"observer {float(m.final_cxo) * 1e3:.4f} mm for {OFFSET * 1e3} mm + model {model_offset * 1e3:.4f} mm; "
+          f"max |q4 - q4_ref| {float(m.max_q4_error):.4f} rad; max |V| {float(m.max_abs_voltage_cmd):.2f} V commanded")
+
+
+def test_loop_closure_residual_below_0p1mm_while_balancing(balanced_run):
+    """The 4-bar and screw-triangle connects stay closed to < 1e-4 m at every physics step of the
+    10 s balance (the plant's solimp 0.9999 loops sag ~1e-6 m under the balancing loads)."""
+    tr, m = balanced_run
+    assert float(m.max_residual) < 1e-4, float(m.max_residual)
+    assert np.all(np.asarray(tr.residual) < 1e-4)
+    print(f"\nmax loop residual {float(m.max_residual):.2e} m")
+
+
+def test_bumpless_start_holds_the_nut(balanced_run, plant, p):
+    """The integrator starts at the bumpless command (v + F/k_s), so the first servo voltages equal
+    the static equilibrium's holding voltage (2.09 V at q10 = 0.048 m with the stiff ankle's q5)
+    to 5 %: the nut is supported from the first step instead of dropping from 0 V."""
+    tr, _ = balanced_run
+    v_hold = float(SC.reference_state(plant, p, Q10).voltage)
+    assert abs(float(tr.voltage[0]) - v_hold) < 0.05 * v_hold, (float(tr.voltage[0]), v_hold)
+
+
+# --------------------------------------------------------------------------------------------
+# The nominal ankle: why it is not the balance tests' setting
+# --------------------------------------------------------------------------------------------
+
+
+def _ankle_stiffness(plant, p, qpos):
+    """d2(U_ankle)/dq5^2 (N m/rad) at qpos: the ankle spring's torsional stiffness there."""
+    D = SP._design(p)
+    (b8, x8), (b9, x9) = D.sites["P8"], D.sites["P9"]
+    i8, i9 = SP._BODIES.index(b8), SP._BODIES.index(b9)
+
+    def U(q5):
+        o, th = SP.planar_frames(plant, p, qpos.at[3].set(q5))
+        P8 = o[i8] + SP._rot(th[i8]) @ x8
+        P9 = o[i9] + SP._rot(th[i9]) @ x9
+        return S.energy(SP.ankle_spring(p), jnp.linalg.norm(P8 - P9))
+
+    return float(jax.grad(jax.grad(U))(qpos[3]))
+
+
+def _closed_loop_eigs(p, tree, plant, k5):
+    """Eigenvalues (1/s) of the law on the tree with q5 free on a torsional spring k5 (N m/rad)
+    about the static q5 (q10'' imposed as commanded; q4, q5 measured exactly, the law's model
+    holding q5' = 0 as in 7.1)."""
+    eq = SP.static_equilibrium(plant, p, Q10)
+    x0 = jnp.stack([eq.qpos[2], eq.qpos[3], jnp.asarray(Q10), 0.0, 0.0, 0.0])
+    x = x0
+    for _ in range(6):  # the loop's own equilibrium (c_x = 0 in the law's model)
+        J = _loop_jac(p, tree, k5, x0, x)
+        x = x.at[:3].add(jnp.linalg.lstsq(J[3:, :3], -_loop_f(p, tree, k5, x0, x)[3:])[0])
+    return np.linalg.eigvals(np.asarray(_loop_jac(p, tree, k5, x0, x)))
+
+
+def _loop_f_impl(p, tree, k5, x0, x):
+    pc = SC.controller_params(p)
+    q5e = x0[1]
+
+    def dyn(x):
+        z = jnp.zeros(10)
+        q = z.at[3].set(x[0]).at[4].set(x[1]).at[9].set(x[2])
+        qd = z.at[3].set(x[3]).at[4].set(x[4]).at[9].set(x[5])
+        q, qd, _, _, _ = hopper_gq_checked(q, qd, pc.kine, pc.contact.radius)
+        q, qd, G, g, _ = hopper_gq_checked(q, qd, pc.kine, pc.contact.radius)
+        H, C = skippy_H_C(tree, q, qd)
+        Gc = G[:, jnp.array([2, 3, 4])]
+        return Gc.T @ H @ Gc, Gc.T @ (C + H @ g)
+
+    tau0 = dyn(x0)[1][1]  # the spring's preload: static balance of the q5 row at x0
+    out = SC.control_law(tree, pc, jnp.stack([x[0], x[2]]), jnp.stack([x[3], x[5]]), x[1], Q10)
+    HG, CG = dyn(x)
+    a = jnp.linalg.solve(HG[:2, :2], jnp.stack([-CG[0] - HG[0, 2] * out.qdd,
+                                                 -CG[1] + tau0 - k5 * (x[1] - q5e) - HG[1, 2] * out.qdd]))
+    return jnp.concatenate([x[3:], jnp.stack([a[0], a[1], out.qdd])])
+
+
+_loop_f = jax.jit(_loop_f_impl)
+_loop_jac = jax.jit(jax.jacfwd(_loop_f_impl, argnums=4))
+
+
+def test_nominal_ankle_is_unstable_and_the_stiff_one_is_not(p_nominal, p, tree, plant, rollout):
+    """Why the balance tests stiffen the ankle. Linearisation: with the plant's ankle stiffness at
+    its operating point (67 N m/rad nominal) the rigid-ankle law has an unstable oscillatory pair
+    (max real part > 0.5 1/s, ~0.8 Hz); with the stiffened spring's (measured here) every
+    eigenvalue is in the left half-plane. Simulation (the must-show's 10 s rollout with the 5 mm
+    offset, nominal F25): the plant falls (at ~3.5 s; with no offset the oscillation grows more
+    slowly and it falls at ~18 s). Thresholds are far from the measured values, not tuned."""
+    eq_n = SP.static_equilibrium(plant, p_nominal, Q10)
+    eq_s = SP.static_equilibrium(plant, p, Q10)
+    k_nom, k_stiff = _ankle_stiffness(plant, p_nominal, eq_n.qpos), _ankle_stiffness(plant, p, eq_s.qpos)
+    assert 50.0 < k_nom < 90.0, k_nom
+    ev_nom = _closed_loop_eigs(p_nominal, tree, plant, k_nom)
+    ev_stiff = _closed_loop_eigs(p, tree, plant, k_stiff)
+    unstable = ev_nom[ev_nom.real > 0]
+    assert unstable.size and np.max(unstable.real) > 0.5 and np.max(np.abs(unstable.imag)) > 2.0, ev_nom
+    assert np.max(ev_stiff.real) < 0.0, ev_stiff
+    _, m = rollout(p_nominal, OFFSET)
+    assert not bool(m.balanced)
+    print(f"\nankle stiffness nominal {k_nom:.1f} N m/rad, stiffened {k_stiff:.1f} N m/rad; "
+          f"nominal unstable eigenvalues {np.round(unstable, 2)}; stiff max Re {np.max(ev_stiff.real):.3f}")
