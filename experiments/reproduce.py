@@ -98,6 +98,21 @@ def _run(p, cmd, **kw):
     return tr, m, info
 
 
+def _select(tr, m, info, idx):
+    """Batch elements ``idx`` (an int: one unbatched run; a list: a smaller batch) of a swept run."""
+    sel = (lambda a: a[idx]) if isinstance(idx, int) else (lambda a: a[np.asarray(idx)])
+    tr = jax.tree_util.tree_map(sel, tr)
+    m = jax.tree_util.tree_map(sel, m)
+    sweep = info.get("sweep") or {}
+    info = dict(info)
+    if isinstance(idx, int):
+        info["sweep"] = None
+        info["set"] = {k: v[idx] for k, v in sweep.items()}
+    else:
+        info["sweep"] = {k: [v[i] for i in idx] for k, v in sweep.items()}
+    return tr, m, info
+
+
 def _save(out, name, p, tr, m, info, title):
     return S.write_outputs(out / name, p, tr, m, info, title=title)
 
@@ -146,24 +161,27 @@ def ch6(out: Path, s: Summary):
     cmd = cmds.get_command("ch6", dt)
     p = sj.load("models/rolling_dp.toml", **{"contact.radius": 0.02})
     steps = tqdm(total=9, desc="ch6", unit="exp")
-    # Fig. 6.3: point-foot vs rolling controller on the r = 0.02 plant
+    # Figs. 6.4 and 6.7: one vmapped call over all nine radii (6.4: 0-0.10 m, 6.7: 0.20-0.25 m); its
+    # r = 0.02 element is also Fig. 6.3's rolling run (one compile and one batched run instead of three)
+    radii = [0.0, 0.02, 0.04, 0.06, 0.08, 0.10, 0.20, 0.225, 0.25]
+    tr_all, m_all, info_all = _run(p, cmd, plant="ideal", controller="rolling", sweep={"contact.radius": radii})
     res = {}
-    for c in ("point", "rolling"):
-        tr, m, info = _run(p, cmd, plant="ideal", controller=c)
-        res[c] = _save(out, f"fig6_3_{c}", p, tr, m, info, f"Fig. 6.3: r = 0.02 m, {c} controller")
+    tr, m, info = _select(tr_all, m_all, info_all, 1)
+    res["rolling"] = _save(out, "fig6_3_rolling", p, tr, m, info, "Fig. 6.3: r = 0.02 m, rolling controller")
+    tr, m, info = _run(p, cmd, plant="ideal", controller="point")
+    res["point"] = _save(out, "fig6_3_point", p, tr, m, info, "Fig. 6.3: r = 0.02 m, point controller")
     ratio = res["point"]["rms_error"] / res["rolling"]["rms_error"]
     s.metrics["fig6_3"] = res
     s.row("Fig. 6.3 point-foot vs rolling controller, r = 0.02 m", "point much worse; both balance",
           f"RMS {res['point']['rms_error']:.4f} vs {res['rolling']['rms_error']:.4f} rad (x{ratio:.1f}); balanced "
           f"{res['point']['balanced']}/{res['rolling']['balanced']}", f"{CMD} ch6")
     steps.update()
-    # Fig. 6.4 and 6.7: radius sweeps, one vmapped call each
-    for fig, radii in (("fig6_4", [0.0, 0.02, 0.04, 0.06, 0.08, 0.10]), ("fig6_7", [0.20, 0.225, 0.25])):
-        tr, m, info = _run(p, cmd, plant="ideal", controller="rolling", sweep={"contact.radius": radii})
+    for fig, idx in (("fig6_4", list(range(6))), ("fig6_7", [6, 7, 8])):
+        tr, m, info = _select(tr_all, m_all, info_all, idx)
         md = _save(out, fig, p, tr, m, info, f"Fig. {fig[3]}.{fig[5]}: tracking with varying radius [m]")
         s.metrics[fig] = md
-        errs = ", ".join(f"{r:g}: {e:.4f}" for r, e in zip(radii, md["rms_error"]))
-        s.row(f"Fig. {fig[3]}.{fig[5]} RMS error by radius (one vmapped call)",
+        errs = ", ".join(f"{radii[i]:g}: {e:.4f}" for i, e in zip(idx, md["rms_error"]))
+        s.row(f"Fig. {fig[3]}.{fig[5]} RMS error by radius (one vmapped call over all nine radii)",
               "grows with r to 0.08, much larger at 0.10" if fig == "fig6_4" else "tracks, better as r grows",
               errs + f"; balanced {md['balanced']}", f"{CMD} ch6")
         steps.update()
@@ -210,19 +228,22 @@ def ch6(out: Path, s: Summary):
     s.row("Fig. 6.13 wheel travel speed in steady state", f"follows {v} m/s",
           f"{np.mean(tail):.4f} m/s ({100 * rel:.2f} % off)", f"{CMD} ch6")
     steps.update()
-    # Fig. 6.15: slope -22.5 deg, flat rolling (RC) vs slope (RS) controller; Sec. 6.2 robot = Table 6.3
+    # Fig. 6.15: slope -22.5 deg, flat rolling (RC) vs slope (RS) controller; Sec. 6.2 robot = Table 6.3.
+    # Figs. 6.16-6.18: slope sweep -pi/4..pi/4 with the slope controller, one vmapped call; its
+    # -pi/8 element is Fig. 6.15's RS run
     h = sj.load("models/rolling_dp_hw.toml", **{"contact.slope": -np.pi / 8, "control.lambda4": -20.0})
+    slopes = [-np.pi / 4, -np.pi / 8, 0.0, np.pi / 8, np.pi / 4]
+    tr_s, m_s, info_s = _run(h, cmd, plant="ideal", controller="slope", sweep={"contact.slope": slopes})
     res = {}
-    for c in ("rolling", "slope"):
-        tr, m, info = _run(h, cmd, plant="ideal", controller=c)
-        res[c] = _save(out, f"fig6_15_{c}", h, tr, m, info, f"Fig. 6.15: slope -22.5 deg, {c} controller")
+    tr, m, info = _run(h, cmd, plant="ideal", controller="rolling")
+    res["rolling"] = _save(out, "fig6_15_rolling", h, tr, m, info, "Fig. 6.15: slope -22.5 deg, rolling controller")
+    tr, m, info = _select(tr_s, m_s, info_s, 1)
+    res["slope"] = _save(out, "fig6_15_slope", h, tr, m, info, "Fig. 6.15: slope -22.5 deg, slope controller")
     s.metrics["fig6_15"] = res
     s.row("Fig. 6.15 slope -22.5 deg: RC vs RS controller", "RS tracks better",
           f"RMS RC {res['rolling']['rms_error']:.4f} vs RS {res['slope']['rms_error']:.4f} rad", f"{CMD} ch6")
     steps.update()
-    # Figs. 6.16-6.18: slope sweep -pi/4..pi/4, one vmapped call
-    slopes = [-np.pi / 4, -np.pi / 8, 0.0, np.pi / 8, np.pi / 4]
-    tr, m, info = _run(h, cmd, plant="ideal", controller="slope", sweep={"contact.slope": slopes})
+    tr, m, info = tr_s, m_s, info_s
     md = _save(out, "fig6_16", h, tr, m, info, "Fig. 6.16: tracking with varying slope [rad]")
     s.metrics["fig6_16"] = md
     s.row("Figs. 6.16-6.18 slope sweep (one vmapped call)", "slightly affected by the slope",
@@ -280,7 +301,7 @@ def ch7(out: Path, s: Summary):
     from skippy_jax import springs as sp
 
     jax.config.update("jax_enable_x64", True)  # the Skippy plant's numbers (tests and tuning: float64)
-    steps = tqdm(total=6, desc="ch7", unit="run")
+    steps = tqdm(total=7, desc="ch7", unit="run")
     # Fig. 7.9: force vs compression with the hysteresis loop
     (out / "fig7_9").mkdir(parents=True, exist_ok=True)
     sp.plot_force_compression(out / "fig7_9" / "springs.png")
@@ -319,6 +340,19 @@ def ch7(out: Path, s: Summary):
           f"balanced = {md['balanced']} (|q4 - q4_ref| > 0.5 rad at {t_fall}): a growing 0.8 Hz ankle "
           f"oscillation, linearised pair 1.6 +- 4.9j 1/s (tests/test_skippy_control.py)",
           "skippy simulate models/skippy2d.toml --command balance --cx-offset 0.005 --out DIR")
+    steps.update()
+
+    # the same balance with the main springs in series (the series-elastic feed-forward on)
+    ms = stiff.set("springs.main_enabled", True)
+    tr, m, info = K.run_balance(ms, duration=10.0, imu_latency_ms=5.0, cx_offset=0.005)
+    md = K.write_outputs(out / "fig7_balance_main_springs", ms, tr, m, info,
+                         title="Balance with the main springs (series-elastic feed-forward), 5 mm CoM offset")
+    s.metrics["ch7_balance_main_springs"] = md
+    s.row("Balance 10 s with the main springs enabled (not in the thesis: its Ch.7 used rigid links); "
+          "controller + series-elastic feed-forward (BalanceConfig.spring_feedforward)", "(future work in the thesis)",
+          f"balanced = {md['balanced']}; law c_x - true c_x after 10 s = {md['final_cx_error'] * 1e3:.3f} mm; "
+          f"max loop residual {md['max_residual']:.1e} m; max |V| commanded {md['max_abs_voltage_cmd']:.1f} V",
+          bal_cmd.replace("--out DIR", "--set springs.main_enabled=true --out DIR"))
     steps.update()
 
     # the hop: touchdown re-engagement, timed re-engagement, main springs

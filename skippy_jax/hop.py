@@ -62,7 +62,8 @@ from .params import Params
 from ._compat import mjx
 
 __all__ = ["HopConfig", "HopTrajectory", "HopMetrics", "profile_voltage", "hop_rollout",
-           "hop_metrics", "push_rollout", "PushResult", "DEFAULT_PROFILE", "DEFAULT_T_PUSH",
+           "hop_metrics", "push_rollout", "PushResult", "DEFAULT_PROFILE", "DEFAULT_PROFILE_MAIN_SPRINGS",
+           "DEFAULT_T_PUSH", "takeoff_features", "tune_residuals", "tune_profile", "plant_momentum",
            "REENGAGE"]
 
 REENGAGE = ("time", "touchdown")
@@ -85,6 +86,15 @@ DEFAULT_T_PUSH = 0.24  # s: the default profile's duration
 # 0.3 mm; values rounded to 0.01 V. On that plant: v_takeoff 1.000 m/s, lift-off vz 0.986 m/s,
 # vx 0.055 m/s, apex 5.0 cm, flight 0.20 s, re-balanced after the landing.
 DEFAULT_PROFILE = np.array([6.52, 0.79, 6.53, 1.9, 8.11, 3.29, 9.33, 6.41, 7.32, 20.99, -2.1])
+# V, the same 11 x 24 ms layout, for the main springs in series with the push rods
+# (springs.main_enabled = true; ankle_F25 = 9550 N as above). Found by :func:`tune_profile`
+# (stage (w_contact 50, margin 0.15 mm) only: the deeper margin of the second stage cannot be met
+# with the springs) from DEFAULT_PROFILE: 40 evaluations with the default weights, then 60 with
+# w_v = 10, w_vx = w_L = 6. On the push from the static equilibrium: vz at the push's end
+# 0.960 m/s, 30 ms later vx 0.080 m/s and L_cm 0.160 kg m^2/s (the rigid profile's are ~0.05 and
+# ~0), toe in contact to the end and airborne 10 ms later. Not better tuned yet: see README.
+DEFAULT_PROFILE_MAIN_SPRINGS = np.array([10.38, 2.64, -0.8, 11.02, -8.7, 23.52, -7.91, 15.17, 23.52, -7.12,
+                                         -23.52])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -242,7 +252,7 @@ def hop_rollout(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
         start = trigger & jnp.logical_not(c.on)
         on = c.on | start
         t_on = jnp.where(start, t, c.t_on)
-        q_on = jnp.where(start, meas.q10, c.q_on)
+        q_on = jnp.where(start, meas.q10_hip, c.q_on)
         active = before | on
         u = jnp.where(on, _u_return(q_ref, q_on, t - t_on, config.t_return, a1, a2), q_ref)
         s, st = ctrl.update(c.ctrl, p, meas, u, cx_offset, active=active, restart=start)
@@ -252,7 +262,7 @@ def hop_rollout(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
         airborne = c.airborne | ((t >= t_b - 1e-9) & (zmax > config.lift_height))
         phase = jnp.where(before, 0, jnp.where(pushing, 1, jnp.where(on, 3, 2)))
         row = HopTrajectory(t=t, phase=phase, com=cm, vcom=vc, x_toe=c.d.qpos[plant.qpos["x"]],
-                            toe_z=zmax, q4=meas.q4, q5=meas.q5, q10=meas.q10, u=u, voltage=vmean, voltage_cmd=vmax,
+                            toe_z=zmax, q4=meas.q4, q5=meas.q5, q10=meas.q10_hip, u=u, voltage=vmean, voltage_cmd=vmax,
                             residual=rmax, cxo=st.cxo)
         if config.reengage == "time":
             landed_c, t_td_c = c.landed, c.t_td
@@ -434,17 +444,17 @@ def takeoff_features(plant: SP.SkippyPlant, p: Params, profile, d0: mjx.Data, t_
 
 
 def tune_residuals(f: TakeoffFeatures, profile, v_target=1.0, w_contact=50.0, margin=1.5e-4,
-                   smooth=0.003):
+                   smooth=0.003, w_v=5.0, w_vx=3.0, w_L=3.0):
     """Residuals of the hand-tuning problem (units: m/s, kg m^2/s, mm-scaled heights, V):
 
-    5 (vz - v_target); 3 vx and 3 L after the push (a landing the controller can catch needs both
+    ``w_v`` (vz - v_target); ``w_vx`` vx and ``w_L`` L after the push (defaults 5, 3, 3) (a landing the controller can catch needs both
     near 0); 50 max(0, toe_end + 0.1 mm) and 50 max(0, 2 mm - toe_10ms) (in contact at the push's
     end, airborne 10 ms later: v_takeoff is the lift-off velocity); ``w_contact`` max(0, toe +
     margin) every 1 ms of the push (the toe stays down: the gradient path); ``smooth`` x the
     differences of neighbouring samples. Heights enter in mm."""
     mm = 1e3
     return jnp.concatenate([
-        jnp.stack([5.0 * (f.vz_end - v_target), 3.0 * f.vx_after, 3.0 * f.L_after,
+        jnp.stack([w_v * (f.vz_end - v_target), w_vx * f.vx_after, w_L * f.L_after,
                    50.0 * jnp.maximum(0.0, (f.toe_end + 1e-4) * mm),
                    50.0 * jnp.maximum(0.0, (2e-3 - f.toe_10ms) * mm)]),
         w_contact * jnp.maximum(0.0, (f.toe_push + margin) * mm),
@@ -455,11 +465,12 @@ def tune_residuals(f: TakeoffFeatures, profile, v_target=1.0, w_contact=50.0, ma
 def tune_profile(plant: SP.SkippyPlant, p: Params, x0, *, t_push: float = DEFAULT_T_PUSH,
                  q_ref=SC.REFERENCE_Q10, v_target: float = 1.0, max_nfev: int = 40,
                  stages=((50.0, 1.5e-4), (300.0, 3e-4)), bound: float | None = None,
-                 verbose: int = 0):
+                 weights: dict | None = None, verbose: int = 0):
     """A simply tuned push profile: :func:`scipy.optimize.least_squares` (trust-region reflective,
     bounds +-``bound`` V, default 98 % of the battery) on :func:`tune_residuals`, Jacobians by
     ``jax.jacfwd`` through :func:`takeoff_features`, from the static equilibrium at ``q_ref``.
-    ``stages``: (w_contact, margin) pairs run one after the other, each from the previous result.
+    ``stages``: (w_contact, margin) pairs run one after the other, each from the previous result;
+    ``weights``: ``w_v``, ``w_vx``, ``w_L`` of :func:`tune_residuals`.
     Returns (profile (K,) numpy V, TakeoffFeatures of the result)."""
     from scipy.optimize import least_squares
 
@@ -467,10 +478,11 @@ def tune_profile(plant: SP.SkippyPlant, p: Params, x0, *, t_push: float = DEFAUL
     bound = 0.98 * float(np.asarray(p.motor.battery)) if bound is None else bound
     feats = jax.jit(lambda x: takeoff_features(plant, p, x, ref.d, t_push))
     x = np.clip(np.asarray(x0, float), -bound, bound)
+    kw = dict(weights or {})
     for w, margin in stages:
-        res = jax.jit(lambda x, w=w, margin=margin: tune_residuals(feats(x), x, v_target, w, margin))
+        res = jax.jit(lambda x, w=w, margin=margin: tune_residuals(feats(x), x, v_target, w, margin, **kw))
         jac = jax.jit(jax.jacfwd(lambda x, w=w, margin=margin: tune_residuals(
-            takeoff_features(plant, p, x, ref.d, t_push), x, v_target, w, margin)))
+            takeoff_features(plant, p, x, ref.d, t_push), x, v_target, w, margin, **kw)))
         sol = least_squares(lambda x: np.asarray(res(jnp.asarray(x))),
                             x, jac=lambda x: np.asarray(jac(jnp.asarray(x))),
                             bounds=(-bound, bound), method="trf", max_nfev=max_nfev, verbose=verbose)

@@ -56,6 +56,7 @@ import numpy as np
 from . import filters
 from . import motor as M
 from . import skippy_plant as SP
+from . import springs as sp
 from .controller import gains
 from .kinematics import hopper_gq_checked
 from .params import Params
@@ -73,6 +74,7 @@ __all__ = [
 
 REFERENCE_Q10 = 0.048  # m: the leg-angle command of the Sec. 7.4 experiment
 LATENCY_ON = ("torso", "q4")
+Q10_SOURCES = ("hip", "motor", "mixed")
 
 
 # --------------------------------------------------------------------------------------------
@@ -101,6 +103,22 @@ class BalanceConfig:
       (re)starts (after a landing the first dL/dt samples carry the impact, not the offset).
     fall_angle: rad, |q4 - q4_ref| beyond this counts as a fall.
     residual_limit: m, loop-closure residual beyond this counts as a constraint failure.
+    q10_source: which sensors give the law its q10 and q10' (they differ only with the main
+      springs, where the nut and the hip's push rods are joined by the springs): "hip" (default)
+      both from the hip (the 4-bar's AksIM-2 through the loop kinematics: the robot's true
+      shape); "motor" both from the motor encoder (Sec. 7.1.9's q10 sensor: the springs' static
+      deflection, ~3 mm, then reads as an 8 mm CoM error); "mixed" the hip's position with the
+      motor's rate. Measured with the main springs (3 s, 5 ms latency, feed-forward on): "hip"
+      balances, "mixed" falls; "hip" without the feed-forward below falls after 2.8 s.
+    spring_feedforward: with the main springs, command the nut ahead of the hip by the springs'
+      change of deflection, v_nut = v_hip + (dF/dt) / k(L), dF/dt the backward difference of the
+      law's force and k the springs' stiffness at the measured length (series-elastic
+      feed-forward; the thesis's controller assumes rigid links); no effect with rigid links.
+      spring_ff_T (s): the force is low-passed (first order) before the difference, so that the
+      law's 1 kHz force noise does not chatter the servo. Sensitive (3 s balance with the main
+      springs, 5 ms latency, 5 mm offset): unfiltered it balances with the servo chattering at
+      +-24 V; T = 3 ms and 10 ms fall; 30 ms (default) balances with max 28 V commanded, no
+      saturation; 100 ms saturates half the time and loses the toe contact.
     control_dt: s, controller period (1 kHz); substeps: physics steps (and servo ticks) per
       controller period (5: sim.dt = servo_dt = 0.2 ms). Rates are structure (static): build the
       config with :meth:`from_params` to take them from ``p.sim`` and check them.
@@ -116,6 +134,9 @@ class BalanceConfig:
     residual_limit: float = 1e-3
     control_dt: float = 1e-3
     substeps: int = 5
+    q10_source: str = "hip"
+    spring_feedforward: bool = True
+    spring_ff_T: float = 0.03
 
     @classmethod
     def from_params(cls, p: Params, **kw) -> "BalanceConfig":
@@ -174,15 +195,18 @@ class Measurement(NamedTuple):
 
     q4: jax.Array  # rad: foot angle (IMU + q5 + q67)
     q5: jax.Array  # rad: ankle angle (AksIM-2)
-    q10: jax.Array  # m: thesis nut travel from the hip (q10 + qs with main springs)
+    q10: jax.Array  # m: the q10 sensor: the motor encoder's nut travel (Sec. 7.1.9; = plant q10 dof)
     q67: jax.Array  # rad: hip angle q6 + q7 (AksIM-2 on q7 through the 4-bar)
     q4d: jax.Array  # rad/s
     q5d: jax.Array  # rad/s
     q67d: jax.Array  # rad/s
     q10d: jax.Array  # m/s
+    q10_hip: jax.Array  # m: the nut travel the hip's 4-bar sees (q10 + qs with main springs)
+    q10d_hip: jax.Array  # m/s
     nut: jax.Array  # m: the motor's nut position (plant q10 dof: motor encoder)
     nutd: jax.Array  # m/s: its speed (the servo's feedback, times 2 pi/lead)
     toe_z: jax.Array  # m: lowest point of the toe sphere above the ground (< 0: penetrating)
+    spring_length: jax.Array | None = None  # m: main springs' length L_R + qs (None: rigid links)
 
 
 def measure(plant: SP.SkippyPlant, p: Params, d: mjx.Data) -> Measurement:
@@ -190,15 +214,18 @@ def measure(plant: SP.SkippyPlant, p: Params, d: mjx.Data) -> Measurement:
     qp, qv = d.qpos, d.qvel
     i10, j10 = plant.qpos["q10"], plant.dof["q10"]
     q10, q10d = qp[i10], qv[j10]
+    q10h, q10dh = q10, q10d
     if plant.main_springs:
-        q10 = q10 + qp[plant.qpos["qs"]]
-        q10d = q10d + qv[plant.dof["qs"]]
+        q10h = q10 + qp[plant.qpos["qs"]]
+        q10dh = q10d + qv[plant.dof["qs"]]
     r = jnp.maximum(p.contact.radius, SP.R_MIN).astype(qp.dtype)
     return Measurement(q4=qp[plant.qpos["q4"]], q5=qp[plant.qpos["q5"]], q10=q10,
                        q4d=qv[plant.dof["q4"]], q5d=qv[plant.dof["q5"]], q10d=q10d,
+                       q10_hip=q10h, q10d_hip=q10dh,
                        q67=qp[plant.qpos["q6"]] + qp[plant.qpos["q7"]],
                        q67d=qv[plant.dof["q6"]] + qv[plant.dof["q7"]], nut=qp[i10], nutd=qv[j10],
-                       toe_z=qp[plant.qpos["z"]] - r)
+                       toe_z=qp[plant.qpos["z"]] - r,
+                       spring_length=(SP.main_spring(p).L_R + qp[plant.qpos["qs"]]) if plant.main_springs else None)
 
 
 def controller_q(pc: Params, y, yd, q5):
@@ -302,11 +329,12 @@ def com_observer(T: float = 1.0) -> filters.Filter:
 
 
 class ControllerState(NamedTuple):
-    delay: filters.DelayState  # (n, 8): q4, q5, q10, q67 and rates in the IMU's latency
+    delay: filters.DelayState  # (n, 9): q4, q5, q10, q67, their rates, the hip's q10' (IMU latency)
     observer: ComObserverState
     cxo: jax.Array  # m, (): the observer's current offset estimate
     integ: M.IntegratorState  # nut-velocity command, m/s
     age: jax.Array  # s, (): time since the controller (re)started
+    F_prev: jax.Array  # N, (): the law's low-passed nut force (spring feed-forward)
 
 
 class ControllerStep(NamedTuple):
@@ -340,10 +368,22 @@ def balance_controller(mx_tree: mjx.Model, config: BalanceConfig = BalanceConfig
     if config.latency_on not in LATENCY_ON:
         raise ValueError(f"BalanceConfig.latency_on = {config.latency_on!r} is not valid: one of {LATENCY_ON}")
 
+    if config.q10_source not in Q10_SOURCES:
+        raise ValueError(f"BalanceConfig.q10_source = {config.q10_source!r} is not valid: one of {Q10_SOURCES}")
+
+    def q10s(meas):
+        """(q10, q10') the law uses (``config.q10_source``)."""
+        if config.q10_source == "hip":
+            return meas.q10_hip, meas.q10d_hip
+        if config.q10_source == "motor":
+            return meas.q10, meas.q10d
+        return meas.q10_hip, meas.q10d
+
     def pack(meas):
         """The sensor vector that goes through the delay line (8,)."""
-        return jnp.stack([meas.q4, meas.q5, meas.q10, meas.q67,
-                          meas.q4d, meas.q5d, meas.q10d, meas.q67d])
+        q10, q10d = q10s(meas)
+        return jnp.stack([meas.q4, meas.q5, q10, meas.q67,
+                          meas.q4d, meas.q5d, q10d, meas.q67d, meas.q10d_hip])
 
     def law_inputs(meas, z):
         """(q4, q4') for the law from the delayed sensor vector ``z`` and the current encoders:
@@ -362,13 +402,14 @@ def balance_controller(mx_tree: mjx.Model, config: BalanceConfig = BalanceConfig
 
     def init(p: Params, meas: Measurement, u0, cxo0=0.0) -> ControllerState:
         dl = filters.delay_line(_n_delay(config))
-        out, _ = law(p, meas.q4, meas.q5, meas.q10, meas.q4d, meas.q10d, u0, -cxo0)
+        q10, q10d = q10s(meas)
+        out, _ = law(p, meas.q4, meas.q5, q10, meas.q4d, q10d, u0, -cxo0)
         v0 = bumpless_velocity_command(p, out.force, meas.nutd)
         dt = meas.q4.dtype
         return ControllerState(delay=dl.init(pack(meas)),
                                observer=obs.init(out.L), cxo=jnp.asarray(cxo0, dt),
                                integ=M.IntegratorState(qd_cmd=v0.astype(dt)),
-                               age=jnp.zeros((), dt))
+                               age=jnp.zeros((), dt), F_prev=jnp.asarray(out.force, dt))
 
     def update(state: ControllerState, p: Params, meas: Measurement, u, cx_offset=0.0,
                active=True, restart=False):
@@ -377,10 +418,13 @@ def balance_controller(mx_tree: mjx.Model, config: BalanceConfig = BalanceConfig
         sd, z = dl.update(state.delay, pack(meas))
         q4, q4d = law_inputs(meas, z)
         cxo = state.cxo if config.observer else jnp.zeros_like(state.cxo)
-        out, y = law(p, q4, meas.q5, meas.q10, q4d, meas.q10d, u, cx_offset - cxo)
+        q10, q10d = q10s(meas)
+        out, y = law(p, q4, meas.q5, q10, q4d, q10d, u, cx_offset - cxo)
         if config.observer_aligned:
             # the observer's c_x_hat and L from time-aligned (all delayed) sensors
-            ob, _ = law(p, z[0], z[1], z[2], z[4], z[6], u, cx_offset)
+            # (the hip's q10' for L: L' = -m g c_x holds for the robot's true momentum; the
+            # observer's 1 rad/s low-pass makes the non-collocated rate harmless here)
+            ob, _ = law(p, z[0], z[1], z[2], z[4], z[8], u, cx_offset)
             cx_hat, L_obs = ob.cx, ob.L
         else:
             cx_hat, L_obs = out.cx + cxo, out.L
@@ -398,11 +442,19 @@ def balance_controller(mx_tree: mjx.Model, config: BalanceConfig = BalanceConfig
                                               meas.nutd)
         integ = M.IntegratorState(qd_cmd=jnp.where(restart, v_restart.astype(state.integ.qd_cmd.dtype),
                                                    state.integ.qd_cmd))
-        integ, w_cmd = M.acceleration_integrator().update(integ, qdd, 2.0 * jnp.pi / p.motor.lead, h)
+        G = 2.0 * jnp.pi / p.motor.lead
+        integ, w_cmd = M.acceleration_integrator().update(integ, qdd, G, h)
+        F_raw = jnp.where(jnp.isfinite(out.force), out.force, state.F_prev)
+        a = h / (config.spring_ff_T + h)
+        F = jnp.where(restart, F_raw, state.F_prev + a * (F_raw - state.F_prev))  # low-passed force
+        if config.spring_feedforward and meas.spring_length is not None:
+            k = sp.stiffness(SP.main_spring(p), meas.spring_length)
+            dF = jnp.where(active & jnp.logical_not(restart), F - state.F_prev, 0.0)
+            w_cmd = w_cmd + G * dF / (h * k)
         integ = M.IntegratorState(qd_cmd=jnp.where(active, integ.qd_cmd, state.integ.qd_cmd))
         age = jnp.where(active, state.age + h, jnp.zeros_like(state.age))
         new = ControllerState(delay=sd, observer=so, cxo=cxo_new.astype(state.cxo.dtype),
-                              integ=integ, age=age)
+                              integ=integ, age=age, F_prev=F.astype(state.F_prev.dtype))
         return new, ControllerStep(out=out, w_cmd=w_cmd, cxo=cxo_new, y=y)
 
     return filters.Filter(init, update)
@@ -544,7 +596,7 @@ def balance_rollout(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, u, *, 
         cm, _ = plant_com(plant, p, d.qpos, d.qvel)
         x_toe = d.qpos[plant.qpos["x"]]
         d, (vmean, vmax, rmax, zmax) = motor_substeps(plant, p, d, st.w_cmd, True, 0.0, n_sub)
-        row = BalanceTrajectory(t=k * h, q4=meas.q4, q5=meas.q5, q10=meas.q10, u=uk,
+        row = BalanceTrajectory(t=k * h, q4=meas.q4, q5=meas.q5, q10=meas.q10_hip, u=uk,
                                 cx_true=cm[0] - x_toe, cx_ctrl=st.out.cx, cxo=st.cxo,
                                 qdd=st.out.qdd, force=st.out.force, voltage=vmean, voltage_cmd=vmax, residual=rmax,
                                 toe_z=zmax, D=st.out.D, Tc=st.out.Tc)
