@@ -360,8 +360,8 @@ def ch7(out: Path, s: Summary):
     for key, p, kw, what, cmd in (
         ("fig7_18_hop", stiff, {"reengage": "touchdown"}, "rigid links, controller on at the detected touchdown",
          f"{hop_cmd} --out DIR"),
-        ("fig7_18_hop_timed", stiff, {"reengage": "time", "t_off": 0.22},
-         "rigid links, controller on 0.22 s after the push (a set time, as in the thesis)",
+        ("fig7_18_hop_timed", stiff, {"reengage": "time", "t_off": 0.20},
+         "rigid links, controller on 0.20 s after the push (a set time, as in the thesis; 0.22 s falls)",
          f"{hop_cmd} --reengage time --out DIR"),
         ("fig7_19_hop_main_springs", stiff.set("springs.main_enabled", True), {"reengage": "touchdown"},
          "main springs in series with the push rods", f"{hop_cmd} --set springs.main_enabled=true --out DIR"),

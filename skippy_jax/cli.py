@@ -153,7 +153,7 @@ def cmd_simulate(args) -> int:
             load(args.model, **{**_overrides(args.set), k: v})
     if p.kind == "skippy2d":
         return _simulate_skippy(args, p)
-    if args.profile or args.reengage or args.cx_offset or args.duration is not None or args.t_off != 0.22:
+    if args.profile or args.reengage or args.cx_offset or args.duration is not None or args.t_off != 0.20:
         raise ParamError("--profile, --reengage, --t-off, --cx-offset and --duration are skippy2d options "
                          f"(model {p.machine!r} is a double pendulum)")
     if args.imu_latency is None:
@@ -264,7 +264,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--profile", metavar="CSV", help="skippy2d hop: voltage samples over the push (header V)")
     sp.add_argument("--reengage", choices=("touchdown", "time"), default=None,
                     help="skippy2d hop: controller back on at the detected touchdown (default) or after a set time")
-    sp.add_argument("--t-off", type=float, default=0.22, metavar="S",
+    sp.add_argument("--t-off", type=float, default=0.20, metavar="S",
                     help="skippy2d hop with --reengage time: controller back on this long after the push ends")
     sp.add_argument("--duration", type=float, default=None, metavar="S",
                     help="skippy2d: simulated time (hop 4 s, balance 10 s)")

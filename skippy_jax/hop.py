@@ -415,6 +415,7 @@ class TakeoffFeatures(NamedTuple):
     toe_push: jax.Array  # (n_ms,) m: toe height at the end of every 1 ms of the push
     toe_end: jax.Array  # m: toe height at the push's end
     toe_10ms: jax.Array  # m: toe height 10 ms after it
+    cx_after: jax.Array  # m: CoM x relative to the toe at the end (t_after into the flight)
 
 
 def takeoff_features(plant: SP.SkippyPlant, p: Params, profile, d0: mjx.Data, t_push: float,
@@ -437,24 +438,28 @@ def takeoff_features(plant: SP.SkippyPlant, p: Params, profile, d0: mjx.Data, t_
         return d, (SC.measure(plant, p, d).toe_z, vc)
 
     d, (toe, vc) = jax.lax.scan(jax.checkpoint(chunk), d0, ts)
-    _, vcom, L = plant_momentum(plant, p, d.qpos, d.qvel)
+    com, vcom, L = plant_momentum(plant, p, d.qpos, d.qvel)
     return TakeoffFeatures(vz_end=vc[n_push - 1, 1], vx_after=vcom[0], L_after=L,
                            toe_push=toe[:n_push], toe_end=toe[n_push - 1],
-                           toe_10ms=toe[min(n_push + 9, n_all - 1)])
+                           toe_10ms=toe[min(n_push + 9, n_all - 1)],
+                           cx_after=com[0] - d.qpos[plant.qpos["x"]])
 
 
 def tune_residuals(f: TakeoffFeatures, profile, v_target=1.0, w_contact=50.0, margin=1.5e-4,
-                   smooth=0.003, w_v=5.0, w_vx=3.0, w_L=3.0):
+                   smooth=0.003, w_v=5.0, w_vx=3.0, w_L=3.0, w_cx=0.0, cx_target=0.0):
     """Residuals of the hand-tuning problem (units: m/s, kg m^2/s, mm-scaled heights, V):
 
     ``w_v`` (vz - v_target); ``w_vx`` vx and ``w_L`` L after the push (defaults 5, 3, 3) (a landing the controller can catch needs both
     near 0); 50 max(0, toe_end + 0.1 mm) and 50 max(0, 2 mm - toe_10ms) (in contact at the push's
     end, airborne 10 ms later: v_takeoff is the lift-off velocity); ``w_contact`` max(0, toe +
     margin) every 1 ms of the push (the toe stays down: the gradient path); ``smooth`` x the
-    differences of neighbouring samples. Heights enter in mm."""
+    differences of neighbouring samples; ``w_cx`` (cx_after - cx_target) in cm (the CoM over the
+    toe at the end of the features' window: with ``t_after`` just short of the touchdown, where
+    the landing starts; default off). Heights enter in mm."""
     mm = 1e3
     return jnp.concatenate([
         jnp.stack([w_v * (f.vz_end - v_target), w_vx * f.vx_after, w_L * f.L_after,
+                   w_cx * (f.cx_after - cx_target) * 100.0,
                    50.0 * jnp.maximum(0.0, (f.toe_end + 1e-4) * mm),
                    50.0 * jnp.maximum(0.0, (2e-3 - f.toe_10ms) * mm)]),
         w_contact * jnp.maximum(0.0, (f.toe_push + margin) * mm),
@@ -465,24 +470,25 @@ def tune_residuals(f: TakeoffFeatures, profile, v_target=1.0, w_contact=50.0, ma
 def tune_profile(plant: SP.SkippyPlant, p: Params, x0, *, t_push: float = DEFAULT_T_PUSH,
                  q_ref=SC.REFERENCE_Q10, v_target: float = 1.0, max_nfev: int = 40,
                  stages=((50.0, 1.5e-4), (300.0, 3e-4)), bound: float | None = None,
-                 weights: dict | None = None, verbose: int = 0):
+                 weights: dict | None = None, t_after: float = 0.03, verbose: int = 0):
     """A simply tuned push profile: :func:`scipy.optimize.least_squares` (trust-region reflective,
     bounds +-``bound`` V, default 98 % of the battery) on :func:`tune_residuals`, Jacobians by
     ``jax.jacfwd`` through :func:`takeoff_features`, from the static equilibrium at ``q_ref``.
     ``stages``: (w_contact, margin) pairs run one after the other, each from the previous result;
-    ``weights``: ``w_v``, ``w_vx``, ``w_L`` of :func:`tune_residuals`.
+    ``weights``: ``w_v``, ``w_vx``, ``w_L``, ``w_cx``, ``cx_target`` of :func:`tune_residuals`;
+    ``t_after`` (s) the features' window after the push.
     Returns (profile (K,) numpy V, TakeoffFeatures of the result)."""
     from scipy.optimize import least_squares
 
     ref = SC.reference_state(plant, p, q_ref)
     bound = 0.98 * float(np.asarray(p.motor.battery)) if bound is None else bound
-    feats = jax.jit(lambda x: takeoff_features(plant, p, x, ref.d, t_push))
+    feats = jax.jit(lambda x: takeoff_features(plant, p, x, ref.d, t_push, t_after))
     x = np.clip(np.asarray(x0, float), -bound, bound)
     kw = dict(weights or {})
     for w, margin in stages:
         res = jax.jit(lambda x, w=w, margin=margin: tune_residuals(feats(x), x, v_target, w, margin, **kw))
         jac = jax.jit(jax.jacfwd(lambda x, w=w, margin=margin: tune_residuals(
-            takeoff_features(plant, p, x, ref.d, t_push), x, v_target, w, margin, **kw)))
+            takeoff_features(plant, p, x, ref.d, t_push, t_after), x, v_target, w, margin, **kw)))
         sol = least_squares(lambda x: np.asarray(res(jnp.asarray(x))),
                             x, jac=lambda x: np.asarray(jac(jnp.asarray(x))),
                             bounds=(-bound, bound), method="trf", max_nfev=max_nfev, verbose=verbose)

@@ -64,7 +64,7 @@ def default_profile(p: Params) -> np.ndarray:
 
 
 def run_hop(p: Params, *, profile=None, t_push: float | None = None, reengage: str = "touchdown",
-            t_off: float = 0.22, t_total: float = 4.0, imu_latency_ms: float = 5.0, cx_offset: float = 0.0):
+            t_off: float = 0.20, t_total: float = 4.0, imu_latency_ms: float = 5.0, cx_offset: float = 0.0):
     """The hop on the MJX plant; returns (HopTrajectory, HopMetrics, info). Checks every option
     (ParamError, naming it) before compiling."""
     import jax
