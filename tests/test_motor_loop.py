@@ -138,8 +138,9 @@ def test_ch5_trajectory_in_motor_mode_on_idp(ch5_motor):
     limit, friction, 3 N m slip clip, rotor inertia; 5 ms IMU latency; 19-bit q2, 4096-count
     motor encoder, Butterworth velocity estimate.
 
-    Measured (ideal plant, float64): RMS(q2 - q_t) = 0.066 rad, max 0.27 rad, max |V| = 6.8 V,
-    max |tau| = 1.45 N m, max |q1| = 0.13 rad, balanced throughout. The error budget: torque mode
+    Measured (ideal plant; at 0.192 V/(rad/s), `skippy reproduce ch5`): RMS(q2 - q_t) = 0.067 rad,
+    max |V| = 6.9 V; at 0.2 V/(rad/s) before: 0.066 rad, max 0.27 rad, 6.8 V, max |tau| = 1.45 N m,
+    max |q1| = 0.13 rad, balanced throughout. The error budget: torque mode
     with exact sensors gives 0.024 rad (the configuration dependence of Y1, Y2, Tc over the
     +-3 pi/4 motion), the sensor chain 0.053 rad in torque mode (5 ms latency and the ~3.5 ms lag
     of the Butterworth q2d at 2 Hz: 0.52 rad * 12.6 rad/s * 5 ms = 0.033 rad by itself), the
