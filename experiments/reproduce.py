@@ -294,6 +294,17 @@ def _plot_qr(path, t, y, p, slopes):
 STIFF_ANKLE_F25 = 9550.0  # N: Table 7.2's ankle spring x 10 (tests/test_skippy_control.py says why)
 
 
+def _ch7_balance(out: Path, s: Summary, key: str, p, title: str) -> tuple[dict, np.ndarray]:
+    """10 s of balance at q10 = 0.048 m, 5 ms IMU latency, 5 mm CoM-estimate offset (observer on):
+    run, write ``out/key``, keep the metrics; returns them (and the trajectory's q4)."""
+    from skippy_jax import skippy_sim as K
+
+    tr, m, info = K.run_balance(p, duration=10.0, imu_latency_ms=5.0, cx_offset=0.005)
+    md = K.write_outputs(out / key, p, tr, m, info, title=title)
+    s.metrics[key.replace("fig7_", "ch7_")] = md
+    return md, np.asarray(tr.q4)
+
+
 def ch7(out: Path, s: Summary):
     """Springs (Fig. 7.9), the 10 s motor-mode balance with latency and CoM offset, and the hop of
     Sec. 7.4 (Figs. 7.16-7.19) with both re-engagement rules and with the main springs."""
@@ -318,21 +329,16 @@ def ch7(out: Path, s: Summary):
     # balance: 10 s at q10 = 0.048 m, 5 ms IMU latency, 5 mm CoM-estimate offset, observer on
     bal_cmd = ("skippy simulate models/skippy2d.toml --command balance --cx-offset 0.005 "
                f"--set springs.ankle_F25={STIFF_ANKLE_F25:g} --out DIR")
-    tr, m, info = K.run_balance(stiff, duration=10.0, imu_latency_ms=5.0, cx_offset=0.005)
-    md = K.write_outputs(out / "fig7_balance", stiff, tr, m, info,
-                         title="Skippy balances 10 s at q10 = 48 mm (5 ms IMU latency, 5 mm CoM offset; ankle F25 x10)")
-    s.metrics["ch7_balance"] = md
+    md, _ = _ch7_balance(out, s, "fig7_balance", stiff,
+                         "Skippy balances 10 s at q10 = 48 mm (5 ms IMU latency, 5 mm CoM offset; ankle F25 x10)")
     s.row("Sec. 7.4 balance 10 s at q10 = 0.048 m, motor mode, MJX plant, 5 ms latency, 5 mm CoM offset "
           "(ankle spring stiffened x10: see README)", "balances; observer removes the offset",
           f"balanced = {md['balanced']}; law c_x - true c_x after 10 s = {md['final_cx_error'] * 1e3:.3f} mm; "
           f"observer {md['final_cxo'] * 1e3:.2f} mm; max loop residual {md['max_residual']:.1e} m; "
           f"max |V| commanded {md['max_abs_voltage_cmd']:.1f} V (battery 24 V)", bal_cmd)
     steps.update()
-    tr, m, info = K.run_balance(nominal, duration=10.0, imu_latency_ms=5.0, cx_offset=0.005)
-    md = K.write_outputs(out / "fig7_balance_nominal_ankle", nominal, tr, m, info,
-                         title="Table 7.2's ankle spring: the rigid-ankle controller does not hold it")
-    s.metrics["ch7_balance_nominal_ankle"] = md
-    q4 = np.asarray(tr.q4)
+    md, q4 = _ch7_balance(out, s, "fig7_balance_nominal_ankle", nominal,
+                          "Table 7.2's ankle spring: the rigid-ankle controller does not hold it")
     bad = np.flatnonzero(~np.isfinite(q4) | (np.abs(q4 - q4[0]) > 0.5))
     t_fall = f"{bad[0] * 1e-3:.2f} s" if bad.size else "never"
     s.row("Same balance with Table 7.2's ankle spring (F25 = 955 N; q5 = 0.19 rad under load)",
@@ -344,10 +350,8 @@ def ch7(out: Path, s: Summary):
 
     # the same balance with the main springs in series (the series-elastic feed-forward on)
     ms = stiff.set("springs.main_enabled", True)
-    tr, m, info = K.run_balance(ms, duration=10.0, imu_latency_ms=5.0, cx_offset=0.005)
-    md = K.write_outputs(out / "fig7_balance_main_springs", ms, tr, m, info,
-                         title="Balance with the main springs (series-elastic feed-forward), 5 mm CoM offset")
-    s.metrics["ch7_balance_main_springs"] = md
+    md, _ = _ch7_balance(out, s, "fig7_balance_main_springs", ms,
+                         "Balance with the main springs (series-elastic feed-forward), 5 mm CoM offset")
     s.row("Balance 10 s with the main springs enabled (not in the thesis: its Ch.7 used rigid links); "
           "controller + series-elastic feed-forward (BalanceConfig.spring_feedforward)", "(future work in the thesis)",
           f"balanced = {md['balanced']}; law c_x - true c_x after 10 s = {md['final_cx_error'] * 1e3:.3f} mm; "

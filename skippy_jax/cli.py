@@ -153,7 +153,7 @@ def cmd_simulate(args) -> int:
             load(args.model, **{**_overrides(args.set), k: v})
     if p.kind == "skippy2d":
         return _simulate_skippy(args, p)
-    if args.profile or args.reengage or args.cx_offset or args.duration is not None or args.t_off != 0.20:
+    if args.profile or args.reengage or args.cx_offset or args.duration is not None or args.t_off is not None:
         raise ParamError("--profile, --reengage, --t-off, --cx-offset and --duration are skippy2d options "
                          f"(model {p.machine!r} is a double pendulum)")
     if args.imu_latency is None:
@@ -185,7 +185,8 @@ def _simulate_skippy(args, p) -> int:
     lat = 5.0 if args.imu_latency is None else args.imu_latency
     if args.command == "hop":
         prof = K.load_profile(args.profile) if args.profile else None
-        tr, m, info = K.run_hop(p, profile=prof, reengage=args.reengage or "touchdown", t_off=args.t_off,
+        kw = {} if args.t_off is None else {"t_off": args.t_off}
+        tr, m, info = K.run_hop(p, profile=prof, reengage=args.reengage or "touchdown", **kw,
                                 t_total=4.0 if args.duration is None else args.duration,
                                 imu_latency_ms=lat, cx_offset=args.cx_offset)
         keys = ("v_takeoff", "vz_liftoff", "apex_ballistic", "apex_measured", "t_touchdown", "flight_time",
@@ -264,8 +265,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--profile", metavar="CSV", help="skippy2d hop: voltage samples over the push (header V)")
     sp.add_argument("--reengage", choices=("touchdown", "time"), default=None,
                     help="skippy2d hop: controller back on at the detected touchdown (default) or after a set time")
-    sp.add_argument("--t-off", type=float, default=0.20, metavar="S",
-                    help="skippy2d hop with --reengage time: controller back on this long after the push ends")
+    sp.add_argument("--t-off", type=float, default=None, metavar="S",
+                    help="skippy2d hop with --reengage time: controller back on this long after the push ends "
+                         "(default 0.20 s)")
     sp.add_argument("--duration", type=float, default=None, metavar="S",
                     help="skippy2d: simulated time (hop 4 s, balance 10 s)")
     sp.add_argument("--sweep", action="append", metavar="KEY=V1,V2,...",

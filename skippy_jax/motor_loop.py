@@ -83,7 +83,7 @@ from .controller import control_law as general_control_law
 from ._compat import mjx
 from .mjcf import DPModel, apply_params, dp_geometry
 from .params import Params
-from .rollout import tc_star
+from .rollout import metrics_dict, tc_star  # metrics_dict: any metrics NamedTuple to JSON numbers
 
 __all__ = ["LoopOptions", "SensorParams", "MotorTrajectory", "MotorMetrics", "closed_loop",
            "metrics", "metrics_dict", "motor_from_params", "armature_dof", "with_armature", "plant_step", "true_lean"]
@@ -388,14 +388,3 @@ def metrics(tr: MotorTrajectory, fall_angle: float = 1.0, t_from: float = 0.0) -
                         max_abs_voltage=jnp.max(tr.max_abs_voltage),
                         max_abs_current=jnp.max(jnp.abs(tr.current)), max_abs_q1=max_q1,
                         balanced=finite & (max_lean < fall_angle))
-
-
-def metrics_dict(m: MotorMetrics) -> dict:
-    """Plain Python numbers (lists per batch element) for ``metrics.json``."""
-    import numpy as np
-
-    out = {}
-    for k, v in m._asdict().items():
-        a = np.asarray(v)
-        out[k] = a.tolist() if a.ndim else a.item()
-    return out
