@@ -183,18 +183,19 @@ def _simulate_skippy(args, p) -> int:
                          "controller (Sec. 7.4); leave --plant/--actuation/--controller at their defaults")
     p = _load(args)  # reload after enabling float64
     lat = 5.0 if args.imu_latency is None else args.imu_latency
+    ankle_rate = (args.ankle_rate or "measured") == "measured"
     if args.command == "hop":
         prof = K.load_profile(args.profile) if args.profile else None
         kw = {} if args.t_off is None else {"t_off": args.t_off}
         tr, m, info = K.run_hop(p, profile=prof, reengage=args.reengage or "touchdown", **kw,
                                 t_total=4.0 if args.duration is None else args.duration,
-                                imu_latency_ms=lat, cx_offset=args.cx_offset)
+                                imu_latency_ms=lat, cx_offset=args.cx_offset, ankle_rate=ankle_rate)
         keys = ("v_takeoff", "vz_liftoff", "apex_ballistic", "apex_measured", "t_touchdown", "flight_time",
                 "rebalanced", "fell", "max_abs_voltage", "max_abs_voltage_cmd", "max_residual")
         png = "hop.png"
     elif args.command == "balance":
         tr, m, info = K.run_balance(p, duration=10.0 if args.duration is None else args.duration,
-                                    imu_latency_ms=lat, cx_offset=args.cx_offset)
+                                    imu_latency_ms=lat, cx_offset=args.cx_offset, ankle_rate=ankle_rate)
         keys = ("balanced", "max_q4_error", "max_residual", "max_abs_voltage", "max_abs_voltage_cmd", "final_cxo",
                 "final_cx_error",
                 "final_q10_error")
@@ -270,6 +271,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "(default 0.20 s)")
     sp.add_argument("--duration", type=float, default=None, metavar="S",
                     help="skippy2d: simulated time (hop 4 s, balance 10 s)")
+    sp.add_argument("--ankle-rate", choices=("measured", "zero"), default=None,
+                    help="skippy2d: the balance law's ankle rate q5': the AksIM-2's (default) or 0 as in "
+                         "eq. 7.1 (unstable on Table 7.2's ankle spring: see skippy_control)")
     sp.add_argument("--sweep", action="append", metavar="KEY=V1,V2,...",
                     help="batch over values of a dotted key (one vmapped call)")
     sp.add_argument("--out", required=True)

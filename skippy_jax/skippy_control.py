@@ -2,8 +2,19 @@
 
 The controller of Ch.7 balances Skippy on its toe with two independent variables: the foot angle
 y1 = q4 (passive, the reference for balancing) and the nut travel y2 = q10 (actuated). The ankle
-is treated as rigid by the controller: the measured q5 places the bodies, but q5' = 0 and q5 is
-not an independent variable (eq. 7.1). Every control step (1 kHz):
+is treated as rigid by the controller's model: the measured q5 places the bodies, q5 is not an
+independent variable and the law assumes q5'' = 0 (eq. 7.1).
+
+The ankle's rate (``BalanceConfig.ankle_rate``, default on). Eq. 7.1 also sets q5' = 0. On
+Table 7.2's ankle spring at Table 7.3's P8/P9 that literal law is unstable: the ankle is
+67 N m/rad at the operating point, and the law's linearisation there has a growing pair
+1.6 +- 4.9j 1/s (the plant falls within ~3 s; tests/test_skippy_control.py).
+With ``ankle_rate`` the law reads the true momenta instead: L (7.5) and m c_x' (for L'') get the
+ankle's column of H_G times the measured q5' (the AksIM-2 on the ankle, Sec. 7.1.9), i.e. the
+robot's angular momentum about the toe and its CoM velocity with the ankle moving. The solve
+for q10'' (4.22) still uses the rigid-ankle model. The linearisation is then stable with the
+thesis's poles (slowest -3.1 1/s, the ankle mode damped to -4.2 +- 15.7j), and so is the plant.
+Every control step (1 kHz):
 
 1. the measured state (delayed q4 / q4' through the IMU latency) is made consistent with the
    loops by :func:`~skippy_jax.kinematics.hopper_gq` (q1 = q2 = 0, dependents q3, q6..q9);
@@ -13,7 +24,8 @@ not an independent variable (eq. 7.1). Every control step (1 kHz):
    rolling term m rtoe (6.18);
 3. L = H_R11 q4' + H_R12 q10' (7.5), L' = -m g c_x (7.6) with c_x the CoM's x relative to the
    toe's contact point (-rtoe q4 in the tree: the rolling term of 6.8), corrected by the CoM
-   observer (7.8), L'' = -g (H_R01 q4' + H_R02 q10') (4.10 / 6.20);
+   observer (7.8), L'' = -g (H_R01 q4' + H_R02 q10') (4.10 / 6.20); with the ankle rate, L and
+   L'' also get h5 q5' (h5 the ankle's column: :func:`skippy_jax.skippy_info.skippy_controller_model`);
 4. the law 4.16 with pole-placement gains 4.17-4.18 for lambda1 = -1/Tc(q), lambda2 = lambda3 =
    ``control.lambda23`` (-4.5 1/s), lambda4 = ``control.lambda4`` (-6 1/s) (Sec. 7.4);
 5. eq. 4.22 / 6.27 solved for the nut force and the q10 acceleration.
@@ -110,6 +122,8 @@ class BalanceConfig:
       deflection, ~3 mm, then reads as an 8 mm CoM error); "mixed" the hip's position with the
       motor's rate. Measured with the main springs (3 s, 5 ms latency, feed-forward on): "hip"
       balances, "mixed" falls; "hip" without the feed-forward below falls after 2.8 s.
+    ankle_rate: the law's momenta include the measured ankle rate q5' (see the module doc); False
+      is eq. 7.1's literal q5' = 0, unstable on Table 7.2's ankle spring.
     spring_feedforward: with the main springs, command the nut ahead of the hip by the springs'
       change of deflection, v_nut = v_hip + (dF/dt) / k(L), dF/dt the backward difference of the
       law's force and k the springs' stiffness at the measured length (series-elastic
@@ -135,6 +149,7 @@ class BalanceConfig:
     control_dt: float = 1e-3
     substeps: int = 5
     q10_source: str = "hip"
+    ankle_rate: bool = True
     spring_feedforward: bool = True
     spring_ff_T: float = 0.03
 
@@ -258,10 +273,11 @@ class SkippyControlOutput(NamedTuple):
 
 
 def control_law(mx_tree: mjx.Model, pc: Params, y, yd, q5, u, *, cx_bias=0.0,
-                lam23=None, lam4=None) -> SkippyControlOutput:
+                lam23=None, lam4=None, q5d=None) -> SkippyControlOutput:
     """The balance controller of Sec. 7.4 at the measured state (eqs. 7.1-7.6, 4.16-4.18, 4.22).
 
-    y = (q4 rad, q10 m), yd = (q4' rad/s, q10' m/s), q5 (rad, held), u the controller input
+    y = (q4 rad, q10 m), yd = (q4' rad/s, q10' m/s), q5 (rad, held), ``q5d`` (rad/s) the measured
+    ankle rate added to L and L'' (None: q5' = 0 as in eq. 7.1), u the controller input
     (4.19, m). ``pc``: the controller's parameters (:func:`controller_params`), ``mx_tree`` its
     tree (:func:`build_controller_tree`). ``cx_bias`` (m) is added to the model's c_x: a CoM
     estimate offset minus the observer's c_xo (7.8). Poles: lambda1 = -1/Tc(q), lambda2 = lambda3
@@ -276,6 +292,9 @@ def control_law(mx_tree: mjx.Model, pc: Params, y, yd, q5, u, *, cx_bias=0.0,
     L = HX[1, 1] * yd[0] + HX[1, 2] * yd[1]  # 7.5 (H_R, 6.11)
     Ld = -m * g * cx_hat  # 7.6
     Ldd = -g * (HX[0, 1] * yd[0] + HX[0, 2] * yd[1])  # 4.10 / 6.20
+    if q5d is not None:  # the ankle's measured rate in the momenta (L and m c_x')
+        L = L + cm.h5[1] * q5d
+        Ldd = Ldd - g * cm.h5[0] * q5d
     l23 = pc.control.lambda23 if lam23 is None else lam23
     l4 = pc.control.lambda4 if lam4 is None else lam4
     kdd, kd, kL, kq = gains(bal, -1.0 / bal.Tc, l23, l23, l4)
@@ -394,16 +413,17 @@ def balance_controller(mx_tree: mjx.Model, config: BalanceConfig = BalanceConfig
                     z[4] + z[5] + z[7] - meas.q5d - meas.q67d)
         return z[0], z[4]
 
-    def law(p, q4, q5, q10, q4d, q10d, u, bias):
+    def law(p, q4, q5, q10, q4d, q10d, u, bias, q5d):
         pc = controller_params(p)
         y = jnp.stack([q4, q10])
         yd = jnp.stack([q4d, q10d])
-        return control_law(mx_tree, pc, y, yd, q5, u, cx_bias=bias), y
+        return control_law(mx_tree, pc, y, yd, q5, u, cx_bias=bias,
+                           q5d=q5d if config.ankle_rate else None), y
 
     def init(p: Params, meas: Measurement, u0, cxo0=0.0) -> ControllerState:
         dl = filters.delay_line(_n_delay(config))
         q10, q10d = q10s(meas)
-        out, _ = law(p, meas.q4, meas.q5, q10, meas.q4d, q10d, u0, -cxo0)
+        out, _ = law(p, meas.q4, meas.q5, q10, meas.q4d, q10d, u0, -cxo0, meas.q5d)
         v0 = bumpless_velocity_command(p, out.force, meas.nutd)
         dt = meas.q4.dtype
         return ControllerState(delay=dl.init(pack(meas)),
@@ -419,12 +439,12 @@ def balance_controller(mx_tree: mjx.Model, config: BalanceConfig = BalanceConfig
         q4, q4d = law_inputs(meas, z)
         cxo = state.cxo if config.observer else jnp.zeros_like(state.cxo)
         q10, q10d = q10s(meas)
-        out, y = law(p, q4, meas.q5, q10, q4d, q10d, u, cx_offset - cxo)
+        out, y = law(p, q4, meas.q5, q10, q4d, q10d, u, cx_offset - cxo, meas.q5d)
         if config.observer_aligned:
             # the observer's c_x_hat and L from time-aligned (all delayed) sensors
             # (the hip's q10' for L: L' = -m g c_x holds for the robot's true momentum; the
             # observer's 1 rad/s low-pass makes the non-collocated rate harmless here)
-            ob, _ = law(p, z[0], z[1], z[2], z[4], z[8], u, cx_offset)
+            ob, _ = law(p, z[0], z[1], z[2], z[4], z[8], u, cx_offset, z[5])
             cx_hat, L_obs = ob.cx, ob.L
         else:
             cx_hat, L_obs = out.cx + cxo, out.L

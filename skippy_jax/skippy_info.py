@@ -32,6 +32,7 @@ class SkippyControllerModel(NamedTuple):
     m: jax.Array  # () kg
     com: jax.Array  # (2,) m
     bal: dyn.Balance
+    h5: jax.Array  # (2,): the ankle column (x momentum, angular momentum about the contact) per q5'
 
 
 def apply_tree_params(mx, p: Params):
@@ -66,8 +67,10 @@ def skippy_controller_model(mx, p: Params, q, qd) -> SkippyControllerModel:
     HG, CG = dyn.reduce(H, C, Gc, g)
     m = jnp.sum(mx.body_mass)
     HX = dyn.contact_matrix(HG, m, rtoe, jnp.zeros_like(rtoe))
+    G5 = G[:, 3]  # the q5 column: p_x and L change by these per unit q5' (rows as HG's q1, q4)
+    h5 = jnp.stack([Gc[:, 0] @ H @ G5, Gc[:, 1] @ H @ G5])
     return SkippyControllerModel(HG=HG, CG=CG, m=m, com=tree_com(mx, q),
-                                 bal=dyn.balance_quantities(HX, m, p.sim.gravity))
+                                 bal=dyn.balance_quantities(HX, m, p.sim.gravity), h5=h5)
 
 
 def info(p: Params) -> dict:

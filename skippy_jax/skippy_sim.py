@@ -64,7 +64,8 @@ def default_profile(p: Params) -> np.ndarray:
 
 
 def run_hop(p: Params, *, profile=None, t_push: float | None = None, reengage: str = "touchdown",
-            t_off: float = 0.20, t_total: float = 4.0, imu_latency_ms: float = 5.0, cx_offset: float = 0.0):
+            t_off: float = 0.20, t_total: float = 4.0, imu_latency_ms: float = 5.0, cx_offset: float = 0.0,
+            ankle_rate: bool = True):
     """The hop on the MJX plant; returns (HopTrajectory, HopMetrics, info). Checks every option
     (ParamError, naming it) before compiling."""
     import jax
@@ -91,7 +92,8 @@ def run_hop(p: Params, *, profile=None, t_push: float | None = None, reengage: s
     if not (0.05 <= t_off <= 2.0):
         raise ParamError(f"--t-off {t_off!r} s is out of range: must be >= 0.05 and <= 2")
     try:
-        bc = SC.BalanceConfig.from_params(p, imu_latency=imu_latency_ms * 1e-3, observer_delay=0.3)
+        bc = SC.BalanceConfig.from_params(p, imu_latency=imu_latency_ms * 1e-3, observer_delay=0.3,
+                                          ankle_rate=bool(ankle_rate))
         cfg = H.HopConfig(balance=bc, t_push=round(t_push, 3), reengage=reengage, t_off=t_off,
                           t_total=round(t_total, 3))
     except ValueError as e:
@@ -104,13 +106,13 @@ def run_hop(p: Params, *, profile=None, t_push: float | None = None, reengage: s
             "t_balance": cfg.t_balance, "t_push": cfg.t_push, "t_off": cfg.t_off, "t_total": cfg.t_total,
             "profile_V": prof.tolist(), "imu_latency_ms": imu_latency_ms, "cx_offset": cx_offset,
             "main_springs": bool(p.springs.main_enabled),
-            "ankle_F25": float(np.asarray(p.springs.ankle_F25)),
+            "ankle_F25": float(np.asarray(p.springs.ankle_F25)), "ankle_rate": "measured" if ankle_rate else "zero",
             "servo_gain_V_per_rad_s": float(np.asarray(servo_gain(p.actuator)))}
     return tr, m, info
 
 
 def run_balance(p: Params, *, q10: float = 0.048, duration: float = 10.0, imu_latency_ms: float = 5.0,
-                cx_offset: float = 0.0):
+                cx_offset: float = 0.0, ankle_rate: bool = True):
     """Balance at a constant q10 (m) for ``duration`` s; returns (BalanceTrajectory, BalanceMetrics,
     info)."""
     import jax
@@ -127,7 +129,7 @@ def run_balance(p: Params, *, q10: float = 0.048, duration: float = 10.0, imu_la
     if not (0.1 <= duration <= 60.0):
         raise ParamError(f"--duration {duration!r} s is out of range: must be >= 0.1 and <= 60")
     try:
-        cfg = SC.BalanceConfig.from_params(p, imu_latency=imu_latency_ms * 1e-3)
+        cfg = SC.BalanceConfig.from_params(p, imu_latency=imu_latency_ms * 1e-3, ankle_rate=bool(ankle_rate))
     except ValueError as e:
         raise ParamError(str(e)) from None
     plant = SP.build_skippy_plant(p)
@@ -138,7 +140,7 @@ def run_balance(p: Params, *, q10: float = 0.048, duration: float = 10.0, imu_la
     info = {"command": "balance", "plant": "mjx", "actuation": "motor", "q10": q10, "duration": duration,
             "imu_latency_ms": imu_latency_ms, "cx_offset": cx_offset,
             "main_springs": bool(p.springs.main_enabled),
-            "ankle_F25": float(np.asarray(p.springs.ankle_F25))}
+            "ankle_F25": float(np.asarray(p.springs.ankle_F25)), "ankle_rate": "measured" if ankle_rate else "zero"}
     return tr, m, info
 
 

@@ -9,16 +9,17 @@ What each test compares against:
 * the MJX plant (contact, loops, springs, DC motor) for the 10 s motor-mode balance with a 5 ms
   IMU latency and a 5 mm CoM-estimate offset (the must-show), and the loop closure residual;
 * a linearisation of the controller on the tree with the ankle free on a torsional spring of the
-  plant's stiffness, which explains why the nominal ankle fails (and the simulation agrees).
+  plant's stiffness, which shows why the law reads the ankle's measured rate (and the simulation
+  agrees).
 
 Finding (reported, not hidden). With Table 7.2's ankle spring on Table 7.3's P8/P9 the plant's
 ankle is soft: 67 N m/rad at the operating point (3.6 cm lever arm; q5 = 0.189 rad under load).
-The rigid-ankle controller with the thesis's poles is then unstable on it: a growing 0.8 Hz
-oscillation (linearised pair 1.6 +- 4.9j 1/s), and the plant falls after ~5 s even without
-latency. The balance tests therefore stiffen the ankle spring ten times (springs.ankle_F25 =
-9550 N, q5 = 0.097 rad under load), which the linearisation puts well inside the stable region
-(boundary near 7.5x the nominal stiffness). The thesis says its ankle spring "almost doesn't
-compress while balancing", which the table values do not reproduce (skippy_plant's module doc).
+Eq. 7.1's literal law (q5' = 0 in its momenta, ``BalanceConfig(ankle_rate=False)``) with the
+thesis's poles is unstable on it: a growing 0.8 Hz oscillation (linearised pair 1.6 +- 4.9j 1/s);
+in an earlier measurement of this suite the plant fell after ~3.5 s with the 5 mm offset. The
+default law adds the measured ankle rate (the AksIM-2 on the ankle) to its momenta L and m c_x'
+(skippy_control's module doc); its linearisation is stable with the same poles, and the
+balance tests here run it on the nominal spring, as the must-show asks.
 
 Numerics: float64 (conftest). One jitted balance rollout (``config`` and the plant static, the
 parameters traced) serves every simulation here; compile time dominates on 2 CPU cores.
@@ -37,7 +38,6 @@ from skippy_jax.kinematics import hopper_gq_checked
 from skippy_jax.skippy_model import skippy_H_C
 
 Q10 = 0.048  # m: the thesis's leg-angle command (Sec. 7.4)
-STIFF_F25 = 9550.0  # N: the ankle spring stiffened ten times (see the module doc)
 T_BALANCE = 10.0  # s
 OFFSET = 0.005  # m: CoM-estimate offset
 
@@ -49,12 +49,11 @@ def p_nominal():
 
 @pytest.fixture(scope="module")
 def p(p_nominal):
-    return p_nominal.set("springs.ankle_F25", STIFF_F25)
+    return p_nominal  # Table 7.2's ankle spring (F25 = 955 N)
 
 
 @pytest.fixture(scope="module")
 def plant(p_nominal):
-    # the ankle spring is not a model field (passive_forces reads p), so one plant serves both
     return SP.build_skippy_plant(p_nominal)
 
 
@@ -136,7 +135,7 @@ def test_com_observer_closed_form():
 
 
 def test_balances_10s_with_latency_and_offset_removed_by_observer(balanced_run, plant, p):
-    """skippy2d (stiffened ankle, see the module doc) balances 10 s at q10 = 0.048 m in motor mode
+    """skippy2d (Table 7.2's ankle spring) balances 10 s at q10 = 0.048 m in motor mode
     (1 kHz law -> integrated velocity -> 5 kHz servo -> DC motor in the MJX plant) with a 5 ms IMU
     latency and a 5 mm CoM-estimate offset that the observer removes. Checks:
 
@@ -175,7 +174,7 @@ def test_loop_closure_residual_below_0p1mm_while_balancing(balanced_run):
 
 def test_bumpless_start_holds_the_nut(balanced_run, plant, p):
     """The integrator starts at the bumpless command (v + F/k_s), so the first servo voltages equal
-    the static equilibrium's holding voltage (2.09 V at q10 = 0.048 m with the stiff ankle's q5)
+    the static equilibrium's holding voltage (2.09 V at q10 = 0.048 m, q5 = 0.189 rad)
     to 5 %: the nut is supported from the first step instead of dropping from 0 V."""
     tr, _ = balanced_run
     v_hold = float(SC.reference_state(plant, p, Q10).voltage)
@@ -183,7 +182,7 @@ def test_bumpless_start_holds_the_nut(balanced_run, plant, p):
 
 
 # --------------------------------------------------------------------------------------------
-# The nominal ankle: why it is not the balance tests' setting
+# The nominal ankle: why the law reads the ankle's rate
 # --------------------------------------------------------------------------------------------
 
 
@@ -202,20 +201,20 @@ def _ankle_stiffness(plant, p, qpos):
     return float(jax.grad(jax.grad(U))(qpos[3]))
 
 
-def _closed_loop_eigs(p, tree, plant, k5):
+def _closed_loop_eigs(p, tree, plant, k5, ankle_rate):
     """Eigenvalues (1/s) of the law on the tree with q5 free on a torsional spring k5 (N m/rad)
-    about the static q5 (q10'' imposed as commanded; q4, q5 measured exactly, the law's model
-    holding q5' = 0 as in 7.1)."""
+    about the static q5 (q10'' imposed as commanded; q4, q5 measured exactly; the law's momenta
+    with the measured q5' when ``ankle_rate``, else q5' = 0 as in 7.1)."""
     eq = SP.static_equilibrium(plant, p, Q10)
     x0 = jnp.stack([eq.qpos[2], eq.qpos[3], jnp.asarray(Q10), 0.0, 0.0, 0.0])
     x = x0
     for _ in range(6):  # the loop's own equilibrium (c_x = 0 in the law's model)
-        J = _loop_jac(p, tree, k5, x0, x)
-        x = x.at[:3].add(jnp.linalg.lstsq(J[3:, :3], -_loop_f(p, tree, k5, x0, x)[3:])[0])
-    return np.linalg.eigvals(np.asarray(_loop_jac(p, tree, k5, x0, x)))
+        J = _loop_jac(p, tree, k5, x0, x, ankle_rate)
+        x = x.at[:3].add(jnp.linalg.lstsq(J[3:, :3], -_loop_f(p, tree, k5, x0, x, ankle_rate)[3:])[0])
+    return np.linalg.eigvals(np.asarray(_loop_jac(p, tree, k5, x0, x, ankle_rate)))
 
 
-def _loop_f_impl(p, tree, k5, x0, x):
+def _loop_f_impl(p, tree, k5, x0, x, ankle_rate):
     pc = SC.controller_params(p)
     q5e = x0[1]
 
@@ -230,34 +229,36 @@ def _loop_f_impl(p, tree, k5, x0, x):
         return Gc.T @ H @ Gc, Gc.T @ (C + H @ g)
 
     tau0 = dyn(x0)[1][1]  # the spring's preload: static balance of the q5 row at x0
-    out = SC.control_law(tree, pc, jnp.stack([x[0], x[2]]), jnp.stack([x[3], x[5]]), x[1], Q10)
+    out = SC.control_law(tree, pc, jnp.stack([x[0], x[2]]), jnp.stack([x[3], x[5]]), x[1], Q10,
+                         q5d=x[4] if ankle_rate else None)
     HG, CG = dyn(x)
     a = jnp.linalg.solve(HG[:2, :2], jnp.stack([-CG[0] - HG[0, 2] * out.qdd,
                                                  -CG[1] + tau0 - k5 * (x[1] - q5e) - HG[1, 2] * out.qdd]))
     return jnp.concatenate([x[3:], jnp.stack([a[0], a[1], out.qdd])])
 
 
-_loop_f = jax.jit(_loop_f_impl)
-_loop_jac = jax.jit(jax.jacfwd(_loop_f_impl, argnums=4))
+_loop_f = jax.jit(_loop_f_impl, static_argnums=5)
+_loop_jac = jax.jit(jax.jacfwd(_loop_f_impl, argnums=4), static_argnums=5)
 
 
-def test_nominal_ankle_is_unstable_and_the_stiff_one_is_not(p_nominal, p, tree, plant, rollout):
-    """Why the balance tests stiffen the ankle. Linearisation: with the plant's ankle stiffness at
-    its operating point (67 N m/rad nominal) the rigid-ankle law has an unstable oscillatory pair
-    (max real part > 0.5 1/s, ~0.8 Hz); with the stiffened spring's (measured here) every
-    eigenvalue is in the left half-plane. Simulation (the must-show's 10 s rollout with the 5 mm
-    offset, nominal F25): the plant falls (at ~3.5 s; with no offset the oscillation grows more
-    slowly and it falls at ~18 s). Thresholds are far from the measured values, not tuned."""
-    eq_n = SP.static_equilibrium(plant, p_nominal, Q10)
-    eq_s = SP.static_equilibrium(plant, p, Q10)
-    k_nom, k_stiff = _ankle_stiffness(plant, p_nominal, eq_n.qpos), _ankle_stiffness(plant, p, eq_s.qpos)
+def test_literal_law_is_unstable_on_the_nominal_ankle_and_the_ankle_rate_fixes_it(p, tree, plant):
+    """Linearisation at the operating point, with the plant's ankle stiffness there (67 N m/rad,
+    measured here from the spring's energy): eq. 7.1's q5' = 0 law has an unstable oscillatory
+    pair (measured 1.61 +- 4.93j 1/s: bound max Re > 0.5, |Im| > 2); the law with the measured
+    ankle rate has every eigenvalue left of -1 1/s (measured: slowest -3.1, the ankle mode
+    -4.2 +- 15.7j), and stays so with the spring twice and four times as stiff. The simulation
+    of the same law on the MJX plant is the 10 s must-show test above. Bounds are far from the
+    measured values, not tuned."""
+    eq = SP.static_equilibrium(plant, p, Q10)
+    k_nom = _ankle_stiffness(plant, p, eq.qpos)
     assert 50.0 < k_nom < 90.0, k_nom
-    ev_nom = _closed_loop_eigs(p_nominal, tree, plant, k_nom)
-    ev_stiff = _closed_loop_eigs(p, tree, plant, k_stiff)
-    unstable = ev_nom[ev_nom.real > 0]
-    assert unstable.size and np.max(unstable.real) > 0.5 and np.max(np.abs(unstable.imag)) > 2.0, ev_nom
-    assert np.max(ev_stiff.real) < 0.0, ev_stiff
-    _, m = rollout(p_nominal, OFFSET)
-    assert not bool(m.balanced)
-    print(f"\nankle stiffness nominal {k_nom:.1f} N m/rad, stiffened {k_stiff:.1f} N m/rad; "
-          f"nominal unstable eigenvalues {np.round(unstable, 2)}; stiff max Re {np.max(ev_stiff.real):.3f}")
+    ev_lit = _closed_loop_eigs(p, tree, plant, k_nom, False)
+    unstable = ev_lit[ev_lit.real > 0]
+    assert unstable.size and np.max(unstable.real) > 0.5 and np.max(np.abs(unstable.imag)) > 2.0, ev_lit
+    worst = []
+    for k in (k_nom, 2 * k_nom, 4 * k_nom):
+        ev = _closed_loop_eigs(p, tree, plant, k, True)
+        assert np.max(ev.real) < -1.0, (k, ev)
+        worst.append(float(np.max(ev.real)))
+    print(f"\nankle stiffness {k_nom:.1f} N m/rad; q5' = 0 law: unstable {np.round(unstable, 2)}; "
+          f"with the ankle rate: max Re {np.round(worst, 2)} at 1x, 2x, 4x")
