@@ -291,15 +291,13 @@ def _plot_qr(path, t, y, p, slopes):
 # Ch.7: Skippy 2D (springs, balance on the springy leg, the hop) on the MJX plant
 # --------------------------------------------------------------------------------------------
 
-STIFF_ANKLE_F25 = 9550.0  # N: Table 7.2's ankle spring x 10 (tests/test_skippy_control.py says why)
-
-
-def _ch7_balance(out: Path, s: Summary, key: str, p, title: str) -> tuple[dict, np.ndarray]:
+def _ch7_balance(out: Path, s: Summary, key: str, p, title: str, **kw) -> tuple[dict, np.ndarray]:
     """10 s of balance at q10 = 0.048 m, 5 ms IMU latency, 5 mm CoM-estimate offset (observer on):
-    run, write ``out/key``, keep the metrics; returns them (and the trajectory's q4)."""
+    run, write ``out/key``, keep the metrics; returns them (and the trajectory's q4). ``kw`` go
+    to :func:`skippy_sim.run_balance` (``ankle_rate``)."""
     from skippy_jax import skippy_sim as K
 
-    tr, m, info = K.run_balance(p, duration=10.0, imu_latency_ms=5.0, cx_offset=0.005)
+    tr, m, info = K.run_balance(p, duration=10.0, imu_latency_ms=5.0, cx_offset=0.005, **kw)
     md = K.write_outputs(out / key, p, tr, m, info, title=title)
     s.metrics[key.replace("fig7_", "ch7_")] = md
     return md, np.asarray(tr.q4)
@@ -324,32 +322,32 @@ def ch7(out: Path, s: Summary):
           "; ".join(rows), f"{CMD} ch7")
     steps.update()
 
-    nominal = sj.load("models/skippy2d.toml")
-    stiff = nominal.set("springs.ankle_F25", STIFF_ANKLE_F25)
+    nominal = sj.load("models/skippy2d.toml")  # Table 7.2's ankle spring (F25 = 955 N)
     # balance: 10 s at q10 = 0.048 m, 5 ms IMU latency, 5 mm CoM-estimate offset, observer on
-    bal_cmd = ("skippy simulate models/skippy2d.toml --command balance --cx-offset 0.005 "
-               f"--set springs.ankle_F25={STIFF_ANKLE_F25:g} --out DIR")
-    md, _ = _ch7_balance(out, s, "fig7_balance", stiff,
-                         "Skippy balances 10 s at q10 = 48 mm (5 ms IMU latency, 5 mm CoM offset; ankle F25 x10)")
-    s.row("Sec. 7.4 balance 10 s at q10 = 0.048 m, motor mode, MJX plant, 5 ms latency, 5 mm CoM offset "
-          "(ankle spring stiffened x10: see README)", "balances; observer removes the offset",
+    bal_cmd = "skippy simulate models/skippy2d.toml --command balance --cx-offset 0.005 --out DIR"
+    md, _ = _ch7_balance(out, s, "fig7_balance", nominal,
+                         "Skippy balances 10 s at q10 = 48 mm (5 ms IMU latency, 5 mm CoM offset)")
+    s.row("Sec. 7.4 balance 10 s at q10 = 0.048 m, motor mode, MJX plant, 5 ms latency, 5 mm CoM offset, "
+          "Table 7.2's ankle spring (q5 = 0.19 rad under load); the law's momenta with the measured ankle rate",
+          "balances; observer removes the offset",
           f"balanced = {md['balanced']}; law c_x - true c_x after 10 s = {md['final_cx_error'] * 1e3:.3f} mm; "
           f"observer {md['final_cxo'] * 1e3:.2f} mm; max loop residual {md['max_residual']:.1e} m; "
           f"max |V| commanded {md['max_abs_voltage_cmd']:.1f} V (battery 24 V)", bal_cmd)
     steps.update()
-    md, q4 = _ch7_balance(out, s, "fig7_balance_nominal_ankle", nominal,
-                          "Table 7.2's ankle spring: the rigid-ankle controller does not hold it")
+    md, q4 = _ch7_balance(out, s, "fig7_balance_literal_ankle", nominal,
+                          "Eq. 7.1's literal q5' = 0 in the law's momenta: it does not hold the ankle spring",
+                          ankle_rate=False)
     bad = np.flatnonzero(~np.isfinite(q4) | (np.abs(q4 - q4[0]) > 0.5))
     t_fall = f"{bad[0] * 1e-3:.2f} s" if bad.size else "never"
-    s.row("Same balance with Table 7.2's ankle spring (F25 = 955 N; q5 = 0.19 rad under load)",
+    s.row("Same balance with eq. 7.1's q5' = 0 in the law's momenta (the ankle treated as rigid in L too)",
           "balances (the thesis's ankle 'almost doesn't compress')",
           f"balanced = {md['balanced']} (|q4 - q4_ref| > 0.5 rad at {t_fall}): a growing 0.8 Hz ankle "
           f"oscillation, linearised pair 1.6 +- 4.9j 1/s (tests/test_skippy_control.py)",
-          "skippy simulate models/skippy2d.toml --command balance --cx-offset 0.005 --out DIR")
+          bal_cmd.replace("--out DIR", "--ankle-rate zero --out DIR"))
     steps.update()
 
     # the same balance with the main springs in series (the series-elastic feed-forward on)
-    ms = stiff.set("springs.main_enabled", True)
+    ms = nominal.set("springs.main_enabled", True)
     md, _ = _ch7_balance(out, s, "fig7_balance_main_springs", ms,
                          "Balance with the main springs (series-elastic feed-forward), 5 mm CoM offset")
     s.row("Balance 10 s with the main springs enabled (not in the thesis: its Ch.7 used rigid links); "
@@ -360,14 +358,14 @@ def ch7(out: Path, s: Summary):
     steps.update()
 
     # the hop: touchdown re-engagement, timed re-engagement, main springs
-    hop_cmd = f"skippy simulate models/skippy2d.toml --command hop --set springs.ankle_F25={STIFF_ANKLE_F25:g}"
+    hop_cmd = "skippy simulate models/skippy2d.toml --command hop"
     for key, p, kw, what, cmd in (
-        ("fig7_18_hop", stiff, {"reengage": "touchdown"}, "rigid links, controller on at the detected touchdown",
+        ("fig7_18_hop", nominal, {"reengage": "touchdown"}, "rigid links, controller on at the detected touchdown",
          f"{hop_cmd} --out DIR"),
-        ("fig7_18_hop_timed", stiff, {"reengage": "time", "t_off": 0.20},
-         "rigid links, controller on 0.20 s after the push (a set time, as in the thesis; 0.22 s falls)",
+        ("fig7_18_hop_timed", nominal, {"reengage": "time", "t_off": 0.20},
+         "rigid links, controller on 0.20 s after the push (a set time, as in the thesis; 0.19 s falls, 0.20-0.26 s re-balance)",
          f"{hop_cmd} --reengage time --out DIR"),
-        ("fig7_19_hop_main_springs", stiff.set("springs.main_enabled", True), {"reengage": "touchdown"},
+        ("fig7_19_hop_main_springs", ms, {"reengage": "touchdown"},
          "main springs in series with the push rods", f"{hop_cmd} --set springs.main_enabled=true --out DIR"),
     ):
         tr, m, info = K.run_hop(p, t_total=4.0, imu_latency_ms=5.0, **kw)
@@ -378,7 +376,8 @@ def ch7(out: Path, s: Summary):
         s.row(f"Sec. 7.4 hop, {what}: apex rise, flight, landing", "about 5 cm; lands and balances",
               f"rise {md['apex_measured'] * 100:.2f} cm (v^2/2g {md['apex_ballistic'] * 100:.2f} cm), flight "
               f"{md['flight_time']:.3f} s, touchdown {md['t_touchdown']:.3f} s, rebalanced = {md['rebalanced']}, "
-              f"fell = {md['fell']}, max loop residual {md['max_residual']:.1e} m", cmd)
+              f"fell = {md['fell']}, bounce after landing {md['max_toe_after_landing'] * 100:.1f} cm (toe's highest "
+              f"point), max loop residual {md['max_residual']:.1e} m", cmd)
         steps.update()
     steps.close()
 

@@ -191,7 +191,7 @@ def _simulate_skippy(args, p) -> int:
                                 t_total=4.0 if args.duration is None else args.duration,
                                 imu_latency_ms=lat, cx_offset=args.cx_offset, ankle_rate=ankle_rate)
         keys = ("v_takeoff", "vz_liftoff", "apex_ballistic", "apex_measured", "t_touchdown", "flight_time",
-                "rebalanced", "fell", "max_abs_voltage", "max_abs_voltage_cmd", "max_residual")
+                "rebalanced", "fell", "max_toe_after_landing", "max_abs_voltage", "max_abs_voltage_cmd", "max_residual")
         png = "hop.png"
     elif args.command == "balance":
         tr, m, info = K.run_balance(p, duration=10.0 if args.duration is None else args.duration,

@@ -64,37 +64,32 @@ from ._compat import mjx
 __all__ = ["HopConfig", "HopTrajectory", "HopMetrics", "profile_voltage", "hop_rollout",
            "hop_metrics", "push_rollout", "PushResult", "DEFAULT_PROFILE", "DEFAULT_PROFILE_MAIN_SPRINGS",
            "DEFAULT_T_PUSH", "takeoff_features", "tune_residuals", "tune_profile", "plant_momentum",
-           "REENGAGE"]
+           "REENGAGE", "hop_score", "search_profile"]
 
 REENGAGE = ("time", "touchdown")
 
 DEFAULT_T_PUSH = 0.24  # s: the default profile's duration
-# V, 11 samples 24 ms apart over DEFAULT_T_PUSH. Found on the MJX plant (float64, iterations = 1,
-# pyramidal cone) with the ankle spring stiffened to springs.ankle_F25 = 9550 N (the balance
-# tests' setting: see tests/test_skippy_control.py for why), pushing from the static
-# equilibrium at q10 = 0.048 m, by scipy.optimize.least_squares (trust-region reflective, bounds
-# +-23.5 V, <= 40 evaluations, Jacobians by jax.jacfwd through the push rollout) on residuals:
-#   5 (vz(t_pe) - 1.0 m/s), t_pe the push's end (= HopMetrics.v_takeoff with t_measure = 0);
-#   3 vx and 3 L_cm (kg m^2/s, about the CoM), 30 ms after t_pe (in flight: both conserved; a
-#     landing the balance controller can catch needs both near 0);
-#   50 max(0, toe(t_pe) + 0.1 mm) and 50 max(0, 2 mm - toe(t_pe + 10 ms)): in contact at the
-#     push's end, airborne 10 ms later (so v_takeoff is the lift-off velocity);
-#   W max(0, toe(t) + margin) every 1 ms of the push: the toe stays in contact (the gradient path);
-#   0.003 x the differences of neighbouring samples.
-# First W = 50, margin 0.15 mm from three random starts N(8, 7) V (seed 1; the best one left the
-# toe 0.06 mm off the ground for 5 ms mid-push), then refined from it with W = 300, margin
-# 0.3 mm; values rounded to 0.01 V. On that plant: v_takeoff 1.000 m/s, lift-off vz 0.986 m/s,
-# vx 0.055 m/s, apex 5.0 cm, flight 0.20 s, re-balanced after the landing.
-DEFAULT_PROFILE = np.array([6.52, 0.79, 6.53, 1.9, 8.11, 3.29, 9.33, 6.41, 7.32, 20.99, -2.1])
+# V, 11 samples 24 ms apart over DEFAULT_T_PUSH, for models/skippy2d.toml as shipped (Table 7.2's
+# ankle spring, rigid links), MJX plant, float64, iterations = 1, pyramidal cone, pushing from the
+# static equilibrium at q10 = 0.048 m after 0.2 s of balance, 5 ms IMU latency, touchdown
+# re-engagement. Found in two steps, because the smooth take-off objectives cannot see the
+# landing and the soft ankle (q5 = 0.19 rad under load) makes them a poor guide:
+# 1. :func:`tune_profile` (least squares through the push, margins 0.03 / 0.06 mm, w_vx = w_L = 6)
+#    from random starts N(10, 6) V (seed 5): best take-off 1.26 m/s, no landing checked;
+# 2. :func:`search_profile` (the cross-entropy method on whole hops scored by :func:`hop_score`)
+#    from it: 64 hops per iteration, 8 elites, std 3 V for 10 iterations (seed 1), then std 1.5 V
+#    for 10 more (seed 3) from that best (``python -m experiments.search_hop``, 2-core CPU, 12 min).
+# On that setting: lift-off vz 1.014 m/s, vz at the push's end 1.023 m/s, re-balanced after the
+# landing.
+DEFAULT_PROFILE = np.array([7.93, 2.9, 8.82, 11.58, 16.23, 14.35, 14.39, 3.38, 0.17, 6.63, 14.15])
 # V, the same 11 x 24 ms layout, for the main springs in series with the push rods
-# (springs.main_enabled = true; ankle_F25 = 9550 N as above). Found by :func:`tune_profile`
-# (stage (w_contact 50, margin 0.15 mm) only: the deeper margin of the second stage cannot be met
-# with the springs) from DEFAULT_PROFILE: 40 evaluations with the default weights, then 60 with
-# w_v = 10, w_vx = w_L = 6. On the push from the static equilibrium: vz at the push's end
-# 0.960 m/s, 30 ms later vx 0.080 m/s and L_cm 0.160 kg m^2/s (the rigid profile's are ~0.05 and
-# ~0), toe in contact to the end and airborne 10 ms later. Not better tuned yet: see README.
-DEFAULT_PROFILE_MAIN_SPRINGS = np.array([10.38, 2.64, -0.8, 11.02, -8.7, 23.52, -7.91, 15.17, 23.52, -7.12,
-                                         -23.52])
+# (springs.main_enabled = true; otherwise as above). Found by :func:`search_profile` from
+# DEFAULT_PROFILE (64 hops per iteration, 8 elites, std 3 V, 12 iterations, seed 5): lift-off
+# vz 0.989 m/s, vz at the push's end 1.039 m/s, rise 5.0 cm, flight 0.225 s. NOT a landing: the
+# robot lands with its CoM ~25 cm ahead of the toe and falls. Every profile the search met that
+# re-balanced took off at <= 0.6 m/s; least squares through the push with the landing posture
+# in the objective (w_cx, t_after = 0.19 s) fell to 0.3 m/s. See README (the open point).
+DEFAULT_PROFILE_MAIN_SPRINGS = np.array([10.15, 3.88, 4.03, 11.06, 16.11, 14.65, 14.78, 0.95, 0.34, 4.51, 14.16])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -190,6 +185,7 @@ class HopMetrics(NamedTuple):
     max_abs_voltage_cmd: jax.Array  # V: max |commanded voltage| (> battery: saturated)
     final_cx: jax.Array  # m: mean CoM x relative to the toe over the last 0.5 s
     final_q10: jax.Array  # m: mean q10 over the last 0.5 s
+    max_toe_after_landing: jax.Array  # m: highest toe point after the first touchdown (a bounce: > 0; nan: no touchdown)
 
 
 class _Carry(NamedTuple):
@@ -314,6 +310,7 @@ def hop_metrics(tr: HopTrajectory, p: Params, q_ref, config: HopConfig) -> HopMe
     t_td = jnp.where(any_td, tr.t[i_td], nan)
     in_flight = (k >= i_lo) & jnp.where(any_td, k <= i_td, True) & any_lo
     apex = jnp.max(jnp.where(in_flight, tr.com[:, 1], -jnp.inf)) - jnp.where(any_lo, tr.com[i_lo, 1], nan)
+    bounce = jnp.where(any_td, jnp.max(jnp.where(k > i_td, tr.toe_z, -jnp.inf)), nan)
     on = tr.phase == 3
     t_on = jnp.where(jnp.any(on), tr.t[jnp.argmax(on)], nan)
     fell = jnp.any(tr.com[:, 1] < config.fall_height) | ~jnp.all(jnp.isfinite(tr.com))
@@ -331,7 +328,8 @@ def hop_metrics(tr: HopTrajectory, p: Params, q_ref, config: HopConfig) -> HopMe
                       flight_time=t_td - t_lo, rebalanced=rebalanced, fell=fell,
                       max_residual=jnp.max(jnp.where(jnp.isfinite(tr.residual), tr.residual, jnp.inf)),
                       max_abs_voltage=jnp.minimum(jnp.max(tr.voltage_cmd), p.motor.battery),
-                      max_abs_voltage_cmd=jnp.max(tr.voltage_cmd), final_cx=final_cx, final_q10=final_q10)
+                      max_abs_voltage_cmd=jnp.max(tr.voltage_cmd), final_cx=final_cx, final_q10=final_q10,
+                      max_toe_after_landing=bounce)
 
 
 class PushResult(NamedTuple):
@@ -494,3 +492,58 @@ def tune_profile(plant: SP.SkippyPlant, p: Params, x0, *, t_push: float = DEFAUL
                             bounds=(-bound, bound), method="trf", max_nfev=max_nfev, verbose=verbose)
         x = sol.x
     return np.round(x, 2), feats(jnp.asarray(np.round(x, 2)))
+
+
+# --------------------------------------------------------------------------------------------
+# A landing-aware search: the cross-entropy method over whole hops (batched, GPU-friendly)
+# --------------------------------------------------------------------------------------------
+
+
+def hop_score(m: HopMetrics, v_target: float = 1.0):
+    """A hop's cost for the search (lower is better; shapes follow ``m``): the lift-off and the
+    push's-end vertical CoM velocities' distances from ``v_target`` (m/s), plus 1 for a hop that
+    is not re-balanced, 1 more for a fall, and 2 for no lift-off (nan metrics); plus 0.1 x the
+    final CoM offset from the toe (cm, at most 1) and up to 1 for a bounce after the landing
+    (the toe's highest point after the touchdown, 1 per 5 mm, at most 1). Event-based and discontinuous on purpose: it scores the
+    whole hop, landing included, where the smooth take-off objectives cannot see the landing."""
+    vlo = jnp.where(jnp.isfinite(m.vz_liftoff), m.vz_liftoff, 0.0)
+    miss = jnp.abs(vlo - v_target) + jnp.abs(jnp.nan_to_num(m.v_takeoff) - v_target)
+    cx = jnp.where(jnp.isfinite(m.final_cx), jnp.abs(m.final_cx), 1.0)
+    bounce = jnp.where(jnp.isfinite(m.max_toe_after_landing), m.max_toe_after_landing, 1.0)
+    return (miss + 1.0 * ~m.rebalanced + 1.0 * m.fell + 2.0 * ~jnp.isfinite(m.vz_liftoff)
+            + 10.0 * jnp.minimum(cx, 0.1) + jnp.clip(bounce / 5e-3, 0.0, 1.0))
+
+
+def search_profile(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, mean, std, *,
+                   n_samples: int = 256, n_elite: int = 16, iters: int = 8, seed: int = 0,
+                   config: HopConfig = HopConfig(), bound: float | None = None,
+                   v_target: float = 1.0, log=None):
+    """The cross-entropy method over push profiles scored on the whole hop (:func:`hop_score`):
+    each iteration samples ``n_samples`` profiles from N(mean, std) (V, clipped to +-``bound``,
+    default 98 % of the battery), runs them as one vmapped :func:`hop_rollout`, and refits mean
+    and std to the ``n_elite`` best. ``mean`` and ``std`` (K,) V; ``log(i, best_cost, metrics)``
+    is called after each iteration. Returns (best profile (K,) numpy V rounded to 0.01 V, its
+    HopMetrics, the best cost per iteration)."""
+    bound = 0.98 * float(np.asarray(p.motor.battery)) if bound is None else bound
+    run = jax.jit(jax.vmap(lambda x: hop_rollout(plant, mx_tree, p, x, config=config)[1]))
+    rng = np.random.default_rng(seed)
+    mean, std = np.asarray(mean, float), np.asarray(std, float)
+    best_x, best_c, best_m, hist = None, np.inf, None, []
+    for i in range(iters):
+        X = np.clip(mean + std * rng.standard_normal((n_samples, mean.size)), -bound, bound)
+        X = np.round(X, 2)
+        if best_x is not None:
+            X[0] = best_x  # elitism: the best so far stays in the population
+        m = run(jnp.asarray(X))
+        c = np.asarray(hop_score(m, v_target))
+        c = np.where(np.isfinite(c), c, np.inf)
+        order = np.argsort(c)
+        elite = X[order[:n_elite]]
+        mean, std = elite.mean(0), elite.std(0) + 0.2
+        if c[order[0]] < best_c:
+            best_c, best_x = float(c[order[0]]), X[order[0]].copy()
+            best_m = jax.tree_util.tree_map(lambda a: np.asarray(a)[order[0]], m)
+        hist.append(best_c)
+        if log is not None:
+            log(i, best_c, best_m)
+    return best_x, best_m, hist

@@ -10,9 +10,9 @@ What each test compares against:
   toe, q10 back at the command, no fall);
 * central finite differences of the MJX rollout for ``jax.grad`` of the take-off velocity.
 
-Setting: the ankle spring stiffened ten times (springs.ankle_F25 = 9550 N), as in the balance
-tests (tests/test_skippy_control.py explains why the nominal ankle cannot be balanced by the
-rigid-ankle controller); 5 ms IMU latency, CoM observer on; float64 (conftest). Each jitted
+Setting: models/skippy2d.toml as shipped (Table 7.2's ankle spring, F25 = 955 N; the balance law
+reads the ankle's measured rate, tests/test_skippy_control.py says why); 5 ms IMU latency, CoM
+observer on; float64 (conftest). Each jitted
 function compiles once; compile time dominates on 2 CPU cores.
 """
 
@@ -26,13 +26,12 @@ from skippy_jax import hop as H
 from skippy_jax import skippy_control as SC
 from skippy_jax import skippy_plant as SP
 
-STIFF_F25 = 9550.0  # N
 G = 9.81
 
 
 @pytest.fixture(scope="module")
 def p():
-    return skippy_jax.load("models/skippy2d.toml", **{"springs.ankle_F25": STIFF_F25})
+    return skippy_jax.load("models/skippy2d.toml")
 
 
 @pytest.fixture(scope="module")
@@ -60,6 +59,32 @@ def test_profile_voltage_interpolates_the_samples():
     np.testing.assert_allclose(v, [0.0, 0.0, 5.0, 10.0, 3.0, -4.0 + 14.0 * 1e-4 / 0.1, 0.0, 0.0], atol=1e-9)
 
 
+def _metrics(**kw):
+    base = dict(v_takeoff=1.0, apex_ballistic=0.051, apex_from_measure=0.051, vz_liftoff=1.0, vx_liftoff=0.0,
+                t_liftoff=0.44, apex_measured=0.05, t_touchdown=0.64, t_reengage=0.64, flight_time=0.2,
+                rebalanced=True, fell=False, max_residual=1e-6, max_abs_voltage=20.0, max_abs_voltage_cmd=20.0,
+                final_cx=0.0, final_q10=0.048, max_toe_after_landing=-1e-5)
+    base.update(kw)
+    return H.HopMetrics(**{k: jnp.asarray(v) for k, v in base.items()})
+
+
+def test_hop_score_orders_whole_hops():
+    """hop.hop_score (the landing-aware search's cost) against its definition on hand-made metrics:
+    a clean 1.0 m/s re-balanced hop costs 0; 5 % slow costs 0.1 (both velocities 0.05 off); a
+    10 mm bounce costs 1 (capped), as does a hop that is not re-balanced; a fall costs 2 more than
+    that, no lift-off (nan) 2 more (nan metrics scored, never propagated)."""
+    c = lambda **kw: float(H.hop_score(_metrics(**kw)))  # noqa: E731
+    assert c() == pytest.approx(0.0, abs=1e-12)
+    assert c(v_takeoff=0.95, vz_liftoff=0.95) == pytest.approx(0.1)
+    assert c(max_toe_after_landing=0.01) == pytest.approx(1.0)
+    assert c(max_toe_after_landing=0.0025) == pytest.approx(0.5)
+    assert c(rebalanced=False) == pytest.approx(1.0)
+    assert c(rebalanced=False, fell=True) == pytest.approx(2.0)
+    nan = float("nan")
+    lost = c(vz_liftoff=nan, v_takeoff=0.3, rebalanced=False, max_toe_after_landing=nan)
+    assert np.isfinite(lost) and lost == pytest.approx(1.0 + 0.7 + 1.0 + 2.0 + 1.0)
+
+
 def test_default_hop_takes_off_at_1m_s_rises_5cm_lands_and_rebalances(hop_run):
     """The default profile (balance 0.2 s at q10 = 0.048 m, 0.24 s push, 0 V in flight, the
     controller back on at the detected touchdown):
@@ -72,7 +97,11 @@ def test_default_hop_takes_off_at_1m_s_rises_5cm_lands_and_rebalances(hop_run):
     * a real flight (0.15-0.25 s; 2 v / g = 0.20 s), a touchdown and a re-engagement;
     * balanced again: no fall, toe on the ground over the last 0.5 s, CoM within 5 mm of the
       toe and q10 within 5 mm of 0.048 m at the end (4 s);
-    * the loops stay closed (< 1e-4 m) through the push and the landing."""
+    * the loops stay closed (< 1e-4 m) through the push and the landing.
+
+    Not asserted, reported: the landing bounces. The soft ankle spring takes the impact (q5 from
+    0.08 to 0.61 rad) and returns it, and the toe leaves the ground again for ~0.25 s (measured
+    ``max_toe_after_landing`` 7.7 cm) before the controller settles the robot."""
     tr, m = hop_run
     v_to, v_lo = float(m.v_takeoff), float(m.vz_liftoff)
     assert abs(v_to - 1.0) < 0.05, v_to
@@ -90,6 +119,7 @@ def test_default_hop_takes_off_at_1m_s_rises_5cm_lands_and_rebalances(hop_run):
           f"apex ballistic {float(m.apex_ballistic) * 100:.2f} cm, measured {float(m.apex_measured) * 100:.2f} cm, "
           f"flight {float(m.flight_time):.3f} s, touchdown {float(m.t_touchdown):.3f} s, "
           f"final cx {float(m.final_cx) * 1e3:.2f} mm, q10 {float(m.final_q10) * 1e3:.2f} mm, "
+          f"bounce after landing {float(m.max_toe_after_landing) * 100:.1f} cm, "
           f"max residual {float(m.max_residual):.1e} m, max |V| commanded {float(m.max_abs_voltage_cmd):.1f} V (applied {float(m.max_abs_voltage):.1f} V)")
 
 
@@ -98,12 +128,12 @@ def test_takeoff_velocity_gradient_matches_central_differences(plant, p):
     push's end) wrt the 11 profile samples, on the MJX plant with iterations = 1 and the
     pyramidal cone (the gradient path, DESIGN.md), against central differences with h = 1e-4 V.
     The toe stays in contact through the whole push (no contact switches: where MJX's hard
-    ``dist < 0`` test would make the loss jagged). The push is only piecewise smooth in the
-    profile: a step of h = 1e-3 V straddles a kink at the default profile (not a contact switch:
-    the penetration stays > 0 and the actuator is far from its force limit; most likely an
-    active-set change of the pyramid's friction facets in the constraint solver, not identified) (measured: FD then differs from grad by 1.7e-2 relative, one-sided slopes
-    disagree; FD with h = 3e-4 and 1e-4 agree with grad to 4e-9 and with each other). Tolerance
-    1e-2 relative to the largest component (the brief's); FD truncation at h = 1e-4 is ~h^2."""
+    ``dist < 0`` test would make the loss jagged; measured min penetration 0.010 mm). The push
+    is only piecewise smooth in the profile: with the earlier, stiff-ankle profile a step of
+    h = 1e-3 V straddled a kink that was not a contact switch (FD then 1.7e-2 from grad). At
+    this profile, measured: FD with h = 1e-4, 3e-4 and 1e-3 V agree with grad to 1.2e-8, 1.9e-9
+    and 1.5e-5 relative. Tolerance 1e-2 relative to the largest component (the brief's); FD
+    truncation at h = 1e-4 is ~h^2."""
     assert plant.mj.opt.iterations == 1
     assert plant.mj.opt.cone == 0  # mjCONE_PYRAMIDAL
     ref = SC.reference_state(plant, p, SC.REFERENCE_Q10)
@@ -131,22 +161,20 @@ def test_takeoff_velocity_gradient_matches_central_differences(plant, p):
 
 def test_with_the_main_springs_balance_and_takeoff(p):
     """The main springs in series with the push rods (springs.main_enabled, Table 7.2's Main: four
-    in parallel), hop.DEFAULT_PROFILE_MAIN_SPRINGS (found by hop.tune_profile, its comment says
+    in parallel), hop.DEFAULT_PROFILE_MAIN_SPRINGS (found by hop.search_profile, its comment says
     how). What works, checked here:
 
     * balancing before the push (the controller with the series-elastic feed-forward of
       BalanceConfig.spring_feedforward and the hip's q10; without them it falls, see its doc):
-      the toe stays down, q4 within 1 mrad, loops closed, the servo below the battery after a
+      the toe stays down, q4 within 10 mrad, loops closed, the servo below the battery after a
       5 ms start transient;
-    * the take-off: the smooth metric within 5 % of 1.0 m/s (measured 0.957 m/s), a 4-6 cm rise
-      (measured 4.57 cm) consistent with the lift-off velocity (v^2/2g within 3 mm), a real
-      flight (0.218 s). The lift-off velocity itself is 0.948 m/s, 5.2 % low: just outside the
-      brief's +-5 % (part of the open main-springs point).
+    * the take-off: the smooth metric and the lift-off velocity within 5 % of 1.0 m/s (measured
+      1.039 and 0.989 m/s), a 4-6 cm rise (measured 5.0 cm) consistent with the lift-off
+      velocity (v^2/2g within 3 mm), a real flight (measured 0.225 s).
 
     What does not (the open part, stated in the README and the issue note): the landing. The
-    controller comes back on at touchdown with the springs ringing, saturates the servo and the
-    robot falls (also with 50 ms of settling before re-engaging and with a 0.15 s command
-    return). ``fell`` is reported as such by the metrics; this test does not assert it."""
+    robot lands with its CoM ~25 cm ahead of the toe, the controller saturates the servo and the
+    robot falls. ``fell`` is reported as such by the metrics; this test does not assert it."""
     pm = p.set("springs.main_enabled", True)
     plant = SP.build_skippy_plant(pm)
     assert plant.main_springs
@@ -166,6 +194,7 @@ def test_with_the_main_springs_balance_and_takeoff(p):
     assert float(np.max(np.abs(np.asarray(tr.q4)[pre] - float(tr.q4[0])))) < 0.01
     assert abs(float(m.v_takeoff) - 1.0) < 0.05, float(m.v_takeoff)
     v_lo = float(m.vz_liftoff)
+    assert abs(v_lo - 1.0) < 0.05, v_lo
     assert abs(float(m.apex_measured) - v_lo**2 / (2 * G)) < 3e-3, (float(m.apex_measured), v_lo)
     assert 0.04 < float(m.apex_measured) < 0.06, float(m.apex_measured)
     assert 0.15 < float(m.flight_time) < 0.25, float(m.flight_time)

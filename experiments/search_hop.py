@@ -1,0 +1,75 @@
+"""Search a hop profile over whole hops (landing included) with the cross-entropy method.
+
+``python -m experiments.search_hop [--main-springs] [--samples N] [--iters K] [--start CSV]
+[--std V] [--seed S] [--out DIR]``: runs :func:`skippy_jax.hop.search_profile` on
+models/skippy2d.toml (float64, the MJX plant, touchdown re-engagement, 5 ms IMU latency) and writes
+``DIR/profile.csv`` (header ``V``: ``skippy simulate ... --command hop --profile``) and
+``DIR/search.json`` (the best cost per iteration, the best hop's metrics, the device). Batched:
+meant for the GPU (each iteration is one vmapped call of ``--samples`` hops).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(prog="search_hop")
+    ap.add_argument("--main-springs", action="store_true")
+    ap.add_argument("--samples", type=int, default=256)
+    ap.add_argument("--elite", type=int, default=16)
+    ap.add_argument("--iters", type=int, default=8)
+    ap.add_argument("--start", help="CSV profile (header V) or comma-separated samples (V) for the mean; "
+                                    "default the model's default profile")
+    ap.add_argument("--std", type=float, default=3.0, help="initial std of every sample, V")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--out", required=True)
+    a = ap.parse_args(argv)
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import skippy_jax
+    from skippy_jax import hop as H
+    from skippy_jax import skippy_control as SC
+    from skippy_jax import skippy_plant as SP
+    from skippy_jax import skippy_sim as K
+
+    over = dict(kv.split("=", 1) for kv in a.set)
+    over = {k: (v.lower() == "true" if v.lower() in ("true", "false") else float(v)) for k, v in over.items()}
+    if a.main_springs:
+        over["springs.main_enabled"] = True
+    p = skippy_jax.load("models/skippy2d.toml", **over)
+    if a.start and not Path(a.start).exists():  # comma-separated samples
+        mean = np.array([float(v) for v in a.start.split(",")])
+    else:
+        mean = K.load_profile(a.start) if a.start else K.default_profile(p)
+    plant = SP.build_skippy_plant(p)
+    tree = SC.build_controller_tree(p)
+    cfg = H.HopConfig(balance=SC.BalanceConfig.from_params(p, imu_latency=0.005, observer_delay=0.3))
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.time()
+
+    def log(i, c, m):
+        print(f"iter {i}: best cost {c:.4f}  vz_liftoff {float(m.vz_liftoff):.3f} v_takeoff "
+              f"{float(m.v_takeoff):.3f} rebalanced {bool(m.rebalanced)} fell {bool(m.fell)} "
+              f"final_cx {float(m.final_cx) * 1e3:.2f} mm  ({time.time() - t0:.0f} s)", flush=True)
+
+    x, m, hist = H.search_profile(plant, tree, p, mean, np.full(mean.shape, a.std), n_samples=a.samples,
+                                  n_elite=a.elite, iters=a.iters, seed=a.seed, config=cfg, log=log)
+    np.savetxt(out / "profile.csv", x, header="V", comments="", fmt="%.2f")
+    json.dump({"profile_V": x.tolist(), "best_cost": hist, "metrics": {k: float(v) for k, v in m._asdict().items()},
+               "overrides": over, "samples": a.samples, "iters": a.iters, "seed": a.seed, "std": a.std,
+               "device": str(jax.devices()[0].device_kind), "seconds": time.time() - t0},
+              open(out / "search.json", "w"), indent=1)
+    print("profile", x.tolist())
+
+
+if __name__ == "__main__":
+    main()
