@@ -28,6 +28,8 @@ def main(argv=None):
                                     "default the model's default profile")
     ap.add_argument("--std", type=float, default=3.0, help="initial std of every sample, V")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--score", choices=("hop", "landing"), default="hop",
+                    help="hop.hop_score (default) or hop.landing_score (take-off held, touchdown posture guided)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--out", required=True)
     a = ap.parse_args(argv)
@@ -59,13 +61,15 @@ def main(argv=None):
     def log(i, c, m):
         print(f"iter {i}: best cost {c:.4f}  vz_liftoff {float(m.vz_liftoff):.3f} v_takeoff "
               f"{float(m.v_takeoff):.3f} rebalanced {bool(m.rebalanced)} fell {bool(m.fell)} "
-              f"final_cx {float(m.final_cx) * 1e3:.2f} mm  ({time.time() - t0:.0f} s)", flush=True)
+              f"final_cx {float(m.final_cx) * 1e3:.2f} mm cx_touchdown {float(m.cx_touchdown) * 1e3:.1f} mm  "
+              f"({time.time() - t0:.0f} s)", flush=True)
 
     x, m, hist = H.search_profile(plant, tree, p, mean, np.full(mean.shape, a.std), n_samples=a.samples,
-                                  n_elite=a.elite, iters=a.iters, seed=a.seed, config=cfg, log=log)
+                                  n_elite=a.elite, iters=a.iters, seed=a.seed, config=cfg, log=log,
+                                  score=H.landing_score if a.score == "landing" else H.hop_score)
     np.savetxt(out / "profile.csv", x, header="V", comments="", fmt="%.2f")
     json.dump({"profile_V": x.tolist(), "best_cost": hist, "metrics": {k: float(v) for k, v in m._asdict().items()},
-               "overrides": over, "samples": a.samples, "iters": a.iters, "seed": a.seed, "std": a.std,
+               "overrides": over, "score": a.score, "samples": a.samples, "iters": a.iters, "seed": a.seed, "std": a.std,
                "device": str(jax.devices()[0].device_kind), "seconds": time.time() - t0},
               open(out / "search.json", "w"), indent=1)
     print("profile", x.tolist())

@@ -64,7 +64,7 @@ from ._compat import mjx
 __all__ = ["HopConfig", "HopTrajectory", "HopMetrics", "profile_voltage", "hop_rollout",
            "hop_metrics", "push_rollout", "PushResult", "DEFAULT_PROFILE", "DEFAULT_PROFILE_MAIN_SPRINGS",
            "DEFAULT_T_PUSH", "takeoff_features", "tune_residuals", "tune_profile", "plant_momentum",
-           "REENGAGE", "hop_score", "search_profile"]
+           "REENGAGE", "hop_score", "landing_score", "search_profile"]
 
 REENGAGE = ("time", "touchdown")
 
@@ -83,13 +83,15 @@ DEFAULT_T_PUSH = 0.24  # s: the default profile's duration
 # landing.
 DEFAULT_PROFILE = np.array([7.93, 2.9, 8.82, 11.58, 16.23, 14.35, 14.39, 3.38, 0.17, 6.63, 14.15])
 # V, the same 11 x 24 ms layout, for the main springs in series with the push rods
-# (springs.main_enabled = true; otherwise as above). Found by :func:`search_profile` from
-# DEFAULT_PROFILE (64 hops per iteration, 8 elites, std 3 V, 12 iterations, seed 5): lift-off
-# vz 0.989 m/s, vz at the push's end 1.039 m/s, rise 5.0 cm, flight 0.225 s. NOT a landing: the
-# robot lands with its CoM ~25 cm ahead of the toe and falls. Every profile the search met that
-# re-balanced took off at <= 0.6 m/s; least squares through the push with the landing posture
-# in the objective (w_cx, t_after = 0.19 s) fell to 0.3 m/s. See README (the open point).
-DEFAULT_PROFILE_MAIN_SPRINGS = np.array([10.15, 3.88, 4.03, 11.06, 16.11, 14.65, 14.78, 0.95, 0.34, 4.51, 14.16])
+# (springs.main_enabled = true; otherwise as above). Found by :func:`search_profile` in three
+# runs from DEFAULT_PROFILE, 64 hops per iteration, 8 elites, std 3 V: 12 iterations with
+# :func:`hop_score` (seed 5), then 14 (seed 21) and 16 (seed 22) with :func:`landing_score`
+# (``python -m experiments.search_hop --main-springs --score landing``). Lift-off vz 1.009 m/s,
+# vz at the push's end 0.998 m/s, the CoM 4.6 mm from the toe at the touchdown. NOT a landing:
+# the robot still falls after the touchdown (the controller with the springs does not catch it).
+# Every profile the searches met that re-balanced took off at <= 0.6 m/s. See README (the open
+# point).
+DEFAULT_PROFILE_MAIN_SPRINGS = np.array([4.45, -5.46, 9.32, 12.06, 13.3, 14.5, 11.53, 0.87, -0.12, 14.83, 22.28])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -186,6 +188,7 @@ class HopMetrics(NamedTuple):
     final_cx: jax.Array  # m: mean CoM x relative to the toe over the last 0.5 s
     final_q10: jax.Array  # m: mean q10 over the last 0.5 s
     max_toe_after_landing: jax.Array  # m: highest toe point after the first touchdown (a bounce: > 0; nan: no touchdown)
+    cx_touchdown: jax.Array  # m: CoM x relative to the toe at the touchdown (nan: no touchdown)
 
 
 class _Carry(NamedTuple):
@@ -311,6 +314,7 @@ def hop_metrics(tr: HopTrajectory, p: Params, q_ref, config: HopConfig) -> HopMe
     in_flight = (k >= i_lo) & jnp.where(any_td, k <= i_td, True) & any_lo
     apex = jnp.max(jnp.where(in_flight, tr.com[:, 1], -jnp.inf)) - jnp.where(any_lo, tr.com[i_lo, 1], nan)
     bounce = jnp.where(any_td, jnp.max(jnp.where(k > i_td, tr.toe_z, -jnp.inf)), nan)
+    cx_td = jnp.where(any_td, tr.com[i_td, 0] - tr.x_toe[i_td], nan)
     on = tr.phase == 3
     t_on = jnp.where(jnp.any(on), tr.t[jnp.argmax(on)], nan)
     fell = jnp.any(tr.com[:, 1] < config.fall_height) | ~jnp.all(jnp.isfinite(tr.com))
@@ -329,7 +333,7 @@ def hop_metrics(tr: HopTrajectory, p: Params, q_ref, config: HopConfig) -> HopMe
                       max_residual=jnp.max(jnp.where(jnp.isfinite(tr.residual), tr.residual, jnp.inf)),
                       max_abs_voltage=jnp.minimum(jnp.max(tr.voltage_cmd), p.motor.battery),
                       max_abs_voltage_cmd=jnp.max(tr.voltage_cmd), final_cx=final_cx, final_q10=final_q10,
-                      max_toe_after_landing=bounce)
+                      max_toe_after_landing=bounce, cx_touchdown=cx_td)
 
 
 class PushResult(NamedTuple):
@@ -514,15 +518,25 @@ def hop_score(m: HopMetrics, v_target: float = 1.0):
             + 10.0 * jnp.minimum(cx, 0.1) + jnp.clip(bounce / 5e-3, 0.0, 1.0))
 
 
+def landing_score(m: HopMetrics, v_target: float = 1.0):
+    """:func:`hop_score` with the take-off held harder (20 x the velocity misses) and a
+    continuous guide for hops that fall: 10 x |c_x at the touchdown| (m; 1 when there is none).
+    For searches where every hop near the target velocity falls (the main springs)."""
+    vlo = jnp.where(jnp.isfinite(m.vz_liftoff), m.vz_liftoff, 0.0)
+    miss = jnp.abs(vlo - v_target) + jnp.abs(jnp.nan_to_num(m.v_takeoff) - v_target)
+    cxt = jnp.where(jnp.isfinite(m.cx_touchdown), jnp.abs(m.cx_touchdown), 0.1)
+    return hop_score(m, v_target) + 19.0 * miss + 10.0 * cxt
+
+
 def search_profile(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, mean, std, *,
                    n_samples: int = 256, n_elite: int = 16, iters: int = 8, seed: int = 0,
                    config: HopConfig = HopConfig(), bound: float | None = None,
-                   v_target: float = 1.0, log=None):
+                   v_target: float = 1.0, log=None, score=None):
     """The cross-entropy method over push profiles scored on the whole hop (:func:`hop_score`):
     each iteration samples ``n_samples`` profiles from N(mean, std) (V, clipped to +-``bound``,
     default 98 % of the battery), runs them as one vmapped :func:`hop_rollout`, and refits mean
     and std to the ``n_elite`` best. ``mean`` and ``std`` (K,) V; ``log(i, best_cost, metrics)``
-    is called after each iteration. Returns (best profile (K,) numpy V rounded to 0.01 V, its
+    is called after each iteration; ``score`` the cost (default :func:`hop_score`). Returns (best profile (K,) numpy V rounded to 0.01 V, its
     HopMetrics, the best cost per iteration)."""
     bound = 0.98 * float(np.asarray(p.motor.battery)) if bound is None else bound
     run = jax.jit(jax.vmap(lambda x: hop_rollout(plant, mx_tree, p, x, config=config)[1]))
@@ -535,7 +549,7 @@ def search_profile(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, mean, s
         if best_x is not None:
             X[0] = best_x  # elitism: the best so far stays in the population
         m = run(jnp.asarray(X))
-        c = np.asarray(hop_score(m, v_target))
+        c = np.asarray((score or hop_score)(m, v_target))
         c = np.where(np.isfinite(c), c, np.inf)
         order = np.argsort(c)
         elite = X[order[:n_elite]]

@@ -63,7 +63,7 @@ def _metrics(**kw):
     base = dict(v_takeoff=1.0, apex_ballistic=0.051, apex_from_measure=0.051, vz_liftoff=1.0, vx_liftoff=0.0,
                 t_liftoff=0.44, apex_measured=0.05, t_touchdown=0.64, t_reengage=0.64, flight_time=0.2,
                 rebalanced=True, fell=False, max_residual=1e-6, max_abs_voltage=20.0, max_abs_voltage_cmd=20.0,
-                final_cx=0.0, final_q10=0.048, max_toe_after_landing=-1e-5)
+                final_cx=0.0, final_q10=0.048, max_toe_after_landing=-1e-5, cx_touchdown=0.0)
     base.update(kw)
     return H.HopMetrics(**{k: jnp.asarray(v) for k, v in base.items()})
 
@@ -169,12 +169,14 @@ def test_with_the_main_springs_balance_and_takeoff(p):
       the toe stays down, q4 within 10 mrad, loops closed, the servo below the battery after a
       5 ms start transient;
     * the take-off: the smooth metric and the lift-off velocity within 5 % of 1.0 m/s (measured
-      1.039 and 0.989 m/s), a 4-6 cm rise (measured 5.0 cm) consistent with the lift-off
-      velocity (v^2/2g within 3 mm), a real flight (measured 0.225 s).
+      0.998 and 1.009 m/s), a 4-6 cm rise (measured 5.2 cm) consistent with the lift-off
+      velocity (v^2/2g within 3 mm), a real flight (measured 0.181 s).
 
     What does not (the open part, stated in the README and the issue note): the landing. The
-    robot lands with its CoM ~25 cm ahead of the toe, the controller saturates the servo and the
-    robot falls. ``fell`` is reported as such by the metrics; this test does not assert it."""
+    robot lands with its CoM 4.6 mm from the toe, but the soft ankle returns the impact (q5 to
+    0.55 rad and back), the toe leaves the ground again at ~0.95 s and the controller, with the
+    springs ringing, saturates the servo and the robot falls. ``fell`` is reported as such by the
+    metrics; this test does not assert it."""
     pm = p.set("springs.main_enabled", True)
     plant = SP.build_skippy_plant(pm)
     assert plant.main_springs
