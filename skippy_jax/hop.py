@@ -503,6 +503,12 @@ def tune_profile(plant: SP.SkippyPlant, p: Params, x0, *, t_push: float = DEFAUL
 # --------------------------------------------------------------------------------------------
 
 
+def _velocity_miss(m: HopMetrics, v_target):
+    """|vz at lift-off - v_target| + |vz at the push's end - v_target| (m/s; no lift-off: vz 0)."""
+    vlo = jnp.where(jnp.isfinite(m.vz_liftoff), m.vz_liftoff, 0.0)
+    return jnp.abs(vlo - v_target) + jnp.abs(jnp.nan_to_num(m.v_takeoff) - v_target)
+
+
 def hop_score(m: HopMetrics, v_target: float = 1.0):
     """A hop's cost for the search (lower is better; shapes follow ``m``): the lift-off and the
     push's-end vertical CoM velocities' distances from ``v_target`` (m/s), plus 1 for a hop that
@@ -510,8 +516,7 @@ def hop_score(m: HopMetrics, v_target: float = 1.0):
     final CoM offset from the toe (cm, at most 1) and up to 1 for a bounce after the landing
     (the toe's highest point after the touchdown, 1 per 5 mm, at most 1). Event-based and discontinuous on purpose: it scores the
     whole hop, landing included, where the smooth take-off objectives cannot see the landing."""
-    vlo = jnp.where(jnp.isfinite(m.vz_liftoff), m.vz_liftoff, 0.0)
-    miss = jnp.abs(vlo - v_target) + jnp.abs(jnp.nan_to_num(m.v_takeoff) - v_target)
+    miss = _velocity_miss(m, v_target)
     cx = jnp.where(jnp.isfinite(m.final_cx), jnp.abs(m.final_cx), 1.0)
     bounce = jnp.where(jnp.isfinite(m.max_toe_after_landing), m.max_toe_after_landing, 1.0)
     return (miss + 1.0 * ~m.rebalanced + 1.0 * m.fell + 2.0 * ~jnp.isfinite(m.vz_liftoff)
@@ -522,8 +527,7 @@ def landing_score(m: HopMetrics, v_target: float = 1.0):
     """:func:`hop_score` with the take-off held harder (20 x the velocity misses) and a
     continuous guide for hops that fall: 10 x |c_x at the touchdown| (m; 1 when there is none).
     For searches where every hop near the target velocity falls (the main springs)."""
-    vlo = jnp.where(jnp.isfinite(m.vz_liftoff), m.vz_liftoff, 0.0)
-    miss = jnp.abs(vlo - v_target) + jnp.abs(jnp.nan_to_num(m.v_takeoff) - v_target)
+    miss = _velocity_miss(m, v_target)
     cxt = jnp.where(jnp.isfinite(m.cx_touchdown), jnp.abs(m.cx_touchdown), 0.1)
     return hop_score(m, v_target) + 19.0 * miss + 10.0 * cxt
 
