@@ -153,8 +153,9 @@ def cmd_simulate(args) -> int:
             load(args.model, **{**_overrides(args.set), k: v})
     if p.kind == "skippy2d":
         return _simulate_skippy(args, p)
-    if args.profile or args.reengage or args.cx_offset or args.duration is not None or args.t_off is not None:
-        raise ParamError("--profile, --reengage, --t-off, --cx-offset and --duration are skippy2d options "
+    if (args.profile or args.reengage or args.cx_offset or args.duration is not None or args.t_off is not None
+            or args.ankle_rate is not None):
+        raise ParamError("--profile, --reengage, --t-off, --cx-offset, --duration and --ankle-rate are skippy2d options "
                          f"(model {p.machine!r} is a double pendulum)")
     if args.imu_latency is None:
         args.imu_latency = 0.0

@@ -514,8 +514,9 @@ def hop_score(m: HopMetrics, v_target: float = 1.0):
     push's-end vertical CoM velocities' distances from ``v_target`` (m/s), plus 1 for a hop that
     is not re-balanced, 1 more for a fall, and 2 for no lift-off (nan metrics); plus 0.1 x the
     final CoM offset from the toe (cm, at most 1) and up to 1 for a bounce after the landing
-    (the toe's highest point after the touchdown, 1 per 5 mm, at most 1). Event-based and discontinuous on purpose: it scores the
-    whole hop, landing included, where the smooth take-off objectives cannot see the landing."""
+    (the toe's highest point after the touchdown, 1 per 5 mm, at most 1). Event-based and
+    discontinuous on purpose: it scores the whole hop, landing included, where the smooth
+    take-off objectives cannot see the landing."""
     miss = _velocity_miss(m, v_target)
     cx = jnp.where(jnp.isfinite(m.final_cx), jnp.abs(m.final_cx), 1.0)
     bounce = jnp.where(jnp.isfinite(m.max_toe_after_landing), m.max_toe_after_landing, 1.0)
@@ -535,12 +536,13 @@ def landing_score(m: HopMetrics, v_target: float = 1.0):
 def search_profile(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, mean, std, *,
                    n_samples: int = 256, n_elite: int = 16, iters: int = 8, seed: int = 0,
                    config: HopConfig = HopConfig(), bound: float | None = None,
-                   v_target: float = 1.0, log=None, score=None):
+                   v_target: float = 1.0, log=None, score=hop_score):
     """The cross-entropy method over push profiles scored on the whole hop (:func:`hop_score`):
     each iteration samples ``n_samples`` profiles from N(mean, std) (V, clipped to +-``bound``,
     default 98 % of the battery), runs them as one vmapped :func:`hop_rollout`, and refits mean
     and std to the ``n_elite`` best. ``mean`` and ``std`` (K,) V; ``log(i, best_cost, metrics)``
-    is called after each iteration; ``score`` the cost (default :func:`hop_score`). Returns (best profile (K,) numpy V rounded to 0.01 V, its
+    is called after each iteration; ``score(metrics, v_target)`` the cost (:func:`hop_score`,
+    :func:`landing_score`). Returns (best profile (K,) numpy V rounded to 0.01 V, its
     HopMetrics, the best cost per iteration)."""
     bound = 0.98 * float(np.asarray(p.motor.battery)) if bound is None else bound
     run = jax.jit(jax.vmap(lambda x: hop_rollout(plant, mx_tree, p, x, config=config)[1]))
@@ -553,7 +555,7 @@ def search_profile(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, mean, s
         if best_x is not None:
             X[0] = best_x  # elitism: the best so far stays in the population
         m = run(jnp.asarray(X))
-        c = np.asarray((score or hop_score)(m, v_target))
+        c = np.asarray(score(m, v_target))
         c = np.where(np.isfinite(c), c, np.inf)
         order = np.argsort(c)
         elite = X[order[:n_elite]]

@@ -69,7 +69,8 @@ def _metrics(**kw):
 
 
 def test_hop_score_orders_whole_hops():
-    """hop.hop_score (the landing-aware search's cost) against its definition on hand-made metrics:
+    """hop.hop_score and hop.landing_score (the search's costs) against their definitions on
+    hand-made metrics (hop_score):
     a clean 1.0 m/s re-balanced hop costs 0; 5 % slow costs 0.1 (both velocities 0.05 off); a
     10 mm bounce costs 1 (capped), as does a hop that is not re-balanced; a fall costs 2 more than
     that, no lift-off (nan) 2 more (nan metrics scored, never propagated)."""
@@ -83,6 +84,11 @@ def test_hop_score_orders_whole_hops():
     nan = float("nan")
     lost = c(vz_liftoff=nan, v_takeoff=0.3, rebalanced=False, max_toe_after_landing=nan)
     assert np.isfinite(lost) and lost == pytest.approx(1.0 + 0.7 + 1.0 + 2.0 + 1.0)
+    # landing_score: the velocity misses x 20 and 10 x |c_x at the touchdown| (m) added
+    lc = lambda **kw: float(H.landing_score(_metrics(**kw)))  # noqa: E731
+    assert lc() == pytest.approx(0.0, abs=1e-12)
+    assert lc(v_takeoff=0.95, vz_liftoff=0.95, cx_touchdown=0.01) == pytest.approx(20 * 0.1 + 0.1)
+    assert lc(cx_touchdown=nan) == pytest.approx(1.0)
 
 
 def test_default_hop_takes_off_at_1m_s_rises_5cm_lands_and_rebalances(hop_run):
