@@ -310,7 +310,7 @@ def ch7(out: Path, s: Summary):
     from skippy_jax import springs as sp
 
     jax.config.update("jax_enable_x64", True)  # the Skippy plant's numbers (tests and tuning: float64)
-    steps = tqdm(total=7, desc="ch7", unit="run")
+    steps = tqdm(total=8, desc="ch7", unit="run")
     # Fig. 7.9: force vs compression with the hysteresis loop
     (out / "fig7_9").mkdir(parents=True, exist_ok=True)
     sp.plot_force_compression(out / "fig7_9" / "springs.png")
@@ -360,15 +360,20 @@ def ch7(out: Path, s: Summary):
     # the hop: touchdown re-engagement, timed re-engagement, main springs
     hop_cmd = "skippy simulate models/skippy2d.toml --command hop"
     for key, p, kw, what, cmd in (
-        ("fig7_18_hop", nominal, {"reengage": "touchdown"}, "rigid links, controller on at the detected touchdown",
-         f"{hop_cmd} --out DIR"),
+        ("fig7_18_hop", nominal, {"reengage": "touchdown"},
+         "rigid links, 0.2 s landing phase (the servo yields the hip by the ankle's deflection) from the "
+         "detected touchdown, then the controller", f"{hop_cmd} --out DIR"),
+        ("fig7_18_hop_no_landing", nominal, {"reengage": "touchdown", "landing": "none"},
+         "rigid links, controller straight back on at the detected touchdown (no landing phase)",
+         f"{hop_cmd} --landing none --out DIR"),
         ("fig7_18_hop_timed", nominal, {"reengage": "time", "t_off": 0.20},
-         "rigid links, controller on 0.20 s after the push (a set time, as in the thesis; 0.19 s falls, 0.20-0.26 s re-balance)",
+         "rigid links, controller on 0.20 s after the push (a set time, as in the thesis, no landing phase; in 4 s runs 0.19 s fell, 0.20-0.26 s re-balanced)",
          f"{hop_cmd} --reengage time --out DIR"),
         ("fig7_19_hop_main_springs", ms, {"reengage": "touchdown"},
-         "main springs in series with the push rods", f"{hop_cmd} --set springs.main_enabled=true --out DIR"),
+         "main springs in series with the push rods, 0.25 s landing phase",
+         f"{hop_cmd} --set springs.main_enabled=true --out DIR"),
     ):
-        tr, m, info = K.run_hop(p, t_total=4.0, imu_latency_ms=5.0, **kw)
+        tr, m, info = K.run_hop(p, t_total=6.0, imu_latency_ms=5.0, **kw)
         md = K.write_outputs(out / key, p, tr, m, info, title=f"Skippy's hop (Sec. 7.4): {what}")
         s.metrics[key] = md
         s.row(f"Sec. 7.4 hop, {what}: take-off CoM vz (smooth, at the push's end) / at lift-off",

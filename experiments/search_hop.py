@@ -30,6 +30,18 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--score", choices=("hop", "landing"), default="hop",
                     help="hop.hop_score (default) or hop.landing_score (take-off held, touchdown posture guided)")
+    ap.add_argument("--landing", choices=("none", "yield", "damp"), default="none",
+                    help="the landing phase after the touchdown (hop.HopConfig.landing)")
+    ap.add_argument("--t-land", type=float, default=0.2, help="its duration, s")
+    ap.add_argument("--gains", default=None,
+                    help="yield_gain,yield_damping ((m/s)/rad, (m/s)/(rad/s)): searched with the profile "
+                         "from this start (std --gain-std); needs --landing")
+    ap.add_argument("--gain-std", default="0.05,0.01")
+    ap.add_argument("--t-total", type=float, default=4.0)
+    ap.add_argument("--perturb", type=int, default=0,
+                    help="robust search: each candidate also run this many times perturbed (cost: the mean)")
+    ap.add_argument("--perturb-v", type=float, default=0.2, help="perturbation std of every sample, V")
+    ap.add_argument("--perturb-gain", type=float, default=0.2, help="relative perturbation of the gains (uniform)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--out", required=True)
     a = ap.parse_args(argv)
@@ -53,26 +65,36 @@ def main(argv=None):
         mean = K.load_profile(a.start) if a.start else K.default_profile(p)
     plant = SP.build_skippy_plant(p)
     tree = SC.build_controller_tree(p)
-    cfg = H.HopConfig(balance=SC.BalanceConfig.from_params(p, imu_latency=0.005, observer_delay=0.3))
+    cfg = H.HopConfig(balance=SC.BalanceConfig.from_params(p, imu_latency=0.005, observer_delay=0.3),
+                      landing=a.landing, t_land=a.t_land, t_total=a.t_total)
+    std = np.full(mean.shape, a.std)
+    if a.gains:
+        mean = np.concatenate([mean, [float(v) for v in a.gains.split(",")]])
+        std = np.concatenate([std, [float(v) for v in a.gain_std.split(",")]])
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
 
-    def log(i, c, m):
+    def log(i, c, m, x):
         print(f"iter {i}: best cost {c:.4f}  vz_liftoff {float(m.vz_liftoff):.3f} v_takeoff "
               f"{float(m.v_takeoff):.3f} rebalanced {bool(m.rebalanced)} fell {bool(m.fell)} "
-              f"final_cx {float(m.final_cx) * 1e3:.2f} mm cx_touchdown {float(m.cx_touchdown) * 1e3:.1f} mm  "
-              f"({time.time() - t0:.0f} s)", flush=True)
+              f"bounce {float(m.max_toe_after_landing) * 1e2:.2f} cm final_cx {float(m.final_cx) * 1e3:.2f} mm cx_touchdown {float(m.cx_touchdown) * 1e3:.1f} mm  "
+              f"({time.time() - t0:.0f} s)\n  best {np.round(x, 4).tolist()}", flush=True)
 
-    x, m, hist = H.search_profile(plant, tree, p, mean, np.full(mean.shape, a.std), n_samples=a.samples,
+    x, m, hist = H.search_profile(plant, tree, p, mean, std, n_samples=a.samples,
                                   n_elite=a.elite, iters=a.iters, seed=a.seed, config=cfg, log=log,
-                                  score=H.landing_score if a.score == "landing" else H.hop_score)
+                                  score=H.landing_score if a.score == "landing" else H.hop_score,
+                                  landing_gains=bool(a.gains), perturb=a.perturb, perturb_V=a.perturb_v,
+                                  perturb_gain=a.perturb_gain)
+    gains = x[-2:].tolist() if a.gains else None
+    x = x[:-2] if a.gains else x
     np.savetxt(out / "profile.csv", x, header="V", comments="", fmt="%.2f")
-    json.dump({"profile_V": x.tolist(), "best_cost": hist, "metrics": {k: float(v) for k, v in m._asdict().items()},
-               "overrides": over, "score": a.score, "samples": a.samples, "iters": a.iters, "seed": a.seed, "std": a.std,
+    json.dump({"profile_V": x.tolist(), "landing": a.landing, "t_land": a.t_land, "gains": gains, "best_cost": hist, "metrics": {k: float(v) for k, v in m._asdict().items()},
+               "overrides": over, "score": a.score, "perturb": a.perturb, "perturb_V": a.perturb_v,
+               "perturb_gain": a.perturb_gain, "samples": a.samples, "iters": a.iters, "seed": a.seed, "std": a.std,
                "device": str(jax.devices()[0].device_kind), "seconds": time.time() - t0},
               open(out / "search.json", "w"), indent=1)
-    print("profile", x.tolist())
+    print("profile", x.tolist(), "gains", gains)
 
 
 if __name__ == "__main__":

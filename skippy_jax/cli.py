@@ -154,8 +154,10 @@ def cmd_simulate(args) -> int:
     if p.kind == "skippy2d":
         return _simulate_skippy(args, p)
     if (args.profile or args.reengage or args.cx_offset or args.duration is not None or args.t_off is not None
-            or args.ankle_rate is not None):
-        raise ParamError("--profile, --reengage, --t-off, --cx-offset, --duration and --ankle-rate are skippy2d options "
+            or args.ankle_rate is not None or args.landing is not None or args.t_land is not None
+            or args.yield_gain is not None or args.yield_damping is not None):
+        raise ParamError("--profile, --reengage, --t-off, --cx-offset, --duration, --ankle-rate, --landing, --t-land, "
+                         "--yield-gain and --yield-damping are skippy2d options "
                          f"(model {p.machine!r} is a double pendulum)")
     if args.imu_latency is None:
         args.imu_latency = 0.0
@@ -189,7 +191,9 @@ def _simulate_skippy(args, p) -> int:
         prof = K.load_profile(args.profile) if args.profile else None
         kw = {} if args.t_off is None else {"t_off": args.t_off}
         tr, m, info = K.run_hop(p, profile=prof, reengage=args.reengage or "touchdown", **kw,
-                                t_total=4.0 if args.duration is None else args.duration,
+                                t_total=6.0 if args.duration is None else args.duration,
+                                landing=args.landing, t_land=args.t_land, yield_gain=args.yield_gain,
+                                yield_damping=args.yield_damping,
                                 imu_latency_ms=lat, cx_offset=args.cx_offset, ankle_rate=ankle_rate)
         keys = ("v_takeoff", "vz_liftoff", "apex_ballistic", "apex_measured", "t_touchdown", "flight_time",
                 "rebalanced", "fell", "max_toe_after_landing", "max_abs_voltage", "max_abs_voltage_cmd", "max_residual")
@@ -271,7 +275,16 @@ def build_parser() -> argparse.ArgumentParser:
                     help="skippy2d hop with --reengage time: controller back on this long after the push ends "
                          "(default 0.20 s)")
     sp.add_argument("--duration", type=float, default=None, metavar="S",
-                    help="skippy2d: simulated time (hop 4 s, balance 10 s)")
+                    help="skippy2d: simulated time (hop 6 s, balance 10 s)")
+    sp.add_argument("--landing", choices=("yield", "none"), default=None,
+                    help="skippy2d hop: the landing phase after the touchdown: the servo yields the hip "
+                         "by the ankle's deflection for --t-land, then the controller (default with "
+                         "--reengage touchdown), or none (the controller at once; the only choice with time)")
+    sp.add_argument("--t-land", type=float, default=None, metavar="S", help="skippy2d hop: landing phase, s (0.2; main springs 0.25)")
+    sp.add_argument("--yield-gain", type=float, default=None, metavar="M_S_PER_RAD",
+                    help="skippy2d hop: landing nut speed per rad of ankle deflection, (m/s)/rad (0.1; main springs 0.0631)")
+    sp.add_argument("--yield-damping", type=float, default=None, metavar="M_S_PER_RAD_S",
+                    help="skippy2d hop: landing nut speed per ankle rate, (m/s)/(rad/s) (0.01; main springs 0.0185)")
     sp.add_argument("--ankle-rate", choices=("measured", "zero"), default=None,
                     help="skippy2d: the balance law's ankle rate q5': the AksIM-2's (default) or 0 as in "
                          "eq. 7.1 (unstable on Table 7.2's ankle spring: see skippy_control)")

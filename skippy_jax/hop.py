@@ -8,7 +8,9 @@ or on detected touchdown; balanced again. Phases (``HopTrajectory.phase``):
 ====  ==========  ========================================================================
 0     balance     t < t_balance: the balance controller of :mod:`skippy_jax.skippy_control`
 1     push        t_balance <= t < t_balance + t_push: V(t) = the profile (traced)
-2     off         0 V until the controller comes back on
+2     off         0 V until the touchdown (or, timed, until the controller comes back on)
+4     landing     ``landing = "yield"``: from the touchdown for ``t_land``, the servo yields
+                  the hip by the ankle's deflection (below), the controller still off
 3     rebalance   the controller on again, the q10 command returning to q_ref
 ====  ==========  ========================================================================
 
@@ -28,6 +30,31 @@ from its value before the push, and the q10 command returns from where the nut i
 to q_ref along q_c(s) = q_ref + (q_on - q_ref) exp(-s / t_return), fed to the law as
 u = q_c + alpha1 q_c' + alpha2 q_c'' (4.19 with the zeros at lambda2 = lambda3; causal: the
 landing is not known in advance).
+
+The landing phase (not in the thesis; ``HopConfig.landing``). The ankle leaf spring is the only
+compliance between the toe and the body (rigid links), and it is nearly lossless (F_H = 1.32 %):
+with the controller straight back on at the touchdown, it takes the impact (q5 from 0.08 to
+0.61 rad) and returns it, and the toe leaves the ground again for ~0.25 s (7.7 cm) before the
+robot settles; with the main springs the robot falls on the second landing. ``"yield"`` absorbs
+the impact instead: for ``t_land`` after the touchdown the velocity servo commands the nut speed
+
+    q10'_nut = -k_y (q5 - q5_s) - k_d q5'
+
+(q5 the ankle encoder, q5_s its value while standing before the push), i.e. the hip folds while the
+ankle is loaded beyond its standing deflection. In a one-mass picture (body m on the hip, the
+ankle spring k below it) the body's height is z = h(q10) - x (x the spring's deflection), so
+m z'' = k (x - x_s) with h' = -beta (x - x_s) gives e'' + beta e' + (k/m) e = 0 (e = x - x_s):
+a damper of rate beta in series with the spring, the energy going into the motor. Then the
+controller comes back on as above (bumpless, from where the hip is). Measured on the rigid hop
+(DEFAULT_PROFILE, t_land = 0.2 s; highest toe point after the touchdown / fell):
+k_y = 0: 2.0 cm; k_y = 0.05: 1.1 cm; 0.1 with k_d = 0.01 (the default): none (-0.04 mm), the hip
+folding to 12 mm, re-balanced by 6 s with 16.2 V at most (no saturation); k_y >= 0.3: falls
+(the hip folds onto its stop). ``landing = "damp"`` adds the same yield to the controller's
+command instead (the controller on at the touchdown): measured worse with the main springs (all
+gains fell). ``bounce_off`` (touchdown re-engagement only): a bounce, the toe above
+``lift_height`` again after a touchdown, switches the controller off (0 V) until the next
+touchdown; measured with ``landing = "none"``: the rigid hop then falls (the controller left on
+through the bounce catches it), so it is off by default.
 
 Metrics, smooth where gradients need them (DESIGN.md "Numerics": contact switches with a hard
 ``dist < 0`` test, so objectives must not hang on the instant of a contact event):
@@ -64,9 +91,11 @@ from ._compat import mjx
 __all__ = ["HopConfig", "HopTrajectory", "HopMetrics", "profile_voltage", "hop_rollout",
            "hop_metrics", "push_rollout", "PushResult", "DEFAULT_PROFILE", "DEFAULT_PROFILE_MAIN_SPRINGS",
            "DEFAULT_T_PUSH", "takeoff_features", "tune_residuals", "tune_profile", "plant_momentum",
-           "REENGAGE", "hop_score", "landing_score", "search_profile"]
+           "REENGAGE", "LANDING", "hop_score", "landing_score", "search_profile", "DEFAULT_YIELD_GAIN",
+           "DEFAULT_YIELD_DAMPING", "DEFAULT_YIELD_MAIN_SPRINGS"]
 
 REENGAGE = ("time", "touchdown")
+LANDING = ("none", "yield", "damp")
 
 DEFAULT_T_PUSH = 0.24  # s: the default profile's duration
 # V, 11 samples 24 ms apart over DEFAULT_T_PUSH, for models/skippy2d.toml as shipped (Table 7.2's
@@ -83,15 +112,26 @@ DEFAULT_T_PUSH = 0.24  # s: the default profile's duration
 # landing.
 DEFAULT_PROFILE = np.array([7.93, 2.9, 8.82, 11.58, 16.23, 14.35, 14.39, 3.38, 0.17, 6.63, 14.15])
 # V, the same 11 x 24 ms layout, for the main springs in series with the push rods
-# (springs.main_enabled = true; otherwise as above). Found by :func:`search_profile` in three
-# runs from DEFAULT_PROFILE, 64 hops per iteration, 8 elites, std 3 V: 12 iterations with
-# :func:`hop_score` (seed 5), then 14 (seed 21) and 16 (seed 22) with :func:`landing_score`
-# (``python -m experiments.search_hop --main-springs --score landing``). Lift-off vz 1.009 m/s,
-# vz at the push's end 0.998 m/s, the CoM 4.6 mm from the toe at the touchdown. NOT a landing:
-# the robot still falls after the touchdown (the controller with the springs does not catch it).
-# Every profile the searches met that re-balanced took off at <= 0.6 m/s. See README (the open
-# point).
-DEFAULT_PROFILE_MAIN_SPRINGS = np.array([4.45, -5.46, 9.32, 12.06, 13.3, 14.5, 11.53, 0.87, -0.12, 14.83, 22.28])
+# (springs.main_enabled = true; otherwise as above), searched together with its landing gains
+# (DEFAULT_YIELD_MAIN_SPRINGS). Earlier searches without a landing phase (from DEFAULT_PROFILE:
+# hop_score then landing_score, 64 hops per iteration) found take-offs at 1 m/s that landed with
+# the CoM over the toe but fell after the ankle's rebound, and re-balancing hops only <= 0.6 m/s.
+# With the landing phase: :func:`search_profile` with ``landing_gains`` from that profile
+# (4.45, -5.46, 9.32, 12.06, 13.3, 14.5, 11.53, 0.87, -0.12, 14.83, 22.28 V) and gains (0.15, 0.02),
+# std 2 V / (0.08, 0.015), 64 hops per iteration, 12 elites, seed 7, t_land 0.25 s, 4 s hops
+# (``python -m experiments.search_hop --main-springs --landing yield --t-land 0.25 --gains
+# 0.15,0.02 --gain-std 0.08,0.015 --std 2 --samples 64 --elite 12 --seed 7``): found in the first
+# iteration. Lift-off vz 1.012 m/s, vz at the push's end 1.007 m/s, no bounce, re-balanced.
+DEFAULT_PROFILE_MAIN_SPRINGS = np.array([6.16, -6.5, 12.32, 10.5, 14.07, 14.05, 10.02, 2.05, -0.43, 16.04, 22.19])
+# (yield_gain (m/s)/rad, yield_damping (m/s)/(rad/s), t_land s) of the main-springs hop
+DEFAULT_YIELD_MAIN_SPRINGS = (0.0631, 0.0185, 0.25)
+
+
+# the landing phase (HopConfig.landing = "yield"): nut speed -k_y (q5 - q5_standing) - k_d q5' for
+# t_land = 0.2 s from the touchdown. Chosen from a grid on the rigid hop with DEFAULT_PROFILE
+# (k_y 0-4 (m/s)/rad, k_d 0 and 0.01 (m/s)/(rad/s); the module doc gives the measurements).
+DEFAULT_YIELD_GAIN = 0.1  # (m/s)/rad
+DEFAULT_YIELD_DAMPING = 0.01  # (m/s)/(rad/s)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -102,6 +142,11 @@ class HopConfig:
     t_balance: balancing before the push; t_push: the profile's duration.
     reengage: "time" (at t_push end + ``t_off``) or "touchdown" (toe height test, then
       ``t_settle`` more).
+    landing: "yield" (default: the landing phase of the module doc, for ``t_land`` s with the gains
+      ``yield_gain`` ((m/s)/rad) and ``yield_damping`` ((m/s)/(rad/s)); :func:`hop_rollout` takes
+      them traced too), "damp" (the yield added to the controller's command) or "none" (the
+      controller at once, the thesis's; the only choice with ``reengage = "time"``).
+    bounce_off: a bounce after a touchdown switches the controller off until the next one.
     lift_height, touch_height: the toe-height thresholds of the touchdown test.
     t_return: time constant of the q10 command's return to q_ref after re-engagement.
     t_measure: after the push's end, when ``v_takeoff`` is read.
@@ -116,16 +161,29 @@ class HopConfig:
     reengage: str = "touchdown"
     t_off: float = 0.3
     t_settle: float = 0.0
+    landing: str = "yield"
+    t_land: float = 0.2
+    yield_gain: float = DEFAULT_YIELD_GAIN
+    yield_damping: float = DEFAULT_YIELD_DAMPING
+    bounce_off: bool = False
     lift_height: float = 2e-3
     touch_height: float = 2e-4
     t_return: float = 0.5
     t_measure: float = 0.0
-    t_total: float = 4.0
+    t_total: float = 6.0
     settle_cx: float = 5e-3
     settle_q10: float = 5e-3
     fall_height: float = 0.35
 
     def __post_init__(self):
+        if self.landing not in LANDING:
+            raise ValueError(f"HopConfig.landing = {self.landing!r} is not valid: one of {LANDING}")
+        if self.landing != "none" and self.reengage != "touchdown":
+            # the thesis's timed re-engagement has no touchdown to start a landing phase from
+            raise ValueError(f"HopConfig.landing = {self.landing!r} needs reengage = 'touchdown' "
+                             f"(the landing phase starts at the detected touchdown), not {self.reengage!r}")
+        if not self.t_land >= 0:
+            raise ValueError(f"HopConfig.t_land = {self.t_land} s is out of range: must be >= 0")
         if self.reengage not in REENGAGE:
             raise ValueError(f"HopConfig.reengage = {self.reengage!r} is not valid: one of {REENGAGE}")
         if not self.t_push > 0:
@@ -194,12 +252,14 @@ class HopMetrics(NamedTuple):
 class _Carry(NamedTuple):
     d: mjx.Data
     ctrl: SC.ControllerState
-    airborne: jax.Array  # bool: the toe has been above lift_height since the push began
+    flying: jax.Array  # bool: the toe went above lift_height after the push began and has not come back down
     on: jax.Array  # bool: controller re-engaged
     t_on: jax.Array  # s
     q_on: jax.Array  # m: q10 at re-engagement
     landed: jax.Array  # bool: touchdown detected
-    t_td: jax.Array  # s: touchdown time
+    t_td: jax.Array  # s: first touchdown time
+    t_last: jax.Array  # s: latest touchdown time
+    q5_s: jax.Array  # rad: the ankle angle while standing (the last value before the push)
 
 
 def _u_return(q_ref, q_on, s, T, a1, a2):
@@ -210,7 +270,7 @@ def _u_return(q_ref, q_on, s, T, a1, a2):
 
 def hop_rollout(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *,
                 q_ref=SC.REFERENCE_Q10, cx_offset=0.0, d0: mjx.Data | None = None,
-                config: HopConfig = HopConfig()):
+                config: HopConfig = HopConfig(), yield_gain=None, yield_damping=None):
     """The whole hop (balance, push, flight, landing, balance) as one ``lax.scan`` over 1 kHz
     control periods with ``config.balance.substeps`` plant steps each.
 
@@ -233,7 +293,12 @@ def hop_rollout(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
     a1, a2 = filters.feedforward_gains(l23, l23)
     f = jnp.zeros((), bool)
     z = jnp.zeros((), dtype)
-    c0 = _Carry(d=d0, ctrl=s0, airborne=f, on=f, t_on=z, q_on=q_ref, landed=f, t_td=z)
+    ky = jnp.asarray(config.yield_gain if yield_gain is None else yield_gain, dtype)
+    kd = jnp.asarray(config.yield_damping if yield_damping is None else yield_damping, dtype)
+    G = 2.0 * jnp.pi / p.motor.lead
+    t_wait = config.t_land if config.landing == "yield" else config.t_settle
+    c0 = _Carry(d=d0, ctrl=s0, flying=f, on=f, t_on=z, q_on=q_ref, landed=f, t_td=z, t_last=z,
+                q5_s=SC.measure(plant, p, d0).q5)
     sub_t = jnp.arange(n_sub) * dt
 
     def period(c: _Carry, k):
@@ -244,12 +309,22 @@ def hop_rollout(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
         after_push = t >= t_b + t_p - 1e-9
         if config.reengage == "time":
             trigger = after_push & (t >= t_b + t_p + config.t_off - 1e-9)
+            start = trigger & jnp.logical_not(c.on)
+            on = c.on | start
+            flying = c.flying
         else:
-            landed = after_push & c.airborne & (meas.toe_z < config.touch_height)
-            t_td = jnp.where(landed & ~c.landed, t, c.t_td)
-            trigger = (landed | c.landed) & (t >= t_td + config.t_settle - 1e-9)
-        start = trigger & jnp.logical_not(c.on)
-        on = c.on | start
+            # a touchdown ends a flight; a bounce (the toe above lift_height again after a
+            # touchdown) starts another: the controller goes off (0 V) until the next touchdown
+            td = after_push & c.flying & (meas.toe_z < config.touch_height)
+            flying = c.flying & ~td
+            t_td = jnp.where(td & ~c.landed, t, c.t_td)
+            t_last = jnp.where(td, t, c.t_last)
+            landed = c.landed | td
+            if config.bounce_off:
+                on = landed & ~flying & (t >= t_last + t_wait - 1e-9)
+            else:
+                on = c.on | (landed & (t >= t_td + t_wait - 1e-9))
+            start = on & jnp.logical_not(c.on)
         t_on = jnp.where(start, t, c.t_on)
         q_on = jnp.where(start, meas.q10_hip, c.q_on)
         active = before | on
@@ -257,18 +332,37 @@ def hop_rollout(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
         s, st = ctrl.update(c.ctrl, p, meas, u, cx_offset, active=active, restart=start)
         v_ff = profile_voltage(profile, t_p, t + sub_t - t_b).astype(dtype)
         cm, vc = SC.plant_com(plant, p, c.d.qpos, c.d.qvel)
-        d, (vmean, vmax, rmax, zmax) = SC.motor_substeps(plant, p, c.d, st.w_cmd, active, v_ff, n_sub)
-        airborne = c.airborne | ((t >= t_b - 1e-9) & (zmax > config.lift_height))
-        phase = jnp.where(before, 0, jnp.where(pushing, 1, jnp.where(on, 3, 2)))
+        q5_s = jnp.where(before, meas.q5, c.q5_s)
+        if config.landing == "yield":
+            # the landing phase: from the touchdown until the controller comes back on, the
+            # servo yields the hip at a nut speed set by the ankle's deflection beyond its
+            # standing value (a damper in series with the ankle spring: see the module doc)
+            land = after_push & landed & ~flying & ~on
+            v_land = -ky * (meas.q5 - q5_s) - kd * meas.q5d
+            w_cmd = jnp.where(land, G * v_land, st.w_cmd)
+            servo_on = active | land
+        elif config.landing == "damp":
+            # the controller back on at the touchdown, the same yield added to its nut command
+            # for t_land
+            land = after_push & landed & ~flying & (t < t_td + config.t_land - 1e-9)
+            v_land = -ky * (meas.q5 - q5_s) - kd * meas.q5d
+            w_cmd = st.w_cmd + jnp.where(land, G * v_land, 0.0)
+            servo_on = active
+        else:
+            land = jnp.zeros((), bool)
+            w_cmd, servo_on = st.w_cmd, active
+        d, (vmean, vmax, rmax, zmax) = SC.motor_substeps(plant, p, c.d, w_cmd, servo_on, v_ff, n_sub)
+        flying = flying | ((t >= t_b - 1e-9) & (zmax > config.lift_height))
+        phase = jnp.where(before, 0, jnp.where(pushing, 1, jnp.where(on, 3, jnp.where(land, 4, 2))))
         row = HopTrajectory(t=t, phase=phase, com=cm, vcom=vc, x_toe=c.d.qpos[plant.qpos["x"]],
                             toe_z=zmax, q4=meas.q4, q5=meas.q5, q10=meas.q10_hip, u=u, voltage=vmean, voltage_cmd=vmax,
                             residual=rmax, cxo=st.cxo)
         if config.reengage == "time":
-            landed_c, t_td_c = c.landed, c.t_td
+            landed_c, t_td_c, t_last_c = c.landed, c.t_td, c.t_last
         else:
-            landed_c, t_td_c = c.landed | landed, t_td
-        return _Carry(d=d, ctrl=s, airborne=airborne, on=on, t_on=t_on, q_on=q_on,
-                      landed=landed_c, t_td=t_td_c), row
+            landed_c, t_td_c, t_last_c = landed, t_td, t_last
+        return _Carry(d=d, ctrl=s, flying=flying, on=on, t_on=t_on, q_on=q_on,
+                      landed=landed_c, t_td=t_td_c, t_last=t_last_c, q5_s=q5_s), row
 
     _, tr = jax.lax.scan(period, c0, jnp.arange(N))
     return tr, hop_metrics(tr, p, q_ref, config)
@@ -536,34 +630,58 @@ def landing_score(m: HopMetrics, v_target: float = 1.0):
 def search_profile(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, mean, std, *,
                    n_samples: int = 256, n_elite: int = 16, iters: int = 8, seed: int = 0,
                    config: HopConfig = HopConfig(), bound: float | None = None,
-                   v_target: float = 1.0, log=None, score=hop_score):
+                   v_target: float = 1.0, log=None, score=hop_score, landing_gains: bool = False,
+                   perturb: int = 0, perturb_V: float = 0.2, perturb_gain: float = 0.2):
     """The cross-entropy method over push profiles scored on the whole hop (:func:`hop_score`):
     each iteration samples ``n_samples`` profiles from N(mean, std) (V, clipped to +-``bound``,
     default 98 % of the battery), runs them as one vmapped :func:`hop_rollout`, and refits mean
-    and std to the ``n_elite`` best. ``mean`` and ``std`` (K,) V; ``log(i, best_cost, metrics)``
+    and std to the ``n_elite`` best. ``mean`` and ``std`` (K,) V; ``log(i, best_cost, metrics, best_x)``
     is called after each iteration; ``score(metrics, v_target)`` the cost (:func:`hop_score`,
-    :func:`landing_score`). Returns (best profile (K,) numpy V rounded to 0.01 V, its
-    HopMetrics, the best cost per iteration)."""
+    :func:`landing_score`). ``landing_gains``: the last two entries of ``mean`` and ``std`` are
+    the landing phase's ``yield_gain`` ((m/s)/rad) and ``yield_damping`` ((m/s)/(rad/s)), searched
+    with the profile (clipped at >= 0; ``config.landing`` must not be "none"). Returns (best
+    vector, profile samples rounded to 0.01 V, its HopMetrics, the best cost per iteration).
+    ``perturb`` > 0: a robust search; each candidate is also run ``perturb`` times with N(0,
+    ``perturb_V``) V added to every sample and its gains scaled by U(1 -+ ``perturb_gain``), and
+    its cost is the mean over the 1 + ``perturb`` hops (the metrics reported are the unperturbed
+    hop's)."""
     bound = 0.98 * float(np.asarray(p.motor.battery)) if bound is None else bound
-    run = jax.jit(jax.vmap(lambda x: hop_rollout(plant, mx_tree, p, x, config=config)[1]))
-    rng = np.random.default_rng(seed)
     mean, std = np.asarray(mean, float), np.asarray(std, float)
+    n_g = 2 if landing_gains else 0
+    if landing_gains and config.landing == "none":
+        raise ValueError("search_profile(landing_gains=True) needs HopConfig.landing = 'yield' or 'damp'")
+    K = mean.size - n_g
+    if landing_gains:
+        run = jax.jit(jax.vmap(lambda x: hop_rollout(plant, mx_tree, p, x[:K], config=config,
+                                                     yield_gain=x[K], yield_damping=x[K + 1])[1]))
+    else:
+        run = jax.jit(jax.vmap(lambda x: hop_rollout(plant, mx_tree, p, x, config=config)[1]))
+    rng = np.random.default_rng(seed)
     best_x, best_c, best_m, hist = None, np.inf, None, []
     for i in range(iters):
-        X = np.clip(mean + std * rng.standard_normal((n_samples, mean.size)), -bound, bound)
-        X = np.round(X, 2)
+        X = mean + std * rng.standard_normal((n_samples, mean.size))
+        X[:, :K] = np.round(np.clip(X[:, :K], -bound, bound), 2)
+        X[:, K:] = np.round(np.maximum(X[:, K:], 0.0), 4)
         if best_x is not None:
             X[0] = best_x  # elitism: the best so far stays in the population
-        m = run(jnp.asarray(X))
-        c = np.asarray(score(m, v_target))
-        c = np.where(np.isfinite(c), c, np.inf)
+        R = 1 + perturb
+        Xp = np.repeat(X, R, axis=0)
+        if perturb:
+            sel = np.arange(Xp.shape[0]) % R != 0
+            Xp[sel, :K] = np.clip(Xp[sel, :K] + perturb_V * rng.standard_normal((sel.sum(), K)), -bound, bound)
+            Xp[sel, K:] *= 1.0 + perturb_gain * rng.uniform(-1.0, 1.0, (sel.sum(), n_g))
+        mp = run(jnp.asarray(Xp))
+        cp = np.asarray(score(mp, v_target))
+        cp = np.where(np.isfinite(cp), cp, 10.0).reshape(-1, R)
+        c = cp.mean(1)
+        m = jax.tree_util.tree_map(lambda a: np.asarray(a)[::R], mp)
         order = np.argsort(c)
         elite = X[order[:n_elite]]
-        mean, std = elite.mean(0), elite.std(0) + 0.2
+        mean, std = elite.mean(0), elite.std(0) + np.where(np.arange(mean.size) < K, 0.2, 0.005)
         if c[order[0]] < best_c:
             best_c, best_x = float(c[order[0]]), X[order[0]].copy()
             best_m = jax.tree_util.tree_map(lambda a: np.asarray(a)[order[0]], m)
         hist.append(best_c)
         if log is not None:
-            log(i, best_c, best_m)
+            log(i, best_c, best_m, best_x)
     return best_x, best_m, hist

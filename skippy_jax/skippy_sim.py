@@ -30,8 +30,8 @@ from .motor import servo_gain
 from .params import ParamError, Params
 
 COMMANDS = ("hop", "balance")
-PHASES = ("balance", "push", "flight (0 V)", "rebalance")
-PHASE_COLORS = ("0.92", "#f6c9a6", "#bcd7f0", "#cfe8c4")
+PHASES = ("balance", "push", "flight (0 V)", "rebalance", "landing (yield)")
+PHASE_COLORS = ("0.92", "#f6c9a6", "#bcd7f0", "#cfe8c4", "#f3e3a0")
 
 
 def _check_common(imu_latency_ms: float, cx_offset: float):
@@ -63,9 +63,19 @@ def default_profile(p: Params) -> np.ndarray:
     return np.asarray(H.DEFAULT_PROFILE_MAIN_SPRINGS if bool(p.springs.main_enabled) else H.DEFAULT_PROFILE)
 
 
+def default_landing(p: Params) -> tuple[float, float, float]:
+    """(yield_gain (m/s)/rad, yield_damping (m/s)/(rad/s), t_land s) of the model's default hop."""
+    from . import hop as H
+
+    if bool(p.springs.main_enabled):
+        return H.DEFAULT_YIELD_MAIN_SPRINGS
+    return H.DEFAULT_YIELD_GAIN, H.DEFAULT_YIELD_DAMPING, 0.2
+
+
 def run_hop(p: Params, *, profile=None, t_push: float | None = None, reengage: str = "touchdown",
-            t_off: float = 0.20, t_total: float = 4.0, imu_latency_ms: float = 5.0, cx_offset: float = 0.0,
-            ankle_rate: bool = True):
+            t_off: float = 0.20, t_total: float = 6.0, imu_latency_ms: float = 5.0, cx_offset: float = 0.0,
+            ankle_rate: bool = True, landing: str | None = None, t_land: float | None = None,
+            yield_gain: float | None = None, yield_damping: float | None = None):
     """The hop on the MJX plant; returns (HopTrajectory, HopMetrics, info). Checks every option
     (ParamError, naming it) before compiling."""
     import jax
@@ -91,11 +101,29 @@ def run_hop(p: Params, *, profile=None, t_push: float | None = None, reengage: s
         raise ParamError(f"--duration {t_total!r} s is out of range: must be >= 1 and <= 30 for a hop")
     if not (0.05 <= t_off <= 2.0):
         raise ParamError(f"--t-off {t_off!r} s is out of range: must be >= 0.05 and <= 2")
+    if landing is None:
+        landing = "yield" if reengage == "touchdown" else "none"
+    if landing not in H.LANDING:
+        raise ParamError(f"--landing {landing!r} is unknown: must be one of {', '.join(H.LANDING)}")
+    if landing != "none" and reengage != "touchdown":
+        raise ParamError(f"--landing {landing} needs --reengage touchdown (the landing phase starts at the "
+                         f"detected touchdown), not --reengage {reengage}")
+    ky0, kd0, tl0 = default_landing(p)
+    t_land = tl0 if t_land is None else t_land
+    yield_gain = ky0 if yield_gain is None else yield_gain
+    yield_damping = kd0 if yield_damping is None else yield_damping
+    if not (0.0 <= t_land <= 1.0):
+        raise ParamError(f"--t-land {t_land!r} s is out of range: must be >= 0 and <= 1")
+    if not (0.0 <= yield_gain <= 5.0):
+        raise ParamError(f"--yield-gain {yield_gain!r} (m/s)/rad is out of range: must be >= 0 and <= 5")
+    if not (0.0 <= yield_damping <= 0.5):
+        raise ParamError(f"--yield-damping {yield_damping!r} (m/s)/(rad/s) is out of range: must be >= 0 and <= 0.5")
     try:
         bc = SC.BalanceConfig.from_params(p, imu_latency=imu_latency_ms * 1e-3, observer_delay=0.3,
                                           ankle_rate=bool(ankle_rate))
         cfg = H.HopConfig(balance=bc, t_push=round(t_push, 3), reengage=reengage, t_off=t_off,
-                          t_total=round(t_total, 3))
+                          t_total=round(t_total, 3), landing=landing, t_land=round(t_land, 3),
+                          yield_gain=float(yield_gain), yield_damping=float(yield_damping))
     except ValueError as e:
         raise ParamError(str(e)) from None
     plant = SP.build_skippy_plant(p)
@@ -105,6 +133,7 @@ def run_hop(p: Params, *, profile=None, t_push: float | None = None, reengage: s
     info = {"command": "hop", "plant": "mjx", "actuation": "motor", "reengage": reengage,
             "t_balance": cfg.t_balance, "t_push": cfg.t_push, "t_off": cfg.t_off, "t_total": cfg.t_total,
             "profile_V": prof.tolist(), "imu_latency_ms": imu_latency_ms, "cx_offset": cx_offset,
+            "landing": landing, "t_land": cfg.t_land, "yield_gain": cfg.yield_gain, "yield_damping": cfg.yield_damping,
             "main_springs": bool(p.springs.main_enabled),
             "ankle_F25": float(np.asarray(p.springs.ankle_F25)), "ankle_rate": "measured" if ankle_rate else "zero",
             "servo_gain_V_per_rad_s": float(np.asarray(servo_gain(p.actuator)))}

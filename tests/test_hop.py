@@ -45,10 +45,20 @@ def tree(p):
 
 
 @pytest.fixture(scope="module")
-def hop_run(plant, tree, p):
-    cfg = H.HopConfig()  # touchdown re-engagement, the default profile's t_push
-    f = jax.jit(lambda p, prof: H.hop_rollout(plant, tree, p, prof, config=cfg))
-    return f(p, jnp.asarray(H.DEFAULT_PROFILE))
+def hop_runs(plant, tree, p):
+    """The default hop (touchdown re-engagement, the landing phase with the default gains) and,
+    in the same vmapped call (one compile), the same hop with the landing gains at 0: the servo
+    then holds the nut still through the 0.2 s landing phase instead of yielding."""
+    cfg = H.HopConfig()  # touchdown re-engagement, the default profile's t_push, 6 s
+    f = jax.jit(jax.vmap(lambda ky, kd: H.hop_rollout(plant, tree, p, jnp.asarray(H.DEFAULT_PROFILE), config=cfg,
+                                                      yield_gain=ky, yield_damping=kd)))
+    tr, m = f(jnp.array([H.DEFAULT_YIELD_GAIN, 0.0]), jnp.array([H.DEFAULT_YIELD_DAMPING, 0.0]))
+    return jax.tree_util.tree_map(lambda a: np.asarray(a), (tr, m))
+
+
+@pytest.fixture(scope="module")
+def hop_run(hop_runs):
+    return jax.tree_util.tree_map(lambda a: a[0], hop_runs)
 
 
 def test_profile_voltage_interpolates_the_samples():
@@ -101,13 +111,14 @@ def test_default_hop_takes_off_at_1m_s_rises_5cm_lands_and_rebalances(hop_run):
       to the highest CoM point within 3 mm of v_liftoff^2 / (2 g) (ballistics; the lift-off is
       located within one 1 ms control period, ~1 mm of rise) and within 4-6 cm;
     * a real flight (0.15-0.25 s; 2 v / g = 0.20 s), a touchdown and a re-engagement;
+    * the landing phase (hop module doc) absorbs the impact: the toe's highest point after the
+      touchdown below 1 mm (measured -0.04 mm: it stays in contact; the contact detector's
+      lift-off threshold is 2 mm), where the thesis's controller straight back on lets the ankle
+      return it (the toe up to 7.7 cm);
     * balanced again: no fall, toe on the ground over the last 0.5 s, CoM within 5 mm of the
-      toe and q10 within 5 mm of 0.048 m at the end (4 s);
-    * the loops stay closed (< 1e-4 m) through the push and the landing.
-
-    Not asserted, reported: the landing bounces. The soft ankle spring takes the impact (q5 from
-    0.08 to 0.61 rad) and returns it, and the toe leaves the ground again for ~0.25 s (measured
-    ``max_toe_after_landing`` 7.7 cm) before the controller settles the robot."""
+      toe and q10 within 5 mm of 0.048 m at the end (6 s);
+    * the servo within the battery throughout (measured 16.2 V at most: no saturation);
+    * the loops stay closed (< 1e-4 m) through the push and the landing."""
     tr, m = hop_run
     v_to, v_lo = float(m.v_takeoff), float(m.vz_liftoff)
     assert abs(v_to - 1.0) < 0.05, v_to
@@ -119,6 +130,8 @@ def test_default_hop_takes_off_at_1m_s_rises_5cm_lands_and_rebalances(hop_run):
     assert np.isfinite(float(m.t_touchdown)) and np.isfinite(float(m.t_reengage))
     assert not bool(m.fell)
     assert bool(m.rebalanced), m
+    assert float(m.max_toe_after_landing) < 1e-3, float(m.max_toe_after_landing)
+    assert float(m.max_abs_voltage_cmd) <= 24.0, float(m.max_abs_voltage_cmd)
     assert float(m.max_residual) < 1e-4, float(m.max_residual)
     assert float(np.max(np.abs(np.asarray(tr.voltage_cmd)[np.asarray(tr.phase) == 1]))) <= 24.0  # the profile fits the battery
     print(f"\nhop: v_takeoff {v_to:.4f} m/s, lift-off vz {v_lo:.4f} vx {float(m.vx_liftoff):.4f} m/s, "
@@ -127,6 +140,27 @@ def test_default_hop_takes_off_at_1m_s_rises_5cm_lands_and_rebalances(hop_run):
           f"final cx {float(m.final_cx) * 1e3:.2f} mm, q10 {float(m.final_q10) * 1e3:.2f} mm, "
           f"bounce after landing {float(m.max_toe_after_landing) * 100:.1f} cm, "
           f"max residual {float(m.max_residual):.1e} m, max |V| commanded {float(m.max_abs_voltage_cmd):.1f} V (applied {float(m.max_abs_voltage):.1f} V)")
+
+
+def test_landing_yield_is_what_removes_the_bounce(hop_runs, p):
+    """The same hop with the landing gains at 0 (the servo holding the nut still for the landing
+    phase, then the controller): the ankle returns the impact and the toe leaves the ground again
+    (measured 2.0 cm), against none with the yield (previous test). During the yielding phase (4)
+    the hip folds (q10 falls from the flight's 82 mm by more than 10 mm) and stays above its fold
+    stop (0), and the yield phase lasts t_land = 0.2 s (200 control periods) from the touchdown."""
+    tr, m = hop_runs
+    assert float(m.max_toe_after_landing[1]) > 1e-2, float(m.max_toe_after_landing[1])
+    assert float(m.max_toe_after_landing[0]) < 1e-3
+    ph, q10 = tr.phase[0], tr.q10[0]
+    land = ph == 4
+    assert int(land.sum()) == 200, int(land.sum())
+    k_td = int(np.argmax(land))
+    assert abs(tr.t[0][k_td] - float(m.t_touchdown[0])) < 1.5e-3
+    assert q10[land][-1] < q10[land][0] - 0.01, (q10[land][0], q10[land][-1])
+    assert np.min(q10[land]) > 0.0
+    print(f"\nbounce with the yield {float(m.max_toe_after_landing[0]) * 1e3:.2f} mm, holding the nut "
+          f"{float(m.max_toe_after_landing[1]) * 1e2:.2f} cm; q10 through the landing phase "
+          f"{q10[land][0] * 1e3:.1f} -> {q10[land][-1] * 1e3:.1f} mm")
 
 
 def test_takeoff_velocity_gradient_matches_central_differences(plant, p):
@@ -165,40 +199,44 @@ def test_takeoff_velocity_gradient_matches_central_differences(plant, p):
           f"min contact depth {float(depth) * 1e3:.3f} mm")
 
 
-def test_with_the_main_springs_balance_and_takeoff(p):
+def test_with_the_main_springs_balance_takeoff_and_landing(p):
     """The main springs in series with the push rods (springs.main_enabled, Table 7.2's Main: four
-    in parallel), hop.DEFAULT_PROFILE_MAIN_SPRINGS (found by hop.search_profile, its comment says
-    how). What works, checked here:
+    in parallel), hop.DEFAULT_PROFILE_MAIN_SPRINGS with its landing gains
+    hop.DEFAULT_YIELD_MAIN_SPRINGS (searched together, their comment says how):
 
     * balancing before the push (the controller with the series-elastic feed-forward of
       BalanceConfig.spring_feedforward and the hip's q10; without them it falls, see its doc):
       the toe stays down, q4 within 10 mrad, loops closed, the servo below the battery after a
       5 ms start transient;
     * the take-off: the smooth metric and the lift-off velocity within 5 % of 1.0 m/s (measured
-      0.998 and 1.009 m/s), a 4-6 cm rise (measured 5.2 cm) consistent with the lift-off
-      velocity (v^2/2g within 3 mm), a real flight (measured 0.181 s).
+      1.007 and 1.012 m/s), a 4-6 cm rise consistent with the lift-off velocity (v^2/2g within
+      3 mm), a real flight;
+    * the landing: no bounce (the toe's highest point after the touchdown below 1 mm), no fall,
+      re-balanced by 6 s (the CoM within 5 mm of the toe, q10 within 5 mm of 0.048 m), loops
+      closed (< 1e-4 m) throughout.
 
-    What does not (the open part, stated in the README and the issue note): the landing. The
-    robot lands with its CoM 4.6 mm from the toe, but the soft ankle returns the impact (q5 to
-    0.55 rad and back), the toe leaves the ground again at ~0.95 s and the controller, with the
-    springs ringing, saturates the servo and the robot falls. ``fell`` is reported as such by the
-    metrics; this test does not assert it."""
+    Not asserted, stated in the README: this landing is fragile. Perturbed by N(0, 0.2 V) on every
+    sample and +-20 % on the gains, 5 of 12 hops re-balanced (the rigid hop: 9 of 12)."""
     pm = p.set("springs.main_enabled", True)
     plant = SP.build_skippy_plant(pm)
     assert plant.main_springs
     tree = SC.build_controller_tree(pm)
-    tr, m = jax.jit(lambda p, prof: H.hop_rollout(plant, tree, p, prof, config=H.HopConfig()))(
+    ky, kd, t_land = H.DEFAULT_YIELD_MAIN_SPRINGS
+    cfg = H.HopConfig(t_land=t_land, yield_gain=ky, yield_damping=kd)
+    tr, m = jax.jit(lambda p, prof: H.hop_rollout(plant, tree, p, prof, config=cfg))(
         pm, jnp.asarray(H.DEFAULT_PROFILE_MAIN_SPRINGS))
     ph = np.asarray(tr.phase)
     pre = ph == 0
     print(f"\nmain springs: v_takeoff {float(m.v_takeoff):.4f}, lift-off vz {float(m.vz_liftoff):.4f} "
           f"vx {float(m.vx_liftoff):.4f} m/s, rise {float(m.apex_measured) * 100:.2f} cm, flight "
-          f"{float(m.flight_time):.3f} s, fell {bool(m.fell)}, rebalanced {bool(m.rebalanced)}")
+          f"{float(m.flight_time):.3f} s, fell {bool(m.fell)}, rebalanced {bool(m.rebalanced)}, bounce "
+          f"{float(m.max_toe_after_landing) * 1e3:.2f} mm, final cx {float(m.final_cx) * 1e3:.2f} mm, "
+          f"q10 {float(m.final_q10) * 1e3:.2f} mm, max |V| commanded {float(m.max_abs_voltage_cmd):.1f} V")
     assert np.all(np.asarray(tr.toe_z)[pre] < 1e-3)
     # below the battery after a start transient (measured: 31.7 V commanded in the 2nd ms, clipped
     # by the plant; then <= 13 V)
     assert float(np.max(np.asarray(tr.voltage_cmd)[pre][5:])) < 24.0
-    assert float(np.max(np.asarray(tr.residual)[ph <= 2])) < 1e-4
+    assert float(np.max(np.asarray(tr.residual))) < 1e-4
     assert float(np.max(np.abs(np.asarray(tr.q4)[pre] - float(tr.q4[0])))) < 0.01
     assert abs(float(m.v_takeoff) - 1.0) < 0.05, float(m.v_takeoff)
     v_lo = float(m.vz_liftoff)
@@ -206,3 +244,6 @@ def test_with_the_main_springs_balance_and_takeoff(p):
     assert abs(float(m.apex_measured) - v_lo**2 / (2 * G)) < 3e-3, (float(m.apex_measured), v_lo)
     assert 0.04 < float(m.apex_measured) < 0.06, float(m.apex_measured)
     assert 0.15 < float(m.flight_time) < 0.25, float(m.flight_time)
+    assert not bool(m.fell)
+    assert float(m.max_toe_after_landing) < 1e-3, float(m.max_toe_after_landing)
+    assert bool(m.rebalanced), m
