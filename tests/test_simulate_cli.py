@@ -50,6 +50,10 @@ def test_simulate_bad_input(args, words, tmp_path, capsys):
     (["--command", "hop", "--set", "motor.battery=-3"], ["motor.battery", "-3", "V", "> 0"]),
     (["--command", "hop", "--duration", "0.2"], ["--duration", "0.2", "s", ">= 1"]),
     (["--command", "hop", "--profile", "PROFILE"], ["--profile", "30", "motor.battery", "24"]),
+    (["--command", "hop", "--t-land", "3"], ["--t-land", "3", "s", "<= 1"]),
+    (["--command", "hop", "--yield-gain", "-1"], ["--yield-gain", "-1", "(m/s)/rad", ">= 0"]),
+    (["--command", "hop", "--yield-damping", "0.9"], ["--yield-damping", "0.9", "(m/s)/(rad/s)", "<= 0.5"]),
+    (["--command", "hop", "--reengage", "time", "--landing", "yield"], ["--landing yield", "--reengage touchdown"]),
 ])
 def test_simulate_skippy_bad_input(args, words, tmp_path, capsys):
     """skippy2d's hop/balance options are checked (name, value, unit, range) before any compile,
