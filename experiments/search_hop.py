@@ -30,7 +30,7 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--score", choices=("hop", "landing"), default="hop",
                     help="hop.hop_score (default) or hop.landing_score (take-off held, touchdown posture guided)")
-    ap.add_argument("--landing", choices=("none", "yield", "damp"), default="none",
+    ap.add_argument("--landing", choices=("none", "yield"), default="none",
                     help="the landing phase after the touchdown (hop.HopConfig.landing)")
     ap.add_argument("--t-land", type=float, default=0.2, help="its duration, s")
     ap.add_argument("--gains", default=None,

@@ -48,13 +48,11 @@ a damper of rate beta in series with the spring, the energy going into the motor
 controller comes back on as above (bumpless, from where the hip is). Measured on the rigid hop
 (DEFAULT_PROFILE, t_land = 0.2 s; highest toe point after the touchdown / fell):
 k_y = 0: 2.0 cm; k_y = 0.05: 1.1 cm; 0.1 with k_d = 0.01 (the default): none (-0.04 mm), the hip
-folding to 12 mm, re-balanced by 6 s with 16.2 V at most (no saturation); k_y >= 0.3: falls
-(the hip folds onto its stop). ``landing = "damp"`` adds the same yield to the controller's
-command instead (the controller on at the touchdown): measured worse with the main springs (all
-gains fell). ``bounce_off`` (touchdown re-engagement only): a bounce, the toe above
-``lift_height`` again after a touchdown, switches the controller off (0 V) until the next
-touchdown; measured with ``landing = "none"``: the rigid hop then falls (the controller left on
-through the bounce catches it), so it is off by default.
+folding from 82 to 67 mm through the phase, re-balanced by 6 s with 16.2 V at most (no
+saturation); k_y >= 0.3: falls (the hip folds onto its stop). Tried and dropped: the same yield
+added to the controller's command with the controller on at the touchdown (every gain fell with
+the main springs), and the controller switched off during a bounce (the rigid hop without the
+landing phase then fell: the controller left on through the bounce catches it).
 
 Metrics, smooth where gradients need them (DESIGN.md "Numerics": contact switches with a hard
 ``dist < 0`` test, so objectives must not hang on the instant of a contact event):
@@ -95,7 +93,7 @@ __all__ = ["HopConfig", "HopTrajectory", "HopMetrics", "profile_voltage", "hop_r
            "DEFAULT_YIELD_DAMPING", "DEFAULT_YIELD_MAIN_SPRINGS"]
 
 REENGAGE = ("time", "touchdown")
-LANDING = ("none", "yield", "damp")
+LANDING = ("none", "yield")
 
 DEFAULT_T_PUSH = 0.24  # s: the default profile's duration
 # V, 11 samples 24 ms apart over DEFAULT_T_PUSH, for models/skippy2d.toml as shipped (Table 7.2's
@@ -144,9 +142,8 @@ class HopConfig:
       ``t_settle`` more).
     landing: "yield" (default: the landing phase of the module doc, for ``t_land`` s with the gains
       ``yield_gain`` ((m/s)/rad) and ``yield_damping`` ((m/s)/(rad/s)); :func:`hop_rollout` takes
-      them traced too), "damp" (the yield added to the controller's command) or "none" (the
-      controller at once, the thesis's; the only choice with ``reengage = "time"``).
-    bounce_off: a bounce after a touchdown switches the controller off until the next one.
+      them traced too) or "none" (the controller at once, the thesis's; the only choice with
+      ``reengage = "time"``).
     lift_height, touch_height: the toe-height thresholds of the touchdown test.
     t_return: time constant of the q10 command's return to q_ref after re-engagement.
     t_measure: after the push's end, when ``v_takeoff`` is read.
@@ -165,7 +162,6 @@ class HopConfig:
     t_land: float = 0.2
     yield_gain: float = DEFAULT_YIELD_GAIN
     yield_damping: float = DEFAULT_YIELD_DAMPING
-    bounce_off: bool = False
     lift_height: float = 2e-3
     touch_height: float = 2e-4
     t_return: float = 0.5
@@ -258,7 +254,6 @@ class _Carry(NamedTuple):
     q_on: jax.Array  # m: q10 at re-engagement
     landed: jax.Array  # bool: touchdown detected
     t_td: jax.Array  # s: first touchdown time
-    t_last: jax.Array  # s: latest touchdown time
     q5_s: jax.Array  # rad: the ankle angle while standing (the last value before the push)
 
 
@@ -297,7 +292,7 @@ def hop_rollout(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
     kd = jnp.asarray(config.yield_damping if yield_damping is None else yield_damping, dtype)
     G = 2.0 * jnp.pi / p.motor.lead
     t_wait = config.t_land if config.landing == "yield" else config.t_settle
-    c0 = _Carry(d=d0, ctrl=s0, flying=f, on=f, t_on=z, q_on=q_ref, landed=f, t_td=z, t_last=z,
+    c0 = _Carry(d=d0, ctrl=s0, flying=f, on=f, t_on=z, q_on=q_ref, landed=f, t_td=z,
                 q5_s=SC.measure(plant, p, d0).q5)
     sub_t = jnp.arange(n_sub) * dt
 
@@ -313,17 +308,13 @@ def hop_rollout(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
             on = c.on | start
             flying = c.flying
         else:
-            # a touchdown ends a flight; a bounce (the toe above lift_height again after a
-            # touchdown) starts another: the controller goes off (0 V) until the next touchdown
+            # a touchdown ends a flight (the landing phase stops yielding if the toe leaves
+            # the ground again); the controller comes on t_wait after the first touchdown
             td = after_push & c.flying & (meas.toe_z < config.touch_height)
             flying = c.flying & ~td
             t_td = jnp.where(td & ~c.landed, t, c.t_td)
-            t_last = jnp.where(td, t, c.t_last)
             landed = c.landed | td
-            if config.bounce_off:
-                on = landed & ~flying & (t >= t_last + t_wait - 1e-9)
-            else:
-                on = c.on | (landed & (t >= t_td + t_wait - 1e-9))
+            on = c.on | (landed & (t >= t_td + t_wait - 1e-9))
             start = on & jnp.logical_not(c.on)
         t_on = jnp.where(start, t, c.t_on)
         q_on = jnp.where(start, meas.q10_hip, c.q_on)
@@ -341,13 +332,6 @@ def hop_rollout(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
             v_land = -ky * (meas.q5 - q5_s) - kd * meas.q5d
             w_cmd = jnp.where(land, G * v_land, st.w_cmd)
             servo_on = active | land
-        elif config.landing == "damp":
-            # the controller back on at the touchdown, the same yield added to its nut command
-            # for t_land
-            land = after_push & landed & ~flying & (t < t_td + config.t_land - 1e-9)
-            v_land = -ky * (meas.q5 - q5_s) - kd * meas.q5d
-            w_cmd = st.w_cmd + jnp.where(land, G * v_land, 0.0)
-            servo_on = active
         else:
             land = jnp.zeros((), bool)
             w_cmd, servo_on = st.w_cmd, active
@@ -358,11 +342,11 @@ def hop_rollout(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
                             toe_z=zmax, q4=meas.q4, q5=meas.q5, q10=meas.q10_hip, u=u, voltage=vmean, voltage_cmd=vmax,
                             residual=rmax, cxo=st.cxo)
         if config.reengage == "time":
-            landed_c, t_td_c, t_last_c = c.landed, c.t_td, c.t_last
+            landed_c, t_td_c = c.landed, c.t_td
         else:
-            landed_c, t_td_c, t_last_c = landed, t_td, t_last
+            landed_c, t_td_c = landed, t_td
         return _Carry(d=d, ctrl=s, flying=flying, on=on, t_on=t_on, q_on=q_on,
-                      landed=landed_c, t_td=t_td_c, t_last=t_last_c, q5_s=q5_s), row
+                      landed=landed_c, t_td=t_td_c, q5_s=q5_s), row
 
     _, tr = jax.lax.scan(period, c0, jnp.arange(N))
     return tr, hop_metrics(tr, p, q_ref, config)
@@ -649,7 +633,7 @@ def search_profile(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, mean, s
     mean, std = np.asarray(mean, float), np.asarray(std, float)
     n_g = 2 if landing_gains else 0
     if landing_gains and config.landing == "none":
-        raise ValueError("search_profile(landing_gains=True) needs HopConfig.landing = 'yield' or 'damp'")
+        raise ValueError("search_profile(landing_gains=True) needs HopConfig.landing = 'yield'")
     K = mean.size - n_g
     if landing_gains:
         run = jax.jit(jax.vmap(lambda x: hop_rollout(plant, mx_tree, p, x[:K], config=config,
