@@ -139,7 +139,7 @@ class HopConfig:
     balance: the balance loop's options (:class:`skippy_control.BalanceConfig`).
     t_balance: balancing before the push; t_push: the profile's duration.
     reengage: "time" (at t_push end + ``t_off``) or "touchdown" (toe height test, then
-      ``t_settle`` more).
+      ``t_settle`` more; with ``landing = "yield"`` the landing phase's ``t_land`` instead).
     landing: "yield" (default: the landing phase of the module doc, for ``t_land`` s with the gains
       ``yield_gain`` ((m/s)/rad) and ``yield_damping`` ((m/s)/(rad/s)); :func:`hop_rollout` takes
       them traced too) or "none" (the controller at once, the thesis's; the only choice with

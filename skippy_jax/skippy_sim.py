@@ -63,6 +63,12 @@ def default_profile(p: Params) -> np.ndarray:
     return np.asarray(H.DEFAULT_PROFILE_MAIN_SPRINGS if bool(p.springs.main_enabled) else H.DEFAULT_PROFILE)
 
 
+def _in_range(flag: str, value, unit: str, lo, hi, what: str = ""):
+    """ParamError naming the option, its value, unit and valid range unless lo <= value <= hi."""
+    if not (lo <= value <= hi):
+        raise ParamError(f"{flag} {value!r} {unit} is out of range: must be >= {lo:g} and <= {hi:g}{what}")
+
+
 def default_landing(p: Params) -> tuple[float, float, float]:
     """(yield_gain (m/s)/rad, yield_damping (m/s)/(rad/s), t_land s) of the model's default hop."""
     from . import hop as H
@@ -95,12 +101,9 @@ def run_hop(p: Params, *, profile=None, t_push: float | None = None, reengage: s
                          f"{batt:g} V (valid: within +-battery)")
     if t_push is None:
         t_push = H.DEFAULT_T_PUSH
-    if not (0.01 <= t_push <= 1.0):
-        raise ParamError(f"--t-push {t_push!r} s is out of range: must be >= 0.01 and <= 1")
-    if not (1.0 <= t_total <= 30.0):
-        raise ParamError(f"--duration {t_total!r} s is out of range: must be >= 1 and <= 30 for a hop")
-    if not (0.05 <= t_off <= 2.0):
-        raise ParamError(f"--t-off {t_off!r} s is out of range: must be >= 0.05 and <= 2")
+    _in_range("--t-push", t_push, "s", 0.01, 1)
+    _in_range("--duration", t_total, "s", 1, 30, " for a hop")
+    _in_range("--t-off", t_off, "s", 0.05, 2)
     if landing is None:
         landing = "yield" if reengage == "touchdown" else "none"
     if landing not in H.LANDING:
@@ -112,12 +115,9 @@ def run_hop(p: Params, *, profile=None, t_push: float | None = None, reengage: s
     t_land = tl0 if t_land is None else t_land
     yield_gain = ky0 if yield_gain is None else yield_gain
     yield_damping = kd0 if yield_damping is None else yield_damping
-    if not (0.0 <= t_land <= 1.0):
-        raise ParamError(f"--t-land {t_land!r} s is out of range: must be >= 0 and <= 1")
-    if not (0.0 <= yield_gain <= 5.0):
-        raise ParamError(f"--yield-gain {yield_gain!r} (m/s)/rad is out of range: must be >= 0 and <= 5")
-    if not (0.0 <= yield_damping <= 0.5):
-        raise ParamError(f"--yield-damping {yield_damping!r} (m/s)/(rad/s) is out of range: must be >= 0 and <= 0.5")
+    _in_range("--t-land", t_land, "s", 0, 1)
+    _in_range("--yield-gain", yield_gain, "(m/s)/rad", 0, 5)
+    _in_range("--yield-damping", yield_damping, "(m/s)/(rad/s)", 0, 0.5)
     try:
         bc = SC.BalanceConfig.from_params(p, imu_latency=imu_latency_ms * 1e-3, observer_delay=0.3,
                                           ankle_rate=bool(ankle_rate))
