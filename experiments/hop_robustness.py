@@ -30,10 +30,10 @@ def main(argv=None):
 
     jax.config.update("jax_enable_x64", True)
     import skippy_jax
-    from skippy_jax import hop as H
-    from skippy_jax import skippy_control as SC
-    from skippy_jax import skippy_plant as SP
-    from skippy_jax import skippy_sim as K
+    from skippy_jax.skippy import hop as H
+    from skippy_jax.skippy import control as SC
+    from skippy_jax.skippy import plant as SP
+    from skippy_jax.app import skippy_run as K
 
     p = skippy_jax.load("models/skippy2d.toml", **({"springs.main_enabled": True} if a.main_springs else {}))
     ky, kd, t_land = K.default_landing(p)

@@ -18,10 +18,11 @@ import numpy as np
 from tqdm import tqdm
 
 import skippy_jax as sj
-from skippy_jax import commands as cmds
-from skippy_jax import dynamics as dy
-from skippy_jax import mjcf
-from skippy_jax import simulate as S
+from skippy_jax.signals import commands as cmds
+from skippy_jax.dp import dynamics as dy
+from skippy_jax.dp import model as mjcf
+from skippy_jax.app import dp_run as S
+from skippy_jax.app import plots
 
 CMD = "skippy reproduce"
 
@@ -295,7 +296,7 @@ def _ch7_balance(out: Path, s: Summary, key: str, p, title: str, **kw) -> tuple[
     """10 s of balance at q10 = 0.048 m, 5 ms IMU latency, 5 mm CoM-estimate offset (observer on):
     run, write ``out/key``, keep the metrics; returns them (and the trajectory's q4). ``kw`` go
     to :func:`skippy_sim.run_balance` (``ankle_rate``)."""
-    from skippy_jax import skippy_sim as K
+    from skippy_jax.app import skippy_run as K
 
     tr, m, info = K.run_balance(p, duration=10.0, imu_latency_ms=5.0, cx_offset=0.005, **kw)
     md = K.write_outputs(out / key, p, tr, m, info, title=title)
@@ -306,14 +307,14 @@ def _ch7_balance(out: Path, s: Summary, key: str, p, title: str, **kw) -> tuple[
 def ch7(out: Path, s: Summary):
     """Springs (Fig. 7.9), the 10 s motor-mode balance with latency and CoM offset, and the hop of
     Sec. 7.4 (Figs. 7.16-7.19) with both re-engagement rules and with the main springs."""
-    from skippy_jax import skippy_sim as K
-    from skippy_jax import springs as sp
+    from skippy_jax.app import skippy_run as K
+    from skippy_jax.physics import springs as sp
 
     jax.config.update("jax_enable_x64", True)  # the Skippy plant's numbers (tests and tuning: float64)
     steps = tqdm(total=8, desc="ch7", unit="run")
     # Fig. 7.9: force vs compression with the hysteresis loop
     (out / "fig7_9").mkdir(parents=True, exist_ok=True)
-    sp.plot_force_compression(out / "fig7_9" / "springs.png")
+    plots.plot_force_compression(out / "fig7_9" / "springs.png")
     rows = []
     for name, spring in (("Ankle", sp.ankle_spring()), ("Main", sp.main_spring())):
         F = float(sp.elastic_force(spring, 0.75 * spring.L_R))

@@ -1,7 +1,7 @@
 """Search a hop profile over whole hops (landing included) with the cross-entropy method.
 
 ``python -m experiments.search_hop [--main-springs] [--samples N] [--iters K] [--start CSV]
-[--std V] [--seed S] [--out DIR]``: runs :func:`skippy_jax.hop.search_profile` on
+[--std V] [--seed S] [--out DIR]``: runs :func:`skippy_jax.skippy.hop.search_profile` on
 models/skippy2d.toml (float64, the MJX plant, touchdown re-engagement, 5 ms IMU latency) and writes
 ``DIR/profile.csv`` (header ``V``: ``skippy simulate ... --command hop --profile``) and
 ``DIR/search.json`` (the best cost per iteration, the best hop's metrics, the device). Batched:
@@ -49,10 +49,10 @@ def main(argv=None):
 
     jax.config.update("jax_enable_x64", True)
     import skippy_jax
-    from skippy_jax import hop as H
-    from skippy_jax import skippy_control as SC
-    from skippy_jax import skippy_plant as SP
-    from skippy_jax import skippy_sim as K
+    from skippy_jax.skippy import hop as H
+    from skippy_jax.skippy import control as SC
+    from skippy_jax.skippy import plant as SP
+    from skippy_jax.app import skippy_run as K
 
     over = dict(kv.split("=", 1) for kv in a.set)
     over = {k: (v.lower() == "true" if v.lower() in ("true", "false") else float(v)) for k, v in over.items()}

@@ -4,7 +4,7 @@ import json
 
 import mujoco
 
-from skippy_jax import cli
+from skippy_jax.app import cli
 
 
 def test_info_json_contract(capsys, tmp_path):

@@ -1,4 +1,4 @@
-"""Tests of skippy_jax.commands: smoothness, the thesis's piece parameters, the CSV loader.
+"""Tests of skippy_jax.signals.commands: smoothness, the thesis's piece parameters, the CSV loader.
 
 References: finite differences of the sampled q (their O(dt^2) error is known), closed forms
 (minimum-jerk integrals, v/r), the thesis's numbers for the Ch.5 pieces (Sec. 5.3).
@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from skippy_jax import commands as C
+from skippy_jax.signals import commands as C
 
 DT = 1e-3
 NAMES = sorted(C.COMMANDS)

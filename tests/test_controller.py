@@ -13,9 +13,11 @@ import jax.numpy as jnp
 import pytest
 
 import skippy_jax as sj
-from skippy_jax import commands, controller, mjcf
-from skippy_jax import plants as pl
-from skippy_jax import rollout as ro
+from skippy_jax.signals import commands
+from skippy_jax.dp import control as controller
+from skippy_jax.dp import model as mjcf
+from skippy_jax.dp import plants as pl
+from skippy_jax.dp import rollout as ro
 
 STEP = 0.05
 

@@ -13,8 +13,8 @@ import pinocchio as pin
 import pytest
 
 import skippy_jax as sj
-from skippy_jax import dynamics as dy
-from skippy_jax import mjcf
+from skippy_jax.dp import dynamics as dy
+from skippy_jax.dp import model as mjcf
 
 
 def pin_tree(p):

@@ -1,4 +1,4 @@
-"""Tests of skippy_jax.filters against independent references.
+"""Tests of skippy_jax.signals.filters against independent references.
 
 References: scipy.signal (lsim: exact for a piecewise-linear input; cont2discrete + lfilter;
 butter/lfilter), closed forms, central finite differences for the gradients, and a numerical
@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 import scipy.signal
 
-from skippy_jax import filters as F
-from skippy_jax.commands import smooth_step
+from skippy_jax.signals import filters as F
+from skippy_jax.signals.commands import smooth_step
 
 RNG = np.random.default_rng(0)
 

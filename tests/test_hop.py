@@ -1,4 +1,4 @@
-"""Tests of skippy_jax.hop: Skippy's hop of Sec. 7.4 on the MJX plant.
+"""Tests of skippy_jax.skippy.hop: Skippy's hop of Sec. 7.4 on the MJX plant.
 
 What each test compares against:
 
@@ -22,9 +22,9 @@ import numpy as np
 import pytest
 
 import skippy_jax
-from skippy_jax import hop as H
-from skippy_jax import skippy_control as SC
-from skippy_jax import skippy_plant as SP
+from skippy_jax.skippy import hop as H
+from skippy_jax.skippy import control as SC
+from skippy_jax.skippy import plant as SP
 
 G = 9.81
 

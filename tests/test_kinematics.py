@@ -1,4 +1,4 @@
-"""Tests of skippy_jax.kinematics: the JAX ports of hopper6gq and R3Pkin (thesis App. B).
+"""Tests of skippy_jax.skippy.kinematics: the JAX ports of hopper6gq and R3Pkin (thesis App. B).
 
 References are independent of the code under test: numpy law-of-cosines solutions, central
 finite differences in float64, the end-stop geometry of Sec. 7.1.3 and the Baumgarte formula.
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import skippy_jax
-from skippy_jax import kinematics as K
+from skippy_jax.skippy import kinematics as K
 
 P = skippy_jax.load("models/skippy2d.toml")
 KINE = P.kine

@@ -1,4 +1,4 @@
-"""Tests of skippy_jax.motor against closed forms of the DC-motor equations.
+"""Tests of skippy_jax.physics.motor against closed forms of the DC-motor equations.
 
 The smooth clips deviate from a hard clip by at most ``w exp(-d/w)`` at a distance ``d`` from a
 limit (``w`` = 1 % of the limit): every tolerance below is either that bound, evaluated, or
@@ -14,7 +14,7 @@ import pytest
 import scipy.optimize
 from hypothesis import given, settings, strategies as st
 
-from skippy_jax import motor as M
+from skippy_jax.physics import motor as M
 
 
 @pytest.fixture

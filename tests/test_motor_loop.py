@@ -2,7 +2,7 @@
 
 Servo gain. The thesis gives "Kp = 0.008 V/(rad/s)" (Sec. 4.4.4) and says the servo's output
 is "the proportional PWM signal". The model files read the 0.008 as PWM duty per motor rad/s
-(``actuator.Kp_units = "duty"``, :func:`skippy_jax.motor.servo_gain`): 0.192 V/(rad/s) on the
+(``actuator.Kp_units = "duty"``, :func:`skippy_jax.physics.motor.servo_gain`): 0.192 V/(rad/s) on the
 24 V battery. Read literally as a voltage gain, with the DCX22L numbers of motor.dcx22l_capstan
 (kt = 14.6 mN m/A, R = 0.70 ohm: estimates, the data sheet was not found) the P servo with
 back-EMF feed-forward gives the crossbar a velocity stiffness eta G^2 kt (Kp + ke) / R =
@@ -26,11 +26,14 @@ import numpy as np
 import pytest
 
 import skippy_jax as sj
-from skippy_jax import commands, controller, dynamics as dyn, mjcf
-from skippy_jax import motor as mot
-from skippy_jax import motor_loop as ml
-from skippy_jax import plants as pl
-from skippy_jax import rollout as ro
+from skippy_jax.signals import commands
+from skippy_jax.dp import control as controller
+from skippy_jax.dp import dynamics as dyn
+from skippy_jax.dp import model as mjcf
+from skippy_jax.physics import motor as mot
+from skippy_jax.dp import motor_loop as ml
+from skippy_jax.dp import plants as pl
+from skippy_jax.dp import rollout as ro
 
 
 

@@ -23,10 +23,13 @@ import numpy as np
 import pytest
 
 import skippy_jax as sj
-from skippy_jax import commands, controller, mjcf, observers as ob
-from skippy_jax import motor_loop as ml
-from skippy_jax import plants as pl
-from skippy_jax import rwp
+from skippy_jax.signals import commands
+from skippy_jax.dp import control as controller
+from skippy_jax.dp import model as mjcf
+from skippy_jax.signals import observers as ob
+from skippy_jax.dp import motor_loop as ml
+from skippy_jax.dp import plants as pl
+from skippy_jax.dp import rwp
 
 DT = 1e-3  # s: the controller rate the observers run at
 

@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import pytest
 
 import skippy_jax as sj
-from skippy_jax import cli
+from skippy_jax.app import cli
 from skippy_jax.params import ParamError, load_dict
 
 MODELS = ["rwp", "idp", "rolling_dp", "rolling_dp_hw", "wheel", "skippy2d"]

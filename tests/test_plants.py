@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import skippy_jax as sj
-from skippy_jax import plants as pl
+from skippy_jax.dp import plants as pl
 
 N = 100  # steps (20 ms at 0.2 ms) for the gradient and vmap tests
 

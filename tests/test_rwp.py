@@ -14,10 +14,12 @@ import numpy as np
 import pytest
 
 import skippy_jax as sj
-from skippy_jax import commands, controller, mjcf
-from skippy_jax import motor_loop as ml
-from skippy_jax import plants as pl
-from skippy_jax import rwp
+from skippy_jax.signals import commands
+from skippy_jax.dp import control as controller
+from skippy_jax.dp import model as mjcf
+from skippy_jax.dp import motor_loop as ml
+from skippy_jax.dp import plants as pl
+from skippy_jax.dp import rwp
 
 STEP = 1.0  # rad, wheel-angle step (the wheel is symmetric: any q2 balances, Sec. 4.2)
 

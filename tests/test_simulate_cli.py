@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from skippy_jax import cli
+from skippy_jax.app import cli
 
 
 def test_simulate_sweep_writes_per_element_metrics(tmp_path, capsys):

@@ -1,4 +1,4 @@
-"""Tests of skippy_jax.skippy_control: Skippy's balance controller (Secs. 7.2-7.4) on the MJX plant.
+"""Tests of skippy_jax.skippy.control: Skippy's balance controller (Secs. 7.2-7.4) on the MJX plant.
 
 What each test compares against:
 
@@ -31,11 +31,11 @@ import numpy as np
 import pytest
 
 import skippy_jax
-from skippy_jax import skippy_control as SC
-from skippy_jax import skippy_plant as SP
-from skippy_jax import springs as S
-from skippy_jax.kinematics import hopper_gq_checked
-from skippy_jax.skippy_model import skippy_H_C
+from skippy_jax.skippy import control as SC
+from skippy_jax.skippy import plant as SP
+from skippy_jax.physics import springs as S
+from skippy_jax.skippy.kinematics import hopper_gq_checked
+from skippy_jax.skippy.model import skippy_H_C
 
 Q10 = 0.048  # m: the thesis's leg-angle command (Sec. 7.4)
 T_BALANCE = 10.0  # s
@@ -93,7 +93,7 @@ def test_law_places_the_poles_on_its_own_model(p, tree, plant):
         y, yd = x[:2], x[2:]
         out = SC.control_law(tree, pc, y, yd, q5, Q10)
         q, qd, _ = SC.controller_q(pc, y, yd, q5)
-        cm = skippy_jax.skippy_info.skippy_controller_model(tree, pc, q, qd)
+        cm = skippy_jax.skippy.info.skippy_controller_model(tree, pc, q, qd)
         H, C = cm.bal.HX, cm.CG
         q4dd = (-C[1] - H[1, 2] * out.qdd) / H[1, 1]
         return jnp.concatenate([yd, jnp.stack([q4dd, out.qdd])]), out.Tc

@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 import skippy_jax as sj
-from skippy_jax import dynamics as dy
+from skippy_jax.dp import dynamics as dy
 from skippy_jax._compat import mjx
-from skippy_jax.skippy_info import apply_tree_params
-from skippy_jax.skippy_model import skippy_tree_model
+from skippy_jax.skippy.info import apply_tree_params
+from skippy_jax.skippy.model import skippy_tree_model
 
 CHANGES = [("dyn.foot_m", 0.7), ("dyn.torso_cx", 0.35), ("dyn.leg_rog", 0.2), ("kine.p6x", 0.41),
            ("contact.radius", 0.03)]

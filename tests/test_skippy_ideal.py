@@ -11,10 +11,10 @@ import jax
 import jax.numpy as jnp
 
 import skippy_jax as sj
-from skippy_jax import skippy_ideal as si
+from skippy_jax.skippy import ideal as si
 from skippy_jax._compat import mjx
-from skippy_jax.skippy_info import apply_tree_params
-from skippy_jax.skippy_model import balanced_q
+from skippy_jax.skippy.info import apply_tree_params
+from skippy_jax.skippy.model import balanced_q
 
 
 def test_passive_energy_conservation():

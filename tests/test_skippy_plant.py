@@ -1,4 +1,4 @@
-"""Tests of skippy_jax.skippy_plant: Skippy 2D as an MJX plant (contact, loops, springs, motor).
+"""Tests of skippy_jax.skippy.plant: Skippy 2D as an MJX plant (contact, loops, springs, motor).
 
 What each test compares against:
 
@@ -21,10 +21,10 @@ import numpy as np
 import pytest
 
 import skippy_jax
-from skippy_jax import kinematics as K
-from skippy_jax import motor as M
-from skippy_jax import skippy_plant as SP
-from skippy_jax import springs as S
+from skippy_jax.skippy import kinematics as K
+from skippy_jax.physics import motor as M
+from skippy_jax.skippy import plant as SP
+from skippy_jax.physics import springs as S
 from skippy_jax._compat import mjx
 
 Q10 = 0.048  # m: the thesis's balancing nut position (Sec. 7.4)
@@ -79,7 +79,7 @@ def d_hold(plant, p):
 
 def _c_spring_forces(mj, p, d):
     """The ankle (and main) spring forces with MuJoCo C's kinematics and mj_jac: an independent
-    implementation of SP.passive_forces (same spring law, skippy_jax.springs)."""
+    implementation of SP.passive_forces (same spring law, skippy_jax.physics.springs)."""
     mujoco.mj_kinematics(mj, d)
     mujoco.mj_comPos(mj, d)
     s8, s9 = (mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_SITE, n) for n in ("P8", "P9"))
@@ -259,7 +259,7 @@ def test_static_equilibrium_agrees_with_balanced_q_and_slope(plant, p, d_hold):
     (AUX_MASS; measured 1e-4 rad). On a slope of -0.2 rad (the same compiled plant: the slope is
     a traced parameter) the equilibrium puts the CoM above the contact point (1e-9 m) with the
     toe sphere touching the inclined plane (1e-12 m)."""
-    from skippy_jax import skippy_model as SM
+    from skippy_jax.skippy import model as SM
 
     r = float(SP._design(p).r)
     q = np.asarray(SP.thesis_q(plant, p, d_hold.qpos))

@@ -1,4 +1,4 @@
-"""Tests of skippy_jax.skippy_model: Skippy's 10-joint kinematic tree (the controller model).
+"""Tests of skippy_jax.skippy.model: Skippy's 10-joint kinematic tree (the controller model).
 
 * loop closure: the tree's forward kinematics (MuJoCo C and MJX) at hopper_gq's solution closes
   the hip 4-bar and the rocker/screw triangle: the proof that the tree and hopper_gq agree;
@@ -16,8 +16,8 @@ import pytest
 from mujoco import mjx
 
 import skippy_jax
-from skippy_jax import kinematics as K
-from skippy_jax import skippy_model as S
+from skippy_jax.skippy import kinematics as K
+from skippy_jax.skippy import model as S
 
 P = skippy_jax.load("models/skippy2d.toml")
 KINE, DYN = P.kine, P.dyn

@@ -1,4 +1,4 @@
-"""Tests of skippy_jax.springs against the Table 7.2 calibration, an independent scipy/numpy
+"""Tests of skippy_jax.physics.springs against the Table 7.2 calibration, an independent scipy/numpy
 reference, scipy quadrature, finite differences and the model's own stated hysteresis loss."""
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from scipy import integrate, optimize
 
-from skippy_jax import springs as sp
+from skippy_jax.physics import springs as sp
 
 SPRINGS = {"main": sp.main_spring, "ankle": sp.ankle_spring}
 
@@ -346,6 +346,8 @@ def test_validate_rejects_unknown_name():
 
 def test_plot_writes_png(tmp_path):
     """plot_force_compression writes a non-empty PNG (checked by its 8-byte signature)."""
-    out = sp.plot_force_compression(tmp_path / "springs.png")
+    from skippy_jax.app import plots
+
+    out = plots.plot_force_compression(tmp_path / "springs.png")
     data = open(out, "rb").read()
     assert len(data) > 10_000 and data[:8] == b"\x89PNG\r\n\x1a\n"

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 import skippy_jax as sj
-from skippy_jax import dynamics as dy
-from skippy_jax import mjcf
+from skippy_jax.dp import dynamics as dy
+from skippy_jax.dp import model as mjcf
 
 RADII = np.array([0, 0.02, 0.04, 0.06, 0.08, 0.10, 0.20, 0.225, 0.25])
 GV_TABLE = np.array([0.0218, 0.0177, 0.0135, 0.0094, 0.0053, 0.0011, -0.0196, -0.0247, -0.0299])

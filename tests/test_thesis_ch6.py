@@ -3,7 +3,7 @@
 Torque mode, ideal plant (the thesis's setting), controller at 1 kHz, float32 (the product's dtype:
 the claims are qualitative orderings with margins far above float32 round-off). The thesis gives
 figures, not numbers, so each test checks the property the text states, with the margin it implies.
-The Ch.6 command's timings are our reconstruction (skippy_jax.commands.ch6).
+The Ch.6 command's timings are our reconstruction (skippy_jax.signals.commands.ch6).
 """
 
 import jax
@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 import skippy_jax as sj
-from skippy_jax import commands as cmds
-from skippy_jax import simulate as S
+from skippy_jax.signals import commands as cmds
+from skippy_jax.app import dp_run as S
 
 
 @pytest.fixture(scope="module", autouse=True)

@@ -45,18 +45,18 @@ At the controller rate ``dt``, ``(L[k] - L[k-1])/dt`` is the mean of ``dL/dt`` o
 interval, i.e. its value at ``k - 1/2`` to O(dt^2). The observers compare it with the *mean* of
 the two model samples (``centred=True``, the default), which removes an O(dt) term
 ``-(dt/2) d2L/dt2 / k`` from the raw estimate; ``centred=False`` is the thesis's literal
-``q1_hat[k] - (M[k] - M[k-1])/dt``. The low-pass is :func:`skippy_jax.filters.low_pass` with
+``q1_hat[k] - (M[k] - M[k-1])/dt``. The low-pass is :func:`skippy_jax.signals.filters.low_pass` with
 ``T = 1 s`` (1 rad/s cutoff, Secs. 4.3, 7.3). Its DC gain is 1, so a constant offset is
 recovered exactly; after ``t`` seconds the residual of a step is ``exp(-t/T)`` of it.
 
 API
 ---
-Each observer is an ``(init, update)`` pair (:class:`skippy_jax.filters.Filter`):
+Each observer is an ``(init, update)`` pair (:class:`skippy_jax.signals.filters.Filter`):
 ``init(estimate0=0.0) -> state`` and ``update(state, ..., T, dt) -> (state, estimate)``; the
 first ``update`` only stores the samples it needs for differentiating (the estimate is held).
 Design parameters (``T``, ``k``, ``m``, ``g``, ``Tc``, ``G_omega``) are ``update`` arguments,
 traced; the factories take static options only. Everything is pure and fixed-size, so an
-``update`` drops into :func:`jax.lax.scan` (the motor-mode loop of :mod:`skippy_jax.motor_loop`
+``update`` drops into :func:`jax.lax.scan` (the motor-mode loop of :mod:`skippy_jax.dp.motor_loop`
 runs them at 1 kHz).
 """
 
@@ -69,11 +69,11 @@ import jax.numpy as jnp
 
 from mujoco.mjx._src import smooth
 
-from . import dynamics as dyn
-from ._compat import mjx
-from .filters import Filter, LowPassState, low_pass
-from .mjcf import DPModel, apply_params, dp_geometry
-from .params import Params
+from skippy_jax.dp import dynamics as dyn
+from skippy_jax._compat import mjx
+from skippy_jax.signals.filters import Filter, LowPassState, low_pass
+from skippy_jax.dp.model import DPModel, apply_params, dp_geometry
+from skippy_jax.params import Params
 
 Array = jax.Array
 ArrayLike = Any

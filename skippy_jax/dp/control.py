@@ -18,24 +18,10 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from . import dynamics as dyn
-from .mjcf import DPModel, apply_params, dp_geometry
-from .params import ParamError, Params
-
-
-def pole_coefficients(l1, l2, l3, l4):
-    """a0..a3 of the closed-loop characteristic polynomial (4.18)."""
-    a0 = l1 * l2 * l3 * l4
-    a1 = -(l1 * l2 * l3 + l1 * l2 * l4 + l1 * l3 * l4 + l2 * l3 * l4)
-    a2 = l1 * l2 + l1 * l3 + l1 * l4 + l2 * l3 + l2 * l4 + l3 * l4
-    a3 = -(l1 + l2 + l3 + l4)
-    return a0, a1, a2, a3
-
-
-def gains(bal: dyn.Balance, l1, l2, l3, l4):
-    """(kdd, kd, kL, kq) of the control law 4.16 by pole placement (4.17)."""
-    a0, a1, a2, a3 = pole_coefficients(l1, l2, l3, l4)
-    return -a3, -a2 + a0 * bal.Y2 / bal.Y1, -a1, -a0 / bal.Y1
+from skippy_jax.dp import dynamics as dyn
+from skippy_jax.physics.balance import gains
+from skippy_jax.dp.model import DPModel, apply_params, dp_geometry
+from skippy_jax.params import ParamError, Params
 
 
 class ControlOutput(NamedTuple):

@@ -1,6 +1,6 @@
 """Motor-mode closed loop (Sec. 4.4.4): balance controller at 1 kHz, velocity servo and DC motor at 5 kHz.
 
-A sibling of :func:`skippy_jax.rollout.closed_loop`. One ``lax.scan`` over control periods; each
+A sibling of :func:`skippy_jax.dp.rollout.closed_loop`. One ``lax.scan`` over control periods; each
 period reads as a list of stages:
 
 1. **sensors** (at the controller rate): the IMU's ``q1`` (+ a constant offset, rad) and ``q1d``
@@ -9,9 +9,9 @@ period reads as a list of stages:
    from the motor-velocity estimate divided by the gear ratio (``q2d_source="motor"``) or the
    true rate (``"true"``);
 2. **observers** (optional): the balance-offset observer's ``q_o_hat`` is subtracted from ``q1``
-   and the CoM observer's ``c_xo_hat`` is passed as ``cx_offset`` (:mod:`skippy_jax.observers`);
-3. **balance controller** (``law``: :func:`skippy_jax.controller.control_law` or
-   :func:`skippy_jax.rwp.control_law`): the actuated joint's acceleration ``qdd`` and torque;
+   and the CoM observer's ``c_xo_hat`` is passed as ``cx_offset`` (:mod:`skippy_jax.signals.observers`);
+3. **balance controller** (``law``: :func:`skippy_jax.dp.control.control_law` or
+   :func:`skippy_jax.dp.rwp.control_law`): the actuated joint's acceleration ``qdd`` and torque;
 4. **actuation**, held over the ``substeps`` plant steps of the period:
 
    * ``actuation="torque"``: the controller's torque drives the plant (the thesis simulations;
@@ -74,16 +74,16 @@ import jax.numpy as jnp
 import mujoco
 from mujoco.mjx._src import smooth
 
-from . import dynamics as dyn
-from . import filters
-from . import motor as mot
-from . import observers as obs
-from . import plants as pl
-from .controller import control_law as general_control_law
-from ._compat import mjx
-from .mjcf import DPModel, apply_params, dp_geometry
-from .params import Params
-from .rollout import metrics_dict, tc_star  # metrics_dict: any metrics NamedTuple to JSON numbers
+from skippy_jax.dp import dynamics as dyn
+from skippy_jax.signals import filters
+from skippy_jax.physics import motor as mot
+from skippy_jax.signals import observers as obs
+from skippy_jax.dp import plants as pl
+from skippy_jax.dp.control import control_law as general_control_law
+from skippy_jax._compat import mjx
+from skippy_jax.dp.model import DPModel, apply_params, dp_geometry
+from skippy_jax.params import Params
+from skippy_jax.dp.rollout import metrics_dict, tc_star  # metrics_dict: any metrics NamedTuple to JSON numbers
 
 __all__ = ["LoopOptions", "SensorParams", "MotorTrajectory", "MotorMetrics", "closed_loop",
            "metrics", "metrics_dict", "motor_from_params", "armature_dof", "with_armature", "plant_step", "true_lean"]

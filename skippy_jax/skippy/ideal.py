@@ -20,12 +20,12 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from . import springs as sp
-from ._compat import mjx
-from .kinematics import hopper_gq
-from .params import Params
-from .skippy_info import apply_tree_params
-from .skippy_model import loop_points, skippy_H_C, skippy_tree_model
+from skippy_jax.physics import springs as sp
+from skippy_jax._compat import mjx
+from skippy_jax.skippy.kinematics import hopper_gq
+from skippy_jax.params import Params
+from skippy_jax.skippy.info import apply_tree_params
+from skippy_jax.skippy.model import loop_points, skippy_H_C, skippy_tree_model
 
 IDX = jnp.array([3, 4, 9])  # thesis q4, q5, q10 (0-based)
 GCOLS = jnp.array([2, 3, 4])  # their columns in hopper_gq's G (independents 1, 2, 4, 5, 10)

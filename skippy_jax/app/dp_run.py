@@ -15,13 +15,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import commands as cmds
-from . import filters
-from .controller import check_can_balance, controller_params
-from .mjcf import build_tree
-from .params import ParamError, Params
-from .plants import make_plant
-from .rollout import Metrics, Trajectory, closed_loop, metrics, metrics_dict, tc_star
+from skippy_jax.signals import commands as cmds
+from skippy_jax.signals import filters
+from skippy_jax.dp.control import check_can_balance, controller_params
+from skippy_jax.dp.model import build_tree
+from skippy_jax.params import ParamError, Params
+from skippy_jax.dp.plants import make_plant
+from skippy_jax.dp.rollout import Metrics, Trajectory, closed_loop, metrics, metrics_dict, tc_star
 
 DEFAULT_CONTROLLER = {"rwp": "point", "idp": "point", "rolling_dp": "rolling", "rolling_dp_hw": "rolling",
                       "wheel": "rolling"}
@@ -71,8 +71,8 @@ def run(p: Params, command: cmds.Command, *, plant: str = "ideal", controller: s
 
     use_loop = actuation == "motor" or controller == "rwp" or imu_latency_ms > 0 or imu_offset != 0
     if use_loop:
-        from . import motor_loop as ml
-        from . import rwp
+        from skippy_jax.dp import motor_loop as ml
+        from skippy_jax.dp import rwp
 
         lat = int(round(imu_latency_ms * 1e-3 / ctrl_dt))
         opts = ml.LoopOptions(actuation=actuation, imu_latency=lat,

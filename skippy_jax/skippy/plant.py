@@ -1,7 +1,7 @@
 """Skippy 2D as an MJX plant: contact, closed loops, springs and the main motor (thesis Ch.7, App. B).
 
 The ``mjx`` plant of DESIGN.md ("Two plants, one controller model"): the same bodies, frames and
-inertials as the controller's tree (:mod:`skippy_jax.skippy_model`), but standing on the ground
+inertials as the controller's tree (:mod:`skippy_jax.skippy.model`), but standing on the ground
 through a real contact, with the two loops closed by equality constraints, the leaf springs as
 generalized forces and the DCX32L on its ball screw as a MuJoCo actuator. MuJoCo's x-z plane is the
 thesis's 2D plane (thesis y = MuJoCo z); every hinge has axis (0, -1, 0), so positive angles are
@@ -68,7 +68,7 @@ Modelling choices
   J G^2 = 7.28e-6 * 1570.8^2 = 17.96 kg. Motor friction/stiction is not modelled here.
 * **Ankle spring.** Between P8 (leg) and P9 (foot): :func:`passive_forces` takes L = |P8 - P9|
   and w = dL/dq = (J_P8 - J_P9)^T u from MJX's point Jacobians (``mjx.jac``), and adds
-  F(L, w . qvel) w to ``qfrc_applied`` (:func:`skippy_jax.springs.force`, hysteresis through
+  F(L, w . qvel) w to ``qfrc_applied`` (:func:`skippy_jax.physics.springs.force`, hysteresis through
   L'). With Table 7.3's P8/P9 and Table 7.2's L_R the spring is 1.6 % in tension at q5 = 0; the
   robot's weight turns the ankle to q5 = 0.189 rad at q10 = 0.048 m (209 N, 1.9 % compression).
   The thesis treats q5 as ~0 while balancing: a preload or ankle stop not in the tables would
@@ -135,13 +135,13 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from ._compat import mjx
+from skippy_jax._compat import mjx
 from mujoco.mjx._src import solver as _solver
 from mujoco.mjx._src import support as _support
-from . import springs as sp
-from .kinematics import hopper_gq_checked
-from .params import Params
-from .skippy_model import EPS_ROG, loop_points, tree_geometry
+from skippy_jax.physics import springs as sp
+from skippy_jax.skippy.kinematics import hopper_gq_checked
+from skippy_jax.params import Params
+from skippy_jax.skippy.model import EPS_ROG, loop_points, tree_geometry
 
 __all__ = [
     "R_MIN", "AUX_MASS", "AUX_ROG", "LOOP_TIMECONST", "SkippyPlant", "skippy_plant_xml",
@@ -526,7 +526,7 @@ def passive_forces(plant: SkippyPlant, p: Params, d: mjx.Data) -> jax.Array:
     """Generalized spring forces (nv,) for ``qfrc_applied``: the ankle spring and the main springs.
 
     Ankle (Table 7.2 "Ankle", ``springs.ankle_n`` in parallel) between P8 (leg) and P9 (foot):
-    qfrc = F(L, L') w with F = :func:`skippy_jax.springs.force` (> 0 in compression, hysteresis
+    qfrc = F(L, L') w with F = :func:`skippy_jax.physics.springs.force` (> 0 in compression, hysteresis
     through L'), L = |P8 - P9| and w = dL/dq = (J_P8 - J_P9)^T u (point Jacobians, u the unit
     vector P9 -> P8): the generalized force of a pair of equal and opposite forces F u, -F u.
     Main springs (``springs.main_enabled``): F(L_R + qs, qs') on the push-rod slide qs.

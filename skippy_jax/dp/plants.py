@@ -21,11 +21,11 @@ from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
-from ._compat import mjx
+from skippy_jax._compat import mjx
 
-from . import dynamics as dyn
-from .mjcf import R_MIN, DPModel, apply_params, build_plant, build_tree, dp_geometry
-from .params import Params
+from skippy_jax.dp import dynamics as dyn
+from skippy_jax.dp.model import R_MIN, DPModel, apply_params, build_plant, build_tree, dp_geometry
+from skippy_jax.params import Params
 
 
 class IdealState(NamedTuple):

@@ -29,7 +29,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from skippy_jax.filters import Filter
+from skippy_jax.signals.filters import Filter
 
 Array = jax.Array
 ArrayLike = Any

@@ -64,7 +64,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from .params import Params
+from skippy_jax.params import Params
 
 __all__ = [
     "EPS_MASS", "EPS_ROG", "JOINTS", "BODIES", "TreeGeometry", "tree_geometry", "loop_points",
@@ -227,9 +227,9 @@ def skippy_H_C(mx: mjx.Model, q: jax.Array, qd: jax.Array):
     """H (10, 10) and C (10,) of the tree (eq. 7.2: H_u qdd + C_u = tau_u) from MJX.
 
     H is MJX's ``qM`` as a dense matrix, C its ``qfrc_bias`` (Coriolis, centrifugal, gravity);
-    a thin wrapper of the generic :func:`skippy_jax.dynamics.tree_H_C` (smooth stages only).
+    a thin wrapper of the generic :func:`skippy_jax.dp.dynamics.tree_H_C` (smooth stages only).
     """
-    from .dynamics import tree_H_C  # shared helper; imported here to keep this module light
+    from skippy_jax.dp.dynamics import tree_H_C  # shared helper; imported here to keep this module light
 
     H, C, _ = tree_H_C(mx, q, qd)
     return H, C
@@ -252,7 +252,7 @@ def balanced_q(mx: mjx.Model, kine, q10, q5=0.0, rtoe=0.0) -> jax.Array:
     c0 relative to that centre at q4 = 0 is rotated by q4: balanced when q4 = atan2(c0x, c0y)
     (exact, no iteration; ``rtoe`` in m, ``mx`` built with the same radius).
     """
-    from .kinematics import hopper_gq_checked
+    from skippy_jax.skippy.kinematics import hopper_gq_checked
 
     dt = jnp.result_type(q10, kine.d56, float)
     z = jnp.zeros(10, dt)

@@ -15,12 +15,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import dynamics as dyn
-from . import filters
-from .controller import control_law
-from .mjcf import DPModel, apply_params
-from .params import Params
-from .plants import Plant
+from skippy_jax.dp import dynamics as dyn
+from skippy_jax.signals import filters
+from skippy_jax.dp.control import control_law
+from skippy_jax.dp.model import DPModel, apply_params
+from skippy_jax.params import Params
+from skippy_jax.dp.plants import Plant
 
 
 class Trajectory(NamedTuple):

@@ -19,11 +19,11 @@ Poles: ``lambda1 = -1/Tc`` (the RWP's Tc is configuration-independent), ``lambda
 -1/Tc*`` (or ``lam23``), ``lambda4 = control.lambda4``; Tc* is ``control.Tc_star`` of the model
 file (0.182 s in ``models/rwp.toml``, Table 4.1) or, when that is 0, the model's Tc.
 
-The constants come from :func:`skippy_jax.dynamics.rwp_constants` (the model at q = 0) -- or are
+The constants come from :func:`skippy_jax.dp.dynamics.rwp_constants` (the model at q = 0) -- or are
 passed in precomputed (``consts``), which is what makes the controller free of any per-step
 dynamics computation. :func:`control_law` has the role and the signature of
-:func:`skippy_jax.controller.control_law`, so a rollout can use either (it returns the same
-:class:`~skippy_jax.controller.ControlOutput`, with ``L = m c g M`` etc. in the general units).
+:func:`skippy_jax.dp.control.control_law`, so a rollout can use either (it returns the same
+:class:`~skippy_jax.dp.control.ControlOutput`, with ``L = m c g M`` etc. in the general units).
 Relation to the general controller: for the RWP the general ``L`` equals ``m c g M`` exactly,
 ``Ld = m c g sin(q1)`` vs ``m c g q1``, ``Ldd = m c g cos(q1) q1d`` vs ``m c g q1d``,
 ``Y1, Y2, Tc`` vary with ``cos(q1)``: the two controllers agree to first order in the state
@@ -35,10 +35,11 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from . import dynamics as dyn
-from .controller import ControlOutput, pole_coefficients
-from .mjcf import DPModel
-from .params import Params
+from skippy_jax.dp import dynamics as dyn
+from skippy_jax.dp.control import ControlOutput
+from skippy_jax.physics.balance import pole_coefficients
+from skippy_jax.dp.model import DPModel
+from skippy_jax.params import Params
 
 __all__ = ["constants", "rwp_gains", "control_law", "make_control_law", "tc_star"]
 
@@ -69,7 +70,7 @@ def control_law(tree: DPModel, ctrl_params: Params, y, yd, u, Tc_star, *, contac
                 ) -> ControlOutput:
     """One evaluation of the RWP controller (4.27-4.31) at the measured state.
 
-    Same arguments as :func:`skippy_jax.controller.control_law`: ``y, yd`` measured [q1, q2]
+    Same arguments as :func:`skippy_jax.dp.control.control_law`: ``y, yd`` measured [q1, q2]
     (rad) and rates (rad/s), ``u`` the controller input of 4.19 (rad), ``Tc_star`` (s, the
     lambda2 = lambda3 = -1/Tc* poles unless ``lam23`` is given, 1/s). ``contact`` must be
     ``"point"`` (the RWP pivots on a point); ``mx`` is accepted for signature compatibility and
@@ -77,7 +78,7 @@ def control_law(tree: DPModel, ctrl_params: Params, y, yd, u, Tc_star, *, contac
     ``q1 + cx_offset m / (m c)``. ``consts`` (:func:`constants`) avoids recomputing the model
     constants at each call (they are evaluated from ``ctrl_params`` when ``None``).
 
-    Returns a :class:`~skippy_jax.controller.ControlOutput` with ``tau`` (N m) and ``qdd``
+    Returns a :class:`~skippy_jax.dp.control.ControlOutput` with ``tau`` (N m) and ``qdd``
     (rad/s^2) of 4.31, ``L = m c g M``, ``Ld = m c g M'``, ``Ldd = m c g M''`` (the general
     controller's units), ``D = H01 H12 - H11 H02 = -m c H12`` (H02 = 0), ``Tc`` and ``cx``.
     """

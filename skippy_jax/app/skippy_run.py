@@ -4,7 +4,7 @@ Commands (``--command``):
 
 * ``hop``: balance at q10 = 0.048 m, the feed-forward voltage profile (controller off), 0 V in
   flight, the controller back on at the detected touchdown (``reengage="touchdown"``) or after a
-  set time (``"time"``), balanced again (:func:`skippy_jax.hop.hop_rollout`). The profile is
+  set time (``"time"``), balanced again (:func:`skippy_jax.skippy.hop.hop_rollout`). The profile is
   :data:`hop.DEFAULT_PROFILE` (rigid links) or :data:`hop.DEFAULT_PROFILE_MAIN_SPRINGS`
   (``springs.main_enabled = true``), or a CSV file of samples (``--profile``, header ``V``).
 * ``balance``: ``duration`` s of balance at a constant q10 (:func:`skippy_control.balance_rollout`).
@@ -26,8 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .motor import servo_gain
-from .params import ParamError, Params
+from skippy_jax.physics.motor import servo_gain
+from skippy_jax.params import ParamError, Params
 
 COMMANDS = ("hop", "balance")
 PHASES = ("balance", "push", "flight (0 V)", "rebalance", "landing (yield)")
@@ -58,7 +58,7 @@ def load_profile(path: str) -> np.ndarray:
 
 
 def default_profile(p: Params) -> np.ndarray:
-    from . import hop as H
+    from skippy_jax.skippy import hop as H
 
     return np.asarray(H.DEFAULT_PROFILE_MAIN_SPRINGS if bool(p.springs.main_enabled) else H.DEFAULT_PROFILE)
 
@@ -71,7 +71,7 @@ def _in_range(flag: str, value, unit: str, lo, hi, what: str = ""):
 
 def default_landing(p: Params) -> tuple[float, float, float]:
     """(yield_gain (m/s)/rad, yield_damping (m/s)/(rad/s), t_land s) of the model's default hop."""
-    from . import hop as H
+    from skippy_jax.skippy import hop as H
 
     if bool(p.springs.main_enabled):
         return H.DEFAULT_YIELD_MAIN_SPRINGS
@@ -87,9 +87,9 @@ def run_hop(p: Params, *, profile=None, t_push: float | None = None, reengage: s
     import jax
     import jax.numpy as jnp
 
-    from . import hop as H
-    from . import skippy_control as SC
-    from . import skippy_plant as SP
+    from skippy_jax.skippy import hop as H
+    from skippy_jax.skippy import control as SC
+    from skippy_jax.skippy import plant as SP
 
     _check_common(imu_latency_ms, cx_offset)
     if reengage not in H.REENGAGE:
@@ -147,9 +147,9 @@ def run_balance(p: Params, *, q10: float = 0.048, duration: float = 10.0, imu_la
     import jax
     import jax.numpy as jnp
 
-    from . import kinematics as K
-    from . import skippy_control as SC
-    from . import skippy_plant as SP
+    from skippy_jax.skippy import kinematics as K
+    from skippy_jax.skippy import control as SC
+    from skippy_jax.skippy import plant as SP
 
     _check_common(imu_latency_ms, cx_offset)
     lo, hi = (float(x) for x in K.q10_valid_range(p.kine))

@@ -18,7 +18,7 @@ import os
 import sys
 from pathlib import Path
 
-from .params import ParamError, load, parse_value
+from skippy_jax.params import ParamError, load, parse_value
 
 
 def _overrides(pairs: list[str] | None) -> dict:
@@ -49,8 +49,8 @@ def info_dict(p) -> dict:
     if True:  # the CLI enabled float64 for info (cmd_info): one-off evaluation, printed digits
         p64 = jax.tree_util.tree_map(lambda x: jax.numpy.asarray(x, dtype="float64"), p)
         if p.kind == "double_pendulum":
-            from . import dynamics as dy
-            from .mjcf import build_tree
+            from skippy_jax.dp import dynamics as dy
+            from skippy_jax.dp.model import build_tree
 
             tree = build_tree(p64)
             i, rw = jax.jit(lambda pp: (dy.dp_info(tree, pp), dy.rwp_constants(tree, pp)))(p64)
@@ -77,7 +77,7 @@ def info_dict(p) -> dict:
             }
             return out
         if p.kind == "skippy2d":
-            from . import skippy_info
+            from skippy_jax.skippy import info as skippy_info
 
             return skippy_info.info(p64)
     raise ParamError(f"kind {p.kind!r} has no info")
@@ -105,16 +105,16 @@ def cmd_info(args) -> int:
 def cmd_model(args) -> int:
     p = _load(args)
     if p.kind == "double_pendulum":
-        from .mjcf import plant_xml, tree_xml
+        from skippy_jax.dp.model import plant_xml, tree_xml
 
         xml = tree_xml(p) if args.tree else plant_xml(p)
     else:
-        from . import skippy_model
+        from skippy_jax.skippy import model as skippy_model
 
         if args.tree:
             xml = skippy_model.skippy_tree_xml(p)
         else:
-            from . import skippy_plant  # the MJX plant with the closed loops (equality constraints)
+            from skippy_jax.skippy import plant as skippy_plant  # the MJX plant with the closed loops (equality constraints)
 
             xml = skippy_plant.skippy_plant_xml(p)
     import mujoco
@@ -144,7 +144,7 @@ def _sweep(items):
 
 
 def cmd_simulate(args) -> int:
-    from . import simulate as S
+    from skippy_jax.app import dp_run as S
 
     p = _load(args)
     sweep = _sweep(args.sweep)
@@ -177,7 +177,7 @@ def _simulate_skippy(args, p) -> int:
     import jax
 
     jax.config.update("jax_enable_x64", True)  # the application's choice (the hop is tuned in float64)
-    from . import skippy_sim as K
+    from skippy_jax.app import skippy_run as K
 
     if args.sweep:
         raise ParamError("--sweep is not supported for skippy2d yet (the hop is one rollout)")
@@ -215,7 +215,7 @@ def _simulate_skippy(args, p) -> int:
 
 
 def cmd_reproduce(args) -> int:
-    from .experiments.reproduce import reproduce
+    from skippy_jax.experiments.reproduce import reproduce
 
     reproduce(args.parts, args.out)
     print(f"wrote {args.out}/summary.md")
@@ -223,7 +223,7 @@ def cmd_reproduce(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from .bench import run_bench
+    from skippy_jax.app.bench import run_bench
 
     batches = [int(x) for x in args.batch.split(",")]
     run_bench(args.out, batches=batches, duration=args.duration, plants=args.plants.split(","))

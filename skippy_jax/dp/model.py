@@ -29,9 +29,9 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from ._compat import mjx
+from skippy_jax._compat import mjx
 
-from .params import Params
+from skippy_jax.params import Params
 
 R_MIN = 1e-3  # m: the mjx plant's smallest foot sphere (a point foot is a 1 mm ball; Gv moves by
 # about -0.207 * 1e-3 = -2e-4 m, 1 % of idp's 0.0218 m, Sec. 6.1.5)

@@ -6,7 +6,7 @@ controller back on, after a set time (the thesis: "a time interval determined ex
 or on detected touchdown; balanced again. Phases (``HopTrajectory.phase``):
 
 ====  ==========  ========================================================================
-0     balance     t < t_balance: the balance controller of :mod:`skippy_jax.skippy_control`
+0     balance     t < t_balance: the balance controller of :mod:`skippy_jax.skippy.control`
 1     push        t_balance <= t < t_balance + t_push: V(t) = the profile (traced)
 2     off         0 V until the touchdown (or, timed, until the controller comes back on)
 4     landing     ``landing = "yield"``: from the touchdown for ``t_land``, the servo yields
@@ -80,11 +80,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import filters
-from . import skippy_control as SC
-from . import skippy_plant as SP
-from .params import Params
-from ._compat import mjx
+from skippy_jax.signals import filters
+from skippy_jax.skippy import control as SC
+from skippy_jax.skippy import plant as SP
+from skippy_jax.params import Params
+from skippy_jax._compat import mjx
 
 __all__ = ["HopConfig", "HopTrajectory", "HopMetrics", "profile_voltage", "hop_rollout",
            "hop_metrics", "push_rollout", "PushResult", "DEFAULT_PROFILE", "DEFAULT_PROFILE_MAIN_SPRINGS",

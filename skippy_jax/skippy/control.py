@@ -17,15 +17,15 @@ thesis's poles (slowest -3.1 1/s, the ankle mode damped to -4.2 +- 15.7j), and s
 Every control step (1 kHz):
 
 1. the measured state (delayed q4 / q4' through the IMU latency) is made consistent with the
-   loops by :func:`~skippy_jax.kinematics.hopper_gq` (q1 = q2 = 0, dependents q3, q6..q9);
-2. H, C of the controller's kinematic tree (:mod:`skippy_jax.skippy_model`, from MJX) are reduced
+   loops by :func:`~skippy_jax.skippy.kinematics.hopper_gq` (q1 = q2 = 0, dependents q3, q6..q9);
+2. H, C of the controller's kinematic tree (:mod:`skippy_jax.skippy.model`, from MJX) are reduced
    with the columns (q1, q4, q10) of G: thesis q1 (the contact point's x) plays the fictitious
-   joint 0 of eq. 4.8 (:func:`skippy_jax.skippy_info.skippy_controller_model`); H_R adds the
+   joint 0 of eq. 4.8 (:func:`skippy_jax.skippy.info.skippy_controller_model`); H_R adds the
    rolling term m rtoe (6.18);
 3. L = H_R11 q4' + H_R12 q10' (7.5), L' = -m g c_x (7.6) with c_x the CoM's x relative to the
    toe's contact point (-rtoe q4 in the tree: the rolling term of 6.8), corrected by the CoM
    observer (7.8), L'' = -g (H_R01 q4' + H_R02 q10') (4.10 / 6.20); with the ankle rate, L and
-   L'' also get h5 q5' (h5 the ankle's column: :func:`skippy_jax.skippy_info.skippy_controller_model`);
+   L'' also get h5 q5' (h5 the ankle's column: :func:`skippy_jax.skippy.info.skippy_controller_model`);
 4. the law 4.16 with pole-placement gains 4.17-4.18 for lambda1 = -1/Tc(q), lambda2 = lambda3 =
    ``control.lambda23`` (-4.5 1/s), lambda4 = ``control.lambda4`` (-6 1/s) (Sec. 7.4);
 5. eq. 4.22 / 6.27 solved for the nut force and the q10 acceleration.
@@ -33,7 +33,7 @@ Every control step (1 kHz):
 Motor mode (Sec. 4.4.4, DESIGN.md "Actuation modes"): the q10 acceleration is integrated at 1 kHz
 to a nut-velocity command, multiplied by the screw's 2 pi/lead (rad/m) to a motor-velocity
 command, tracked by the 5 kHz velocity servo (Kp = 0.008 V/(rad/s) plus back-EMF feed-forward,
-:func:`skippy_jax.motor.velocity_servo`) whose voltage drives :func:`skippy_step`. The servo
+:func:`skippy_jax.physics.motor.velocity_servo`) whose voltage drives :func:`skippy_step`. The servo
 measures the motor's own speed (the plant's q10 dof: with main springs that is the nut, not the
 hip); the controller's q10 is the hip's (thesis q10 from the 4-bar, Sec. 7.1.9).
 
@@ -43,12 +43,12 @@ dL/dt the backward difference of the controller's L at 1 kHz; the controller use
 Bumpless start. The velocity servo without an integral term needs a velocity error to push: at
 rest it holds the nut's static load F only with a command v_c = F / k_s above the nut's speed,
 k_s = eta kt G^2 (Kp + ke) / R (6.1 kN/(m/s) nominal). The integrator therefore starts (and,
-in :mod:`skippy_jax.hop`, restarts) at v + F / k_s with F the controller's own nut force
+in :mod:`skippy_jax.skippy.hop`, restarts) at v + F / k_s with F the controller's own nut force
 (:func:`bumpless_velocity_command`), so the first servo voltage is the one that supplies it
 (2.09 V at q10 = 0.048 m) instead of dropping the robot from 0 V.
 
 Sensor options (:class:`BalanceConfig`, static): the IMU latency delays q4 and q4' by
-``round(imu_latency / control_dt)`` samples (:func:`skippy_jax.filters.delay_line`); the CoM
+``round(imu_latency / control_dt)`` samples (:func:`skippy_jax.signals.filters.delay_line`); the CoM
 offset ``cx_offset`` (m, traced) is added to the controller's c_x estimate (a mis-estimated CoM),
 which the observer is meant to remove.
 
@@ -65,16 +65,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import filters
-from . import motor as M
-from . import skippy_plant as SP
-from . import springs as sp
-from .controller import gains
-from .kinematics import hopper_gq_checked
-from .params import Params
-from .skippy_info import skippy_controller_model
-from .skippy_model import skippy_tree_model
-from ._compat import mjx
+from skippy_jax.signals import filters
+from skippy_jax.physics import motor as M
+from skippy_jax.skippy import plant as SP
+from skippy_jax.physics import springs as sp
+from skippy_jax.physics.balance import gains
+from skippy_jax.skippy.kinematics import hopper_gq_checked
+from skippy_jax.params import Params
+from skippy_jax.skippy.info import skippy_controller_model
+from skippy_jax.skippy.model import skippy_tree_model
+from skippy_jax._compat import mjx
 
 __all__ = [
     "REFERENCE_Q10", "BalanceConfig", "Measurement", "SkippyControlOutput", "ComObserverState",
@@ -176,7 +176,7 @@ def build_controller_tree(p: Params) -> mjx.Model:
 
 
 def skippy_motor(p: Params) -> M.DCMotor:
-    """The main motor of ``p.motor`` as a :class:`skippy_jax.motor.DCMotor` (gear 2 pi/lead rad/m,
+    """The main motor of ``p.motor`` as a :class:`skippy_jax.physics.motor.DCMotor` (gear 2 pi/lead rad/m,
     ke = kt; friction zero, as in the plant's actuator)."""
     m = p.motor
     z = jnp.zeros_like(m.kt)
@@ -483,7 +483,7 @@ def balance_controller(mx_tree: mjx.Model, config: BalanceConfig = BalanceConfig
 def motor_substeps(plant: SP.SkippyPlant, p: Params, d: mjx.Data, w_cmd, servo_on, v_ff, n: int):
     """``n`` physics steps with the 5 kHz velocity servo (or a feed-forward voltage).
 
-    Each step: V = Kp (w_cmd - G q10'_nut) + ke w_cmd (:func:`skippy_jax.motor.velocity_servo`)
+    Each step: V = Kp (w_cmd - G q10'_nut) + ke w_cmd (:func:`skippy_jax.physics.motor.velocity_servo`)
     where ``servo_on``, else ``v_ff`` (V, () or (n,): one value per step); the plant clips V to
     +-battery (its ctrlrange).
     Returns (d, (mean applied V over the steps (signed, clipped at +-motor.battery), max |V|

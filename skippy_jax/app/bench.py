@@ -20,11 +20,11 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 import skippy_jax as sj
-from . import commands as cmds
-from .controller import controller_params
-from .mjcf import build_tree
-from .plants import make_plant
-from .rollout import closed_loop, metrics
+from skippy_jax.signals import commands as cmds
+from skippy_jax.dp.control import controller_params
+from skippy_jax.dp.model import build_tree
+from skippy_jax.dp.plants import make_plant
+from skippy_jax.dp.rollout import closed_loop, metrics
 
 
 def device_info() -> dict:
