@@ -186,6 +186,52 @@ def test_g_is_velocity_product_term():
         np.testing.assert_allclose(np.asarray(qdn), np.asarray(G) @ yd, rtol=0, atol=1e-13)
 
 
+def _g_and_fd(y, yd, h, rtoe):
+    """One state: g of a consistent call, the central difference of G(q(t)) y' and the
+    consistency residuals (max |qn2 - qn|, max |qdn2 - qdn|) of feeding the solution back."""
+    qn, qdn, _, _, _ = K.hopper_gq_checked(full_q(y), full_q(yd), KINE, rtoe)
+    qn2, qdn2, _, g, _ = K.hopper_gq_checked(qn, qdn, KINE, rtoe)
+    Gp = K.hopper_gq_checked(full_q(y + h * yd), full_q(yd), KINE, rtoe)[2]
+    Gm = K.hopper_gq_checked(full_q(y - h * yd), full_q(yd), KINE, rtoe)[2]
+    fd = (Gp @ yd - Gm @ yd) / (2.0 * h)
+    return g, fd, jnp.max(jnp.abs(qn2 - qn)), jnp.max(jnp.abs(qdn2 - qdn))
+
+
+_g_and_fd_vmap = jax.jit(jax.vmap(_g_and_fd, in_axes=(0, 0, None, None)))
+
+
+def test_g_matches_time_derivative_of_G_yd_at_20_states():
+    """g (velocity-product terms, no Baumgarte part) against a central difference in time of
+    G(q(t)) y' along the constrained motion, at 20 random consistent states, to 1e-7 relative.
+
+    States: q10 uniform in the valid range less 5 mm at each end (the loops close; G varies on a
+    length scale >= ~5 mm there), q1, q2, q4, q5 uniform in +-0.5, their rates uniform in +-1, nut
+    speed 0.2..0.4 m/s either sign, rtoe = 0.03 m (the rolling row). Consistency: the independents
+    go through hopper_gq_checked once and (qn, qdn) are fed back; the second call's qn, qdn equal
+    its inputs exactly (asserted), so its Baumgarte terms (qdn - qdo) 2/Tstab + (qn - qo)/Tstab^2
+    are exactly 0 and its gs is the pure g. Reference: q(t +- h) = the position solution at
+    y +- h y' (y' held, ydd = 0, so qdd = g) and fd = (G(q(t+h)) y' - G(q(t-h)) y') / 2h.
+
+    h = 1e-6 s: truncation h^2/6 d^3(G y')/dt^3 ~ h^2 (v/l)^2 / 6 relative (v <= 0.4 m/s, l >= 5 mm:
+    <= 1e-9); round-off eps_G |G y'| / h relative to |g| ~ |G y'| v / l, eps_G ~ 1e-14 (acos,
+    divisions) gives ~ 1e-14 l / (h v) <= 5e-9. Measured worst 2.6e-9 over 5 seeds (and a clean h^2
+    law from h = 1e-4, error 1e-5, to h = 3e-6): tolerance 1e-7 of each state's largest |g|
+    (relative to the state's scale, not entry by entry: g6..g9 cross zero along q10)."""
+    rng = np.random.default_rng(7)
+    n, h, rtoe = 20, 1e-6, 0.03
+    y = rng.uniform(-0.5, 0.5, size=(n, 5))
+    y[:, 4] = rng.uniform(LO + 0.005, HI - 0.005, size=n)
+    yd = rng.uniform(-1.0, 1.0, size=(n, 5))
+    yd[:, 4] = rng.choice([-1.0, 1.0], size=n) * rng.uniform(0.2, 0.4, size=n)  # m/s, nut speed
+    g, fd, dq, dqd = (np.asarray(x) for x in _g_and_fd_vmap(jnp.asarray(y), jnp.asarray(yd), h, rtoe))
+    np.testing.assert_array_equal(dq, 0.0)  # consistent: the Baumgarte terms vanish exactly
+    np.testing.assert_array_equal(dqd, 0.0)
+    scale = np.abs(g).max(axis=1, keepdims=True)
+    assert np.all(scale > 1e-3)  # nut speeds >= 0.2 m/s: g is not trivially zero
+    rel = np.abs(fd - g).max(axis=1) / scale[:, 0]
+    assert rel.max() < 1e-7, f"worst |g - fd| / max|g| = {rel.max():.3g} at state {rel.argmax()}"
+
+
 # --------------------------------------------------------------------------------------------
 # (d) Baumgarte terms
 # --------------------------------------------------------------------------------------------
