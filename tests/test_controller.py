@@ -17,7 +17,7 @@ from skippy_jax.signals import commands
 from skippy_jax.dp import control as controller
 from skippy_jax.dp import model as mjcf
 from skippy_jax.dp import plants as pl
-from skippy_jax.dp import rollout as ro
+from skippy_jax.dp import loop as ro
 
 STEP = 0.05
 
@@ -36,7 +36,8 @@ def test_small_step_tracking(name, over, kind, cmd):
     tree = mjcf.build_tree(p)
     pc, contact = controller.controller_params(p, "rolling")
     qc, dqc, ddqc = cmd
-    tr = jax.jit(lambda p, pc: ro.closed_loop(plant, tree, p, pc, contact, qc, dqc, ddqc))(p, pc)
+    tr = jax.jit(lambda p, pc: ro.closed_loop(plant, tree, p, pc, contact, qc, dqc, ddqc,
+                                                options=ro.TORQUE))(p, pc)
     m = ro.metrics(tr)
     assert bool(m.balanced)
     assert float(m.rms_error) < 0.02 * STEP
@@ -53,7 +54,7 @@ def test_unable_to_balance_is_a_clear_error():
 def _rms(plant, tree, p, lam4, r, cmd):
     pp = p.set("control.lambda4", lam4).set("contact.radius", r)
     pc, contact = controller.controller_params(pp, "rolling")
-    tr = ro.closed_loop(plant, tree, pp, pc, contact, *cmd)
+    tr = ro.closed_loop(plant, tree, pp, pc, contact, *cmd, options=ro.TORQUE)
     return ro.metrics(tr).rms_error
 
 

@@ -31,9 +31,9 @@ from skippy_jax.dp import control as controller
 from skippy_jax.dp import dynamics as dyn
 from skippy_jax.dp import model as mjcf
 from skippy_jax.physics import motor as mot
-from skippy_jax.dp import motor_loop as ml
+from skippy_jax.dp import loop as ml
 from skippy_jax.dp import plants as pl
-from skippy_jax.dp import rollout as ro
+from skippy_jax.dp import loop as ro
 
 
 
@@ -98,24 +98,49 @@ def test_reflected_rotor_inertia_is_exact_armature():
     assert float(jnp.max(jnp.abs(d1.qvel - d1_plain.qvel))) > 1e-9
 
 
-def test_torque_mode_with_exact_sensors_is_rollout_closed_loop():
-    """With actuation="torque" and exact sensors (no latency, no quantisation, true q2d) the loop
-    is the reference torque-mode rollout.closed_loop: same controller calls, same plant steps, so
-    the trajectories agree to round-off (measured: identical). Rolling DP, r = 0.03 m, a 0.2 rad
-    step in 0.4 s (short: the comparison is structural)."""
+def test_torque_mode_with_exact_sensors_is_the_plain_control_loop():
+    """With :data:`loop.TORQUE` (actuation="torque", no latency, no quantisation, true q2d) the
+    one closed loop must be the plain sampled-data loop of the thesis's simulations: evaluate
+    the controller on the plant's state, hold its torque over the period's 5 plant steps. The
+    reference here is that loop written out in Python (a for loop over periods, each period one
+    jitted controller call and 5 jitted plant steps), independent of the scan, the delay line,
+    the observers and the motor branch of :func:`loop.closed_loop`. Same arithmetic, so the
+    trajectories agree to round-off (1e-12 rad). Rolling DP, r = 0.03 m, a 0.2 rad step in
+    0.4 s (short: the comparison is structural). Torque mode asks nothing of the motor model
+    but its limits: the servo voltage is 0 and the demand stays below the battery."""
     p = sj.load("models/rolling_dp.toml", **{"contact.radius": 0.03})
     tree = mjcf.build_tree(p)
     plant = pl.make_plant(p, "ideal")
     pc, contact = controller.controller_params(p, "rolling")
     c = commands.smooth_step(1e-3, amplitude=0.2, t_step=0.05, rise=0.2, duration=0.4)
     qc, dqc, ddqc = map(jnp.asarray, (c.q, c.dq, c.ddq))
-    opts = ml.LoopOptions(actuation="torque", q2d_source="true", q2_counts=None, motor_counts=None)
-    a, b = jax.jit(lambda p, pc: (ml.closed_loop(plant, tree, p, pc, contact, qc, dqc, ddqc, options=opts),
-                                  ro.closed_loop(plant, tree, p, pc, contact, qc, dqc, ddqc)))(p, pc)
+    motor = ml.motor_from_params(p)
+    a = jax.jit(lambda p, pc: ml.closed_loop(plant, tree, p, pc, contact, qc, dqc, ddqc,
+                                             options=ml.TORQUE, motor=motor))(p, pc)
+    # the reference: the same controller input u (4.19) and initial state, looped by hand
+    Ts = controller.tc_star(tree, pc, contact)
+
+    @jax.jit
+    def period(s, uk):
+        y, yd = plant.observe(plant.model, s)
+        out = controller.control_law(tree, pc, y, yd, uk, Ts, contact=contact, lam23=pc.control.lambda23
+                                     if float(pc.control.lambda23) < 0 else -1.0 / Ts)
+        for _ in range(5):
+            s = plant.step(plant.model, p, s, out.tau)
+        return s, y, out.tau
+
+    s = plant.init(p, a.y[0, 0], a.y[0, 1])
+    ys, taus = [], []
+    for uk in np.asarray(a.u):
+        s, y, tau = period(s, uk)
+        ys.append(np.asarray(y))
+        taus.append(float(tau))
     assert float(jnp.max(jnp.abs(a.y[:, 1] - a.y[0, 1]))) > 0.05  # it moved
-    np.testing.assert_allclose(np.asarray(a.y), np.asarray(b.y), atol=1e-12)
-    np.testing.assert_allclose(np.asarray(a.tau), np.asarray(b.tau), atol=1e-12)
-    assert float(ml.metrics(a).max_abs_voltage) == 0.0
+    np.testing.assert_allclose(np.asarray(a.y), np.array(ys), atol=1e-12)
+    np.testing.assert_allclose(np.asarray(a.tau), np.array(taus), atol=1e-12)
+    m = ml.metrics(a, motor)
+    assert float(m.max_abs_voltage) == 0.0
+    assert bool(m.within_limits)
 
 
 @pytest.fixture(scope="module")

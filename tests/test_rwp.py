@@ -17,7 +17,7 @@ import skippy_jax as sj
 from skippy_jax.signals import commands
 from skippy_jax.dp import control as controller
 from skippy_jax.dp import model as mjcf
-from skippy_jax.dp import motor_loop as ml
+from skippy_jax.dp import loop as ml
 from skippy_jax.dp import plants as pl
 from skippy_jax.dp import rwp
 

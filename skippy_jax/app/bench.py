@@ -24,7 +24,7 @@ from skippy_jax.signals import commands as cmds
 from skippy_jax.dp.control import controller_params
 from skippy_jax.dp.model import build_tree
 from skippy_jax.dp.plants import make_plant
-from skippy_jax.dp.rollout import closed_loop, metrics
+from skippy_jax.dp.loop import TORQUE, closed_loop, metrics
 
 
 def device_info() -> dict:
@@ -52,7 +52,7 @@ def bench_case(plant_kind: str, batch: int, duration: float, repeats: int = 3, d
     def one(r):
         pp = p.set("contact.radius", r)
         pc, contact = controller_params(pp, "rolling")
-        return metrics(closed_loop(pl, tree, pp, pc, contact, qc, dqc, ddqc)).rms_error
+        return metrics(closed_loop(pl, tree, pp, pc, contact, qc, dqc, ddqc, options=TORQUE)).rms_error
 
     f = jax.jit(jax.vmap(one))
     radii = _sharded(jnp.linspace(0.0, 0.08, batch, dtype=dtype))

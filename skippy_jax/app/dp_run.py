@@ -7,6 +7,7 @@ dotted key can be swept (``sweep={"contact.radius": [0, 0.02, ...]}``); the whol
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 from typing import Mapping, Sequence
@@ -21,7 +22,9 @@ from skippy_jax.dp.control import check_can_balance, controller_params
 from skippy_jax.dp.model import build_tree
 from skippy_jax.params import ParamError, Params
 from skippy_jax.dp.plants import make_plant
-from skippy_jax.dp.rollout import Metrics, Trajectory, closed_loop, metrics, metrics_dict, tc_star
+from skippy_jax.dp import loop
+from skippy_jax.dp.control import tc_star
+from skippy_jax.dp.loop import Metrics, Trajectory
 
 DEFAULT_CONTROLLER = {"rwp": "point", "idp": "point", "rolling_dp": "rolling", "rolling_dp_hw": "rolling",
                       "wheel": "rolling"}
@@ -48,11 +51,14 @@ def run(p: Params, command: cmds.Command, *, plant: str = "ideal", controller: s
         imu_latency_ms: float = 0.0, imu_offset: float = 0.0):
     """Simulate; returns (trajectory, metrics, info dict). Batched over ``sweep`` when given.
 
-    ``actuation="motor"`` runs the Sec. 4.4.4 chain (:mod:`motor_loop`: 1 kHz controller
+    ``actuation="motor"`` runs the Sec. 4.4.4 chain (:mod:`skippy_jax.dp.loop`: 1 kHz controller
     acceleration -> velocity command x gear -> 5 kHz servo -> DC motor with battery saturation,
     capstan slip limit, reflected rotor inertia; encoder quantisation, motor-velocity estimate),
     with an optional IMU latency (ms) and constant IMU offset (rad; the balance-offset observer is
-    then switched on). ``controller="rwp"`` uses the RWP special case (4.23-4.31).
+    then switched on). ``controller="rwp"`` uses the RWP special case (4.23-4.31). Torque mode is
+    the same loop with ideal sensors (:data:`skippy_jax.dp.loop.TORQUE`). The rollout is jitted
+    once per :class:`~skippy_jax.dp.loop.LoopSpec`: a second run of the same structure and
+    duration compiles nothing.
     """
     if actuation not in ("torque", "motor"):
         raise ParamError(f"--actuation {actuation!r} is unknown: must be 'torque' or 'motor'")
@@ -69,56 +75,35 @@ def run(p: Params, command: cmds.Command, *, plant: str = "ideal", controller: s
     tree = build_tree(p)
     qc, dqc, ddqc = (jnp.asarray(x) for x in (command.q, command.dq, command.ddq))
 
-    use_loop = actuation == "motor" or controller == "rwp" or imu_latency_ms > 0 or imu_offset != 0
-    if use_loop:
-        from skippy_jax.dp import motor_loop as ml
-        from skippy_jax.dp import rwp
-
-        lat = int(round(imu_latency_ms * 1e-3 / ctrl_dt))
-        opts = ml.LoopOptions(actuation=actuation, imu_latency=lat,
-                              offset_observer=("rwp" if controller == "rwp" else "general") if imu_offset else "none")
-        law = rwp.control_law if controller == "rwp" else None
-
-    def one(pp):
-        pc, contact = controller_params(pp, controller)
-        if use_loop:
-            kw = {"law": law} if law is not None else {}
-            return ml.closed_loop(pl, tree, pp, pc, contact, qc, dqc, ddqc,
-                                  sensors=ml.SensorParams(imu_offset=imu_offset), options=opts,
-                                  substeps=n_sub, control_dt=ctrl_dt, **kw)
-        return closed_loop(pl, tree, pp, pc, contact, qc, dqc, ddqc, substeps=n_sub, control_dt=ctrl_dt)
-
-    mfun = ml.metrics if use_loop else metrics
+    lat = int(round(imu_latency_ms * 1e-3 / ctrl_dt))
+    if actuation == "torque" and lat == 0 and imu_offset == 0:
+        opts = loop.TORQUE
+    else:
+        observer = ("rwp" if controller == "rwp" else "general") if imu_offset else "none"
+        opts = loop.LoopOptions(actuation=actuation, imu_latency=lat, offset_observer=observer)
+        if actuation == "torque":  # ideal actuator, real sensors
+            opts = dataclasses.replace(opts, q2d_source="true")
 
     # refuse designs that cannot balance (Gv = 0, Sec. 6.1.5) before compiling the rollout
-    designs = _designs(p, sweep)
-    for pp in designs["concrete"]:
+    for pp in _designs(p, sweep):
         pc, contact = controller_params(pp, controller)
         check_can_balance(tree, pc, contact)
-    if sweep:
-        keys = list(sweep)
-        vals = jnp.asarray(np.array([sweep[k] for k in keys], dtype=float).T)  # (B, K)
-
-        def batched(v):
-            pp = p
-            for i, k in enumerate(keys):
-                pp = pp.set(k, v[i])
-            return one(pp)
-
-        tr = jax.jit(jax.vmap(batched))(vals)
-        m = jax.vmap(mfun)(tr)
-    else:
-        tr = jax.jit(one)(p)
-        m = mfun(tr)
+    keys = tuple(sweep or ())
+    spec = loop.LoopSpec(plant=pl.model, tree=tree, plant_kind=plant, controller=controller, options=opts,
+                         substeps=n_sub, control_dt=ctrl_dt, sweep=keys)
+    sensors = loop.SensorParams(imu_offset=jnp.asarray(imu_offset, qc.dtype))
+    vals = jnp.asarray(np.array([sweep[k] for k in keys], dtype=float).T) if keys else None  # (B, K)
+    tr, m, Ts = loop.run(spec, p, qc, dqc, ddqc, sensors, vals)
     info = {"plant": plant, "controller": controller, "actuation": actuation, "substeps": n_sub,
             "imu_latency_ms": imu_latency_ms, "imu_offset": imu_offset,
-            "control_dt": ctrl_dt, "dt": ctrl_dt / n_sub, "sweep": {k: list(map(float, v)) for k, v in (sweep or {}).items()}}
+            "control_dt": ctrl_dt, "dt": ctrl_dt / n_sub, "Tc_star": np.ravel(np.asarray(Ts)).tolist(),
+            "sweep": {k: list(map(float, v)) for k, v in (sweep or {}).items()}}
     return tr, m, info
 
 
 def _designs(p, sweep):
     if not sweep:
-        return {"concrete": [p]}
+        return [p]
     keys = list(sweep)
     n = len(sweep[keys[0]])
     out = []
@@ -127,7 +112,7 @@ def _designs(p, sweep):
         for k in keys:
             pp = pp.set(k, float(sweep[k][i]))
         out.append(pp)
-    return {"concrete": out}
+    return out
 
 
 def filtered_command(tr: Trajectory, Tf, dt):
@@ -148,11 +133,27 @@ def write_outputs(out: str | Path, p: Params, tr: Trajectory, m: Metrics, info: 
     arrays["qf"] = qf.T if arrays["qc"].ndim > 1 else qf
     np.savez(out / "trajectory.npz", **arrays)
     md = {k: (np.asarray(v).tolist() if np.asarray(v).ndim else np.asarray(v).item()) for k, v in m._asdict().items()}
-    md.update({"machine": p.machine, **info, "Tc_star": np.ravel(Ts).tolist()})
+    md.update({"machine": p.machine, **info, "Tc_star": info.get("Tc_star", np.ravel(Ts).tolist())})
+    md.update(limits_report(m, info["actuation"]))
+    if info["actuation"] == "torque":  # motor-mode keys (DESIGN.md); torque mode runs no servo
+        for k in ("max_abs_voltage", "max_abs_current"):
+            md.pop(k, None)
     (out / "metrics.json").write_text(json.dumps(md, indent=2))
     plot_tracking(out / "tracking.png", arrays, title or f"{p.machine}: {info['controller']} controller, "
                   f"{info['plant']} plant", labels=_labels(info))
     return md
+
+
+def limits_report(m: Metrics, actuation: str) -> dict:
+    """``within_limits`` and ``limits_broken`` (per batch element: the model keys whose limit the
+    run reached, :data:`skippy_jax.dp.loop.LIMITS`)."""
+    flags = {k: np.atleast_1d(np.asarray(getattr(m, k))) for k in loop.LIMITS}
+    n = len(next(iter(flags.values())))
+    broken = [[f"{loop.LIMITS[k][0]} ({loop.LIMITS[k][1]})" for k in loop.LIMITS if not flags[k][i]] for i in range(n)]
+    within = np.atleast_1d(np.asarray(m.within_limits)).tolist()
+    out = {"within_limits": within if np.ndim(m.within_limits) else within[0],
+           "limits_broken": broken if np.ndim(m.within_limits) else broken[0]}
+    return out
 
 
 def _labels(info):

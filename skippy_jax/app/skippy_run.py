@@ -22,6 +22,8 @@ of Figs. 7.16-7.19: q10 with the phases shaded, the voltage, the CoM height.
 from __future__ import annotations
 
 import json
+import dataclasses
+import functools
 from pathlib import Path
 
 import numpy as np
@@ -78,6 +80,62 @@ def default_landing(p: Params) -> tuple[float, float, float]:
     return H.DEFAULT_YIELD_GAIN, H.DEFAULT_YIELD_DAMPING, 0.2
 
 
+@dataclasses.dataclass(frozen=True, eq=False)
+class _ByText:
+    """A static ``jax.jit`` argument compared and hashed by the MJCF text it was built from."""
+
+    text: str
+    obj: object
+
+    def __hash__(self):
+        return hash(self.text)
+
+    def __eq__(self, other):
+        return isinstance(other, _ByText) and other.text == self.text
+
+
+def _models(p: Params):
+    """(plant, controller tree) of ``p``'s structure, built once per MJCF text and reused, so
+    that the jitted rollouts of :func:`_jitted` compile once per structure, not once per call."""
+    import jax
+
+    from skippy_jax.skippy import control as SC
+    from skippy_jax.skippy import model as SM
+    from skippy_jax.skippy import plant as SP
+
+    text = SM.skippy_tree_xml(SC.controller_params(p))
+    return SP.build_skippy_plant(p), _tree_cached(text, bool(jax.config.jax_enable_x64), p)
+
+
+_TREES: dict = {}
+
+
+def _tree_cached(text: str, x64: bool, p: Params) -> _ByText:
+    from skippy_jax.skippy import control as SC
+
+    if (text, x64) not in _TREES:
+        _TREES[(text, x64)] = _ByText(text, SC.build_controller_tree(p))
+    return _TREES[(text, x64)]
+
+
+@functools.cache
+def _jitted() -> dict:
+    """The hop and balance rollouts, each one ``jax.jit`` with (plant, tree, config) static."""
+    import jax
+
+    from skippy_jax.skippy import control as SC
+    from skippy_jax.skippy import hop as H
+
+    def hop(plant, tree, config, p, prof, off):
+        return H.hop_rollout(plant, tree.obj, p, prof, cx_offset=off, config=config)
+
+    def balance(plant, tree, config, p, u, off):
+        return SC.balance_rollout(plant, tree.obj, p, u, cx_offset=off, config=config)
+
+    static = ("plant", "tree", "config")
+    return {"hop": jax.jit(hop, static_argnames=static), "balance": jax.jit(balance, static_argnames=static)}
+
+
 def run_hop(p: Params, *, profile=None, t_push: float | None = None, reengage: str = "touchdown",
             t_off: float = 0.20, t_total: float = 6.0, imu_latency_ms: float = 5.0, cx_offset: float = 0.0,
             ankle_rate: bool = True, landing: str | None = None, t_land: float | None = None,
@@ -126,10 +184,8 @@ def run_hop(p: Params, *, profile=None, t_push: float | None = None, reengage: s
                           yield_gain=float(yield_gain), yield_damping=float(yield_damping))
     except ValueError as e:
         raise ParamError(str(e)) from None
-    plant = SP.build_skippy_plant(p)
-    tree = SC.build_controller_tree(p)
-    f = jax.jit(lambda p, prof, off: H.hop_rollout(plant, tree, p, prof, cx_offset=off, config=cfg))
-    tr, m = f(p, jnp.asarray(prof), jnp.asarray(cx_offset))
+    plant, tree = _models(p)
+    tr, m = _jitted()["hop"](plant, tree, cfg, p, jnp.asarray(prof), jnp.asarray(cx_offset))
     info = {"command": "hop", "plant": "mjx", "actuation": "motor", "reengage": reengage,
             "t_balance": cfg.t_balance, "t_push": cfg.t_push, "t_off": cfg.t_off, "t_total": cfg.t_total,
             "profile_V": prof.tolist(), "imu_latency_ms": imu_latency_ms, "cx_offset": cx_offset,
@@ -161,11 +217,9 @@ def run_balance(p: Params, *, q10: float = 0.048, duration: float = 10.0, imu_la
         cfg = SC.BalanceConfig.from_params(p, imu_latency=imu_latency_ms * 1e-3, ankle_rate=bool(ankle_rate))
     except ValueError as e:
         raise ParamError(str(e)) from None
-    plant = SP.build_skippy_plant(p)
-    tree = SC.build_controller_tree(p)
+    plant, tree = _models(p)
     n = int(round(duration / cfg.control_dt))
-    f = jax.jit(lambda p, u, off: SC.balance_rollout(plant, tree, p, u, cx_offset=off, config=cfg))
-    tr, m = f(p, jnp.full(n, q10), jnp.asarray(cx_offset))
+    tr, m = _jitted()["balance"](plant, tree, cfg, p, jnp.full(n, q10), jnp.asarray(cx_offset))
     info = {"command": "balance", "plant": "mjx", "actuation": "motor", "q10": q10, "duration": duration,
             "imu_latency_ms": imu_latency_ms, "cx_offset": cx_offset,
             "main_springs": bool(p.springs.main_enabled),

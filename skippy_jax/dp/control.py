@@ -13,6 +13,7 @@ lambda2 = lambda3 = -1/Tc* (or ``control.lambda23`` when set), lambda4 = ``contr
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -85,11 +86,17 @@ def controller_params(plant_params: Params, kind: str) -> tuple[Params, str]:
     raise ParamError(f"controller = {kind!r} is unknown: must be one of 'rwp', 'point', 'rolling', 'slope'")
 
 
+@functools.partial(jax.jit, static_argnames=("tree", "contact"))
+def _dp_info_jit(tree: DPModel, ctrl_params: Params, contact: str):
+    """:func:`dyn.dp_info` compiled once per tree structure (an eager call recompiles its scans)."""
+    return dyn.dp_info(tree, ctrl_params, contact=contact)
+
+
 def check_can_balance(tree: DPModel, ctrl_params: Params, contact: str):
     """Raise a clear error when D = 0 at the balanced reference (Gv = 0, Sec. 6.1.5)."""
     import numpy as np
 
-    info = dyn.dp_info(tree, ctrl_params, contact=contact)
+    info = _dp_info_jit(tree, ctrl_params, contact)
     gv = float(np.asarray(info.Gv))
     if abs(gv) < 2e-5:
         raise ParamError(
@@ -97,3 +104,11 @@ def check_can_balance(tree: DPModel, ctrl_params: Params, contact: str):
             f"Gv = {gv:.2e} m (D = {float(np.asarray(info.D)):.2e}): the robot is physically unable to "
             f"balance (Sec. 6.1.5); choose a radius with |Gv| >= 2e-5 m (e.g. away from 0.1055 m for rolling_dp)")
     return info
+
+
+def tc_star(tree: DPModel, ctrl_params: Params, contact: str):
+    """Tc* (s): ``control.Tc_star`` if set (> 0), else Tc of the controller model at its balanced
+    reference (q2 = 0, Sec. 5.2). Differentiable in the design parameters."""
+    info = dyn.dp_info(tree, ctrl_params, contact=contact)
+    given = ctrl_params.control.Tc_star
+    return jnp.where(given > 0, given, info.Tc)

@@ -23,6 +23,7 @@ design change touches and why that is harmless or handled.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import NamedTuple
 
 import jax
@@ -160,12 +161,14 @@ def plant_xml(p: Params, *, iterations: int = 1, ls_iterations: int = 8, cone: s
 # --------------------------------------------------------------------------------------------
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, eq=False)
 class DPModel:
     """Static part of a double-pendulum model: the MJX model built from nominal values.
 
     ``mx`` is the MJX model whose design fields are overwritten by :func:`apply_params` with
-    (possibly traced) values; ``kind`` is "tree" or "plant".
+    (possibly traced) values; ``kind`` is "tree" or "plant". Equal and hashed by its MJCF text
+    (``xml``), so two models built from the same file are one static argument of ``jax.jit``:
+    a jitted function of it compiles once per structure, not once per object.
     """
 
     mj: mujoco.MjModel
@@ -174,25 +177,42 @@ class DPModel:
     pinned: bool
     ground_id: int = -1
     foot_id: int = -1
+    xml: str = ""
+
+    def _key(self):
+        return (self.kind, self.pinned, self.ground_id, self.foot_id, self.xml)
 
     def __hash__(self):
-        return id(self)
+        return hash(self._key())
 
     def __eq__(self, other):
-        return self is other
+        return isinstance(other, DPModel) and (self is other or (bool(self.xml) and self._key() == other._key()))
+
+
+def _compiled(xml: str) -> tuple[mujoco.MjModel, mjx.Model]:
+    """MuJoCo C and MJX models of ``xml``, built once per text and dtype setting (reused)."""
+    return _compiled_cached(xml, bool(jax.config.jax_enable_x64))
+
+
+@functools.lru_cache(maxsize=64)
+def _compiled_cached(xml: str, x64: bool) -> tuple[mujoco.MjModel, mjx.Model]:
+    mj = mujoco.MjModel.from_xml_string(xml)
+    return mj, mjx.put_model(mj)
 
 
 def build_tree(p: Params) -> DPModel:
-    mj = mujoco.MjModel.from_xml_string(tree_xml(p))
-    return DPModel(mj=mj, mx=mjx.put_model(mj), kind="tree", pinned=False)
+    xml = tree_xml(p)
+    mj, mx = _compiled(xml)
+    return DPModel(mj=mj, mx=mx, kind="tree", pinned=False, xml=xml)
 
 
 def build_plant(p: Params, **kw) -> DPModel:
-    mj = mujoco.MjModel.from_xml_string(plant_xml(p, **kw))
+    xml = plant_xml(p, **kw)
+    mj, mx = _compiled(xml)
     pinned = bool(p.contact.get("pinned", False))
     gid = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_GEOM, "ground")
     fid = mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_GEOM, "foot")
-    return DPModel(mj=mj, mx=mjx.put_model(mj), kind="plant", pinned=pinned, ground_id=gid, foot_id=fid)
+    return DPModel(mj=mj, mx=mx, kind="plant", pinned=pinned, ground_id=gid, foot_id=fid, xml=xml)
 
 
 def _quat_y(angle):

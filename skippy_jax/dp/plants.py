@@ -152,11 +152,18 @@ class Plant(NamedTuple):
 def make_plant(p: Params, kind: str = "ideal", **kw) -> Plant:
     """Build the static model of plant ``kind`` for the machine of ``p`` (values: nominal)."""
     if kind == "ideal":
-        tree = build_tree(p)
-        return Plant("ideal", tree, lambda pp, *a: ideal_init(pp, *a), ideal_step, ideal_observe)
+        return plant_from_model("ideal", build_tree(p))
     if kind == "mjx":
-        plant = build_plant(p, **kw)
-        return Plant("mjx", plant, lambda pp, *a: mjx_init(plant, pp, *a), mjx_step, mjx_observe)
+        return plant_from_model("mjx", build_plant(p, **kw))
+    raise ValueError(f"plant = {kind!r} is unknown: must be 'ideal' or 'mjx'")
+
+
+def plant_from_model(kind: str, model: DPModel) -> Plant:
+    """The :class:`Plant` of a built model (``kind`` "ideal": the tree; "mjx": the contact plant)."""
+    if kind == "ideal":
+        return Plant("ideal", model, lambda pp, *a: ideal_init(pp, *a), ideal_step, ideal_observe)
+    if kind == "mjx":
+        return Plant("mjx", model, lambda pp, *a: mjx_init(model, pp, *a), mjx_step, mjx_observe)
     raise ValueError(f"plant = {kind!r} is unknown: must be 'ideal' or 'mjx'")
 
 
@@ -178,4 +185,4 @@ def open_loop_rollout(plant: Plant, p: Params, state0, torques, *, checkpoint: b
 
 
 __all__ = ["IdealState", "ideal_step", "ideal_init", "dp_energy", "mjx_init", "mjx_step",
-           "mjx_observe", "make_plant", "Plant", "open_loop_rollout", "dp_ideal_accel"]
+           "mjx_observe", "make_plant", "plant_from_model", "Plant", "open_loop_rollout", "dp_ideal_accel"]

@@ -56,7 +56,7 @@ Each observer is an ``(init, update)`` pair (:class:`skippy_jax.signals.filters.
 first ``update`` only stores the samples it needs for differentiating (the estimate is held).
 Design parameters (``T``, ``k``, ``m``, ``g``, ``Tc``, ``G_omega``) are ``update`` arguments,
 traced; the factories take static options only. Everything is pure and fixed-size, so an
-``update`` drops into :func:`jax.lax.scan` (the motor-mode loop of :mod:`skippy_jax.dp.motor_loop`
+``update`` drops into :func:`jax.lax.scan` (the motor-mode loop of :mod:`skippy_jax.dp.loop`
 runs them at 1 kHz).
 """
 

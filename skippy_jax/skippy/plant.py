@@ -128,6 +128,7 @@ Example::
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import NamedTuple
 
 import jax
@@ -389,13 +390,13 @@ def skippy_plant_xml(p: Params, *, iterations: int = 1, ls_iterations: int = 8,
 # --------------------------------------------------------------------------------------------
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, eq=False)
 class SkippyPlant:
     """Static part of the Skippy plant: the compiled model (nominal numbers) and its indices.
 
     ``mx`` holds the structure and the nominal values; :func:`plant_model` overwrites its design
-    fields with (possibly traced) values from a :class:`Params`. Hashable by identity, so it can be
-    a static argument of ``jax.jit``.
+    fields with (possibly traced) values from a :class:`Params`. Equal and hashed by its MJCF text, so
+    it is a static argument of ``jax.jit`` that compiles once per structure.
     """
 
     mj: mujoco.MjModel
@@ -409,12 +410,15 @@ class SkippyPlant:
     ground: int  # ground geom id
     eq: tuple  # (bar4, screw) equality ids
     integrator: str  # "Euler" or "implicitfast"
+    xml: str = ""  # the MJCF it was compiled from: equality and hash (one jit per structure)
 
     def __hash__(self):
-        return id(self)
+        return hash((self.xml, self.integrator, self.main_springs))
 
     def __eq__(self, other):
-        return self is other
+        return isinstance(other, SkippyPlant) and (self is other or (
+            bool(self.xml) and (self.xml, self.integrator, self.main_springs)
+            == (other.xml, other.integrator, other.main_springs)))
 
 
 def build_skippy_plant(p: Params, **kw) -> SkippyPlant:
@@ -423,7 +427,14 @@ def build_skippy_plant(p: Params, **kw) -> SkippyPlant:
     if integrator not in ("Euler", "implicitfast"):
         raise ValueError(f"integrator = {integrator!r} is not allowed: one of 'Euler', 'implicitfast' "
                          "(RK4 would evaluate the spring forces at the first stage only)")
-    mj = mujoco.MjModel.from_xml_string(skippy_plant_xml(p, **kw))
+    xml = skippy_plant_xml(p, **kw)
+    return _build_cached(xml, integrator, bool(p.springs.main_enabled), bool(jax.config.jax_enable_x64))
+
+
+@functools.lru_cache(maxsize=16)
+def _build_cached(xml: str, integrator: str, main_springs: bool, x64: bool) -> SkippyPlant:
+    """One compiled plant per MJCF text and dtype setting (reused across runs)."""
+    mj = mujoco.MjModel.from_xml_string(xml)
     name = lambda t, i: mujoco.mj_id2name(mj, t, i)  # noqa: E731
     J, B, S, G = (mujoco.mjtObj.mjOBJ_JOINT, mujoco.mjtObj.mjOBJ_BODY, mujoco.mjtObj.mjOBJ_SITE,
                   mujoco.mjtObj.mjOBJ_GEOM)
@@ -435,9 +446,9 @@ def build_skippy_plant(p: Params, **kw) -> SkippyPlant:
     eq = tuple(mujoco.mj_name2id(mj, mujoco.mjtObj.mjOBJ_EQUALITY, n) for n in ("bar4", "screw"))
     # _connect_jdotv relies on MJX putting these two connects' rows first, in this order
     assert eq == (0, 1) and all(mj.eq_type == mujoco.mjtEq.mjEQ_CONNECT), (eq, mj.eq_type)
-    return SkippyPlant(mj=mj, mx=mjx.put_model(mj), main_springs=bool(p.springs.main_enabled),
+    return SkippyPlant(mj=mj, mx=mjx.put_model(mj), main_springs=main_springs,
                        qpos=qpos, dof=dof, body=body, site=site, toe=toe, ground=ground, eq=eq,
-                       integrator=integrator)
+                       integrator=integrator, xml=xml)
 
 
 def plant_model(plant: SkippyPlant, p: Params) -> mjx.Model:

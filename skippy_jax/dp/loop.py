@@ -1,7 +1,9 @@
-"""Motor-mode closed loop (Sec. 4.4.4): balance controller at 1 kHz, velocity servo and DC motor at 5 kHz.
+"""The double pendulums' one closed loop (Chs. 4-6, Sec. 4.4.4): controller at 1 kHz, plant at 5 kHz.
 
-A sibling of :func:`skippy_jax.dp.rollout.closed_loop`. One ``lax.scan`` over control periods; each
-period reads as a list of stages:
+Torque mode (the thesis's simulations) is this loop with ideal sensors and an ideal actuator
+(:data:`TORQUE`); motor mode adds the encoders, the IMU latency, the observers and the
+velocity servo driving the DC motor (:class:`LoopOptions`). One ``lax.scan`` over control
+periods; each period reads as a list of stages:
 
 1. **sensors** (at the controller rate): the IMU's ``q1`` (+ a constant offset, rad) and ``q1d``
    through a latency of ``imu_latency`` samples (4-5.6 ms, Sec. 4.4.3; :func:`filters.delay_line`);
@@ -15,7 +17,7 @@ period reads as a list of stages:
 4. **actuation**, held over the ``substeps`` plant steps of the period:
 
    * ``actuation="torque"``: the controller's torque drives the plant (the thesis simulations;
-     with ideal sensors this is exactly ``rollout.closed_loop``);
+     with ideal sensors, :data:`TORQUE`, the thesis's setting);
    * ``actuation="motor"``: ``qdd`` integrated to a joint-velocity command, times the gear ratio
      ``G = p.actuator.gear`` = motor-velocity command (:func:`motor.acceleration_integrator`);
      at each 5 kHz plant step the incremental motor encoder (4096 counts, ``q_m = G q2``) is read,
@@ -57,21 +59,32 @@ Findings that shape the defaults (numbers in ``tests/test_motor_loop.py``)
   would compensate it twice, so :class:`LoopOptions` refuses it.
 
 The plant's step ``p.sim.dt`` must equal ``control_dt / substeps`` (the servo and the encoders
-run at every plant step, as in rollout.closed_loop).
+run at every plant step).
 
 Static options are a hashable :class:`LoopOptions`; traced numbers a :class:`SensorParams`
 pytree (plus the model parameters ``p``, ``ctrl_params`` and the :class:`motor.DCMotor`).
-Divergence is reported per rollout (``balanced``), never as a silent NaN metric.
+Divergence is reported per rollout (``balanced``), never as a silent NaN metric; the model file's
+actuator limits are checked in every mode (``within_limits``, :func:`metrics`).
+
+Compiled once per structure
+---------------------------
+:class:`LoopSpec` is the static description of a run (plant kind, controller kind, options,
+rates, swept keys, and the two MJCF models *by value*: :class:`~skippy_jax.dp.model.DPModel`
+hashes by its XML). :func:`run` is one module-level ``jax.jit`` with the spec static, so a
+second call with an equal spec and equal shapes reuses the compiled rollout: nothing compiles
+(``tests/test_loop.py`` counts compilations through ``jax.monitoring``).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import mujoco
+import numpy as np
 from mujoco.mjx._src import smooth
 
 from skippy_jax.dp import dynamics as dyn
@@ -83,10 +96,11 @@ from skippy_jax.dp.control import control_law as general_control_law
 from skippy_jax._compat import mjx
 from skippy_jax.dp.model import DPModel, apply_params, dp_geometry
 from skippy_jax.params import Params
-from skippy_jax.dp.rollout import metrics_dict, tc_star  # metrics_dict: any metrics NamedTuple to JSON numbers
+from skippy_jax.dp.control import controller_params, tc_star
 
-__all__ = ["LoopOptions", "SensorParams", "MotorTrajectory", "MotorMetrics", "closed_loop",
-           "metrics", "metrics_dict", "motor_from_params", "armature_dof", "with_armature", "plant_step", "true_lean"]
+__all__ = ["LoopOptions", "TORQUE", "SensorParams", "Trajectory", "Metrics", "LoopSpec", "closed_loop", "run",
+           "metrics", "metrics_dict", "motor_from_params", "armature_dof", "with_armature", "plant_step",
+           "true_lean", "LIMITS"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -126,6 +140,10 @@ class LoopOptions:
                 raise ValueError(f"{name} = {v!r} is not valid: must be None or an int > 0 (counts/turn)")
 
 
+TORQUE = LoopOptions(actuation="torque", q2_counts=None, motor_counts=None, q2d_source="true")
+"""Torque mode with ideal sensors and an ideal actuator: the thesis's simulations (Chs. 4-6)."""
+
+
 class SensorParams(NamedTuple):
     """Traced sensor and observer numbers (a pytree; ``vmap``/``grad`` flow into them)."""
 
@@ -134,7 +152,7 @@ class SensorParams(NamedTuple):
     observer_T: jax.Array | float = obs.T_OBSERVER  # s, (): observers' low-pass time constant (1 rad/s)
 
 
-class MotorTrajectory(NamedTuple):
+class Trajectory(NamedTuple):
     t: jax.Array  # (N,) s, control instants
     y: jax.Array  # (N, 2) rad, true [q1, q2] at each control instant (before the update)
     yd: jax.Array  # (N, 2) rad/s, true rates
@@ -145,6 +163,8 @@ class MotorTrajectory(NamedTuple):
     voltage: jax.Array  # (N,) V, servo voltage command at the period's last plant step (torque mode: 0)
     max_abs_voltage: jax.Array  # (N,) V, max |servo voltage command| over the period (before saturation)
     current: jax.Array  # (N,) A, motor current at the period's last plant step
+    demand_current: jax.Array  # (N,) A, max |motor current| asked of the driver over the period
+    demand_voltage: jax.Array  # (N,) V, max |voltage| asked of the battery over the period
     w_cmd: jax.Array  # (N,) rad/s, motor-velocity command
     q_o: jax.Array  # (N,) rad, balance-offset observer's estimate applied (0 without observer)
     cx_o: jax.Array  # (N,) m, CoM observer's estimate applied (0 without observer)
@@ -156,7 +176,7 @@ class MotorTrajectory(NamedTuple):
     lean: jax.Array  # (N,) rad, true angle of the CoM about the contact point from the vertical
 
 
-class MotorMetrics(NamedTuple):
+class Metrics(NamedTuple):
     rms_error: jax.Array  # rad, true q2 vs q_t over the whole run
     max_error: jax.Array  # rad
     max_abs_torque: jax.Array  # N m, joint torque (motor mode: after the slip clip)
@@ -164,6 +184,10 @@ class MotorMetrics(NamedTuple):
     max_abs_current: jax.Array  # A
     max_abs_q1: jax.Array  # rad
     balanced: jax.Array  # bool: never fell (|lean| < fall_angle), never diverged (finite)
+    within_limits: jax.Array  # bool: every actuator limit of the model file held (LIMITS)
+    torque_within_slip: jax.Array  # bool: |joint torque| < actuator.slip_torque (capstan slip)
+    voltage_within_battery: jax.Array  # bool: the voltage asked never exceeded actuator.battery
+    current_within_limit: jax.Array  # bool: the current asked never exceeded the driver's limit
 
 
 def motor_from_params(p: Params) -> mot.DCMotor:
@@ -229,7 +253,7 @@ def closed_loop(plant: pl.Plant, tree: DPModel, p: Params, ctrl_params: Params, 
                 qc, dqc, ddqc, y0=None, *, sensors: SensorParams = SensorParams(),
                 motor: mot.DCMotor | None = None, options: LoopOptions = LoopOptions(),
                 law: Callable = general_control_law, substeps: int = 5,
-                control_dt: float = 1e-3) -> MotorTrajectory:
+                control_dt: float = 1e-3) -> Trajectory:
     """Closed loop with sensors, observers and (``options.actuation``) motor or torque actuation.
 
     Args:
@@ -244,7 +268,7 @@ def closed_loop(plant: pl.Plant, tree: DPModel, p: Params, ctrl_params: Params, 
       substeps: plant (and servo) steps per control period (static; 5 = 5 kHz at 1 kHz).
       control_dt: controller period, s (static).
     Returns:
-      :class:`MotorTrajectory` at the control rate.
+      :class:`Trajectory` at the control rate.
     """
     opt = options
     dtype = jnp.result_type(p.contact.radius)
@@ -276,6 +300,7 @@ def closed_loop(plant: pl.Plant, tree: DPModel, p: Params, ctrl_params: Params, 
     off_f = obs.rwp_offset_observer() if opt.offset_observer == "rwp" else obs.balance_offset_observer()
     com_f = obs.com_observer()
     servo0 = servo_f.init((), dtype)
+    needs_estimate = opt.actuation == "motor" or opt.q2d_source == "motor"
 
     def q2_meas(q2):
         return q2 if opt.q2_counts is None else filters.quantise(q2, opt.q2_counts)
@@ -331,37 +356,42 @@ def closed_loop(plant: pl.Plant, tree: DPModel, p: Params, ctrl_params: Params, 
             integ, w_cmd = integ_f.update(c.integ, qdd_c, gear)
 
         def sub(sc, _):
-            s, vel, _ = sc
+            s, vel, w_est = sc
             ys, yds = plant.observe(plant.model, s)
-            vel, w_est = vel_f.update(vel, qm_meas(ys[1]))
+            if needs_estimate:
+                vel, w_est = vel_f.update(vel, qm_meas(ys[1]))
             if opt.actuation == "torque":
                 tau, V, cur = tau_c, zero, zero
+                # what the model's motor would have to give for this ideal torque (quasi-static)
+                i_dem, v_dem = _torque_demand(motor, tau, gear * yds[1])
             else:
                 _, V = servo_f.update(servo0, w_cmd, w_est, motor, Kp=Kp)
                 mo = mot.motor_outputs(motor, V, gear * yds[1])
                 tau, cur = mo.torque, mo.current
+                i_dem, v_dem = mo.current, V
             s = plant_step(plant, p, s, tau, arm)
-            return (s, vel, w_est), (tau, V, cur)
+            return (s, vel, w_est), (tau, V, cur, jnp.abs(i_dem), jnp.abs(v_dem))
 
-        (s, vel, w_est), (taus, vs, cur) = jax.lax.scan(sub, (c.s, c.vel, c.w_est), None,
-                                                         length=substeps)
-        rec = (y, yd, y_c, yd_c, jnp.mean(taus), qdd_c, vs[-1], jnp.max(jnp.abs(vs)), cur[-1], w_cmd,
-               c.q_o, c.cx_o, out.cx, out.D)
+        (s, vel, w_est), (taus, vs, cur, idem, vdem) = jax.lax.scan(sub, (c.s, c.vel, c.w_est), None,
+                                                                   length=substeps)
+        rec = (y, yd, y_c, yd_c, jnp.mean(taus), qdd_c, vs[-1], jnp.max(jnp.abs(vs)), cur[-1],
+               jnp.max(idem), jnp.max(vdem), w_cmd, c.q_o, c.cx_o, out.cx, out.D)
         return _Carry(s=s, imu=imu, vel=vel, w_est=w_est, integ=integ, off_obs=off_obs,
                       com_obs=com_obs, q_o=q_o, cx_o=cx_o), rec
 
     _, rec = jax.lax.scan(jax.checkpoint(period), carry0, u)
-    (y, yd, y_c, yd_c, tau, qdd, V, Vmax, cur, w_cmd, q_o, cx_o, cx, D) = rec
+    (y, yd, y_c, yd_c, tau, qdd, V, Vmax, cur, idem, vdem, w_cmd, q_o, cx_o, cx, D) = rec
     t = jnp.arange(qc.shape[0]) * control_dt
     lean = jax.vmap(lambda yk: true_lean(tree, p, yk))(y)
-    return MotorTrajectory(t=t, y=y, yd=yd, y_ctrl=y_c, yd_ctrl=yd_c, tau=tau, qdd=qdd, voltage=V,
-                           max_abs_voltage=Vmax, current=cur, w_cmd=w_cmd, q_o=q_o, cx_o=cx_o,
+    return Trajectory(t=t, y=y, yd=yd, y_ctrl=y_c, yd_ctrl=yd_c, tau=tau, qdd=qdd, voltage=V,
+                           max_abs_voltage=Vmax, current=cur, demand_current=idem,
+                      demand_voltage=vdem, w_cmd=w_cmd, q_o=q_o, cx_o=cx_o,
                            qc=jnp.asarray(qc), u=u, qt=qt, cx=cx, D=D, lean=lean)
 
 
 def true_lean(tree: DPModel, p: Params, y) -> jax.Array:
     """The CoM's angle (rad) about the contact point from the vertical at the plant state ``y``
-    (the fall indicator of ``rollout.metrics``: q1 is no measure of falling on a wheel)."""
+    (the fall indicator of :func:`metrics`: q1 is no measure of falling on a wheel)."""
     mx = apply_params(tree, p)
     geo = dp_geometry(p)
     q, _ = dyn.dp_full_q(geo.r, y, jnp.zeros_like(y))
@@ -372,9 +402,33 @@ def true_lean(tree: DPModel, p: Params, y) -> jax.Array:
     return jnp.arctan2(c[0] + r * jnp.cos(geo.alpha), c[1] + r * jnp.sin(geo.alpha))
 
 
-def metrics(tr: MotorTrajectory, fall_angle: float = 1.0, t_from: float = 0.0) -> MotorMetrics:
+def _torque_demand(motor: mot.DCMotor, tau, motor_velocity):
+    """(current A, voltage V) the motor needs to give joint torque ``tau`` (N m) at
+    ``motor_velocity`` (rad/s): i = tau / (eta G kt), V = R i + ke w (quasi-static, no friction)."""
+    i = tau / (motor.efficiency * motor.gear * motor.kt)
+    return i, motor.R * i + motor.ke * motor_velocity
+
+
+LIMITS = {
+    "torque_within_slip": ("actuator.slip_torque", "N m", "max_abs_torque"),
+    "voltage_within_battery": ("actuator.battery", "V", "max_demand_voltage"),
+    "current_within_limit": ("driver current limit (motor.dcx22l_capstan)", "A", "max_demand_current"),
+}
+"""Each limit flag of :class:`Metrics`: (the model value it checks, unit, what is compared)."""
+
+
+def metrics(tr: Trajectory, motor: mot.DCMotor | None = None, fall_angle: float = 1.0,
+            t_from: float = 0.0) -> Metrics:
     """Run metrics (DESIGN.md ``skippy simulate`` keys). ``t_from`` (s, static) skips an initial
-    transient in the error metrics (0: the whole run, the contract's definition)."""
+    transient in the error metrics (0: the whole run, the contract's definition).
+
+    ``motor`` (the run's actuator, :func:`motor_from_params`) gives the limits: the joint torque
+    against the capstan's slip torque, the voltage and current asked of the battery and the driver
+    (motor mode: the servo's command and the motor current; torque mode: what the model's motor
+    would need for the ideal torque at the joint's speed). A limit counts as broken when the
+    demand reached it (motor mode: the clip or the saturation was active). ``motor=None``: no
+    limits (all flags True).
+    """
     sel = tr.t >= t_from
     e = jnp.where(sel, tr.y[:, 1] - tr.qt, 0.0)
     finite = (jnp.all(jnp.isfinite(tr.y)) & jnp.all(jnp.isfinite(tr.tau))
@@ -383,8 +437,88 @@ def metrics(tr: MotorTrajectory, fall_angle: float = 1.0, t_from: float = 0.0) -
     n = jnp.maximum(jnp.sum(sel), 1)
     max_q1 = jnp.max(jnp.abs(jnp.where(jnp.isfinite(tr.y[:, 0]), tr.y[:, 0], jnp.inf)))
     max_lean = jnp.max(jnp.abs(jnp.where(jnp.isfinite(tr.lean), tr.lean, jnp.inf)))
-    return MotorMetrics(rms_error=jnp.sqrt(jnp.sum(e**2) / n), max_error=jnp.max(jnp.abs(e)),
-                        max_abs_torque=jnp.max(jnp.abs(tr.tau)),
-                        max_abs_voltage=jnp.max(tr.max_abs_voltage),
-                        max_abs_current=jnp.max(jnp.abs(tr.current)), max_abs_q1=max_q1,
-                        balanced=finite & (max_lean < fall_angle))
+    max_tau = jnp.max(jnp.abs(tr.tau))
+    yes = jnp.ones((), bool)
+    if motor is None:
+        slip_ok = volt_ok = cur_ok = yes
+    else:
+        tol = 1.0 - 1e-6  # a clip at the limit counts as reaching it
+        slip = motor.output_torque_limit
+        slip_ok = yes if slip is None else ~(max_tau >= tol * slip)
+        volt_ok = ~(jnp.max(tr.demand_voltage) >= tol * motor.battery_voltage)
+        cur_ok = ~(jnp.max(tr.demand_current) >= tol * motor.current_limit)
+    return Metrics(rms_error=jnp.sqrt(jnp.sum(e**2) / n), max_error=jnp.max(jnp.abs(e)),
+                   max_abs_torque=max_tau,
+                   max_abs_voltage=jnp.max(tr.max_abs_voltage),
+                   max_abs_current=jnp.max(jnp.abs(tr.current)), max_abs_q1=max_q1,
+                   balanced=finite & (max_lean < fall_angle),
+                   within_limits=slip_ok & volt_ok & cur_ok, torque_within_slip=slip_ok,
+                   voltage_within_battery=volt_ok, current_within_limit=cur_ok)
+
+
+def metrics_dict(m) -> dict:
+    """Any metrics NamedTuple as JSON numbers (lists per batch element)."""
+    out = {}
+    for k, v in m._asdict().items():
+        a = np.asarray(v)
+        out[k] = a.tolist() if a.ndim else a.item()
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# One jitted rollout per structure
+# --------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class LoopSpec:
+    """The static description of a closed-loop run; equal specs (by value) share one compilation.
+
+    plant, tree: the plant's and the controller's MJCF models (:class:`DPModel`, hash by XML);
+    plant_kind: "ideal" | "mjx"; controller: "point" | "rolling" | "slope" | "rwp"; options:
+    :class:`LoopOptions`; substeps, control_dt: plant steps per control period, period (s);
+    sweep: the dotted keys a batch varies (empty: one run).
+    """
+
+    plant: DPModel
+    tree: DPModel
+    plant_kind: str
+    controller: str
+    options: LoopOptions = TORQUE
+    substeps: int = 5
+    control_dt: float = 1e-3
+    sweep: tuple[str, ...] = ()
+
+
+def _law(controller: str):
+    if controller == "rwp":
+        from skippy_jax.dp import rwp
+
+        return rwp.control_law
+    return general_control_law
+
+
+def _one(spec: LoopSpec, p: Params, qc, dqc, ddqc, sensors: SensorParams):
+    plant = pl.plant_from_model(spec.plant_kind, spec.plant)
+    pc, contact = controller_params(p, spec.controller)
+    motor = motor_from_params(p)
+    tr = closed_loop(plant, spec.tree, p, pc, contact, qc, dqc, ddqc, sensors=sensors, motor=motor,
+                     options=spec.options, law=_law(spec.controller), substeps=spec.substeps,
+                     control_dt=spec.control_dt)
+    return tr, metrics(tr, motor), tc_star(spec.tree, pc, contact)
+
+
+@functools.partial(jax.jit, static_argnames=("spec",))
+def run(spec: LoopSpec, p: Params, qc, dqc, ddqc, sensors: SensorParams = SensorParams(), sweep=None):
+    """(Trajectory, Metrics, Tc*) of one run, or of a batch: ``sweep`` (B, K) holds the values of
+    ``spec.sweep``'s K dotted keys per batch element (one vmapped call). Jitted once per spec."""
+    if not spec.sweep:
+        return _one(spec, p, qc, dqc, ddqc, sensors)
+
+    def element(v):
+        pp = p
+        for i, k in enumerate(spec.sweep):
+            pp = pp.set(k, v[i])
+        return _one(spec, pp, qc, dqc, ddqc, sensors)
+
+    return jax.vmap(element)(sweep)
