@@ -24,7 +24,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["Params", "Section", "Spec", "load", "load_dict", "SCHEMAS", "parse_value", "ParamError"]
+__all__ = ["Params", "Section", "Spec", "load", "load_dict", "SCHEMAS", "parse_value", "ParamError",
+           "validated_values", "shipped_section", "check_option", "IMU_LATENCY_MS"]
 
 
 class ParamError(ValueError):
@@ -154,11 +155,14 @@ class Spec:
     lo_open: bool = False
     hi_open: bool = False
     default: Any = None  # None: required
-    type: str = "float"  # float | int | bool | str
+    type: str = "float"  # float | int | bool | str | array (a list of floats, each in range)
     doc: str = ""
     choices: tuple = ()
+    min_len: int = 2  # array: the fewest elements
 
     def range_text(self) -> str:
+        if self.type == "array":
+            return f"{self.min_len} or more numbers, each {self.scalar().range_text().removeprefix('must be ')}"
         if self.type == "str":
             return "one of " + ", ".join(repr(c) for c in self.choices) if self.choices else "a string"
         if self.type == "bool":
@@ -170,6 +174,10 @@ class Spec:
         if lo or hi:
             return f"must be {lo or hi}"
         return "any finite number"
+
+    def scalar(self) -> "Spec":
+        """The spec of one element of an array key."""
+        return dataclasses.replace(self, type="float", default=None)
 
 
 def _pos(unit, doc="", default=None):
@@ -229,6 +237,16 @@ _DP = {
     "body2.com_x": _any("m", default=0.0),
     "body2.com_y": _any("m"),
     "body2.length": _nonneg("m", "drawing length", default=0.3),
+    # The crossbar motor (Maxon DCX22L GB KL, physics.motor.dcx22l_capstan; dp.motor_loop.
+    # motor_from_params). No defaults: the model files hold them with their sources.
+    "actuator.kt": _pos("N m/A", "torque constant = back-EMF constant ke (SI)"),
+    "actuator.R": _pos("ohm", "terminal resistance"),
+    "actuator.rotor_inertia": _pos("kg m^2", "rotor inertia at the motor shaft"),
+    "actuator.viscous_friction": _nonneg("N m s/rad", "at the motor shaft"),
+    "actuator.static_friction": _nonneg("N m", "Coulomb level at the motor shaft"),
+    "actuator.stiction_velocity": _pos("rad/s", "motor speed over which friction reaches its level"),
+    "actuator.efficiency": Spec("1", lo=0.0, lo_open=True, hi=1.0, doc="capstan efficiency"),
+    "actuator.current_limit": _pos("A", "the driver's active current limit"),
 }
 
 _SKIPPY = {
@@ -263,9 +281,37 @@ _SKIPPY = {
     "motor.efficiency": Spec("1", lo=0.0, lo_open=True, hi=1.0, default=0.9),
     "motor.battery": _pos("V", default=24.0),
     "motor.current_limit": _pos("A", default=30.0),
+    # The Sec. 7.4 hop (skippy.hop.HopConfig.from_params, app.skippy_run.run_hop). No defaults
+    # here: the model file is the one place of these numbers (models/skippy2d.toml [hop] gives
+    # their sources); a file without them is refused naming the missing key.
+    "hop.profile": Spec("V", lo=-60.0, hi=60.0, type="array",
+                        doc="push voltage samples spread uniformly over t_push, rigid links; "
+                            "each within +-motor.battery"),
+    "hop.profile_main_springs": Spec("V", lo=-60.0, hi=60.0, type="array",
+                                     doc="the same with springs.main_enabled = true"),
+    "hop.t_push": Spec("s", lo=0.01, hi=1.0, doc="the profile's duration"),
+    "hop.t_off": Spec("s", lo=0.05, hi=2.0,
+                      doc="reengage = 'time': controller back on this long after the push ends"),
+    "hop.t_land": Spec("s", lo=0.0, hi=1.0, doc="landing phase after the touchdown, rigid links"),
+    "hop.t_land_main_springs": Spec("s", lo=0.0, hi=1.0, doc="the same with the main springs"),
+    "hop.yield_gain": Spec("(m/s)/rad", lo=0.0, hi=5.0,
+                           doc="landing nut speed per rad of ankle deflection, rigid links"),
+    "hop.yield_damping": Spec("(m/s)/(rad/s)", lo=0.0, hi=0.5,
+                              doc="landing nut speed per ankle rate, rigid links"),
+    "hop.yield_gain_main_springs": Spec("(m/s)/rad", lo=0.0, hi=5.0, doc="the same with the main springs"),
+    "hop.yield_damping_main_springs": Spec("(m/s)/(rad/s)", lo=0.0, hi=0.5,
+                                           doc="the same with the main springs"),
+    "hop.t_total": Spec("s", lo=1.0, hi=30.0, doc="the whole hop run"),
+    "hop.q10_ref": _any("m", "leg-angle command of the Sec. 7.4 experiment (within the nut's travel)"),
+    "hop.observer_delay": Spec("s", lo=0.0, hi=2.0,
+                               doc="CoM observer held this long after the controller (re)starts"),
 }
 
 SCHEMAS: dict[str, dict[str, Spec]] = {"double_pendulum": _DP, "skippy2d": _SKIPPY}
+
+# The IMU latency option (--imu-latency, both families): the VN-100's is 4-5.6 ms (Sec. 4.4.3);
+# up to 20 ms (4x) for robustness studies; the balance loops of both families are specified at 5.
+IMU_LATENCY_MS = Spec("ms", lo=0.0, hi=20.0, doc="the VN-100's is 4-5.6 ms, Sec. 4.4.3")
 _TOP = {"machine", "kind", "description", "sources"}
 
 
@@ -313,7 +359,8 @@ DERIVED: dict[str, dict[str, Callable[[Section], Any]]] = {
 
 
 def parse_value(text: str):
-    """Parse a ``--set`` value: bool, int, float (``pi`` expressions allowed) or string."""
+    """Parse a ``--set`` value: bool, int, float (``pi`` expressions allowed), a list of numbers
+    (``[7.9, 2.9, 8.8]``, for array keys such as ``hop.profile``) or string."""
     t = text.strip()
     if t.lower() in ("true", "false"):
         return t.lower() == "true"
@@ -325,10 +372,13 @@ def parse_value(text: str):
         return float(t)
     except ValueError:
         pass
-    try:  # simple expressions such as -pi/8
+    try:  # simple expressions such as -pi/8, or a list of numbers [1, 2.5, -pi]
         v = eval(t, {"__builtins__": {}}, {"pi": math.pi})  # noqa: S307 - no builtins, numbers only
         if isinstance(v, (int, float)) and not isinstance(v, bool):
             return float(v)
+        if isinstance(v, (list, tuple)) and v and all(
+                isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
+            return [float(x) for x in v]
     except Exception:  # noqa: BLE001
         pass
     return t
@@ -341,6 +391,15 @@ def _fail(src, key, value, spec: Spec | None, why: str):
 
 
 def _check(src, key, value, spec: Spec):
+    if spec.type == "array":
+        if isinstance(value, (np.ndarray, jax.Array)):
+            value = np.asarray(value).tolist()
+        if not isinstance(value, (list, tuple)) or np.ndim(value) != 1:
+            _fail(src, key, value, spec, "has the wrong type (expected an array of numbers)")
+        if len(value) < spec.min_len:
+            _fail(src, key, value, spec, f"has {len(value)} elements")
+        el = spec.scalar()
+        return [_check(src, f"{key}[{i}]", v, el) for i, v in enumerate(value)]
     if spec.type == "str":
         if not isinstance(value, str):
             _fail(src, key, value, spec, "has the wrong type (expected a string)")
@@ -382,6 +441,13 @@ def _flatten(d: Mapping, src: str) -> dict[str, Any]:
 
 def load_dict(raw: Mapping, overrides: Mapping[str, Any] | None = None, src: str = "<dict>") -> Params:
     """Validate a parsed model file (plus dotted overrides) and build its :class:`Params`."""
+    kind, machine, schema, values = validated_values(raw, overrides, src)
+    return _build(raw, src, kind, machine, schema, values)
+
+
+def validated_values(raw: Mapping, overrides: Mapping[str, Any] | None = None, src: str = "<dict>"):
+    """(kind, machine, schema, {dotted key: Python value}) of a parsed model file plus overrides,
+    every value checked (:class:`ParamError`); no JAX arrays are made (safe at import time)."""
     kind = raw.get("kind")
     if kind not in SCHEMAS:
         raise ParamError(f"{src}: kind = {kind!r} is unknown: must be one of {sorted(SCHEMAS)}")
@@ -415,11 +481,15 @@ def load_dict(raw: Mapping, overrides: Mapping[str, Any] | None = None, src: str
     if kind == "skippy2d":
         _check_skippy_geometry(src, values, schema)
 
+    return kind, machine, schema, values
+
+
+def _build(raw, src, kind, machine, schema, values) -> Params:
     sections: dict[str, dict[str, Any]] = {}
     statics: dict[str, dict[str, Any]] = {}
     for k, v in values.items():
         sec, key = k.split(".", 1)
-        if isinstance(v, (bool, str, int)) and schema[k].type != "float":
+        if isinstance(v, (bool, str, int)) and schema[k].type not in ("float", "array"):
             statics.setdefault(sec, {})[key] = v
         else:
             sections.setdefault(sec, {})[key] = jnp.asarray(v, dtype=float)
@@ -466,6 +536,16 @@ def _check_skippy_geometry(src, values, schema):
     if values["kine.q10_min"] >= values["kine.q10_max"]:
         raise ParamError(f"{src}: kine.q10_min = {values['kine.q10_min']} m must be < kine.q10_max = "
                          f"{values['kine.q10_max']} m")
+    for k in ("hop.profile", "hop.profile_main_springs"):
+        batt = values["motor.battery"]
+        for i, v in enumerate(values[k]):
+            if abs(v) > batt:
+                _fail(src, f"{k}[{i}]", v, dataclasses.replace(schema[k].scalar(), lo=-batt, hi=batt),
+                      "is out of range: beyond motor.battery")
+    q, lo, hi = values["hop.q10_ref"], values["kine.q10_min"], values["kine.q10_max"]
+    if not (lo < q < hi):
+        _fail(src, "hop.q10_ref", q, dataclasses.replace(schema["hop.q10_ref"], lo=lo, hi=hi, lo_open=True,
+                                                         hi_open=True), "is out of range: beyond the nut's travel")
     if values["kine.bar4_Bmin"] >= values["kine.bar4_Bmax"]:
         raise ParamError(f"{src}: kine.bar4_Bmin = {values['kine.bar4_Bmin']} rad must be < "
                          f"kine.bar4_Bmax = {values['kine.bar4_Bmax']} rad")
@@ -491,6 +571,31 @@ def load(path: str | Path, **overrides) -> Params:
     except tomllib.TOMLDecodeError as e:
         raise ParamError(f"{p}: not valid TOML: {e}") from None
     return load_dict(raw, overrides, src=str(p))
+
+
+def shipped_section(name: str, section: str) -> dict[str, Any]:
+    """The validated values of one section of a shipped model file as Python numbers (lists for
+    array keys): ``shipped_section("skippy2d", "hop")["t_push"] == 0.24``. For code defaults that
+    must equal the model file's numbers (read without JAX: import-time safe, float64 exact)."""
+    path = Path(__file__).resolve().parent.parent / "models" / f"{name}.toml"
+    _, _, _, values = validated_values(tomllib.loads(path.read_text()), src=str(path))
+    return {k.split(".", 1)[1]: v for k, v in values.items() if k.split(".", 1)[0] == section}
+
+
+def check_option(flag: str, key: str, value, kind: str = "skippy2d"):
+    """Check a command-line option that stands for model key ``key`` against that key's schema
+    (the one statement of its unit and range); ParamError naming the option, the key, the value,
+    the unit and the range. Returns the checked value."""
+    model_key = key in SCHEMAS[kind]
+    spec = SCHEMAS[kind][key] if model_key else _OPTIONS[key]
+    try:
+        return _check("", flag, value, spec)
+    except ParamError as e:
+        why = f"model key {key}" if model_key else spec.doc
+        raise ParamError(str(e).removeprefix(": ") + (f" ({why})" if why else "")) from None
+
+
+_OPTIONS = {"imu_latency": IMU_LATENCY_MS}
 
 
 def to_numpy_dict(p: Section) -> dict:

@@ -189,10 +189,9 @@ def _simulate_skippy(args, p) -> int:
     ankle_rate = (args.ankle_rate or "measured") == "measured"
     if args.command == "hop":
         prof = K.load_profile(args.profile) if args.profile else None
-        kw = {} if args.t_off is None else {"t_off": args.t_off}
-        tr, m, info = K.run_hop(p, profile=prof, reengage=args.reengage or "touchdown", **kw,
-                                t_total=6.0 if args.duration is None else args.duration,
-                                landing=args.landing, t_land=args.t_land, yield_gain=args.yield_gain,
+        # None: the model's [hop] value (run_hop / HopConfig.from_params)
+        tr, m, info = K.run_hop(p, profile=prof, reengage=args.reengage or "touchdown", t_off=args.t_off,
+                                t_total=args.duration, landing=args.landing, t_land=args.t_land, yield_gain=args.yield_gain,
                                 yield_damping=args.yield_damping,
                                 imu_latency_ms=lat, cx_offset=args.cx_offset, ankle_rate=ankle_rate)
         keys = ("v_takeoff", "vz_liftoff", "apex_ballistic", "apex_measured", "t_touchdown", "flight_time",
@@ -263,7 +262,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--actuation", choices=("torque", "motor"), default=None,
                     help="default: torque (skippy2d: motor)")
     sp.add_argument("--imu-latency", type=float, default=None, metavar="MS",
-                    help="IMU latency, ms (4-5.6 on the robot; default 0, skippy2d 5)")
+                    help="IMU latency, ms, 0-20 (4-5.6 on the robot; default 0, skippy2d 5)")
     sp.add_argument("--imu-offset", type=float, default=0.0, metavar="RAD",
                     help="constant IMU offset on q1, rad (switches the balance-offset observer on)")
     sp.add_argument("--cx-offset", type=float, default=0.0, metavar="M",
@@ -273,18 +272,21 @@ def build_parser() -> argparse.ArgumentParser:
                     help="skippy2d hop: controller back on at the detected touchdown (default) or after a set time")
     sp.add_argument("--t-off", type=float, default=None, metavar="S",
                     help="skippy2d hop with --reengage time: controller back on this long after the push ends "
-                         "(default 0.20 s)")
+                         "(default: the model's hop.t_off, 0.20 s)")
     sp.add_argument("--duration", type=float, default=None, metavar="S",
-                    help="skippy2d: simulated time (hop 6 s, balance 10 s)")
+                    help="skippy2d: simulated time (hop: the model's hop.t_total, 6 s; balance 10 s)")
     sp.add_argument("--landing", choices=("yield", "none"), default=None,
                     help="skippy2d hop: the landing phase after the touchdown: the servo yields the hip "
                          "by the ankle's deflection for --t-land, then the controller (default with "
                          "--reengage touchdown), or none (the controller at once; the only choice with time)")
-    sp.add_argument("--t-land", type=float, default=None, metavar="S", help="skippy2d hop: landing phase, s (0.2; main springs 0.25)")
+    sp.add_argument("--t-land", type=float, default=None, metavar="S", help="skippy2d hop: landing phase, s (default: the model's hop.t_land, 0.2; "
+                    "main springs hop.t_land_main_springs, 0.25)")
     sp.add_argument("--yield-gain", type=float, default=None, metavar="M_S_PER_RAD",
-                    help="skippy2d hop: landing nut speed per rad of ankle deflection, (m/s)/rad (0.1; main springs 0.0631)")
+                    help="skippy2d hop: landing nut speed per rad of ankle deflection, (m/s)/rad (default: the "
+                         "model's hop.yield_gain, 0.1; main springs hop.yield_gain_main_springs, 0.0631)")
     sp.add_argument("--yield-damping", type=float, default=None, metavar="M_S_PER_RAD_S",
-                    help="skippy2d hop: landing nut speed per ankle rate, (m/s)/(rad/s) (0.01; main springs 0.0185)")
+                    help="skippy2d hop: landing nut speed per ankle rate, (m/s)/(rad/s) (default: the model's "
+                         "hop.yield_damping, 0.01; main springs hop.yield_damping_main_springs, 0.0185)")
     sp.add_argument("--ankle-rate", choices=("measured", "zero"), default=None,
                     help="skippy2d: the balance law's ankle rate q5': the AksIM-2's (default) or 0 as in "
                          "eq. 7.1 (unstable on Table 7.2's ankle spring: see skippy_control)")

@@ -19,7 +19,7 @@ from skippy_jax.signals import commands as cmds
 from skippy_jax.signals import filters
 from skippy_jax.dp.control import check_can_balance, controller_params
 from skippy_jax.dp.model import build_tree
-from skippy_jax.params import ParamError, Params
+from skippy_jax.params import ParamError, Params, check_option
 from skippy_jax.dp.plants import make_plant
 from skippy_jax.dp.rollout import Metrics, Trajectory, closed_loop, metrics, metrics_dict, tc_star
 
@@ -56,9 +56,7 @@ def run(p: Params, command: cmds.Command, *, plant: str = "ideal", controller: s
     """
     if actuation not in ("torque", "motor"):
         raise ParamError(f"--actuation {actuation!r} is unknown: must be 'torque' or 'motor'")
-    if not (0.0 <= imu_latency_ms <= 50.0):
-        raise ParamError(f"--imu-latency {imu_latency_ms!r} ms is out of range: must be >= 0 and <= 50 "
-                         f"(the VN-100's is 4-5.6 ms, Sec. 4.4.3)")
+    check_option("--imu-latency", "imu_latency", imu_latency_ms, p.kind)  # params.IMU_LATENCY_MS
     controller = controller or default_controller(p)
     ctrl_dt = float(np.asarray(p.sim.control_dt))
     dt = float(np.asarray(p.sim.dt))

@@ -2,12 +2,14 @@
 
 Commands (``--command``):
 
-* ``hop``: balance at q10 = 0.048 m, the feed-forward voltage profile (controller off), 0 V in
-  flight, the controller back on at the detected touchdown (``reengage="touchdown"``) or after a
-  set time (``"time"``), balanced again (:func:`skippy_jax.skippy.hop.hop_rollout`). The profile is
-  :data:`hop.DEFAULT_PROFILE` (rigid links) or :data:`hop.DEFAULT_PROFILE_MAIN_SPRINGS`
-  (``springs.main_enabled = true``), or a CSV file of samples (``--profile``, header ``V``).
-* ``balance``: ``duration`` s of balance at a constant q10 (:func:`skippy_control.balance_rollout`).
+* ``hop``: balance at q10 = ``hop.q10_ref`` (0.048 m), the feed-forward voltage profile (controller
+  off), 0 V in flight, the controller back on at the detected touchdown (``reengage="touchdown"``)
+  or after a set time (``"time"``), balanced again (:func:`skippy_jax.skippy.hop.hop_rollout`). The
+  profile is the model's ``hop.profile`` (rigid links) or ``hop.profile_main_springs``
+  (``springs.main_enabled = true``), or a CSV file of samples (``--profile``, header ``V``); every
+  option left None takes the model file's ``[hop]`` value.
+* ``balance``: ``duration`` s of balance at a constant q10 (default ``hop.q10_ref``;
+  :func:`skippy_control.balance_rollout`).
 
 Both run in motor mode (1 kHz controller -> integrated q10 acceleration -> 5 kHz velocity servo ->
 the DC motor in the plant), with the IMU latency and CoM-estimate offset given, the CoM observer
@@ -27,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from skippy_jax.physics.motor import servo_gain
-from skippy_jax.params import ParamError, Params
+from skippy_jax.params import ParamError, Params, check_option
 
 COMMANDS = ("hop", "balance")
 PHASES = ("balance", "push", "flight (0 V)", "rebalance", "landing (yield)")
@@ -35,9 +37,7 @@ PHASE_COLORS = ("0.92", "#f6c9a6", "#bcd7f0", "#cfe8c4", "#f3e3a0")
 
 
 def _check_common(imu_latency_ms: float, cx_offset: float):
-    if not (0.0 <= imu_latency_ms <= 20.0):
-        raise ParamError(f"--imu-latency {imu_latency_ms!r} ms is out of range: must be >= 0 and <= 20 "
-                         f"(the VN-100's is 4-5.6 ms, Sec. 4.4.3)")
+    check_option("--imu-latency", "imu_latency", imu_latency_ms)  # params.IMU_LATENCY_MS
     if not (-0.02 <= cx_offset <= 0.02):
         raise ParamError(f"--cx-offset {cx_offset!r} m is out of range: must be within +-0.02 m "
                          f"(a CoM-estimate offset the observer of Sec. 7.3 removes)")
@@ -58,32 +58,28 @@ def load_profile(path: str) -> np.ndarray:
 
 
 def default_profile(p: Params) -> np.ndarray:
-    from skippy_jax.skippy import hop as H
-
-    return np.asarray(H.DEFAULT_PROFILE_MAIN_SPRINGS if bool(p.springs.main_enabled) else H.DEFAULT_PROFILE)
-
-
-def _in_range(flag: str, value, unit: str, lo, hi, what: str = ""):
-    """ParamError naming the option, its value, unit and valid range unless lo <= value <= hi."""
-    if not (lo <= value <= hi):
-        raise ParamError(f"{flag} {value!r} {unit} is out of range: must be >= {lo:g} and <= {hi:g}{what}")
+    """The model's push profile (V): ``hop.profile_main_springs`` with ``springs.main_enabled``,
+    else ``hop.profile``."""
+    return np.asarray(p.hop.profile_main_springs if bool(p.springs.main_enabled) else p.hop.profile, float)
 
 
 def default_landing(p: Params) -> tuple[float, float, float]:
-    """(yield_gain (m/s)/rad, yield_damping (m/s)/(rad/s), t_land s) of the model's default hop."""
+    """(yield_gain (m/s)/rad, yield_damping (m/s)/(rad/s), t_land s) of the model's default hop
+    (``hop.*_main_springs`` with ``springs.main_enabled``; :meth:`HopConfig.from_params`)."""
     from skippy_jax.skippy import hop as H
 
-    if bool(p.springs.main_enabled):
-        return H.DEFAULT_YIELD_MAIN_SPRINGS
-    return H.DEFAULT_YIELD_GAIN, H.DEFAULT_YIELD_DAMPING, 0.2
+    c = H.HopConfig.from_params(p)
+    return c.yield_gain, c.yield_damping, c.t_land
 
 
 def run_hop(p: Params, *, profile=None, t_push: float | None = None, reengage: str = "touchdown",
-            t_off: float = 0.20, t_total: float = 6.0, imu_latency_ms: float = 5.0, cx_offset: float = 0.0,
-            ankle_rate: bool = True, landing: str | None = None, t_land: float | None = None,
-            yield_gain: float | None = None, yield_damping: float | None = None):
-    """The hop on the MJX plant; returns (HopTrajectory, HopMetrics, info). Checks every option
-    (ParamError, naming it) before compiling."""
+            t_off: float | None = None, t_total: float | None = None, imu_latency_ms: float = 5.0,
+            cx_offset: float = 0.0, ankle_rate: bool = True, landing: str | None = None,
+            t_land: float | None = None, yield_gain: float | None = None, yield_damping: float | None = None):
+    """The hop on the MJX plant; returns (HopTrajectory, HopMetrics, info). Options left None take
+    the model's ``[hop]`` values (:meth:`HopConfig.from_params`); each given one is checked against
+    its model key's range, the landing/re-engagement rules by :class:`HopConfig` (ParamError, naming
+    the option) before compiling."""
     import jax
     import jax.numpy as jnp
 
@@ -92,43 +88,33 @@ def run_hop(p: Params, *, profile=None, t_push: float | None = None, reengage: s
     from skippy_jax.skippy import plant as SP
 
     _check_common(imu_latency_ms, cx_offset)
-    if reengage not in H.REENGAGE:
-        raise ParamError(f"--reengage {reengage!r} is unknown: must be one of {', '.join(H.REENGAGE)}")
     prof = default_profile(p) if profile is None else np.asarray(profile, float)
     batt = float(np.asarray(p.motor.battery))
     if np.any(np.abs(prof) > batt):
         raise ParamError(f"--profile: samples up to {np.max(np.abs(prof)):.3g} V exceed motor.battery = "
                          f"{batt:g} V (valid: within +-battery)")
-    if t_push is None:
-        t_push = H.DEFAULT_T_PUSH
-    _in_range("--t-push", t_push, "s", 0.01, 1)
-    _in_range("--duration", t_total, "s", 1, 30, " for a hop")
-    _in_range("--t-off", t_off, "s", 0.05, 2)
-    if landing is None:
-        landing = "yield" if reengage == "touchdown" else "none"
-    if landing not in H.LANDING:
-        raise ParamError(f"--landing {landing!r} is unknown: must be one of {', '.join(H.LANDING)}")
-    if landing != "none" and reengage != "touchdown":
-        raise ParamError(f"--landing {landing} needs --reengage touchdown (the landing phase starts at the "
-                         f"detected touchdown), not --reengage {reengage}")
-    ky0, kd0, tl0 = default_landing(p)
-    t_land = tl0 if t_land is None else t_land
-    yield_gain = ky0 if yield_gain is None else yield_gain
-    yield_damping = kd0 if yield_damping is None else yield_damping
-    _in_range("--t-land", t_land, "s", 0, 1)
-    _in_range("--yield-gain", yield_gain, "(m/s)/rad", 0, 5)
-    _in_range("--yield-damping", yield_damping, "(m/s)/(rad/s)", 0, 0.5)
+    given = {}  # the options given, each checked against its model key (unit, range: the schema)
+    for flag, key, name, v, nd in (("--t-push", "hop.t_push", "t_push", t_push, 3),
+                                   ("--duration", "hop.t_total", "t_total", t_total, 3),
+                                   ("--t-off", "hop.t_off", "t_off", t_off, None),
+                                   ("--t-land", "hop.t_land", "t_land", t_land, 3),
+                                   ("--yield-gain", "hop.yield_gain", "yield_gain", yield_gain, None),
+                                   ("--yield-damping", "hop.yield_damping", "yield_damping", yield_damping, None)):
+        if v is not None:
+            v = float(check_option(flag, key, v))
+            given[name] = v if nd is None else round(v, nd)
     try:
-        bc = SC.BalanceConfig.from_params(p, imu_latency=imu_latency_ms * 1e-3, observer_delay=0.3,
+        bc = SC.BalanceConfig.from_params(p, imu_latency=imu_latency_ms * 1e-3,
+                                          observer_delay=float(np.asarray(p.hop.observer_delay)),
                                           ankle_rate=bool(ankle_rate))
-        cfg = H.HopConfig(balance=bc, t_push=round(t_push, 3), reengage=reengage, t_off=t_off,
-                          t_total=round(t_total, 3), landing=landing, t_land=round(t_land, 3),
-                          yield_gain=float(yield_gain), yield_damping=float(yield_damping))
+        cfg = H.HopConfig.from_params(p, balance=bc, reengage=reengage, landing=landing, **given)
     except ValueError as e:
         raise ParamError(str(e)) from None
+    landing = cfg.landing
+    q_ref = float(np.asarray(p.hop.q10_ref))
     plant = SP.build_skippy_plant(p)
     tree = SC.build_controller_tree(p)
-    f = jax.jit(lambda p, prof, off: H.hop_rollout(plant, tree, p, prof, cx_offset=off, config=cfg))
+    f = jax.jit(lambda p, prof, off: H.hop_rollout(plant, tree, p, prof, q_ref=q_ref, cx_offset=off, config=cfg))
     tr, m = f(p, jnp.asarray(prof), jnp.asarray(cx_offset))
     info = {"command": "hop", "plant": "mjx", "actuation": "motor", "reengage": reengage,
             "t_balance": cfg.t_balance, "t_push": cfg.t_push, "t_off": cfg.t_off, "t_total": cfg.t_total,
@@ -140,10 +126,10 @@ def run_hop(p: Params, *, profile=None, t_push: float | None = None, reengage: s
     return tr, m, info
 
 
-def run_balance(p: Params, *, q10: float = 0.048, duration: float = 10.0, imu_latency_ms: float = 5.0,
+def run_balance(p: Params, *, q10: float | None = None, duration: float = 10.0, imu_latency_ms: float = 5.0,
                 cx_offset: float = 0.0, ankle_rate: bool = True):
-    """Balance at a constant q10 (m) for ``duration`` s; returns (BalanceTrajectory, BalanceMetrics,
-    info)."""
+    """Balance at a constant q10 (m; None: the model's ``hop.q10_ref``) for ``duration`` s; returns
+    (BalanceTrajectory, BalanceMetrics, info)."""
     import jax
     import jax.numpy as jnp
 
@@ -152,6 +138,7 @@ def run_balance(p: Params, *, q10: float = 0.048, duration: float = 10.0, imu_la
     from skippy_jax.skippy import plant as SP
 
     _check_common(imu_latency_ms, cx_offset)
+    q10 = float(np.asarray(p.hop.q10_ref)) if q10 is None else q10
     lo, hi = (float(x) for x in K.q10_valid_range(p.kine))
     if not (lo < q10 < hi):
         raise ParamError(f"--q10 {q10!r} m is out of range: must be > {lo:.4f} and < {hi:.4f} m")

@@ -167,10 +167,14 @@ class MotorMetrics(NamedTuple):
 
 
 def motor_from_params(p: Params) -> mot.DCMotor:
-    """The crossbar actuator of Chs. 4-6 with the model file's gear, battery and slip limit
-    (:func:`motor.dcx22l_capstan`; traced leaves of ``p.actuator``)."""
+    """The crossbar actuator of Chs. 4-6 (:func:`motor.dcx22l_capstan`) with every number from
+    the model file's ``[actuator]`` (traced leaves): gear, battery, slip limit, kt, R, rotor
+    inertia, friction, efficiency, current limit."""
     a = p.actuator
-    return mot.dcx22l_capstan(gear=a.gear, battery_voltage=a.battery, slip_torque=a.slip_torque)
+    return mot.dcx22l_capstan(gear=a.gear, battery_voltage=a.battery, current_limit=a.current_limit,
+                              R=a.R, slip_torque=a.slip_torque, kt=a.kt, rotor_inertia=a.rotor_inertia,
+                              viscous_friction=a.viscous_friction, static_friction=a.static_friction,
+                              stiction_velocity=a.stiction_velocity, efficiency=a.efficiency)
 
 
 def armature_dof(model: DPModel) -> int:

@@ -42,6 +42,7 @@ __all__ = [
     "IntegratorState",
     "dcx22l_capstan",
     "dcx32l_ballscrew",
+    "screw_gear",
     "rpm_per_volt_to_kt",
     "smooth_clip",
     "applied_voltage",
@@ -87,10 +88,21 @@ def rpm_per_volt_to_kt(kn_rpm_per_v: float) -> float:
     return 60.0 / (2.0 * math.pi * kn_rpm_per_v)
 
 
+def screw_gear(lead):
+    """Motor rad per nut m of a ball screw, ``G = 2 pi / lead`` (rad/m; lead in m, traced or not)."""
+    return 2.0 * math.pi / lead
+
+
 def dcx22l_capstan(gear: float = 12.5, battery_voltage: float = 18.0,
                    current_limit: float = 30.0, R: float = 0.70,
-                   slip_torque: float = 3.0) -> DCMotor:
+                   slip_torque: float = 3.0, *, kt: float = 0.0146, rotor_inertia: float = 9.82e-7,
+                   viscous_friction: float = 1e-7, static_friction: float = 1.5e-3,
+                   stiction_velocity: float = 1.0, efficiency: float = 0.95) -> DCMotor:
     """Crossbar actuator of Chs. 4-6: Maxon DCX22L GB KL 18 V, friction capstan, Pololu G2 24v13.
+
+    The double-pendulum model files hold these numbers in ``[actuator]`` (with these notes) and
+    :func:`skippy_jax.dp.motor_loop.motor_from_params` passes them all in; the defaults here are
+    the same numbers, for use without a model file (tests/test_model_data.py checks they agree).
 
     Numbers and sources:
 
@@ -113,19 +125,18 @@ def dcx22l_capstan(gear: float = 12.5, battery_voltage: float = 18.0,
     * inductance not known; a motor of this size has L/R ~ 0.1 ms, below the 0.2 ms physics step,
       which is why the electrical model is quasi-static.
     """
-    kt = 0.0146  # N m/A, estimate (see docstring)
     return DCMotor(
         kt=kt,
         ke=kt,
         R=R,
-        rotor_inertia=9.82e-7,
-        viscous_friction=1e-7,
-        static_friction=1.5e-3,
-        stiction_velocity=1.0,
+        rotor_inertia=rotor_inertia,
+        viscous_friction=viscous_friction,
+        static_friction=static_friction,
+        stiction_velocity=stiction_velocity,
         battery_voltage=battery_voltage,
         current_limit=current_limit,
         gear=gear,
-        efficiency=0.95,
+        efficiency=efficiency,
         output_torque_limit=slip_torque,
     )
 
@@ -164,7 +175,7 @@ def dcx32l_ballscrew(lead: float = 0.004, battery_voltage: float = 24.0,
         stiction_velocity=1.0,
         battery_voltage=battery_voltage,
         current_limit=current_limit,
-        gear=2.0 * math.pi / lead,
+        gear=screw_gear(lead),
         efficiency=0.9,
         output_torque_limit=None,
     )

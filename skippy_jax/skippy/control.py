@@ -73,6 +73,7 @@ from skippy_jax.physics.balance import gains
 from skippy_jax.skippy.kinematics import hopper_gq_checked
 from skippy_jax.params import Params
 from skippy_jax.skippy.info import skippy_controller_model
+from skippy_jax.skippy.info import REFERENCE_Q10  # m: models/skippy2d.toml hop.q10_ref as shipped
 from skippy_jax.skippy.model import skippy_tree_model
 from skippy_jax._compat import mjx
 
@@ -84,7 +85,6 @@ __all__ = [
     "motor_substeps", "reference_state", "balance_rollout", "balance_metrics", "plant_com",
 ]
 
-REFERENCE_Q10 = 0.048  # m: the leg-angle command of the Sec. 7.4 experiment
 LATENCY_ON = ("torso", "q4")
 Q10_SOURCES = ("hip", "motor", "mixed")
 
@@ -183,14 +183,14 @@ def skippy_motor(p: Params) -> M.DCMotor:
     return M.DCMotor(kt=m.kt, ke=m.kt, R=m.R, rotor_inertia=m.rotor_inertia, viscous_friction=z,
                      static_friction=z, stiction_velocity=jnp.ones_like(m.kt),
                      battery_voltage=m.battery, current_limit=m.current_limit,
-                     gear=2.0 * jnp.pi / m.lead, efficiency=m.efficiency)
+                     gear=M.screw_gear(m.lead), efficiency=m.efficiency)
 
 
 def servo_stiffness(p: Params) -> jax.Array:
     """k_s (N/(m/s)): nut force per nut-velocity error of the velocity servo driving the DC motor,
     eta kt G^2 (Kp + ke) / R (unsaturated; 6113 N/(m/s) nominal)."""
     m = p.motor
-    G = 2.0 * jnp.pi / m.lead
+    G = M.screw_gear(m.lead)
     return m.efficiency * m.kt * G**2 * (M.servo_gain(p.actuator) + m.kt) / m.R
 
 
@@ -462,7 +462,7 @@ def balance_controller(mx_tree: mjx.Model, config: BalanceConfig = BalanceConfig
                                               meas.nutd)
         integ = M.IntegratorState(qd_cmd=jnp.where(restart, v_restart.astype(state.integ.qd_cmd.dtype),
                                                    state.integ.qd_cmd))
-        G = 2.0 * jnp.pi / p.motor.lead
+        G = M.screw_gear(p.motor.lead)
         integ, w_cmd = M.acceleration_integrator().update(integ, qdd, G, h)
         F_raw = jnp.where(jnp.isfinite(out.force), out.force, state.F_prev)
         a = h / (config.spring_ff_T + h)
@@ -491,7 +491,7 @@ def motor_substeps(plant: SP.SkippyPlant, p: Params, d: mjx.Data, w_cmd, servo_o
     """
     servo = M.velocity_servo()  # Kp passed traced (p.actuator.Kp)
     mot = skippy_motor(p)
-    G = 2.0 * jnp.pi / p.motor.lead
+    G = M.screw_gear(p.motor.lead)
     dt = d.qpos.dtype
     batt = jnp.asarray(p.motor.battery, dt)
 

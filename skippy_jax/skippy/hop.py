@@ -68,7 +68,8 @@ Metrics, smooth where gradients need them (DESIGN.md "Numerics": contact switche
   ``rebalanced`` (no fall through the whole run, the toe back on the ground, and at the end the
   CoM within ``settle_cx`` of the toe and q10 within ``settle_q10`` of q_ref).
 
-Default profile: :data:`DEFAULT_PROFILE` (see its comment for how it was found).
+Default profiles and landing gains: models/skippy2d.toml ``[hop]`` (its comments say how they were
+found); :data:`DEFAULT_PROFILE` and the other ``DEFAULT_*`` names are that file's values.
 """
 
 from __future__ import annotations
@@ -81,9 +82,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from skippy_jax.signals import filters
+from skippy_jax.physics import motor as M
 from skippy_jax.skippy import control as SC
 from skippy_jax.skippy import plant as SP
-from skippy_jax.params import Params
+from skippy_jax.params import Params, check_option, shipped_section
 from skippy_jax._compat import mjx
 
 __all__ = ["HopConfig", "HopTrajectory", "HopMetrics", "profile_voltage", "hop_rollout",
@@ -95,41 +97,27 @@ __all__ = ["HopConfig", "HopTrajectory", "HopMetrics", "profile_voltage", "hop_r
 REENGAGE = ("time", "touchdown")
 LANDING = ("none", "yield")
 
-DEFAULT_T_PUSH = 0.24  # s: the default profile's duration
-# V, 11 samples 24 ms apart over DEFAULT_T_PUSH, for models/skippy2d.toml as shipped (Table 7.2's
-# ankle spring, rigid links), MJX plant, float64, iterations = 1, pyramidal cone, pushing from the
-# static equilibrium at q10 = 0.048 m after 0.2 s of balance, 5 ms IMU latency, touchdown
-# re-engagement. Found in two steps, because the smooth take-off objectives cannot see the
-# landing and the soft ankle (q5 = 0.19 rad under load) makes them a poor guide:
-# 1. :func:`tune_profile` (least squares through the push, margins 0.03 / 0.06 mm, w_vx = w_L = 6)
-#    from random starts N(10, 6) V (seed 5): best take-off 1.26 m/s, no landing checked;
-# 2. :func:`search_profile` (the cross-entropy method on whole hops scored by :func:`hop_score`)
-#    from it: 64 hops per iteration, 8 elites, std 3 V for 10 iterations (seed 1), then std 1.5 V
-#    for 10 more (seed 3) from that best (``python -m experiments.search_hop``, 2-core CPU, 12 min).
-# On that setting: lift-off vz 1.014 m/s, vz at the push's end 1.023 m/s, re-balanced after the
-# landing.
-DEFAULT_PROFILE = np.array([7.93, 2.9, 8.82, 11.58, 16.23, 14.35, 14.39, 3.38, 0.17, 6.63, 14.15])
-# V, the same 11 x 24 ms layout, for the main springs in series with the push rods
-# (springs.main_enabled = true; otherwise as above), searched together with its landing gains
-# (DEFAULT_YIELD_MAIN_SPRINGS). Earlier searches without a landing phase (from DEFAULT_PROFILE:
-# hop_score then landing_score, 64 hops per iteration) found take-offs at 1 m/s that landed with
-# the CoM over the toe but fell after the ankle's rebound, and re-balancing hops only <= 0.6 m/s.
-# With the landing phase: :func:`search_profile` with ``landing_gains`` from that profile
-# (4.45, -5.46, 9.32, 12.06, 13.3, 14.5, 11.53, 0.87, -0.12, 14.83, 22.28 V) and gains (0.15, 0.02),
-# std 2 V / (0.08, 0.015), 64 hops per iteration, 12 elites, seed 7, t_land 0.25 s, 4 s hops
-# (``python -m experiments.search_hop --main-springs --landing yield --t-land 0.25 --gains
-# 0.15,0.02 --gain-std 0.08,0.015 --std 2 --samples 64 --elite 12 --seed 7``): found in the first
-# iteration. Lift-off vz 1.012 m/s, vz at the push's end 1.007 m/s, no bounce, re-balanced.
-DEFAULT_PROFILE_MAIN_SPRINGS = np.array([6.16, -6.5, 12.32, 10.5, 14.07, 14.05, 10.02, 2.05, -0.43, 16.04, 22.19])
+# The hop's numbers are model data: models/skippy2d.toml [hop] holds them with their sources (the
+# profiles' search recipes, the landing gains' grid). These module names are that file's values as
+# shipped (read without JAX, exact), the defaults of HopConfig; HopConfig.from_params reads them
+# from a loaded model instead (its --set / load(...) overrides, its main-springs variants).
+_HOP = shipped_section("skippy2d", "hop")
+DEFAULT_T_PUSH = _HOP["t_push"]  # s: the default profiles' duration (hop.t_push)
+DEFAULT_PROFILE = np.array(_HOP["profile"])  # V, (11,): rigid links (hop.profile)
+DEFAULT_PROFILE_MAIN_SPRINGS = np.array(_HOP["profile_main_springs"])  # V, (11,): main springs
 # (yield_gain (m/s)/rad, yield_damping (m/s)/(rad/s), t_land s) of the main-springs hop
-DEFAULT_YIELD_MAIN_SPRINGS = (0.0631, 0.0185, 0.25)
+DEFAULT_YIELD_MAIN_SPRINGS = (_HOP["yield_gain_main_springs"], _HOP["yield_damping_main_springs"],
+                              _HOP["t_land_main_springs"])
+DEFAULT_YIELD_GAIN = _HOP["yield_gain"]  # (m/s)/rad, rigid links (hop.yield_gain)
+DEFAULT_YIELD_DAMPING = _HOP["yield_damping"]  # (m/s)/(rad/s), rigid links (hop.yield_damping)
+# model keys checked by HopConfig (their unit and range: skippy_jax.params' schema)
+_RANGED = {"t_push": "hop.t_push", "t_off": "hop.t_off", "t_land": "hop.t_land",
+           "yield_gain": "hop.yield_gain", "yield_damping": "hop.yield_damping", "t_total": "hop.t_total"}
 
 
-# the landing phase (HopConfig.landing = "yield"): nut speed -k_y (q5 - q5_standing) - k_d q5' for
-# t_land = 0.2 s from the touchdown. Chosen from a grid on the rigid hop with DEFAULT_PROFILE
-# (k_y 0-4 (m/s)/rad, k_d 0 and 0.01 (m/s)/(rad/s); the module doc gives the measurements).
-DEFAULT_YIELD_GAIN = 0.1  # (m/s)/rad
-DEFAULT_YIELD_DAMPING = 0.01  # (m/s)/(rad/s)
+def _num(x) -> float:
+    """A model leaf (a concrete array) as a Python float."""
+    return float(np.asarray(x))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -152,44 +140,66 @@ class HopConfig:
       this height counts as a fall.
     """
 
-    balance: SC.BalanceConfig = SC.BalanceConfig(observer_delay=0.3)
+    balance: SC.BalanceConfig = SC.BalanceConfig(observer_delay=_HOP["observer_delay"])
     t_balance: float = 0.2
     t_push: float = DEFAULT_T_PUSH
     reengage: str = "touchdown"
-    t_off: float = 0.3
+    t_off: float = _HOP["t_off"]
     t_settle: float = 0.0
     landing: str = "yield"
-    t_land: float = 0.2
+    t_land: float = _HOP["t_land"]
     yield_gain: float = DEFAULT_YIELD_GAIN
     yield_damping: float = DEFAULT_YIELD_DAMPING
     lift_height: float = 2e-3
     touch_height: float = 2e-4
     t_return: float = 0.5
     t_measure: float = 0.0
-    t_total: float = 6.0
+    t_total: float = _HOP["t_total"]
     settle_cx: float = 5e-3
     settle_q10: float = 5e-3
     fall_height: float = 0.35
 
     def __post_init__(self):
+        # the one statement of the landing / re-engagement rules (run_hop and the CLI rely on it;
+        # the messages name the options of both)
+        if self.reengage not in REENGAGE:
+            raise ValueError(f"reengage = {self.reengage!r} (--reengage {self.reengage}) is unknown: must be "
+                             f"one of {', '.join(REENGAGE)}")
         if self.landing not in LANDING:
-            raise ValueError(f"HopConfig.landing = {self.landing!r} is not valid: one of {LANDING}")
+            raise ValueError(f"landing = {self.landing!r} (--landing {self.landing}) is unknown: must be "
+                             f"one of {', '.join(LANDING)}")
         if self.landing != "none" and self.reengage != "touchdown":
             # the thesis's timed re-engagement has no touchdown to start a landing phase from
-            raise ValueError(f"HopConfig.landing = {self.landing!r} needs reengage = 'touchdown' "
-                             f"(the landing phase starts at the detected touchdown), not {self.reengage!r}")
-        if not self.t_land >= 0:
-            raise ValueError(f"HopConfig.t_land = {self.t_land} s is out of range: must be >= 0")
-        if self.reengage not in REENGAGE:
-            raise ValueError(f"HopConfig.reengage = {self.reengage!r} is not valid: one of {REENGAGE}")
-        if not self.t_push > 0:
-            raise ValueError(f"HopConfig.t_push = {self.t_push} s is out of range: must be > 0")
+            raise ValueError(f"landing = {self.landing!r} (--landing {self.landing}) needs reengage = "
+                             f"'touchdown' (--reengage touchdown: the landing phase starts at the detected "
+                             f"touchdown), not {self.reengage!r} (--reengage {self.reengage})")
+        for name, key in _RANGED.items():  # units and ranges: the model keys' schema
+            check_option(f"HopConfig.{name}", key, getattr(self, name))
         h = self.balance.control_dt
         for name in ("t_balance", "t_push", "t_measure", "t_total"):
             v = getattr(self, name)
             if abs(round(v / h) * h - v) > 1e-9:
                 raise ValueError(f"HopConfig.{name} = {v} s must be a whole number of controller "
                                  f"periods ({h} s)")
+
+    @classmethod
+    def from_params(cls, p: Params, balance: SC.BalanceConfig | None = None, **kw) -> "HopConfig":
+        """The hop of model ``p``: ``p.hop``'s t_push, t_off, t_total and, for ``p.springs.
+        main_enabled``, the ``*_main_springs`` landing (t_land, yield_gain, yield_damping) or the
+        rigid-links one; ``balance`` default ``BalanceConfig.from_params(p, observer_delay=
+        hop.observer_delay)``. ``kw`` override any field (``landing=None``: "yield" with
+        ``reengage = "touchdown"``, else "none")."""
+        hp = p.hop  # times rounded to 1 us below: a float32 leaf 0.24 reads 0.2399999
+        sfx = "_main_springs" if bool(p.springs.main_enabled) else ""
+        d = dict(t_push=round(_num(hp.t_push), 6), t_off=round(_num(hp.t_off), 6),
+                 t_total=round(_num(hp.t_total), 6), t_land=round(_num(hp.get("t_land" + sfx)), 6),
+                 yield_gain=_num(hp.get("yield_gain" + sfx)), yield_damping=_num(hp.get("yield_damping" + sfx)))
+        d.update({k: v for k, v in kw.items() if v is not None})
+        if kw.get("landing") is None:
+            d["landing"] = "yield" if d.get("reengage", "touchdown") == "touchdown" else "none"
+        if balance is None:
+            balance = SC.BalanceConfig.from_params(p, observer_delay=_num(hp.observer_delay))
+        return cls(balance=balance, **d)
 
 
 def profile_voltage(profile, t_push, s):
@@ -290,7 +300,7 @@ def hop_rollout(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
     z = jnp.zeros((), dtype)
     ky = jnp.asarray(config.yield_gain if yield_gain is None else yield_gain, dtype)
     kd = jnp.asarray(config.yield_damping if yield_damping is None else yield_damping, dtype)
-    G = 2.0 * jnp.pi / p.motor.lead
+    G = M.screw_gear(p.motor.lead)
     t_wait = config.t_land if config.landing == "yield" else config.t_settle
     c0 = _Carry(d=d0, ctrl=s0, flying=f, on=f, t_on=z, q_on=q_ref, landed=f, t_td=z,
                 q5_s=SC.measure(plant, p, d0).q5)

@@ -26,6 +26,7 @@ from skippy_jax.skippy.kinematics import hopper_gq
 from skippy_jax.params import Params
 from skippy_jax.skippy.info import apply_tree_params
 from skippy_jax.skippy.model import loop_points, skippy_H_C, skippy_tree_model
+from skippy_jax.skippy.plant import ankle_spring  # noqa: F401 (ideal.ankle_spring: the one construction)
 
 IDX = jnp.array([3, 4, 9])  # thesis q4, q5, q10 (0-based)
 GCOLS = jnp.array([2, 3, 4])  # their columns in hopper_gq's G (independents 1, 2, 4, 5, 10)
@@ -66,12 +67,6 @@ def ankle_length(mx, p: Params, q):
     d = mjx.kinematics(mx, d.replace(qpos=q.astype(d.qpos.dtype)))
     delta = _point(mx, d, LEG, pts["P8"][1]) - _point(mx, d, FOOT, pts["P9"][1])
     return jnp.sqrt(jnp.maximum(delta @ delta, 1e-12))  # |P8-P9| ~ 0.2 m: floor only guards sqrt
-
-
-def ankle_spring(p: Params) -> sp.LeafSpring:
-    s = p.springs
-    return sp.LeafSpring(L_R=s.ankle_L_R, theta=s.ankle_theta, F25=s.ankle_F25, F_H=s.ankle_F_H,
-                         n_parallel=int(s.ankle_n))
 
 
 def generalized_forces(mx, p: Params, q, qd, nut_force, hysteresis: bool = True):

@@ -18,11 +18,12 @@ import numpy as np
 
 from skippy_jax.physics import balance as dyn
 from skippy_jax.skippy.kinematics import hopper_gq
-from skippy_jax.params import Params
+from skippy_jax.params import Params, shipped_section
 from skippy_jax.skippy.model import balanced_q, skippy_H_C, skippy_tree_model, tree_com, tree_geometry
 from skippy_jax._compat import mjx
 
-REFERENCE_Q10 = 0.048  # m, the leg-angle command of the Sec. 7.4 experiment
+# m, the leg-angle command of the Sec. 7.4 experiment: models/skippy2d.toml hop.q10_ref as shipped
+REFERENCE_Q10 = shipped_section("skippy2d", "hop")["q10_ref"]
 COLS = jnp.array([0, 3, 9])  # thesis joints 1, 4, 10 (0-based)
 
 

@@ -138,7 +138,9 @@ import numpy as np
 from skippy_jax._compat import mjx
 from mujoco.mjx._src import solver as _solver
 from mujoco.mjx._src import support as _support
+from skippy_jax.dp.model import R_MIN
 from skippy_jax.physics import springs as sp
+from skippy_jax.physics.motor import screw_gear
 from skippy_jax.skippy.kinematics import hopper_gq_checked
 from skippy_jax.params import Params
 from skippy_jax.skippy.model import EPS_ROG, loop_points, tree_geometry
@@ -150,7 +152,8 @@ __all__ = [
     "Equilibrium", "plant_qpos", "thesis_q", "loop_residual", "reflected_mass",
 ]
 
-R_MIN = 1e-3  # m: smallest toe sphere; the knife edge (rtoe = 0) becomes a 1 mm ball
+# R_MIN (m): smallest toe sphere; the knife edge (rtoe = 0) becomes a 1 mm ball, as the double
+# pendulums' point foot (one number: skippy_jax.dp.model.R_MIN)
 AUX_MASS = 1e-3  # kg: follower, rocker, nut (and push rod) on top of dyn.*_m (see module doc)
 AUX_ROG = EPS_ROG  # m: their radius of gyration (0.03 m, as the tree's epsilon bodies)
 LOOP_TIMECONST = None  # s: solref time constant of the loops and end stops; None = 2 sim.dt
@@ -195,7 +198,7 @@ class MotorConstants(NamedTuple):
 def motor_constants(p: Params) -> MotorConstants:
     """DCX32L + BSSC1004 ball screw (Sec. 7.1.8) as MuJoCo actuator numbers (see module doc)."""
     m = p.motor
-    gear = 2.0 * jnp.pi / m.lead
+    gear = screw_gear(m.lead)
     ke = m.kt  # SI units: back-EMF constant (V s/rad) = torque constant (N m/A)
     return MotorConstants(gear=gear, gain=m.efficiency * m.kt / m.R,
                           bias_v=-m.efficiency * m.kt * ke / m.R,
