@@ -38,8 +38,8 @@ def main(argv=None):
     p = skippy_jax.load("models/skippy2d.toml", **({"springs.main_enabled": True} if a.main_springs else {}))
     ky, kd, t_land = K.default_landing(p)
     prof = K.default_profile(p)
-    bc = SC.BalanceConfig.from_params(p, imu_latency=5e-3, observer_delay=0.3)
-    cfg = H.HopConfig(balance=bc, t_total=6.0, t_land=t_land)
+    bc = SC.BalanceConfig.from_params(p, imu_latency=5e-3, observer_delay=float(np.asarray(p.hop.observer_delay)))
+    cfg = H.HopConfig.from_params(p, balance=bc)  # the model's [hop]: t_total, t_land, gains
     plant, tree = SP.build_skippy_plant(p), SC.build_controller_tree(p)
     rng = np.random.default_rng(a.seed)
     k = prof.size
