@@ -15,7 +15,7 @@ import pytest
 import skippy_jax as sj
 from skippy_jax.app import cli
 from skippy_jax.app import skippy_run as K
-from skippy_jax.dp import motor_loop as ml
+from skippy_jax.dp import loop as ml
 from skippy_jax.params import ParamError, parse_value, shipped_section
 from skippy_jax.physics import motor as M
 from skippy_jax.skippy import control as SC
