@@ -471,6 +471,18 @@ def _check_skippy_geometry(src, values, schema):
                          f"kine.bar4_Bmax = {values['kine.bar4_Bmax']} rad")
 
 
+def _model_dirs() -> list[Path]:
+    """Where the shipped model files are: the repository's ``models/`` (a checkout, an editable
+    install) first, then the package data ``skippy_jax/models/`` of a regular install."""
+    here = Path(__file__).resolve().parent
+    return [d for d in (here.parent / "models", here / "models") if d.is_dir()]
+
+
+def shipped_models() -> list[str]:
+    """Names of the shipped models (``models/*.toml`` stems), sorted: what ``load`` takes by name."""
+    return sorted({f.stem for d in _model_dirs() for f in d.glob("*.toml")})
+
+
 def load(path: str | Path, **overrides) -> Params:
     """Load a model file: ``load("models/rolling_dp.toml", **{"contact.radius": 0.04})``.
 
@@ -479,13 +491,17 @@ def load(path: str | Path, **overrides) -> Params:
     """
     p = Path(path)
     if not p.exists():
-        alt = Path(__file__).resolve().parent.parent / "models" / p.name
-        if not p.suffix and (alt.with_suffix(".toml")).exists():
-            p = alt.with_suffix(".toml")
-        elif alt.exists():
-            p = alt
+        for d in _model_dirs():
+            alt = d / p.name
+            if not p.suffix and alt.with_suffix(".toml").exists():
+                p = alt.with_suffix(".toml")
+                break
+            if alt.exists():
+                p = alt
+                break
         else:
-            raise ParamError(f"model file {str(path)!r} not found")
+            raise ParamError(f"model {str(path)!r} not found: neither a file nor a shipped model "
+                             f"(shipped: {', '.join(shipped_models()) or 'none found'})")
     try:
         raw = tomllib.loads(p.read_text())
     except tomllib.TOMLDecodeError as e:

@@ -32,6 +32,7 @@ import numpy as np
 from skippy_jax._compat import mjx
 
 from skippy_jax.params import Params
+from skippy_jax._mjcf import num
 
 R_MIN = 1e-3  # m: the mjx plant's smallest foot sphere (a point foot is a 1 mm ball; Gv moves by
 # about -0.207 * 1e-3 = -2e-4 m, 1 % of idp's 0.0218 m, Sec. 6.1.5)
@@ -68,7 +69,7 @@ def dp_geometry(p: Params, radius=None) -> DPGeometry:
 
 
 def _f(x) -> float:
-    return float(np.asarray(x))
+    return num(x)  # shortest repr of the value in its own dtype: no float32 noise in the MJCF
 
 
 ARM0 = 1e-6  # kg: armature on the fictitious joint 0 only. On flat ground q0 and q_r are parallel

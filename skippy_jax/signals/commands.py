@@ -32,6 +32,8 @@ from typing import Callable, NamedTuple, Sequence
 
 import numpy as np
 
+from skippy_jax.params import ParamError
+
 __all__ = [
     "Command",
     "Segment",
@@ -395,40 +397,50 @@ def load_csv(path: str | Path, dt: float) -> Command:
     are skipped.
 
     Raises:
-      ValueError: naming the file and line for a missing/wrong header, a row without exactly two
-        numbers, a NaN or infinite value, a first time that is not 0, times that do not increase,
-        or fewer than 2 data rows.
+      ParamError (a ``ValueError``; the CLI prints it as one ``skippy: error:`` line, exit status 2):
+        naming the file and line for a missing file, a missing/wrong header (and the missing
+        column), a row without exactly two numbers, a NaN or infinite value, a first time that is
+        not 0, times that do not increase (duplicate or decreasing), or fewer than 2 data rows.
     """
     path = Path(path)
     if not (dt > 0 and math.isfinite(dt)):
-        raise ValueError(f"{path}: dt = {dt!r} s is not valid: must be finite and > 0")
-    with open(path, newline="", encoding="utf-8-sig") as fh:
-        rows = [(i + 1, row) for i, row in enumerate(csv.reader(fh))
-                if row and any(c.strip() for c in row)]
+        raise ParamError(f"{path}: dt = {dt!r} s is not valid: must be finite and > 0")
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as fh:
+            rows = [(i + 1, row) for i, row in enumerate(csv.reader(fh))
+                    if row and any(c.strip() for c in row)]
+    except FileNotFoundError:
+        raise ParamError(f"{path}: command file not found (expected a CSV file with a header line 't,q')") from None
+    except (OSError, UnicodeDecodeError, csv.Error) as e:
+        raise ParamError(f"{path}: cannot read the command file: {e}") from None
     if not rows:
-        raise ValueError(f"{path}: empty file: expected a header line 't,q'")
+        raise ParamError(f"{path}: empty file: expected a header line 't,q'")
     line, header = rows[0]
-    if [c.strip().lower() for c in header] != ["t", "q"]:
-        raise ValueError(f"{path}:{line}: missing header: expected 't,q', got {','.join(header)!r}")
+    cols = [c.strip().lower() for c in header]
+    if cols != ["t", "q"]:
+        gone = [c for c in ("t", "q") if c not in cols]
+        what = f" (missing column {' and '.join(repr(c) for c in gone)})" if gone else ""
+        raise ParamError(f"{path}:{line}: missing header: expected 't,q', got {','.join(header)!r}{what}")
     ts, qs = [], []
     for line, row in rows[1:]:
         if len(row) != 2:
-            raise ValueError(f"{path}:{line}: expected 2 values 't,q', got {len(row)}: {row!r}")
+            raise ParamError(f"{path}:{line}: expected 2 values 't,q', got {len(row)}: {row!r}")
         try:
             tv, qv = float(row[0]), float(row[1])
         except ValueError:
-            raise ValueError(f"{path}:{line}: not a number: {','.join(row)!r}") from None
+            raise ParamError(f"{path}:{line}: not a number: {','.join(row)!r}") from None
         if not (math.isfinite(tv) and math.isfinite(qv)):
-            raise ValueError(f"{path}:{line}: NaN or infinite value: t = {tv}, q = {qv}")
+            raise ParamError(f"{path}:{line}: NaN or infinite value: t = {tv}, q = {qv}")
         if not ts and tv != 0.0:
-            raise ValueError(f"{path}:{line}: t must start at 0 s, got t = {tv} s")
+            raise ParamError(f"{path}:{line}: t must start at 0 s, got t = {tv} s")
         if ts and tv <= ts[-1]:
-            raise ValueError(
-                f"{path}:{line}: t is not strictly increasing: t = {tv} s after t = {ts[-1]} s")
+            why = "duplicate time" if tv == ts[-1] else "decreasing time"
+            raise ParamError(
+                f"{path}:{line}: t is not strictly increasing ({why}): t = {tv} s after t = {ts[-1]} s")
         ts.append(tv)
         qs.append(qv)
     if len(ts) < 2:
-        raise ValueError(f"{path}: {len(ts)} data row(s): need at least 2 rows of 't,q'")
+        raise ParamError(f"{path}: {len(ts)} data row(s): need at least 2 rows of 't,q'")
     t_src, q_src = np.asarray(ts), np.asarray(qs)
     t = _sample_times(float(t_src[-1]), dt)
     q = np.interp(t, t_src, q_src)

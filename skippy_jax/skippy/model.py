@@ -65,6 +65,7 @@ import numpy as np
 from mujoco import mjx
 
 from skippy_jax.params import Params
+from skippy_jax._mjcf import num, xz
 
 __all__ = [
     "EPS_MASS", "EPS_ROG", "JOINTS", "BODIES", "TreeGeometry", "tree_geometry", "loop_points",
@@ -149,12 +150,11 @@ def loop_points(p: Params) -> dict[str, tuple[str, jax.Array]]:
 
 
 def _f(x) -> float:
-    return float(np.asarray(x))
+    return num(x)  # shortest repr of the value in its own dtype: no float32 noise in the MJCF
 
 
 def _xyz(v) -> str:
-    v = np.asarray(v, dtype=float)
-    return f"{float(v[0])!r} 0 {float(v[1])!r}"
+    return xz(v)
 
 
 def skippy_tree_xml(params: Params) -> str:
@@ -174,7 +174,7 @@ def skippy_tree_xml(params: Params) -> str:
         "lever": [((0.0, 0.0), (0.0, _f(k.d01))), ((0.0, _f(k.d01)), tuple(np.asarray(pts["P5_lever"][1])))],
         "torso": [((0.0, 0.0), (_f(k.p7x), _f(k.p7y))), ((0.0, 0.0), (_f(k.p3x), _f(k.p3y)))],
         "follower": [((0.0, 0.0), tuple(np.asarray(pts["P4_follower"][1])))],
-        "rocker": [((0.0, 0.0), (-_f(k.d56) + 0.17, 0.0))],
+        "rocker": [((0.0, 0.0), (_f(0.17 - k.d56), 0.0))],  # in the parameters' dtype (no float64 digits of a float32 sum)
     }
     by_body: dict[str, list[str]] = {}
     for name, (body, xy) in pts.items():
@@ -182,10 +182,10 @@ def skippy_tree_xml(params: Params) -> str:
 
     def body_xml(i: int, indent: str) -> str:
         name = BODIES[i]
-        lines = [f'{indent}<body name="{name}" pos="{_xyz(pos[i])}" axisangle="0 -1 0 {float(rot[i])!r}">',
+        lines = [f'{indent}<body name="{name}" pos="{_xyz(pos[i])}" axisangle="0 -1 0 {_f(rot[i])!r}">',
                  f'{indent}  <joint name="{JOINTS[i]}" {joint.get(i, HINGE)}/>',
-                 f'{indent}  <inertial pos="{_xyz(com[i])}" mass="{float(mass[i])!r}" '
-                 f'diaginertia="{float(inertia[i])!r} {float(inertia[i])!r} {float(inertia[i])!r}"/>']
+                 f'{indent}  <inertial pos="{_xyz(com[i])}" mass="{_f(mass[i])!r}" '
+                 f'diaginertia="{_f(inertia[i])!r} {_f(inertia[i])!r} {_f(inertia[i])!r}"/>']
         for a, b in seg.get(name, []):
             lines.append(f'{indent}  <geom type="capsule" fromto="{_xyz(a)} {_xyz(b)}" size="0.006" '
                          f'contype="0" conaffinity="0" group="1" mass="0"/>')

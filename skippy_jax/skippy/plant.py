@@ -142,6 +142,7 @@ from skippy_jax.physics import springs as sp
 from skippy_jax.skippy.kinematics import hopper_gq_checked
 from skippy_jax.params import Params
 from skippy_jax.skippy.model import EPS_ROG, loop_points, tree_geometry
+from skippy_jax._mjcf import num, xz
 
 __all__ = [
     "R_MIN", "AUX_MASS", "AUX_ROG", "LOOP_TIMECONST", "SkippyPlant", "skippy_plant_xml",
@@ -161,12 +162,11 @@ _BODIES = ("foot", "leg", "lever", "torso", "follower", "rocker", "nut", "rod")
 
 
 def _f(x) -> float:
-    return float(np.asarray(x))
+    return num(x)  # shortest repr of the value in its own dtype: no float32 noise in the MJCF
 
 
 def _xyz(v) -> str:
-    v = np.asarray(v, dtype=float)
-    return f"{float(v[0])!r} 0 {float(v[1])!r}"
+    return xz(v)
 
 
 def _quat_about_minus_y(angle):
@@ -292,7 +292,7 @@ def skippy_plant_xml(p: Params, *, iterations: int = 1, ls_iterations: int = 8,
     tc, dr = _f(p.contact.timeconst), _f(p.contact.dampratio)
     a = _f(p.contact.slope)
     mc = motor_constants(p)
-    q7lo, q7hi = (float(x) for x in np.asarray(D.q7_range))
+    q7lo, q7hi = (_f(x) for x in np.asarray(D.q7_range))
     sites = dict(D.sites)
     if main:
         sites["P5_nut"] = ("rod", sites["P5_nut"][1])
@@ -307,7 +307,7 @@ def skippy_plant_xml(p: Params, *, iterations: int = 1, ls_iterations: int = 8,
                   ((0.0, _f(k.d01)), tuple(np.asarray(sites["P5_lever"][1])))],
         "torso": [((0.0, 0.0), (_f(k.p7x), _f(k.p7y))), ((0.0, 0.0), (_f(k.p3x), _f(k.p3y)))],
         "follower": [((0.0, 0.0), tuple(np.asarray(sites["P4_follower"][1])))],
-        "rocker": [((0.0, 0.0), (-_f(k.d56) + 0.17, 0.0))],
+        "rocker": [((0.0, 0.0), (_f(0.17 - k.d56), 0.0))],  # in the parameters' dtype (no float64 digits of a float32 sum)
     }
     hinge = 'type="hinge" axis="0 -1 0"'
     joint = {
@@ -323,7 +323,7 @@ def skippy_plant_xml(p: Params, *, iterations: int = 1, ls_iterations: int = 8,
 
     def body_open(i: int, ind: str) -> str:
         name = _BODIES[i]
-        lines = [f'{ind}<body name="{name}" pos="{_xyz(pos[i])}" axisangle="0 -1 0 {float(rot[i])!r}">']
+        lines = [f'{ind}<body name="{name}" pos="{_xyz(pos[i])}" axisangle="0 -1 0 {_f(rot[i])!r}">']
         if name == "foot":
             lines += [f'{ind}  <joint name="x" type="slide" axis="1 0 0"/>',
                       f'{ind}  <joint name="z" type="slide" axis="0 0 1"/>',
@@ -332,8 +332,8 @@ def skippy_plant_xml(p: Params, *, iterations: int = 1, ls_iterations: int = 8,
                       f'friction="{mu!r} 0.005 0.0001" solref="{tc!r} {dr!r}" rgba="0.8 0.3 0.3 1"/>']
         else:
             lines.append(f"{ind}  {joint[name]}")
-        lines.append(f'{ind}  <inertial pos="{_xyz(com[i])}" mass="{float(mass[i])!r}" '
-                     f'diaginertia="{float(inertia[i])!r} {float(inertia[i])!r} {float(inertia[i])!r}"/>')
+        lines.append(f'{ind}  <inertial pos="{_xyz(com[i])}" mass="{_f(mass[i])!r}" '
+                     f'diaginertia="{_f(inertia[i])!r} {_f(inertia[i])!r} {_f(inertia[i])!r}"/>')
         for s0, s1 in seg.get(name, []):
             lines.append(f'{ind}  <geom type="capsule" fromto="{_xyz(s0)} {_xyz(s1)}" size="0.006" '
                          f'contype="0" conaffinity="0" group="1" rgba="0.2 0.4 0.8 1"/>')
