@@ -83,22 +83,55 @@ def info_dict(p) -> dict:
     raise ParamError(f"kind {p.kind!r} has no info")
 
 
+GV_MIN = 2e-5  # m: below this |Gv| (D = 0, Sec. 6.1.5) the machine cannot balance; the threshold of
+# dp/control.py::check_can_balance, which refuses such a design in ``skippy simulate`` (tests check
+# that the two agree). rolling_dp: Gv = 0.0218 m at r = 0, 7.2e-6 m at r = 0.1055 m.
+
+
+def _digits(v, n: int = 6) -> str:
+    """A number (or a list of them) to ``n`` significant digits, for people (``--json`` keeps all)."""
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_digits(x, n) for x in v) + "]"
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return str(v)
+    return f"{v:.{n}g}"
+
+
+def info_warnings(out: dict) -> list[str]:
+    """Warnings on ``skippy info``'s numbers: |Gv| < GV_MIN (a machine that cannot balance)."""
+    gv = out.get("Gv")
+    if isinstance(gv, (int, float)) and abs(gv) < GV_MIN:
+        return [f"|Gv| = {abs(gv):.3g} m < {GV_MIN:g} m: D = 0 at the balanced reference, the machine is "
+                f"physically unable to balance (Sec. 6.1.5); skippy simulate refuses this design "
+                f"(contact.radius = {_digits(out.get('radius'))} m)"]
+    return []
+
+
 def cmd_info(args) -> int:
     import jax
 
     jax.config.update("jax_enable_x64", True)  # the application's choice, not the library's
     p = _load(args)
     out = info_dict(p)
-    if args.out:
-        os.makedirs(args.out, exist_ok=True)
-        Path(args.out, "metrics.json").write_text(json.dumps(out, indent=2))
+    warns = info_warnings(out)
+    if p.kind == "double_pendulum":
+        out["can_balance"] = not warns
+    out["warnings"] = warns
+    for w in warns:
+        print(f"warning: {w}", file=sys.stderr)
     if args.json:
         print(json.dumps(out, indent=2))
     else:
         print(f"{p.machine} ({p.source})")
         for k in ("mass", "com", "Tc", "Gv", "G_omega", "lean_q1"):
             if k in out:
-                print(f"  {k:8s} = {out[k]}  {out.get('units', {}).get(k, '')}")
+                print(f"  {k:8s} = {_digits(out[k])}  {out.get('units', {}).get(k, '')}")
+    if args.out:
+        os.makedirs(args.out, exist_ok=True)
+        path = Path(args.out, "metrics.json")
+        path.write_text(json.dumps(out, indent=2))
+        # stdout is the JSON document under --json: say it on stderr then
+        print(f"wrote {path} (all keys, full precision)", file=sys.stderr if args.json else sys.stdout)
     return 0
 
 
@@ -151,8 +184,20 @@ def cmd_simulate(args) -> int:
     for k in sweep:  # validate every swept value like a --set, before compiling
         for v in sweep[k]:
             load(args.model, **{**_overrides(args.set), k: v})
-    if p.kind == "skippy2d":
-        return _simulate_skippy(args, p)
+    from skippy_jax.app import progress
+
+    prog = progress.RunProgress(f"skippy simulate {p.machine}", progress.enabled(args.quiet))
+    try:
+        if p.kind == "skippy2d":
+            return _simulate_skippy(args, p, prog)
+        return _simulate_dp(args, p, sweep, prog)
+    finally:
+        prog.close()
+
+
+def _simulate_dp(args, p, sweep, prog) -> int:
+    from skippy_jax.app import dp_run as S
+
     if (args.profile or args.reengage or args.cx_offset or args.duration is not None or args.t_off is not None
             or args.ankle_rate is not None or args.landing is not None or args.t_land is not None
             or args.yield_gain is not None or args.yield_damping is not None):
@@ -164,16 +209,19 @@ def cmd_simulate(args) -> int:
     args.plant = args.plant or "ideal"
     args.actuation = args.actuation or "torque"
     cmd = S.load_command(args.command, float(p.sim.control_dt))
+    prog.begin_rollout()
     tr, m, info = S.run(p, cmd, plant=args.plant, controller=args.controller, actuation=args.actuation,
                         sweep=sweep or None, imu_latency_ms=args.imu_latency, imu_offset=args.imu_offset)
+    prog.end_rollout()
     md = S.write_outputs(args.out, p, tr, m, info)
+    prog.finish()
     keys = ("rms_error", "max_error", "max_abs_torque", "max_abs_voltage", "max_abs_q1", "balanced")
     print(json.dumps({k: md[k] for k in keys if k in md}))
     print(f"wrote {args.out}/trajectory.npz, metrics.json, tracking.png")
     return 0
 
 
-def _simulate_skippy(args, p) -> int:
+def _simulate_skippy(args, p, prog) -> int:
     import jax
 
     jax.config.update("jax_enable_x64", True)  # the application's choice (the hop is tuned in float64)
@@ -187,6 +235,7 @@ def _simulate_skippy(args, p) -> int:
     p = _load(args)  # reload after enabling float64
     lat = 5.0 if args.imu_latency is None else args.imu_latency
     ankle_rate = (args.ankle_rate or "measured") == "measured"
+    prog.begin_rollout()
     if args.command == "hop":
         prof = K.load_profile(args.profile) if args.profile else None
         kw = {} if args.t_off is None else {"t_off": args.t_off}
@@ -208,7 +257,9 @@ def _simulate_skippy(args, p) -> int:
     else:
         raise ParamError(f"--command {args.command!r} is unknown for skippy2d: must be one of "
                          f"{', '.join(K.COMMANDS)}")
+    prog.end_rollout()
     md = K.write_outputs(args.out, p, tr, m, info)
+    prog.finish()
     print(json.dumps({k: md[k] for k in keys}))
     print(f"wrote {args.out}/trajectory.npz, metrics.json, {png}")
     return 0
@@ -290,6 +341,8 @@ def build_parser() -> argparse.ArgumentParser:
                          "eq. 7.1 (unstable on Table 7.2's ankle spring: see skippy_control)")
     sp.add_argument("--sweep", action="append", metavar="KEY=V1,V2,...",
                     help="batch over values of a dotted key (one vmapped call)")
+    sp.add_argument("--quiet", action="store_true",
+                    help="no progress bar on stderr (it is shown only when stderr is a terminal)")
     sp.add_argument("--out", required=True)
     sp.set_defaults(func=cmd_simulate)
 

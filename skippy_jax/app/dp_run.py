@@ -136,31 +136,80 @@ def filtered_command(tr: Trajectory, Tf, dt):
 
 
 def write_outputs(out: str | Path, p: Params, tr: Trajectory, m: Metrics, info: dict, *, title: str = ""):
-    """trajectory.npz, metrics.json and a PNG in the thesis's style (cmd, q_f, q_t, q2, scaled q1)."""
+    """trajectory.npz, metrics.json and a PNG in the thesis's style (cmd, q_f, q_t, q2, scaled q1).
+
+    Batched (``info["sweep"]``): ``Tc_star`` (s) and ``qf`` are per batch element, each from its own
+    design (the swept values set on ``p``), as the rollout used them.
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     arrays = {k: np.asarray(v) for k, v in tr._asdict().items()}
     tree = build_tree(p)
-    pc, contact = controller_params(p, info["controller"])
-    Ts = np.asarray(tc_star(tree, pc, contact))
-    qf = np.asarray(filters.acausal_filter(jnp.asarray(arrays["qc"].T if arrays["qc"].ndim > 1 else arrays["qc"]),
-                                           info["control_dt"], float(np.ravel(Ts)[0])))
-    arrays["qf"] = qf.T if arrays["qc"].ndim > 1 else qf
+    designs = _designs(p, info.get("sweep") or None)["concrete"]
+    Ts = []
+    for pp in designs:  # one small eager evaluation per design (B is a handful of values)
+        pc, contact = controller_params(pp, info["controller"])
+        Ts.append(float(np.asarray(tc_star(tree, pc, contact))))
+    qc = arrays["qc"]
+    if qc.ndim > 1:
+        arrays["qf"] = np.stack([np.asarray(filters.acausal_filter(jnp.asarray(qc[b]), info["control_dt"], Ts[b]))
+                                 for b in range(qc.shape[0])])
+    else:
+        arrays["qf"] = np.asarray(filters.acausal_filter(jnp.asarray(qc), info["control_dt"], Ts[0]))
     np.savez(out / "trajectory.npz", **arrays)
     md = {k: (np.asarray(v).tolist() if np.asarray(v).ndim else np.asarray(v).item()) for k, v in m._asdict().items()}
-    md.update({"machine": p.machine, **info, "Tc_star": np.ravel(Ts).tolist()})
+    md.update({"machine": p.machine, **info, "Tc_star": Ts})
+    sw = info.get("sweep") or {}
+    md["units"] = {k: u for k, u in {**_METRIC_UNITS, **{k: _unit(p, k) for k in sw}}.items() if k in md or k in sw}
+    md["doc"] = {k: d for k, (_, d) in _METRIC_DOC.items() if k in md}
     (out / "metrics.json").write_text(json.dumps(md, indent=2))
     plot_tracking(out / "tracking.png", arrays, title or f"{p.machine}: {info['controller']} controller, "
-                  f"{info['plant']} plant", labels=_labels(info))
+                  f"{info['plant']} plant", labels=_labels(info, p))
     return md
 
 
-def _labels(info):
+# metrics.json's documented keys (dp/rollout.py::Metrics, dp/motor_loop.py::MotorMetrics); a swept
+# key's unit comes from params.py's schema
+_METRIC_DOC = {
+    "rms_error": ("rad", "RMS of the actuated joint q2 minus the theoretical response q_t (4.21) over the run"),
+    "max_error": ("rad", "max |q2 - q_t| over the run"),
+    "max_abs_torque": ("N m", "max |joint torque| of the actuated joint (motor mode: after the capstan slip clip)"),
+    "max_abs_voltage": ("V", "motor mode: max |servo voltage command| before the battery saturation"),
+    "max_abs_current": ("A", "motor mode: max |motor current|"),
+    "max_abs_q1": ("rad", "max |q1| (the lean of the lower link) over the run"),
+    "balanced": ("bool", "never fell (CoM within the fall angle of upright about the contact) and finite"),
+    "Tc_star": ("s", "Tc* of the leaning filters (control.Tc_star, or Tc at the balanced reference), "
+                     "one per batch element"),
+    "control_dt": ("s", "controller period"), "dt": ("s", "plant step"),
+    "substeps": ("1", "plant steps per control period"),
+    "imu_latency_ms": ("ms", "IMU latency"), "imu_offset": ("rad", "constant IMU offset on q1"),
+    "sweep": ("", "the swept dotted keys and their values (batch element i has value i of each)"),
+}
+_METRIC_UNITS = {k: u for k, (u, _) in _METRIC_DOC.items()}
+
+
+def _unit(p: Params, key: str) -> str:
+    """The unit of a dotted parameter key (params.py's schema ``Spec.unit``), '' if unknown."""
+    from skippy_jax.params import SCHEMAS
+
+    spec = SCHEMAS.get(p.kind, {}).get(key)
+    return spec.unit if spec is not None else ""
+
+
+def _labels(info, p: Params | None = None):
+    """Legend entries of a sweep's curves: ``q2, radius = 0.02 m`` (the swept keys with units)."""
     sw = info.get("sweep") or {}
     if not sw:
         return None
-    k = list(sw)[0]
-    return [f"{k.split('.')[-1]} = {v:g}" for v in sw[k]]
+    keys = list(sw)
+    out = []
+    for i in range(len(sw[keys[0]])):
+        parts = []
+        for k in keys:
+            u = _unit(p, k) if p is not None else ""
+            parts.append(f"{k.split('.')[-1]} = {sw[k][i]:g}" + (f" {u}" if u and u != "1" else ""))
+        out.append("$q_2$, " + ", ".join(parts))
+    return out
 
 
 def plot_tracking(path, a: dict, title: str, labels=None, q1_scale: float = 2.0):
@@ -181,7 +230,7 @@ def plot_tracking(path, a: dict, title: str, labels=None, q1_scale: float = 2.0)
     else:
         ax.plot(t, a["qt"][0], "g", lw=1.2, label="$q_t$")
         for i in range(a["y"].shape[0]):
-            ax.plot(t, a["y"][i, :, 1], lw=1, label=(labels[i] if labels else f"#{i}"))
+            ax.plot(t, a["y"][i, :, 1], lw=1, label=(labels[i] if labels else f"$q_2$, #{i}"))
     ax.set_xlabel("time [s]")
     ax.set_ylabel("angle [rad]")
     ax.set_title(title)

@@ -184,21 +184,91 @@ def _py(x):
     return [v if np.isfinite(v) else None for v in a.tolist()]
 
 
+# metrics.json's keys, (unit, what): the metrics of skippy/hop.py::hop_metrics and
+# skippy/control.py::balance_metrics (see their module docs) and the run's settings (run_hop,
+# run_balance). t_m = t_balance + t_push + t_measure (t_measure = 0: the end of the push).
+_COMMON_DOC = {
+    "machine": ("", "the model's machine name"),
+    "command": ("", "hop or balance"), "plant": ("", "the MJX plant (Sec. 7.2's closed loops as equality constraints)"),
+    "actuation": ("", "motor: the main motor's voltage through the velocity servo"),
+    "imu_latency_ms": ("ms", "IMU latency of the foot angle q4"),
+    "cx_offset": ("m", "offset added to the controller's CoM estimate (removed by the CoM observer, Sec. 7.3)"),
+    "main_springs": ("bool", "the main (gravity-compensating) springs fitted"),
+    "ankle_F25": ("N", "the ankle leaf spring's force parameter F25 (springs.ankle_F25)"),
+    "ankle_rate": ("", "the balance law's ankle rate q5': the encoder's (measured) or 0 (zero, eq. 7.1)"),
+    "max_residual": ("m", "max loop-closure residual of the two closed loops over the run"),
+    "max_abs_voltage": ("V", "max |applied voltage| (after the clip at motor.battery)"),
+    "max_abs_voltage_cmd": ("V", "max |commanded voltage| (above motor.battery: the servo saturated)"),
+}
+HOP_DOC = {
+    **_COMMON_DOC,
+    "v_takeoff": ("m/s", "CoM vertical velocity at t_m (a fixed time: smooth in the profile, the gradient path)"),
+    "apex_ballistic": ("m", "v_takeoff^2 / (2 g): the rise above the CoM height at t_m that v_takeoff would give "
+                            "in free flight"),
+    "apex_from_measure": ("m", "z(t_m) + vz(t_m)^2 / (2 g) - z_0: the ballistic apex predicted from the state at "
+                               "t_m, above the STANDING CoM height z_0 (at t_balance); it counts the CoM's rise "
+                               "during the push and assumes free flight from t_m, so it exceeds apex_measured "
+                               "while the toe is still on the ground at t_m (exact only for t_m in flight)"),
+    "vz_liftoff": ("m/s", "CoM vertical velocity at the detected lift-off (event)"),
+    "vx_liftoff": ("m/s", "CoM horizontal velocity at the detected lift-off"),
+    "t_liftoff": ("s", "lift-off time: end of the last control period in contact before the toe rose above "
+                       "lift_height (null: never)"),
+    "apex_measured": ("m", "the measured rise: highest CoM height in flight minus the CoM height AT LIFT-OFF "
+                           "(null: no lift-off)"),
+    "t_touchdown": ("s", "first control period after the flight with the toe below touch_height (null: never)"),
+    "t_reengage": ("s", "when the balance controller came back on (null: never)"),
+    "flight_time": ("s", "t_touchdown - t_liftoff"),
+    "rebalanced": ("bool", "no fall, the controller on, the toe on the ground, and over the last 0.5 s the CoM "
+                           "within settle_cx of the toe and q10 within settle_q10 of q_ref"),
+    "fell": ("bool", "the CoM went below fall_height, or the state went non-finite"),
+    "final_cx": ("m", "mean CoM x relative to the toe over the last 0.5 s"),
+    "final_q10": ("m", "mean q10 over the last 0.5 s"),
+    "max_toe_after_landing": ("m", "highest toe point after the first touchdown (> 0: a bounce; null: no touchdown)"),
+    "cx_touchdown": ("m", "CoM x relative to the toe at the touchdown (null: no touchdown)"),
+    "reengage": ("", "controller back on at the detected touchdown, or t_off after the push (time)"),
+    "t_balance": ("s", "balancing before the push"), "t_push": ("s", "duration of the voltage profile"),
+    "t_off": ("s", "reengage = time only: controller back on this long after the push ends"),
+    "t_total": ("s", "simulated time"),
+    "profile_V": ("V", "the push's voltage samples, uniform over t_push"),
+    "landing": ("", "yield: the landing phase after the touchdown (hip yields by the ankle's deflection); none"),
+    "t_land": ("s", "landing = yield: duration of the landing phase"),
+    "yield_gain": ("(m/s)/rad", "landing = yield: nut speed per rad of ankle deflection"),
+    "yield_damping": ("(m/s)/(rad/s)", "landing = yield: nut speed per ankle rate"),
+    "servo_gain_V_per_rad_s": ("V/(rad/s)", "the velocity servo's gain"),
+}
+BALANCE_DOC = {
+    **_COMMON_DOC,
+    "balanced": ("bool", "finite, |q4 - q4_ref| < fall_angle, the toe on the ground (< 1 mm), loops closed"),
+    "max_q4_error": ("rad", "max |q4 - q4_ref| (q4_ref: the static balance at the reference q10)"),
+    "final_cxo": ("m", "the CoM observer's estimate at the end"),
+    "final_cx_error": ("m", "mean over the last second of (c_x used by the law - true c_x)"),
+    "final_q10_error": ("m", "mean over the last second of (q10 - u)"),
+    "max_toe_z": ("m", "highest the toe got above the ground (lift-off check)"),
+    "q10": ("m", "the constant leg-angle command"), "duration": ("s", "simulated time"),
+}
+
+
 def write_outputs(out, p: Params, tr, m, info: dict, title: str = "") -> dict:
-    """trajectory.npz, metrics.json and hop.png / balance.png (``--out DIR``)."""
+    """trajectory.npz, metrics.json and hop.png / balance.png (``--out DIR``).
+
+    metrics.json has ``units`` and ``doc`` mappings for every key (:data:`HOP_DOC`,
+    :data:`BALANCE_DOC`); ``t_off`` is reported only with ``reengage = "time"`` (where it is used).
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     arrays = {k: np.asarray(v) for k, v in tr._asdict().items()}
     np.savez(out / "trajectory.npz", **arrays)
     md = {k: _py(v) for k, v in m._asdict().items()}
     md.update({"machine": p.machine, **info})
+    if md.get("command") == "hop" and md.get("reengage") != "time":
+        md.pop("t_off", None)
+    docs = HOP_DOC if info["command"] == "hop" else BALANCE_DOC
+    md["units"] = {k: docs[k][0] for k in md if k in docs}
+    md["doc"] = {k: docs[k][1] for k in md if k in docs}
+    (out / "metrics.json").write_text(json.dumps(md, indent=2))
     if info["command"] == "hop":
-        md["units"] = {"v_takeoff": "m/s", "apex_ballistic": "m", "apex_measured": "m", "t_touchdown": "s",
-                       "t_liftoff": "s", "flight_time": "s", "max_residual": "m", "max_abs_voltage": "V"}
-        (out / "metrics.json").write_text(json.dumps(md, indent=2))
         plot_hop(out / "hop.png", arrays, title or f"{p.machine}: hop (Sec. 7.4), MJX plant, motor mode")
     else:
-        (out / "metrics.json").write_text(json.dumps(md, indent=2))
         plot_balance(out / "balance.png", arrays, title or f"{p.machine}: balance, MJX plant, motor mode")
     return md
 
