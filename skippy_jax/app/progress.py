@@ -37,7 +37,7 @@ class RunProgress:
     def __init__(self, desc: str, on: bool, stream=None):
         self.bar = tqdm(total=len(PHASES), desc=desc, file=sys.stderr if stream is None else stream,
                         disable=not on, unit="phase", leave=True,
-                        bar_format="{desc}: {n_fmt}/{total_fmt} phases |{bar:20}| {elapsed} {postfix}")
+                        bar_format="{desc}: {n_fmt}/{total_fmt} phases |{bar:20}| {elapsed}{postfix}")
         self.n_compiled = 0
         self.t_compile = 0.0
         self._listening = False
