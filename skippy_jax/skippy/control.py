@@ -18,7 +18,8 @@ Every control step (1 kHz):
 
 1. the measured state (delayed q4 / q4' through the IMU latency) is made consistent with the
    loops by :func:`~skippy_jax.skippy.kinematics.hopper_gq` (q1 = q2 = 0, dependents q3, q6..q9);
-2. H, C of the controller's kinematic tree (:mod:`skippy_jax.skippy.model`, from MJX) are reduced
+2. H, C of the controller's kinematic tree (:mod:`skippy_jax.skippy.model`, from MJX, with the
+   values of the design being evaluated: :func:`apply_controller_params`, traced) are reduced
    with the columns (q1, q4, q10) of G: thesis q1 (the contact point's x) plays the fictitious
    joint 0 of eq. 4.8 (:func:`skippy_jax.skippy.info.skippy_controller_model`); H_R adds the
    rolling term m rtoe (6.18);
@@ -72,14 +73,14 @@ from skippy_jax.physics import springs as sp
 from skippy_jax.physics.balance import gains
 from skippy_jax.skippy.kinematics import hopper_gq_checked
 from skippy_jax.params import Params
-from skippy_jax.skippy.info import skippy_controller_model
+from skippy_jax.skippy.info import apply_tree_params, skippy_controller_model
 from skippy_jax.skippy.model import skippy_tree_model
 from skippy_jax._compat import mjx
 
 __all__ = [
     "REFERENCE_Q10", "BalanceConfig", "Measurement", "SkippyControlOutput", "ComObserverState",
     "ControllerState", "BalanceTrajectory", "BalanceMetrics", "controller_params",
-    "build_controller_tree", "skippy_motor", "servo_stiffness", "bumpless_velocity_command",
+    "build_controller_tree", "apply_controller_params", "skippy_motor", "servo_stiffness", "bumpless_velocity_command",
     "measure", "controller_q", "control_law", "com_observer", "balance_controller",
     "motor_substeps", "reference_state", "balance_rollout", "balance_metrics", "plant_com",
 ]
@@ -170,9 +171,22 @@ def controller_params(p: Params) -> Params:
 
 def build_controller_tree(p: Params) -> mjx.Model:
     """The controller's kinematic tree (no contacts, no loops) as an MJX model, built from
-    :func:`controller_params` (static numbers: the nominal design)."""
+    :func:`controller_params`.
+
+    A structure only (as :func:`skippy_jax.dp.model.build_tree`): its numbers are those of ``p``,
+    but every user (:func:`control_law`, :func:`balance_controller`, :func:`balance_rollout`,
+    :func:`skippy_jax.skippy.hop.hop_rollout`) overwrites them with the traced design being
+    evaluated (:func:`apply_controller_params`), so one tree serves every design of a sweep or a
+    gradient (``dyn.*``, ``kine.*``, ``contact.radius``, ``sim.gravity``)."""
     pc = controller_params(p)
     return mjx.put_model(skippy_tree_model(pc))
+
+
+def apply_controller_params(mx_tree: mjx.Model, p: Params) -> mjx.Model:
+    """The controller's tree with the values of the design ``p`` (the plant's parameters; traced):
+    :func:`skippy_jax.skippy.info.apply_tree_params` with :func:`controller_params`. Params are
+    constant through a rollout, so rollouts call this once, outside their scan."""
+    return apply_tree_params(mx_tree, controller_params(p))
 
 
 def skippy_motor(p: Params) -> M.DCMotor:
@@ -273,19 +287,21 @@ class SkippyControlOutput(NamedTuple):
 
 
 def control_law(mx_tree: mjx.Model, pc: Params, y, yd, q5, u, *, cx_bias=0.0,
-                lam23=None, lam4=None, q5d=None) -> SkippyControlOutput:
+                lam23=None, lam4=None, q5d=None, mx: mjx.Model | None = None) -> SkippyControlOutput:
     """The balance controller of Sec. 7.4 at the measured state (eqs. 7.1-7.6, 4.16-4.18, 4.22).
 
     y = (q4 rad, q10 m), yd = (q4' rad/s, q10' m/s), q5 (rad, held), ``q5d`` (rad/s) the measured
     ankle rate added to L and L'' (None: q5' = 0 as in eq. 7.1), u the controller input
     (4.19, m). ``pc``: the controller's parameters (:func:`controller_params`), ``mx_tree`` its
-    tree (:func:`build_controller_tree`). ``cx_bias`` (m) is added to the model's c_x: a CoM
+    tree (:func:`build_controller_tree`, a structure: H, C, the mass and the CoM come from ``pc``
+    through :func:`~skippy_jax.skippy.info.apply_tree_params`); ``mx``: that tree with ``pc``'s values
+    already applied (to hoist the application out of a scan; default: applied here). ``cx_bias`` (m) is added to the model's c_x: a CoM
     estimate offset minus the observer's c_xo (7.8). Poles: lambda1 = -1/Tc(q), lambda2 = lambda3
     = ``lam23`` (default ``control.lambda23``), lambda4 = ``lam4`` (default ``control.lambda4``).
     """
     g = pc.sim.gravity
     q, qd, valid = controller_q(pc, y, yd, q5)
-    cm = skippy_controller_model(mx_tree, pc, q, qd)
+    cm = skippy_controller_model(mx_tree, pc, q, qd, mx=mx)
     HX, CG, m, bal = cm.bal.HX, cm.CG, cm.m, cm.bal
     x_contact = q[0] + q[2]  # q1 + q3 = -rtoe q4: the rolling contact point (6.8)
     cx_hat = cm.com[0] - x_contact + cx_bias
@@ -370,11 +386,15 @@ def _n_delay(config: BalanceConfig) -> int:
 def balance_controller(mx_tree: mjx.Model, config: BalanceConfig = BalanceConfig()) -> filters.Filter:
     """Skippy's 1 kHz balance controller in motor mode as an ``(init, update)`` pair.
 
-    ``init(p, meas, u0) -> ControllerState``: at rest at the measurement ``meas``
+    ``mx_tree``: the controller's tree (:func:`build_controller_tree`), a structure: its values
+    come from the ``p`` passed to ``init``/``update`` (:func:`apply_controller_params`), or
+    from their ``mx`` (that tree with ``p``'s values applied, once per rollout).
+
+    ``init(p, meas, u0, cxo0=0.0, mx=None) -> ControllerState``: at rest at the measurement ``meas``
     (:class:`Measurement`), the IMU delay line filled with the current q4, the observer at 0 and the
     integrator at the bumpless velocity command for the controller's own force at ``u0`` (m).
 
-    ``update(state, p, meas, u, cx_offset=0.0, active=True, restart=False) -> (state,
+    ``update(state, p, meas, u, cx_offset=0.0, active=True, restart=False, mx=None) -> (state,
     ControllerStep)``: one control period: delayed q4/q4', the law with c_x_hat = c_x +
     ``cx_offset`` - c_xo, the observer (7.9), and the integration of q10'' (forward Euler at
     ``config.control_dt``) to the motor-velocity command G v_cmd (G = 2 pi/lead, rad/m).
@@ -413,17 +433,18 @@ def balance_controller(mx_tree: mjx.Model, config: BalanceConfig = BalanceConfig
                     z[4] + z[5] + z[7] - meas.q5d - meas.q67d)
         return z[0], z[4]
 
-    def law(p, q4, q5, q10, q4d, q10d, u, bias, q5d):
+    def law(p, mx, q4, q5, q10, q4d, q10d, u, bias, q5d):
         pc = controller_params(p)
         y = jnp.stack([q4, q10])
         yd = jnp.stack([q4d, q10d])
         return control_law(mx_tree, pc, y, yd, q5, u, cx_bias=bias,
-                           q5d=q5d if config.ankle_rate else None), y
+                           q5d=q5d if config.ankle_rate else None, mx=mx), y
 
-    def init(p: Params, meas: Measurement, u0, cxo0=0.0) -> ControllerState:
+    def init(p: Params, meas: Measurement, u0, cxo0=0.0, mx=None) -> ControllerState:
         dl = filters.delay_line(_n_delay(config))
         q10, q10d = q10s(meas)
-        out, _ = law(p, meas.q4, meas.q5, q10, meas.q4d, q10d, u0, -cxo0, meas.q5d)
+        mx = apply_controller_params(mx_tree, p) if mx is None else mx
+        out, _ = law(p, mx, meas.q4, meas.q5, q10, meas.q4d, q10d, u0, -cxo0, meas.q5d)
         v0 = bumpless_velocity_command(p, out.force, meas.nutd)
         dt = meas.q4.dtype
         return ControllerState(delay=dl.init(pack(meas)),
@@ -432,19 +453,20 @@ def balance_controller(mx_tree: mjx.Model, config: BalanceConfig = BalanceConfig
                                age=jnp.zeros((), dt), F_prev=jnp.asarray(out.force, dt))
 
     def update(state: ControllerState, p: Params, meas: Measurement, u, cx_offset=0.0,
-               active=True, restart=False):
+               active=True, restart=False, mx=None):
         dl = filters.delay_line(_n_delay(config))
         h = config.control_dt
+        mx = apply_controller_params(mx_tree, p) if mx is None else mx  # the law's and observer's model
         sd, z = dl.update(state.delay, pack(meas))
         q4, q4d = law_inputs(meas, z)
         cxo = state.cxo if config.observer else jnp.zeros_like(state.cxo)
         q10, q10d = q10s(meas)
-        out, y = law(p, q4, meas.q5, q10, q4d, q10d, u, cx_offset - cxo, meas.q5d)
+        out, y = law(p, mx, q4, meas.q5, q10, q4d, q10d, u, cx_offset - cxo, meas.q5d)
         if config.observer_aligned:
             # the observer's c_x_hat and L from time-aligned (all delayed) sensors
             # (the hip's q10' for L: L' = -m g c_x holds for the robot's true momentum; the
             # observer's 1 rad/s low-pass makes the non-collocated rate harmless here)
-            ob, _ = law(p, z[0], z[1], z[2], z[4], z[8], u, cx_offset, z[5])
+            ob, _ = law(p, mx, z[0], z[1], z[2], z[4], z[8], u, cx_offset, z[5])
             cx_hat, L_obs = ob.cx, ob.L
         else:
             cx_hat, L_obs = out.cx + cxo, out.L
@@ -595,7 +617,9 @@ def balance_rollout(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, u, *, 
 
     ``u`` (N,): the controller input per 1 kHz period (m; a constant q10 command is its own
     input, 4.19 with zero derivatives); ``cx_offset`` (m) the CoM-estimate offset; ``d0`` the start
-    (default: the static equilibrium at ``u[0]``, :func:`reference_state`). Each period: measure,
+    (default: the static equilibrium at ``u[0]``, :func:`reference_state`). ``mx_tree``: the
+    controller's tree (a structure); the controller's H, C, mass and CoM are those of ``p``
+    (:func:`apply_controller_params`, applied once, outside the scan). Each period: measure,
     controller update (:func:`balance_controller`), ``config.substeps`` plant substeps
     with the velocity servo (:func:`motor_substeps`). Returns (:class:`BalanceTrajectory`,
     :class:`BalanceMetrics`); jit with ``plant`` and ``config`` static.
@@ -605,14 +629,15 @@ def balance_rollout(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, u, *, 
     ref = reference_state(plant, p, u[0])
     d0 = ref.d if d0 is None else d0
     ctrl = balance_controller(mx_tree, config)
-    s0 = ctrl.init(p, measure(plant, p, d0), u[0])
+    mxc = apply_controller_params(mx_tree, p)  # the controller's model of this design (p is constant)
+    s0 = ctrl.init(p, measure(plant, p, d0), u[0], mx=mxc)
     h = config.control_dt
 
     def period(c, xs):
         d, s = c
         k, uk = xs
         meas = measure(plant, p, d)
-        s, st = ctrl.update(s, p, meas, uk, cx_offset)
+        s, st = ctrl.update(s, p, meas, uk, cx_offset, mx=mxc)
         cm, _ = plant_com(plant, p, d.qpos, d.qvel)
         x_toe = d.qpos[plant.qpos["x"]]
         d, (vmean, vmax, rmax, zmax) = motor_substeps(plant, p, d, st.w_cmd, True, 0.0, n_sub)

@@ -283,7 +283,8 @@ def hop_rollout(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
     dtype = d0.qpos.dtype
     q_ref = jnp.asarray(q_ref, dtype)
     ctrl = SC.balance_controller(mx_tree, bc)
-    s0 = ctrl.init(p, SC.measure(plant, p, d0), q_ref)
+    mxc = SC.apply_controller_params(mx_tree, p)  # the controller's model of this design, once
+    s0 = ctrl.init(p, SC.measure(plant, p, d0), q_ref, mx=mxc)
     l23 = p.control.lambda23
     a1, a2 = filters.feedforward_gains(l23, l23)
     f = jnp.zeros((), bool)
@@ -320,7 +321,7 @@ def hop_rollout(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
         q_on = jnp.where(start, meas.q10_hip, c.q_on)
         active = before | on
         u = jnp.where(on, _u_return(q_ref, q_on, t - t_on, config.t_return, a1, a2), q_ref)
-        s, st = ctrl.update(c.ctrl, p, meas, u, cx_offset, active=active, restart=start)
+        s, st = ctrl.update(c.ctrl, p, meas, u, cx_offset, active=active, restart=start, mx=mxc)
         v_ff = profile_voltage(profile, t_p, t + sub_t - t_b).astype(dtype)
         cm, vc = SC.plant_com(plant, p, c.d.qpos, c.d.qvel)
         q5_s = jnp.where(before, meas.q5, c.q5_s)

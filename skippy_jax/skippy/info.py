@@ -19,7 +19,8 @@ import numpy as np
 from skippy_jax.physics import balance as dyn
 from skippy_jax.skippy.kinematics import hopper_gq
 from skippy_jax.params import Params
-from skippy_jax.skippy.model import balanced_q, skippy_H_C, skippy_tree_model, tree_com, tree_geometry
+from skippy_jax.skippy.model import (BODIES, balanced_q, loop_points, skippy_H_C, skippy_tree_model, tree_com,
+                                     tree_geometry)
 from skippy_jax._compat import mjx
 
 REFERENCE_Q10 = 0.048  # m, the leg-angle command of the Sec. 7.4 experiment
@@ -35,13 +36,40 @@ class SkippyControllerModel(NamedTuple):
     h5: jax.Array  # (2,): the ankle column (x momentum, angular momentum about the contact) per q5'
 
 
+def tree_site_order(p: Params) -> tuple[str, ...]:
+    """Names of the tree's sites in MuJoCo's site order (bodies in :data:`~skippy_jax.skippy.model.BODIES`
+    order, each body's sites as :func:`~skippy_jax.skippy.model.skippy_tree_xml` writes them)."""
+    pts = loop_points(p)
+    return tuple(n for b in BODIES for n, (body, _) in pts.items() if body == b)
+
+
 def apply_tree_params(mx, p: Params):
     """Skippy's tree MJX model with every design number set from ``p`` (traced: vmap/grad flow).
 
-    Sets body_pos, body_quat (the lever's and torso's fixed A3 rotations), body_ipos, body_mass,
-    body_inertia and gravity from :func:`skippy_model.tree_geometry`. The tree has no constraints,
-    so the derived fields MJX does not recompute (invweight0, subtreemass, dof_M0) are unused by the
-    smooth stages the controller model runs.
+    The static tree (:func:`~skippy_jax.skippy.control.build_controller_tree`) is only a structure:
+    every number of :func:`~skippy_jax.skippy.model.skippy_tree_xml` that depends on ``p`` is
+    written here, from :func:`~skippy_jax.skippy.model.tree_geometry` and
+    :func:`~skippy_jax.skippy.model.loop_points`: ``body_pos`` (``kine.*``, ``contact.radius``: the
+    toe circle's centre), ``body_quat`` (the lever's and torso's fixed a3 rotations), ``body_ipos``,
+    ``body_mass``, ``body_inertia`` (``dyn.*``, the massless bodies' ``EPS_MASS``), ``site_pos``
+    (the loop points: read by no controller stage, only by the loop-closure tests; set so that
+    the sites follow too),
+    ``opt.gravity`` (``sim.gravity``) and ``opt.timestep`` (``sim.dt``; no smooth stage reads it).
+    Numbers of the MJCF that do not depend on ``p``: the joint axes and positions (every joint at
+    its body's frame), ``body_iquat`` (identity: diaginertia), ``qpos0`` (0), ``dof_armature``
+    (0). Not set: the visual capsules/spheres (``geom_pos``/``quat``/``size``: mass 0, no
+    contact, only the renderer reads them).
+
+    MJX's derived fields that are not recomputed (``body_subtreemass``, ``body_invweight0``,
+    ``dof_invweight0``, ``dof_M0``, ``stat.*``; ``body_sameframe``/``body_simple`` do not change
+    here) are unused by the smooth stages the controller model runs
+    (:func:`skippy_jax.physics.balance.tree_data`: kinematics, com_pos, crb, com_vel, rne, and
+    ``full_m``; :func:`~skippy_jax.skippy.model.tree_com`: kinematics): ``body_subtreemass`` is
+    read only by ``subtree_vel`` (sensors), the invweights and ``stat.meaninertia`` only by
+    constraints and the solver (the tree has none), ``dof_M0`` and the other statistics by nothing
+    here.
+    ``tests/test_skippy_traced.py`` checks that every other field of a model rebuilt from an
+    edited file equals this one's.
     """
     g = tree_geometry(p)
     dt = mx.body_pos.dtype
@@ -51,15 +79,31 @@ def apply_tree_params(mx, p: Params):
     h = 0.5 * g.rot  # rotation about -y (the MJCF's axisangle="0 -1 0 rot")
     quat = jnp.stack([jnp.cos(h), jnp.zeros_like(h), -jnp.sin(h), jnp.zeros_like(h)], axis=1).astype(dt)
     grav = jnp.stack([jnp.zeros((), dt), jnp.zeros((), dt), -jnp.asarray(p.sim.gravity, dt)])
+    pts = loop_points(p)
+    names = tree_site_order(p)
+    if len(names) != mx.site_pos.shape[0]:
+        raise ValueError(f"apply_tree_params: the model has {mx.site_pos.shape[0]} sites, the skippy2d "
+                         f"tree {len(names)}: mx is not a tree built by skippy_tree_model")
+    site = jnp.stack([jnp.stack([pts[n][1][0], jnp.zeros_like(pts[n][1][0]), pts[n][1][1]])
+                      for n in names]).astype(dt)
     return mx.replace(
         body_pos=mx.body_pos.at[1:].set(pos), body_quat=mx.body_quat.at[1:].set(quat),
         body_ipos=mx.body_ipos.at[1:].set(ipos), body_mass=mx.body_mass.at[1:].set(g.mass.astype(dt)),
         body_inertia=mx.body_inertia.at[1:].set(jnp.repeat(g.inertia[:, None], 3, axis=1).astype(dt)),
-        opt=mx.opt.replace(gravity=grav))
+        site_pos=site,
+        opt=mx.opt.replace(gravity=grav, timestep=jnp.asarray(p.sim.dt, mx.opt.timestep.dtype)))
 
 
-def skippy_controller_model(mx, p: Params, q, qd) -> SkippyControllerModel:
-    """H_G, C_G and the balance quantities at a full (10,) configuration (made consistent first)."""
+def skippy_controller_model(mx_tree, p: Params, q, qd, *, mx=None) -> SkippyControllerModel:
+    """H_G, C_G and the balance quantities at a full (10,) configuration (made consistent first).
+
+    ``mx_tree``: the static tree (a structure: its numbers are not used); its values come from
+    ``p`` (:func:`apply_tree_params`, traced). ``mx`` may be passed when the caller already applied
+    the parameters (once per rollout, outside the scan), as
+    :func:`skippy_jax.dp.dynamics.dp_controller_model` does.
+    """
+    if mx is None:
+        mx = apply_tree_params(mx_tree, p)
     rtoe = p.contact.radius
     q, qd, G, g = hopper_gq(q, qd, p.kine, rtoe=rtoe)
     Gc = G[:, jnp.array([0, 2, 4])]  # G's columns are the independents (1, 2, 4, 5, 10)
@@ -82,7 +126,7 @@ def info(p: Params) -> dict:
     def run(p):
         mx_p = apply_tree_params(mx, p)
         q = balanced_q(mx_p, p.kine, jnp.asarray(REFERENCE_Q10), 0.0, p.contact.radius)
-        cm = skippy_controller_model(mx_p, p, q, jnp.zeros(10))
+        cm = skippy_controller_model(mx, p, q, jnp.zeros(10), mx=mx_p)
         return q, cm
 
     q, cm = run(p)
