@@ -207,3 +207,45 @@ def test_controller_step_of_traced_design_equals_rebuilt_model(p, tree, tmp_path
     frozen = _controller_steps(tree, p.set(key, value), tree)  # the nominal numbers: the old behaviour
     assert abs(float(frozen[1][-1].w_cmd) - float(ref[1][-1].w_cmd)) > 1e-4 * abs(float(ref[1][-1].w_cmd))
     assert abs(float(got[1][-1].out.m) - (5.472 + 0.53)) < 1e-6  # Table 7.4's total + 0.53 kg
+
+
+N_GRAD = 200  # 1 kHz control periods: 0.2 s of balance (1000 plant steps)
+GRAD_CONFIG = SC.BalanceConfig(imu_latency=0.005, observer_aligned=False)
+
+
+def test_grad_of_balance_metric_wrt_torso_mass_matches_central_differences(p, tree):
+    """jax.grad of a smooth balance metric, 1e4 x the mean squared q4 deviation from the start
+    over 0.2 s of balance with a 5 mm CoM-estimate offset, wrt dyn.torso_m (kg) at the nominal
+    3.97 kg, through the controller (its H, C, mass, CoM and the observer from the traced mass)
+    AND the MJX plant (iterations = 1, pyramidal cone: the gradient path), against central
+    differences with h = 1e-3 kg run by the same jitted value function (one compile for the
+    value, one for the gradient). The start is the nominal design's equilibrium (a constant):
+    differentiating through the plant's Newton equilibrium as well quadruples the compile time;
+    and the observer reads the law's own c_x and L (observer_aligned=False: one law evaluation
+    per period instead of two, the same stages). The toe stays on the ground and the servo below
+    the battery throughout (asserted: no contact switch, no clip, so the metric is smooth).
+    Tolerance 1e-5 relative: FD truncation ~ h^2 f'''/(6 f') measured 1.6e-6 at h = 3e-3 kg and
+    1.7e-7 at 1e-3 (scaling as h^2), round-off ~1e-12 at this h."""
+    plant = SP.build_skippy_plant(p)
+    assert plant.mj.opt.iterations == 1
+    u = jnp.full(N_GRAD, SC.REFERENCE_Q10)
+    d0 = jax.device_get(SC.reference_state(plant, p, SC.REFERENCE_Q10).d)
+
+    def metric(m):
+        tr, _ = SC.balance_rollout(plant, tree, p.set("dyn.torso_m", m), u, cx_offset=0.005,
+                                   d0=d0, config=GRAD_CONFIG)
+        return 1e4 * jnp.mean((tr.q4 - tr.q4[0]) ** 2), (jnp.max(tr.toe_z), jnp.max(tr.voltage_cmd))
+
+    value = jax.jit(metric)
+    grad = jax.jit(jax.grad(lambda m: metric(m)[0]))
+    m0 = jnp.asarray(float(np.asarray(p.dyn.torso_m)))
+    v, (toe, vcmd) = value(m0)
+    assert np.isfinite(float(v)) and float(v) > 0.0
+    assert float(toe) < 0.0, float(toe)  # in contact at every substep
+    assert float(vcmd) < float(np.asarray(p.motor.battery)), float(vcmd)
+    g = float(grad(m0))
+    h = 1e-3
+    fd = (float(value(m0 + h)[0]) - float(value(m0 - h)[0])) / (2 * h)
+    err = abs(g - fd) / abs(fd)
+    print(f"\nd metric / d torso_m: grad {g:.10g}, FD {fd:.10g} (h = {h} kg), rel. error {err:.1e}")
+    assert err < 1e-5, (g, fd)
