@@ -38,7 +38,8 @@ from skippy_jax.skippy.info import apply_tree_params
 MODEL = "models/skippy2d.toml"
 # (dotted key, new value, the TOML line's key in its section): a mass, a length, the toe radius
 CHANGES = [("dyn.torso_m", 4.5), ("kine.p2x", 0.525), ("contact.radius", 0.02)]
-# measured states (q4 rad, q10 m, q4' rad/s, q10' m/s, q5 rad, q5' rad/s, u m) around the balance
+# measured states (q4 rad, q10 m, q4' rad/s, q10' m/s, q5 rad, q5' rad/s, u m): valid loop
+# configurations leaning 0.2-0.3 rad less than the balance (q4 = -0.566 rad), so c_x and L are not 0
 STATES = np.array([
     [-0.30, 0.048, 0.0, 0.0, 0.19, 0.0, 0.048],
     [-0.26, 0.040, 0.3, -0.05, 0.15, 0.4, 0.048],

@@ -80,7 +80,8 @@ from skippy_jax._compat import mjx
 __all__ = [
     "REFERENCE_Q10", "BalanceConfig", "Measurement", "SkippyControlOutput", "ComObserverState",
     "ControllerState", "BalanceTrajectory", "BalanceMetrics", "controller_params",
-    "build_controller_tree", "apply_controller_params", "skippy_motor", "servo_stiffness", "bumpless_velocity_command",
+    "build_controller_tree", "apply_controller_params", "skippy_motor", "servo_stiffness",
+    "bumpless_velocity_command",
     "measure", "controller_q", "control_law", "com_observer", "balance_controller",
     "motor_substeps", "reference_state", "balance_rollout", "balance_metrics", "plant_com",
 ]
@@ -294,10 +295,11 @@ def control_law(mx_tree: mjx.Model, pc: Params, y, yd, q5, u, *, cx_bias=0.0,
     ankle rate added to L and L'' (None: q5' = 0 as in eq. 7.1), u the controller input
     (4.19, m). ``pc``: the controller's parameters (:func:`controller_params`), ``mx_tree`` its
     tree (:func:`build_controller_tree`, a structure: H, C, the mass and the CoM come from ``pc``
-    through :func:`~skippy_jax.skippy.info.apply_tree_params`); ``mx``: that tree with ``pc``'s values
-    already applied (to hoist the application out of a scan; default: applied here). ``cx_bias`` (m) is added to the model's c_x: a CoM
-    estimate offset minus the observer's c_xo (7.8). Poles: lambda1 = -1/Tc(q), lambda2 = lambda3
-    = ``lam23`` (default ``control.lambda23``), lambda4 = ``lam4`` (default ``control.lambda4``).
+    through :func:`~skippy_jax.skippy.info.apply_tree_params`); ``mx``: that tree with ``pc``'s
+    values already applied (to hoist the application out of a scan; default: applied here).
+    ``cx_bias`` (m) is added to the model's c_x: a CoM estimate offset minus the observer's c_xo
+    (7.8). Poles: lambda1 = -1/Tc(q), lambda2 = lambda3 = ``lam23`` (default
+    ``control.lambda23``), lambda4 = ``lam4`` (default ``control.lambda4``).
     """
     g = pc.sim.gravity
     q, qd, valid = controller_q(pc, y, yd, q5)
