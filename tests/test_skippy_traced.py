@@ -219,8 +219,8 @@ def test_grad_of_balance_metric_wrt_torso_mass_matches_central_differences(p, tr
     over 0.2 s of balance with a 5 mm CoM-estimate offset, wrt dyn.torso_m (kg) at the nominal
     3.97 kg, through the controller (its H, C, mass, CoM and the observer from the traced mass)
     AND the MJX plant (iterations = 1, pyramidal cone: the gradient path), against central
-    differences with h = 1e-3 kg run by the same jitted value function (one compile for the
-    value, one for the gradient). The start is the nominal design's equilibrium (a constant):
+    differences with h = 1e-3 kg run by the same jitted value_and_grad function (one compile).
+    The start is the nominal design's equilibrium (a constant):
     differentiating through the plant's Newton equilibrium as well quadruples the compile time;
     and the observer reads the law's own c_x and L (observer_aligned=False: one law evaluation
     per period instead of two, the same stages). The toe stays on the ground and the servo below
@@ -237,16 +237,17 @@ def test_grad_of_balance_metric_wrt_torso_mass_matches_central_differences(p, tr
                                    d0=d0, config=GRAD_CONFIG)
         return 1e4 * jnp.mean((tr.q4 - tr.q4[0]) ** 2), (jnp.max(tr.toe_z), jnp.max(tr.voltage_cmd))
 
-    value = jax.jit(metric)
-    grad = jax.jit(jax.grad(lambda m: metric(m)[0]))
+    # one compile: jax.grad's value_and_grad form returns the metric too, so the central
+    # differences run the same compiled function (its value output) at m0 +- h
+    vg = jax.jit(jax.value_and_grad(metric, has_aux=True))
     m0 = jnp.asarray(float(np.asarray(p.dyn.torso_m)))
-    v, (toe, vcmd) = value(m0)
+    (v, (toe, vcmd)), g = vg(m0)
     assert np.isfinite(float(v)) and float(v) > 0.0
     assert float(toe) < 0.0, float(toe)  # in contact at every substep
     assert float(vcmd) < float(np.asarray(p.motor.battery)), float(vcmd)
-    g = float(grad(m0))
+    g = float(g)
     h = 1e-3
-    fd = (float(value(m0 + h)[0]) - float(value(m0 - h)[0])) / (2 * h)
+    fd = (float(vg(m0 + h)[0][0]) - float(vg(m0 - h)[0][0])) / (2 * h)
     err = abs(g - fd) / abs(fd)
     print(f"\nd metric / d torso_m: grad {g:.10g}, FD {fd:.10g} (h = {h} kg), rel. error {err:.1e}")
     assert err < 1e-5, (g, fd)
