@@ -8,6 +8,8 @@ What each test compares against:
 * the CoM observer (7.9) against its closed form on synthetic signals obeying L' = -m g c_x;
 * the MJX plant (contact, loops, springs, DC motor) for the 10 s motor-mode balance with a 5 ms
   IMU latency and a 5 mm CoM-estimate offset (the must-show), and the loop closure residual;
+* the balance loop written out in the test (measure, controller update, motor substeps) for
+  ``balance_rollout``, the hop's closed loop on its no-push schedule;
 * a linearisation of the controller on the tree with the ankle free on a torsional spring of the
   plant's stiffness, which shows why the law reads the ankle's measured rate (and the simulation
   agrees).
@@ -179,6 +181,69 @@ def test_bumpless_start_holds_the_nut(balanced_run, plant, p):
     tr, _ = balanced_run
     v_hold = float(SC.reference_state(plant, p, Q10).voltage)
     assert abs(float(tr.voltage[0]) - v_hold) < 0.05 * v_hold, (float(tr.voltage[0]), v_hold)
+
+
+# --------------------------------------------------------------------------------------------
+# One closed loop: balance is the hop loop's no-push schedule
+# --------------------------------------------------------------------------------------------
+
+
+def _reference_balance(plant, tree, p, u, cx_offset, config):
+    """The balance loop written out on its own (the period body of the former, separate
+    ``balance_rollout``): measure, the controller always active and never restarted, the servo
+    always on with no feed-forward voltage, no landing; one ``lax.scan`` over the periods."""
+    n_sub, h = config.substeps, config.control_dt
+    ref = SC.reference_state(plant, p, u[0])
+    d0 = ref.d
+    ctrl = SC.balance_controller(tree, config)
+    mxc = SC.apply_controller_params(tree, p)
+    s0 = ctrl.init(p, SC.measure(plant, p, d0), u[0], mx=mxc)
+
+    def period(c, xs):
+        d, s = c
+        k, uk = xs
+        meas = SC.measure(plant, p, d)
+        s, st = ctrl.update(s, p, meas, uk, cx_offset, mx=mxc)
+        cm, _ = SC.plant_com(plant, p, d.qpos, d.qvel)
+        x_toe = d.qpos[plant.qpos["x"]]
+        d, (vmean, vmax, rmax, zmax) = SC.motor_substeps(plant, p, d, st.w_cmd, True, 0.0, n_sub)
+        row = SC.BalanceTrajectory(t=k * h, q4=meas.q4, q5=meas.q5, q10=meas.q10_hip, u=uk,
+                                   cx_true=cm[0] - x_toe, cx_ctrl=st.out.cx, cxo=st.cxo,
+                                   qdd=st.out.qdd, force=st.out.force, voltage=vmean, voltage_cmd=vmax,
+                                   residual=rmax, toe_z=zmax, D=st.out.D, Tc=st.out.Tc)
+        return (d, s), row
+
+    _, tr = jax.lax.scan(period, (d0, s0), (jnp.arange(u.shape[0]), u))
+    return tr, SC.balance_metrics(tr, ref.q4, config, h, p.motor.battery)
+
+
+def test_balance_rollout_is_the_hop_loop_without_a_push(plant, tree, p):
+    """``balance_rollout`` (the hop's closed loop, ``skippy.hop.skippy_loop``, on its no-push
+    schedule) computes what the balance loop written out above computes (the former separate
+    balance scan: SC.measure, ctrl.update with active = True and restart = False, SC.motor_substeps
+    with the servo on and v_ff = 0): 0.3 s = 300 periods, float64, a varying command u (+-2 mm
+    about 0.048 m, so the per-period input is exercised), a 5 mm CoM offset, a 5 ms latency and a
+    0.1 s observer delay (the observer's age gate switches on inside the run). Every trajectory
+    row and every metric to 1e-12 (abs and rel): the same operations on the same numbers, so
+    only a different XLA fusion's round-off (~1e-16 relative) could separate them (measured:
+    max |diff| ~1e-18). A wrong schedule flag is far above that: one bumpless restart at period
+    150 in the reference moved q4 by 6e-4 rad and the force by 55 N (checked by hand once)."""
+    cfg = SC.BalanceConfig(imu_latency=0.005, observer=True, observer_delay=0.1)
+    n = 300
+    u = Q10 + 2e-3 * jnp.sin(2 * jnp.pi * jnp.arange(n) / n)
+    new = jax.jit(lambda p, u, off: SC.balance_rollout(plant, tree, p, u, cx_offset=off, config=cfg))
+    old = jax.jit(lambda p, u, off: _reference_balance(plant, tree, p, u, off, cfg))
+    (tr, m), (tr0, m0) = new(p, u, OFFSET), old(p, u, OFFSET)
+    assert bool(m0.balanced) and np.ptp(np.asarray(tr0.cxo)) > 1e-4  # the reference run is a real balance
+    worst = {}
+    for name in SC.BalanceTrajectory._fields + SC.BalanceMetrics._fields:
+        a = np.asarray(getattr(tr if name in tr._fields else m, name))
+        b = np.asarray(getattr(tr0 if name in tr0._fields else m0, name))
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12, err_msg=name)
+        if a.dtype != bool:
+            worst[name] = float(np.max(np.abs(a.astype(float) - b.astype(float))))
+    print(f"\nbalance_rollout vs the written-out loop: max |diff| {max(worst.values()):.1e} "
+          f"({max(worst, key=worst.get)})")
 
 
 # --------------------------------------------------------------------------------------------

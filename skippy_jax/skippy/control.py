@@ -38,6 +38,13 @@ command, tracked by the 5 kHz velocity servo (Kp = 0.008 V/(rad/s) plus back-EMF
 measures the motor's own speed (the plant's q10 dof: with main springs that is the nut, not the
 hip); the controller's q10 is the hip's (thesis q10 from the 4-bar, Sec. 7.1.9).
 
+The closed loop. Skippy has one: :func:`skippy_jax.skippy.hop.skippy_loop` (the hop's scan:
+measure, controller update, CoM, motor substeps per period, on a phase schedule).
+:func:`balance_rollout` is that loop on its no-push schedule
+(:meth:`~skippy_jax.skippy.hop.HopConfig.balance_schedule`: the controller always active and
+never restarted, the servo always on, no feed-forward voltage, no landing), with its trajectory
+mapped to :class:`BalanceTrajectory` and :func:`balance_metrics`.
+
 The CoM observer (7.9) is an ``(init, update)`` pair: c_xo = LPF_{1 rad/s}(c_x_hat + (dL/dt)/(m g)),
 dL/dt the backward difference of the controller's L at 1 kHz; the controller uses c_x_hat - c_xo.
 
@@ -615,43 +622,32 @@ def reference_state(plant: SP.SkippyPlant, p: Params, q10=REFERENCE_Q10):
 
 def balance_rollout(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, u, *, cx_offset=0.0,
                     d0: mjx.Data | None = None, config: BalanceConfig = BalanceConfig()):
-    """Closed-loop balance of Skippy on the MJX plant in motor mode, as one ``lax.scan``.
+    """Closed-loop balance of Skippy on the MJX plant in motor mode: the family's one closed loop
+    (:func:`skippy_jax.skippy.hop.skippy_loop`) on its no-push schedule
+    (:meth:`~skippy_jax.skippy.hop.HopConfig.balance_schedule`).
 
     ``u`` (N,): the controller input per 1 kHz period (m; a constant q10 command is its own
     input, 4.19 with zero derivatives); ``cx_offset`` (m) the CoM-estimate offset; ``d0`` the start
     (default: the static equilibrium at ``u[0]``, :func:`reference_state`). ``mx_tree``: the
     controller's tree (a structure); the controller's H, C, mass and CoM are those of ``p``
     (:func:`apply_controller_params`, applied once, outside the scan). Each period: measure,
-    controller update (:func:`balance_controller`), ``config.substeps`` plant substeps
-    with the velocity servo (:func:`motor_substeps`). Returns (:class:`BalanceTrajectory`,
-    :class:`BalanceMetrics`); jit with ``plant`` and ``config`` static.
+    controller update (:func:`balance_controller`, always active, never restarted), ``config.
+    substeps`` plant substeps with the velocity servo always on (:func:`motor_substeps`, no
+    feed-forward voltage). Returns (:class:`BalanceTrajectory`, :class:`BalanceMetrics`); jit
+    with ``plant`` and ``config`` static.
     """
+    from skippy_jax.skippy import hop as H  # hop builds on this module; the loop lives there
+
     u = jnp.asarray(u)
-    n_sub = config.substeps
-    ref = reference_state(plant, p, u[0])
-    d0 = ref.d if d0 is None else d0
-    ctrl = balance_controller(mx_tree, config)
-    mxc = apply_controller_params(mx_tree, p)  # the controller's model of this design (p is constant)
-    s0 = ctrl.init(p, measure(plant, p, d0), u[0], mx=mxc)
     h = config.control_dt
-
-    def period(c, xs):
-        d, s = c
-        k, uk = xs
-        meas = measure(plant, p, d)
-        s, st = ctrl.update(s, p, meas, uk, cx_offset, mx=mxc)
-        cm, _ = plant_com(plant, p, d.qpos, d.qvel)
-        x_toe = d.qpos[plant.qpos["x"]]
-        d, (vmean, vmax, rmax, zmax) = motor_substeps(plant, p, d, st.w_cmd, True, 0.0, n_sub)
-        row = BalanceTrajectory(t=k * h, q4=meas.q4, q5=meas.q5, q10=meas.q10_hip, u=uk,
-                                cx_true=cm[0] - x_toe, cx_ctrl=st.out.cx, cxo=st.cxo,
-                                qdd=st.out.qdd, force=st.out.force, voltage=vmean, voltage_cmd=vmax, residual=rmax,
-                                toe_z=zmax, D=st.out.D, Tc=st.out.Tc)
-        return (d, s), row
-
-    ks = jnp.arange(u.shape[0])
-    _, tr = jax.lax.scan(period, (d0, s0), (ks, u))
-    return tr, balance_metrics(tr, ref.q4, config, h, p.motor.battery)
+    sched = H.HopConfig.balance_schedule(config, u.shape[0] * h)
+    tr, ref = H.skippy_loop(plant, mx_tree, p, jnp.zeros(2, u.dtype), u=u, q_ref=u[0],
+                            cx_offset=cx_offset, d0=d0, config=sched)
+    bt = BalanceTrajectory(t=tr.t, q4=tr.q4, q5=tr.q5, q10=tr.q10, u=tr.u,
+                           cx_true=tr.com[:, 0] - tr.x_toe, cx_ctrl=tr.cx_ctrl, cxo=tr.cxo, qdd=tr.qdd,
+                           force=tr.force, voltage=tr.voltage, voltage_cmd=tr.voltage_cmd,
+                           residual=tr.residual, toe_z=tr.toe_z, D=tr.D, Tc=tr.Tc)
+    return bt, balance_metrics(bt, ref.q4, config, h, p.motor.battery)
 
 
 def balance_metrics(tr: BalanceTrajectory, q4_ref, config: BalanceConfig, control_dt,

@@ -1,4 +1,11 @@
-"""Skippy's hop (thesis Sec. 7.4) as a phase machine inside one ``lax.scan``.
+"""Skippy's hop (thesis Sec. 7.4) as a phase machine inside one ``lax.scan``: the Skippy family's
+one closed loop.
+
+:func:`skippy_loop` is that loop (per 1 kHz period: :func:`skippy_control.measure`, the balance
+controller's update, :func:`skippy_control.plant_com`, :func:`skippy_control.motor_substeps`) on
+a schedule of phases (:class:`HopConfig`); :func:`hop_rollout` is the hop with its metrics, and
+:func:`skippy_control.balance_rollout` is the same loop on the no-push schedule
+(:meth:`HopConfig.balance_schedule`: balance at a command sequence ``u`` throughout).
 
 The experiment: balance at the leg-angle command q10 = 0.048 m; switch the balance controller off
 and apply a feed-forward voltage profile to the main motor (the push); 0 V in flight; switch the
@@ -88,7 +95,7 @@ from skippy_jax.skippy import plant as SP
 from skippy_jax.params import Params, check_option, shipped_section
 from skippy_jax._compat import mjx
 
-__all__ = ["HopConfig", "HopTrajectory", "HopMetrics", "profile_voltage", "hop_rollout",
+__all__ = ["HopConfig", "HopTrajectory", "HopMetrics", "profile_voltage", "skippy_loop", "hop_rollout",
            "hop_metrics", "push_rollout", "PushResult", "DEFAULT_PROFILE", "DEFAULT_PROFILE_MAIN_SPRINGS",
            "DEFAULT_T_PUSH", "takeoff_features", "tune_residuals", "tune_profile", "plant_momentum",
            "REENGAGE", "LANDING", "hop_score", "landing_score", "search_profile", "DEFAULT_YIELD_GAIN",
@@ -138,6 +145,10 @@ class HopConfig:
     t_total: the whole run.
     settle_cx, settle_q10: the end-of-run tolerances of ``rebalanced``; fall_height: the CoM below
       this height counts as a fall.
+    push: False is the balance schedule (:meth:`balance_schedule`): the controller balances at
+      the command ``u`` for the whole ``t_total`` (no push, flight or landing: t_balance, t_push,
+      reengage and the landing options are unused; t_total is then the balance's duration, not a
+      hop's, and only needs to be a whole number of periods).
     """
 
     balance: SC.BalanceConfig = SC.BalanceConfig(observer_delay=_HOP["observer_delay"])
@@ -158,6 +169,7 @@ class HopConfig:
     settle_cx: float = 5e-3
     settle_q10: float = 5e-3
     fall_height: float = 0.35
+    push: bool = True
 
     def __post_init__(self):
         # the one statement of the landing / re-engagement rules (run_hop and the CLI rely on it;
@@ -173,14 +185,26 @@ class HopConfig:
             raise ValueError(f"landing = {self.landing!r} (--landing {self.landing}) needs reengage = "
                              f"'touchdown' (--reengage touchdown: the landing phase starts at the detected "
                              f"touchdown), not {self.reengage!r} (--reengage {self.reengage})")
+        h = self.balance.control_dt
+        if not self.push:  # the balance schedule: only its duration matters
+            if not (self.t_total >= h and abs(round(self.t_total / h) * h - self.t_total) <= 1e-9):
+                raise ValueError(f"HopConfig.t_total = {self.t_total} s (the balance's duration) must be "
+                                 f"a whole number >= 1 of controller periods ({h} s)")
+            return
         for name, key in _RANGED.items():  # units and ranges: the model keys' schema
             check_option(f"HopConfig.{name}", key, getattr(self, name))
-        h = self.balance.control_dt
         for name in ("t_balance", "t_push", "t_measure", "t_total"):
             v = getattr(self, name)
             if abs(round(v / h) * h - v) > 1e-9:
                 raise ValueError(f"HopConfig.{name} = {v} s must be a whole number of controller "
                                  f"periods ({h} s)")
+
+    @classmethod
+    def balance_schedule(cls, balance: SC.BalanceConfig, t_total: float) -> "HopConfig":
+        """The closed loop's no-push schedule: balance for ``t_total`` s (a whole number of
+        ``balance.control_dt``) at the command ``u`` of :func:`skippy_loop`, the controller on
+        and the servo driving the motor throughout (:func:`skippy_control.balance_rollout`)."""
+        return cls(balance=balance, t_total=t_total, push=False, landing="none")
 
     @classmethod
     def from_params(cls, p: Params, balance: SC.BalanceConfig | None = None, **kw) -> "HopConfig":
@@ -218,7 +242,7 @@ class HopTrajectory(NamedTuple):
     """One row per control period (N,), the state at the start of the period."""
 
     t: jax.Array  # s
-    phase: jax.Array  # int: 0 balance, 1 push, 2 off, 3 rebalance
+    phase: jax.Array  # int: 0 balance, 1 push, 2 off, 3 rebalance, 4 landing
     com: jax.Array  # (N, 2) m: CoM (x, z), world
     vcom: jax.Array  # (N, 2) m/s
     x_toe: jax.Array  # m: toe sphere centre x
@@ -230,7 +254,12 @@ class HopTrajectory(NamedTuple):
     voltage: jax.Array  # V: mean applied voltage over the period (signed; clipped at the battery)
     voltage_cmd: jax.Array  # V: max |V| commanded over the period's substeps (before the clip)
     residual: jax.Array  # m: max loop residual over the period
-    cxo: jax.Array  # m
+    cxo: jax.Array  # m: the CoM observer's estimate
+    cx_ctrl: jax.Array  # m: the c_x the law used (relative to its contact point, with the offset)
+    qdd: jax.Array  # m/s^2: the law's q10'' (4.22 / 6.27; computed while the controller is off too)
+    force: jax.Array  # N: the law's nut force
+    D: jax.Array  # D of 6.23 (0: unable to balance)
+    Tc: jax.Array  # s: the toppling time constant in the current configuration
 
 
 class HopMetrics(NamedTuple):
@@ -273,15 +302,26 @@ def _u_return(q_ref, q_on, s, T, a1, a2):
     return q_ref + e * (1.0 - a1 / T + a2 / T**2)
 
 
-def hop_rollout(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *,
+def skippy_loop(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *, u=None,
                 q_ref=SC.REFERENCE_Q10, cx_offset=0.0, d0: mjx.Data | None = None,
                 config: HopConfig = HopConfig(), yield_gain=None, yield_damping=None):
-    """The whole hop (balance, push, flight, landing, balance) as one ``lax.scan`` over 1 kHz
-    control periods with ``config.balance.substeps`` plant steps each.
+    """The Skippy closed loop: one ``lax.scan`` over 1 kHz control periods, each ``config.balance.
+    substeps`` plant steps, on the phase schedule of ``config`` (the hop of the module doc, or with
+    ``config.push = False`` balance throughout: :meth:`HopConfig.balance_schedule`).
 
-    ``profile`` (K,) V (traced, the design variable); ``q_ref`` (m) the leg-angle command;
-    ``cx_offset`` (m) the CoM-estimate offset. Returns (:class:`HopTrajectory`,
-    :class:`HopMetrics`). Jit with ``plant`` and ``config`` static.
+    Each period: :func:`skippy_control.measure`, the controller's update
+    (:func:`skippy_control.balance_controller`; active while balancing and after re-engagement,
+    restarted bumplessly at re-engagement), the CoM (:func:`skippy_control.plant_com`), then
+    :func:`skippy_control.motor_substeps` with the servo on (the controller's command, or the
+    landing's yield) or the push's feed-forward voltage.
+
+    ``profile`` (K,) V: the push (traced; unused with ``push = False``); ``u`` (N,) m, N =
+    ``t_total / control_dt``: the q10 command per period wherever the controller is not returning
+    from a landing (default: the constant ``q_ref``); ``q_ref`` (m) the command the return goes to
+    and whose static equilibrium is the default start ``d0`` and the controller's initial input;
+    ``cx_offset`` (m) the CoM-estimate offset; ``yield_gain``, ``yield_damping`` (traced; default
+    ``config``'s). Returns (:class:`HopTrajectory`, the reference state at ``q_ref``,
+    :func:`skippy_control.reference_state`). Jit with ``plant`` and ``config`` static.
     """
     bc = config.balance
     h, n_sub = bc.control_dt, bc.substeps
@@ -292,6 +332,10 @@ def hop_rollout(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
     d0 = ref.d if d0 is None else d0
     dtype = d0.qpos.dtype
     q_ref = jnp.asarray(q_ref, dtype)
+    u = jnp.full((N,), q_ref) if u is None else jnp.asarray(u, dtype)
+    if u.shape != (N,):
+        raise ValueError(f"u has shape {u.shape}: one q10 command (m) per control period, shape ({N},) "
+                         f"for t_total = {config.t_total} s at control_dt = {h} s")
     ctrl = SC.balance_controller(mx_tree, bc)
     mxc = SC.apply_controller_params(mx_tree, p)  # the controller's model of this design, once
     s0 = ctrl.init(p, SC.measure(plant, p, d0), q_ref, mx=mxc)
@@ -307,12 +351,18 @@ def hop_rollout(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
                 q5_s=SC.measure(plant, p, d0).q5)
     sub_t = jnp.arange(n_sub) * dt
 
-    def period(c: _Carry, k):
+    def period(c: _Carry, xs):
+        k, u_k = xs
         t = k * h
         meas = SC.measure(plant, p, c.d)
-        pushing = (t >= t_b - 1e-9) & (t < t_b + t_p - 1e-9)
-        before = t < t_b - 1e-9
-        after_push = t >= t_b + t_p - 1e-9
+        if config.push:
+            pushing = (t >= t_b - 1e-9) & (t < t_b + t_p - 1e-9)
+            before = t < t_b - 1e-9
+            after_push = t >= t_b + t_p - 1e-9
+        else:  # the balance schedule: balancing throughout, never a push or a re-engagement
+            pushing = after_push = jnp.zeros((), bool)
+            before = jnp.ones((), bool)
+        started = ~before  # the push has begun
         if config.reengage == "time":
             trigger = after_push & (t >= t_b + t_p + config.t_off - 1e-9)
             start = trigger & jnp.logical_not(c.on)
@@ -330,9 +380,12 @@ def hop_rollout(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
         t_on = jnp.where(start, t, c.t_on)
         q_on = jnp.where(start, meas.q10_hip, c.q_on)
         active = before | on
-        u = jnp.where(on, _u_return(q_ref, q_on, t - t_on, config.t_return, a1, a2), q_ref)
+        u = jnp.where(on, _u_return(q_ref, q_on, t - t_on, config.t_return, a1, a2), u_k)
         s, st = ctrl.update(c.ctrl, p, meas, u, cx_offset, active=active, restart=start, mx=mxc)
-        v_ff = profile_voltage(profile, t_p, t + sub_t - t_b).astype(dtype)
+        if config.push:
+            v_ff = profile_voltage(profile, t_p, t + sub_t - t_b).astype(dtype)
+        else:
+            v_ff = jnp.zeros((n_sub,), dtype)
         cm, vc = SC.plant_com(plant, p, c.d.qpos, c.d.qvel)
         q5_s = jnp.where(before, meas.q5, c.q5_s)
         if config.landing == "yield":
@@ -347,11 +400,12 @@ def hop_rollout(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
             land = jnp.zeros((), bool)
             w_cmd, servo_on = st.w_cmd, active
         d, (vmean, vmax, rmax, zmax) = SC.motor_substeps(plant, p, c.d, w_cmd, servo_on, v_ff, n_sub)
-        flying = flying | ((t >= t_b - 1e-9) & (zmax > config.lift_height))
+        flying = flying | (started & (zmax > config.lift_height))
         phase = jnp.where(before, 0, jnp.where(pushing, 1, jnp.where(on, 3, jnp.where(land, 4, 2))))
         row = HopTrajectory(t=t, phase=phase, com=cm, vcom=vc, x_toe=c.d.qpos[plant.qpos["x"]],
                             toe_z=zmax, q4=meas.q4, q5=meas.q5, q10=meas.q10_hip, u=u, voltage=vmean, voltage_cmd=vmax,
-                            residual=rmax, cxo=st.cxo)
+                            residual=rmax, cxo=st.cxo, cx_ctrl=st.out.cx, qdd=st.out.qdd, force=st.out.force,
+                            D=st.out.D, Tc=st.out.Tc)
         if config.reengage == "time":
             landed_c, t_td_c = c.landed, c.t_td
         else:
@@ -359,8 +413,29 @@ def hop_rollout(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
         return _Carry(d=d, ctrl=s, flying=flying, on=on, t_on=t_on, q_on=q_on,
                       landed=landed_c, t_td=t_td_c, q5_s=q5_s), row
 
-    _, tr = jax.lax.scan(period, c0, jnp.arange(N))
-    return tr, hop_metrics(tr, p, q_ref, config)
+    _, tr = jax.lax.scan(period, c0, (jnp.arange(N), u))
+    return tr, ref
+
+
+def hop_rollout(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *, u=None,
+                q_ref=SC.REFERENCE_Q10, cx_offset=0.0, d0: mjx.Data | None = None,
+                config: HopConfig = HopConfig(), yield_gain=None, yield_damping=None):
+    """The whole hop (balance, push, flight, landing, balance): :func:`skippy_loop` on the
+    schedule of ``config`` and :func:`hop_metrics`.
+
+    ``profile`` (K,) V (traced, the design variable); ``u`` (N,) m the q10 command per control
+    period until the re-engagement (default: the constant ``q_ref``); ``q_ref`` (m) the leg-angle
+    command; ``cx_offset`` (m) the CoM-estimate offset. Returns (:class:`HopTrajectory`,
+    :class:`HopMetrics`). Jit with ``plant`` and ``config`` static (``config.push`` True: the
+    metrics read the push; the balance schedule is :func:`skippy_control.balance_rollout`'s).
+    """
+    if not config.push:
+        raise ValueError("hop_rollout needs a hop schedule (HopConfig.push = True); balance with "
+                         "skippy_control.balance_rollout")
+    tr, _ = skippy_loop(plant, mx_tree, p, profile, u=u, q_ref=q_ref, cx_offset=cx_offset, d0=d0,
+                        config=config, yield_gain=yield_gain, yield_damping=yield_damping)
+    dtype = tr.q4.dtype
+    return tr, hop_metrics(tr, p, jnp.asarray(q_ref, dtype), config)
 
 
 def _first(mask, values, default):
