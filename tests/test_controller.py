@@ -64,17 +64,18 @@ def test_grad_of_tracking_error_matches_finite_differences():
     rolling_dp (r = 0.03 m), ideal plant, float64, a 0.3 rad smooth step (large enough that the
     configuration dependence of Y1, Y2 gives a non-trivial error) over 1.5 s. The radius enters the
     plant, the controller model, Tc* and the acausal filter. FD steps 1e-4 (relative); tolerance 1e-2
-    relative (issue 3).
+    relative (issue 3). jax.value_and_grad is compiled once; its value output gives the FD.
     """
     c = commands.smooth_step(1e-3, amplitude=0.3, t_step=0.9, rise=0.3, duration=1.5)
     cmd = tuple(map(jnp.asarray, (c.q, c.dq, c.ddq)))
     p = sj.load("models/rolling_dp.toml")
     plant = pl.make_plant(p, "ideal")
     tree = mjcf.build_tree(p)
-    f = jax.jit(lambda l4, r: _rms(plant, tree, p, l4, r, cmd))
-    g = jax.jit(jax.grad(lambda l4, r: _rms(plant, tree, p, l4, r, cmd), argnums=(0, 1)))
+    # one compile: value_and_grad's value serves the central differences
+    vg = jax.jit(jax.value_and_grad(lambda l4, r: _rms(plant, tree, p, l4, r, cmd), argnums=(0, 1)))
+    f = lambda l4, r: vg(l4, r)[0]  # noqa: E731
     l4, r = jnp.asarray(-20.0), jnp.asarray(0.03)
-    gl, gr = g(l4, r)
+    gl, gr = vg(l4, r)[1]
     hl, hr = 1e-4 * 20, 1e-4 * 0.03
     fdl = (f(l4 + hl, r) - f(l4 - hl, r)) / (2 * hl)
     fdr = (f(l4, r + hr) - f(l4, r - hr)) / (2 * hr)

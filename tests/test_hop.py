@@ -182,16 +182,16 @@ def test_takeoff_velocity_gradient_matches_central_differences(plant, p):
         r = H.push_rollout(plant, p, prof, ref.d, H.DEFAULT_T_PUSH, 0.0)
         return r.vcom[1], r.min_contact_depth
 
-    f = jax.jit(run)
-    grad = jax.jit(jax.grad(lambda x: run(x)[0]))
+    # one compile: value_and_grad's value (and aux) serve the checks and the central differences
+    vg = jax.jit(jax.value_and_grad(run, has_aux=True))
     x = jnp.asarray(H.DEFAULT_PROFILE)
-    v, depth = f(x)
+    (v, depth), g = vg(x)
     assert float(depth) > 0.0, float(depth)  # in contact at every step of the push
     assert abs(float(v) - 1.0) < 0.05
-    g = np.asarray(grad(x))
+    g = np.asarray(g)
     assert np.all(np.isfinite(g))
     h = 1e-4
-    fd = np.array([(float(f(x.at[i].add(h))[0]) - float(f(x.at[i].add(-h))[0])) / (2 * h)
+    fd = np.array([(float(vg(x.at[i].add(h))[0][0]) - float(vg(x.at[i].add(-h))[0][0])) / (2 * h)
                    for i in range(x.shape[0])])
     err = np.max(np.abs(g - fd)) / np.max(np.abs(fd))
     assert err < 1e-2, (g, fd)

@@ -90,8 +90,10 @@ def test_gradients_match_finite_differences(kind, p, ideal, mjxp):
     plant = ideal if kind == "ideal" else mjxp
     r0 = jnp.asarray(0.03)
     u = 0.3 * jnp.cos(jnp.arange(N) * 0.1)
-    f = jax.jit(lambda r, u: _metric(plant, p, r, u))
-    gr, gu = jax.jit(jax.grad(lambda r, u: _metric(plant, p, r, u), argnums=(0, 1)))(r0, u)
+    # one compile: value_and_grad's value serves the central differences
+    vg = jax.jit(jax.value_and_grad(lambda r, u: _metric(plant, p, r, u), argnums=(0, 1)))
+    f = lambda r, u: vg(r, u)[0]  # noqa: E731
+    gr, gu = vg(r0, u)[1]
     h = 1e-6
     fd_r = (f(r0 + h, u) - f(r0 - h, u)) / (2 * h)
     assert abs(float(gr) - float(fd_r)) <= 1e-3 * abs(float(fd_r))

@@ -71,7 +71,7 @@ CONFIG = SC.BalanceConfig(imu_latency=0.005, observer=True)
 def rollout(plant, tree):
     f = jax.jit(lambda p, u, off: SC.balance_rollout(plant, tree, p, u, cx_offset=off, config=CONFIG))
     n = int(round(T_BALANCE / CONFIG.control_dt))
-    return lambda p, off: f(p, jnp.full(n, Q10), jnp.asarray(off))
+    return lambda p, off, u=None: f(p, jnp.full(n, Q10) if u is None else u, jnp.asarray(off))
 
 
 @pytest.fixture(scope="module")
@@ -79,17 +79,40 @@ def balanced_run(rollout, p):
     return rollout(p, OFFSET)
 
 
+@pytest.fixture(scope="module")
+def ref(plant, p):
+    """The reference state at q10 = 0.048 m (equilibrium, its q4 and holding voltage), jitted once."""
+    return jax.jit(lambda p: SC.reference_state(plant, p, Q10))(p)
+
+
+@pytest.fixture(scope="module")
+def eq(plant, p):
+    """The plant's static equilibrium at q10 = 0.048 m, jitted once (an eager call would dispatch
+    the Newton solve op by op)."""
+    return jax.jit(lambda p: SP.static_equilibrium(plant, p, Q10))(p)
+
+
+def _value_and_jacobian(f):
+    """x -> (f(x), aux, df/dx) of ``f(x) -> (y, aux)`` in one jitted function (forward mode:
+    jax.linearize, then the JVP over the basis), so a Newton loop and its Jacobian compile once."""
+    def fj(x):
+        y, jvp, aux = jax.linearize(f, x, has_aux=True)
+        return y, aux, jax.vmap(jvp, out_axes=1)(jnp.eye(x.shape[0], dtype=x.dtype))
+
+    return jax.jit(fj)
+
+
 # --------------------------------------------------------------------------------------------
 # The law on its own model, the observer
 # --------------------------------------------------------------------------------------------
 
 
-def test_law_places_the_poles_on_its_own_model(p, tree, plant):
+def test_law_places_the_poles_on_its_own_model(p, tree, eq):
     """Closed around the rigid-ankle model it assumes (q10'' imposed, q4'' from the q4 row of
     7.3), the law's linearisation at the balanced state has eigenvalues -1/Tc(q), -4.5, -4.5, -6
     (1/s). Tolerance 1e-3 1/s: the double pole at -4.5 splits by sqrt(round-off) (~3e-5 seen)."""
     pc = SC.controller_params(p)
-    q5 = SP.static_equilibrium(plant, p, Q10).qpos[3]
+    q5 = eq.qpos[3]
 
     def f(x):
         y, yd = x[:2], x[2:]
@@ -100,13 +123,14 @@ def test_law_places_the_poles_on_its_own_model(p, tree, plant):
         q4dd = (-C[1] - H[1, 2] * out.qdd) / H[1, 1]
         return jnp.concatenate([yd, jnp.stack([q4dd, out.qdd])]), out.Tc
 
-    F = jax.jit(lambda x: f(x)[0])
-    J = jax.jit(jax.jacfwd(lambda x: f(x)[0]))
-    x = jnp.array([float(SP.static_equilibrium(plant, p, Q10).qpos[2]), Q10, 0.0, 0.0])
+    fj = _value_and_jacobian(f)
+    x = jnp.array([float(eq.qpos[2]), Q10, 0.0, 0.0])
     for _ in range(4):  # Newton on q4: the rigid model's own balance (c_x = 0)
-        x = x.at[0].add(-F(x)[2] / J(x)[2, 0])
-    Tc = float(jax.jit(lambda x: f(x)[1])(x))
-    ev = np.sort(np.linalg.eigvals(np.asarray(J(x))).real)
+        F, _, J = fj(x)
+        x = x.at[0].add(-F[2] / J[2, 0])
+    _, Tc, J = fj(x)
+    Tc = float(Tc)
+    ev = np.sort(np.linalg.eigvals(np.asarray(J)).real)
     np.testing.assert_allclose(ev, np.sort([-1 / Tc, -4.5, -4.5, -6.0]), atol=1e-3)
 
 
@@ -174,12 +198,12 @@ def test_loop_closure_residual_below_0p1mm_while_balancing(balanced_run):
     print(f"\nmax loop residual {float(m.max_residual):.2e} m")
 
 
-def test_bumpless_start_holds_the_nut(balanced_run, plant, p):
+def test_bumpless_start_holds_the_nut(balanced_run, ref):
     """The integrator starts at the bumpless command (v + F/k_s), so the first servo voltages equal
     the static equilibrium's holding voltage (2.09 V at q10 = 0.048 m, q5 = 0.189 rad)
     to 5 %: the nut is supported from the first step instead of dropping from 0 V."""
     tr, _ = balanced_run
-    v_hold = float(SC.reference_state(plant, p, Q10).voltage)
+    v_hold = float(ref.voltage)
     assert abs(float(tr.voltage[0]) - v_hold) < 0.05 * v_hold, (float(tr.voltage[0]), v_hold)
 
 
@@ -217,23 +241,23 @@ def _reference_balance(plant, tree, p, u, cx_offset, config):
     return tr, SC.balance_metrics(tr, ref.q4, config, h, p.motor.battery)
 
 
-def test_balance_rollout_is_the_hop_loop_without_a_push(plant, tree, p):
+def test_balance_rollout_is_the_hop_loop_without_a_push(rollout, plant, tree, p):
     """``balance_rollout`` (the hop's closed loop, ``skippy.hop.skippy_loop``, on its no-push
     schedule) computes what the balance loop written out above computes (the former separate
     balance scan: SC.measure, ctrl.update with active = True and restart = False, SC.motor_substeps
-    with the servo on and v_ff = 0): 0.3 s = 300 periods, float64, a varying command u (+-2 mm
-    about 0.048 m, so the per-period input is exercised), a 5 mm CoM offset, a 5 ms latency and a
-    0.1 s observer delay (the observer's age gate switches on inside the run). Every trajectory
+    with the servo on and v_ff = 0): the 10 s run of the tests above (its compiled function,
+    CONFIG: 5 ms latency, the CoM observer, a 5 mm CoM offset), float64, with a varying command u
+    (+-2 mm about 0.048 m over the run, so the per-period input is exercised). Every trajectory
     row and every metric to 1e-12 (abs and rel): the same operations on the same numbers, so
-    only a different XLA fusion's round-off (~1e-16 relative) could separate them (measured:
-    max |diff| ~1e-18). A wrong schedule flag is far above that: one bumpless restart at period
-    150 in the reference moved q4 by 6e-4 rad and the force by 55 N (checked by hand once)."""
-    cfg = SC.BalanceConfig(imu_latency=0.005, observer=True, observer_delay=0.1)
-    n = 300
+    only a different XLA fusion's round-off (~1e-16 relative) could separate them (measured on a
+    0.3 s run: max |diff| ~1e-18). A wrong schedule flag is far above that: one bumpless restart
+    at period 150 in the reference moved q4 by 6e-4 rad and the force by 55 N (checked by hand
+    once)."""
+    cfg = CONFIG
+    n = int(round(T_BALANCE / cfg.control_dt))
     u = Q10 + 2e-3 * jnp.sin(2 * jnp.pi * jnp.arange(n) / n)
-    new = jax.jit(lambda p, u, off: SC.balance_rollout(plant, tree, p, u, cx_offset=off, config=cfg))
     old = jax.jit(lambda p, u, off: _reference_balance(plant, tree, p, u, off, cfg))
-    (tr, m), (tr0, m0) = new(p, u, OFFSET), old(p, u, OFFSET)
+    (tr, m), (tr0, m0) = rollout(p, OFFSET, u), old(p, u, OFFSET)
     assert bool(m0.balanced) and np.ptp(np.asarray(tr0.cxo)) > 1e-4  # the reference run is a real balance
     worst = {}
     for name in SC.BalanceTrajectory._fields + SC.BalanceMetrics._fields:
@@ -263,23 +287,25 @@ def _ankle_stiffness(plant, p, qpos):
         P9 = o[i9] + SP._rot(th[i9]) @ x9
         return S.energy(SP.ankle_spring(p), jnp.linalg.norm(P8 - P9))
 
-    return float(jax.grad(jax.grad(U))(qpos[3]))
+    return float(jax.jit(jax.grad(jax.grad(U)))(qpos[3]))
 
 
-def _closed_loop_eigs(p, tree, plant, k5, ankle_rate):
+def _closed_loop_eigs(p, tree, eq, k5, ankle_rate):
     """Eigenvalues (1/s) of the law on the tree with q5 free on a torsional spring k5 (N m/rad)
     about the static q5 (q10'' imposed as commanded; q4, q5 measured exactly; the law's momenta
-    with the measured q5' when ``ankle_rate``, else q5' = 0 as in 7.1)."""
-    eq = SP.static_equilibrium(plant, p, Q10)
+    with the measured q5' when ``ankle_rate``, else q5' = 0 as in 7.1: the rate enters as
+    ``rate * q5'`` with rate 1 or 0, and 0 adds exactly nothing to L and L'' or their
+    derivatives, so both laws share one compiled function)."""
     x0 = jnp.stack([eq.qpos[2], eq.qpos[3], jnp.asarray(Q10), 0.0, 0.0, 0.0])
     x = x0
+    rate = jnp.asarray(1.0 if ankle_rate else 0.0)
     for _ in range(6):  # the loop's own equilibrium (c_x = 0 in the law's model)
-        J = _loop_jac(p, tree, k5, x0, x, ankle_rate)
-        x = x.at[:3].add(jnp.linalg.lstsq(J[3:, :3], -_loop_f(p, tree, k5, x0, x, ankle_rate)[3:])[0])
-    return np.linalg.eigvals(np.asarray(_loop_jac(p, tree, k5, x0, x, ankle_rate)))
+        F, J = _loop_fj(p, tree, k5, x0, x, rate)
+        x = x.at[:3].add(jnp.linalg.lstsq(J[3:, :3], -F[3:])[0])
+    return np.linalg.eigvals(np.asarray(_loop_fj(p, tree, k5, x0, x, rate)[1]))
 
 
-def _loop_f_impl(p, tree, k5, x0, x, ankle_rate):
+def _loop_f_impl(p, tree, k5, x0, x, rate):
     pc = SC.controller_params(p)
     q5e = x0[1]
 
@@ -295,18 +321,21 @@ def _loop_f_impl(p, tree, k5, x0, x, ankle_rate):
 
     tau0 = dyn(x0)[1][1]  # the spring's preload: static balance of the q5 row at x0
     out = SC.control_law(tree, pc, jnp.stack([x[0], x[2]]), jnp.stack([x[3], x[5]]), x[1], Q10,
-                         q5d=x[4] if ankle_rate else None)
+                         q5d=rate * x[4])
     HG, CG = dyn(x)
     a = jnp.linalg.solve(HG[:2, :2], jnp.stack([-CG[0] - HG[0, 2] * out.qdd,
                                                  -CG[1] + tau0 - k5 * (x[1] - q5e) - HG[1, 2] * out.qdd]))
     return jnp.concatenate([x[3:], jnp.stack([a[0], a[1], out.qdd])])
 
 
-_loop_f = jax.jit(_loop_f_impl, static_argnums=5)
-_loop_jac = jax.jit(jax.jacfwd(_loop_f_impl, argnums=4), static_argnums=5)
+@jax.jit
+def _loop_fj(p, tree, k5, x0, x, rate):
+    """(f, df/dx) of the linearised loop in one compiled function (forward mode)."""
+    y, jvp = jax.linearize(lambda x: _loop_f_impl(p, tree, k5, x0, x, rate), x)
+    return y, jax.vmap(jvp, out_axes=1)(jnp.eye(x.shape[0], dtype=x.dtype))
 
 
-def test_literal_law_is_unstable_on_the_nominal_ankle_and_the_ankle_rate_fixes_it(p, tree, plant):
+def test_literal_law_is_unstable_on_the_nominal_ankle_and_the_ankle_rate_fixes_it(p, tree, plant, eq):
     """Linearisation at the operating point, with the plant's ankle stiffness there (67 N m/rad,
     measured here from the spring's energy): eq. 7.1's q5' = 0 law has an unstable oscillatory
     pair (measured 1.61 +- 4.93j 1/s: bound max Re > 0.5, |Im| > 2); the law with the measured
@@ -314,15 +343,14 @@ def test_literal_law_is_unstable_on_the_nominal_ankle_and_the_ankle_rate_fixes_i
     -4.2 +- 15.7j), and stays so with the spring twice and four times as stiff. The simulation
     of the same law on the MJX plant is the 10 s must-show test above. Bounds are far from the
     measured values, not tuned."""
-    eq = SP.static_equilibrium(plant, p, Q10)
     k_nom = _ankle_stiffness(plant, p, eq.qpos)
     assert 50.0 < k_nom < 90.0, k_nom
-    ev_lit = _closed_loop_eigs(p, tree, plant, k_nom, False)
+    ev_lit = _closed_loop_eigs(p, tree, eq, k_nom, False)
     unstable = ev_lit[ev_lit.real > 0]
     assert unstable.size and np.max(unstable.real) > 0.5 and np.max(np.abs(unstable.imag)) > 2.0, ev_lit
     worst = []
     for k in (k_nom, 2 * k_nom, 4 * k_nom):
-        ev = _closed_loop_eigs(p, tree, plant, k, True)
+        ev = _closed_loop_eigs(p, tree, eq, k, True)
         assert np.max(ev.real) < -1.0, (k, ev)
         worst.append(float(np.max(ev.real)))
     print(f"\nankle stiffness {k_nom:.1f} N m/rad; q5' = 0 law: unstable {np.round(unstable, 2)}; "

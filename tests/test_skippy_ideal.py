@@ -20,18 +20,19 @@ from skippy_jax.skippy.model import balanced_q
 def test_passive_energy_conservation():
     p = sj.load("models/skippy2d.toml")
     mx0 = si.build(p)
-    q = balanced_q(apply_tree_params(mx0, p), p.kine, jnp.asarray(0.048), 0.0, p.contact.radius)
-    s0 = si.SkippyIdealState(y=jnp.stack([q[3] + 0.05, q[4], q[9]]), yd=jnp.zeros(3), t=jnp.zeros(()))
 
-    def run(s):
+    def run(p):  # one compiled function: start state, rollout and energies (eager calls of the
+        # kinematics would dispatch op by op)
+        q = balanced_q(apply_tree_params(mx0, p), p.kine, jnp.asarray(0.048), 0.0, p.contact.radius)
+        s0 = si.SkippyIdealState(y=jnp.stack([q[3] + 0.05, q[4], q[9]]), yd=jnp.zeros(3), t=jnp.zeros(()))
+
         def body(s, _):
             s = si.step(mx0, p, s, 0.0, hysteresis=False)
             return s, s
-        sT, traj = jax.lax.scan(body, s, None, length=1500)
+        sT, traj = jax.lax.scan(body, s0, None, length=1500)
         sub = jax.tree_util.tree_map(lambda x: x[::100], traj)  # energy at 15 instants
-        return sT, jax.vmap(lambda st: si.energy(mx0, p, st))(sub)
+        return s0, sT, jax.vmap(lambda st: si.energy(mx0, p, st))(sub), si.energy(mx0, p, s0)
 
-    sT, E = jax.jit(run)(s0)
-    E0 = si.energy(mx0, p, s0)
+    s0, sT, E, E0 = jax.jit(run)(p)
     assert float(jnp.max(jnp.abs(sT.y - s0.y))) > 0.05  # it really moved
     assert float(jnp.max(jnp.abs(E - E0)) / jnp.abs(E0)) < 1e-6

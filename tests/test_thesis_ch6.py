@@ -32,43 +32,61 @@ def p002():
     return sj.load("models/rolling_dp.toml", **{"contact.radius": 0.02})
 
 
-def test_fig_6_3_point_vs_rolling(cmd, p002):
+R1 = [0.0, 0.02, 0.04, 0.06, 0.08, 0.10]  # Fig. 6.4
+R2 = [0.20, 0.225, 0.25]  # Fig. 6.7
+
+
+@pytest.fixture(scope="module")
+def radius_sweep(cmd, p002):
+    """Figs. 6.4 and 6.7's radii in one vmapped call (one compile, as ``skippy reproduce ch6``):
+    rolling controller, ideal plant; element 1 is the r = 0.02 robot of Figs. 6.3 and 6.6."""
+    return S.run(p002, cmd, plant="ideal", controller="rolling", sweep={"contact.radius": R1 + R2})
+
+
+def _element(tree, i):
+    return jax.tree_util.tree_map(lambda a: np.asarray(a)[i], tree)
+
+
+def test_fig_6_3_point_vs_rolling(cmd, p002, radius_sweep):
     """Point-foot controller on the r = 0.02 plant: RMS error >= 3x the rolling controller's, both
-    balance (Fig. 6.3). Measured: 0.384 vs 0.094 rad (x4.1)."""
-    out = {c: S.run(p002, cmd, plant="ideal", controller=c)[1] for c in ("point", "rolling")}
-    assert bool(out["point"].balanced) and bool(out["rolling"].balanced)
-    assert float(out["point"].rms_error) >= 3 * float(out["rolling"].rms_error)
+    balance (Fig. 6.3). Measured: 0.384 vs 0.094 rad (x4.1). The rolling run is the sweep's
+    r = 0.02 element."""
+    point = S.run(p002, cmd, plant="ideal", controller="point")[1]
+    rolling = _element(radius_sweep[1], 1)
+    assert bool(point.balanced) and bool(rolling.balanced)
+    assert float(point.rms_error) >= 3 * float(rolling.rms_error)
 
 
-def test_fig_6_4_6_7_radius_sweeps(cmd, p002):
-    """Figs. 6.4/6.7: one vmapped sweep over r = 0..0.10 and one over 0.20..0.25. The error grows with
-    r up to 0.08 and is much larger (> 2x) at 0.10; 0.20-0.25 track, more accurately as r grows.
+def test_fig_6_4_6_7_radius_sweeps(cmd, radius_sweep):
+    """Figs. 6.4/6.7: r = 0..0.10 and 0.20..0.25 (one vmapped sweep). The error grows with r up to
+    0.08 and is much larger (> 2x) at 0.10; 0.20-0.25 track, more accurately as r grows.
     Fig. 6.6: the lean in anticipation before the first ramp has opposite signs at r = 0.02 (Gv > 0)
     and r = 0.2 (Gv < 0)."""
-    r1 = [0.0, 0.02, 0.04, 0.06, 0.08, 0.10]
-    tr1, m1, _ = S.run(p002, cmd, plant="ideal", controller="rolling", sweep={"contact.radius": r1})
-    e1 = np.asarray(m1.rms_error)
-    assert np.all(np.asarray(m1.balanced))
+    tr, m, _ = radius_sweep
+    e = np.asarray(m.rms_error)
+    e1, e2 = e[:len(R1)], e[len(R1):]
+    assert np.all(np.asarray(m.balanced))
     assert np.all(np.diff(e1[:5]) > 0) and e1[5] > 2 * e1[4]
-    r2 = [0.20, 0.225, 0.25]
-    tr2, m2, _ = S.run(p002, cmd, plant="ideal", controller="rolling", sweep={"contact.radius": r2})
-    e2 = np.asarray(m2.rms_error)
-    assert np.all(np.asarray(m2.balanced))
     assert np.all(np.diff(e2) < 0)
     k = int(np.argmax(np.abs(np.diff(cmd.q)) > 1e-6)) - 50
-    assert np.sign(np.asarray(tr1.y)[1, k, 0]) == -np.sign(np.asarray(tr2.y)[0, k, 0]) != 0
+    y = np.asarray(tr.y)
+    assert np.sign(y[1, k, 0]) == -np.sign(y[len(R1), k, 0]) != 0
 
 
 def test_fig_6_12_6_13_wheel(cmd):
     """Stick on a wheel: tracks the Ch.6 trajectory balanced (Fig. 6.12); with the velocity command
-    (q2 = integral of v/r, Sec. 6.1.7) the steady travel speed is within 5 % of v (Fig. 6.13)."""
+    (q2 = integral of v/r, Sec. 6.1.7) the steady travel speed is within 5 % of v (Fig. 6.13). The
+    velocity command lasts as long as the Ch.6 command (same shape: one compiled rollout for both)."""
     w = sj.load("models/wheel.toml")
     _, m, _ = S.run(w, cmd, plant="ideal", controller="rolling")
     assert bool(m.balanced)
     v, r = 0.5, float(w.contact.radius)
-    vc = cmds.constant_velocity(1e-3, v=v, r=r, t_ramp=1.0, t_start=1.0, duration=8.0)
+    n = len(cmd.q)
+    assert n * 1e-3 >= 8.0
+    vc = cmds.constant_velocity(1e-3, v=v, r=r, t_ramp=1.0, t_start=1.0, duration=n * 1e-3)
+    vc = cmds.Command(*(np.asarray(x)[:n] for x in vc))
     tr, m, _ = S.run(w, vc, plant="ideal", controller="rolling")
-    speed = -r * np.asarray(tr.yd)[6000:, 0]
+    speed = -r * np.asarray(tr.yd)[6000:8000, 0]
     assert bool(m.balanced)
     assert abs(np.mean(speed) - v) < 0.05 * v
 
@@ -76,21 +94,22 @@ def test_fig_6_12_6_13_wheel(cmd):
 def test_fig_6_15_to_6_18_slope(cmd):
     """Sec. 6.2 (Table 6.3 robot, lambda4 = -20): on a -22.5 deg slope the slope controller (RS)
     tracks better than the flat rolling one (RC) (Fig. 6.15); the sweep -pi/4..pi/4 runs balanced in
-    one vmapped call (Figs. 6.16-6.18)."""
+    one vmapped call (Figs. 6.16-6.18); RS is that sweep's -pi/8 element."""
     h = sj.load("models/rolling_dp_hw.toml", **{"contact.slope": -np.pi / 8, "control.lambda4": -20.0})
     rc = S.run(h, cmd, plant="ideal", controller="rolling")[1]
-    rs = S.run(h, cmd, plant="ideal", controller="slope")[1]
-    assert bool(rc.balanced) and bool(rs.balanced)
-    assert float(rs.rms_error) < float(rc.rms_error)
     slopes = [-np.pi / 4, -np.pi / 8, 0.0, np.pi / 8, np.pi / 4]
     _, m, _ = S.run(h, cmd, plant="ideal", controller="slope", sweep={"contact.slope": slopes})
+    rs = _element(m, 1)
+    assert bool(rc.balanced) and bool(rs.balanced)
+    assert float(rs.rms_error) < float(rc.rms_error)
     assert np.all(np.asarray(m.balanced))
 
 
-def test_ideal_and_mjx_agree_on_ch6(cmd, p002):
+def test_ideal_and_mjx_agree_on_ch6(cmd, p002, radius_sweep):
     """The two plants on the Ch.6 trajectory (r = 0.02, rolling controller): the RMS difference of q2
-    is well below (< 10 %) the tracking error itself. Measured 2.1e-3 vs 0.094 rad."""
-    tri, mi, _ = S.run(p002, cmd, plant="ideal", controller="rolling")
+    is well below (< 10 %) the tracking error itself. Measured 2.1e-3 vs 0.094 rad. The ideal run
+    is the sweep's r = 0.02 element."""
+    tri, mi = _element(radius_sweep[0], 1), _element(radius_sweep[1], 1)
     trm, mm, _ = S.run(p002, cmd, plant="mjx", controller="rolling")
     diff = float(np.sqrt(np.mean((np.asarray(trm.y)[:, 1] - np.asarray(tri.y)[:, 1]) ** 2)))
     assert bool(mm.balanced)

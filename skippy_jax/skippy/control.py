@@ -67,6 +67,7 @@ costs the same in float32 on CPU).
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import NamedTuple
 
 import jax
@@ -614,7 +615,13 @@ class _Ref(NamedTuple):
 
 
 def reference_state(plant: SP.SkippyPlant, p: Params, q10=REFERENCE_Q10):
-    """Static equilibrium at ``q10`` (m) as plant data (forward-filled) and its q4 (rad)."""
+    """Static equilibrium at ``q10`` (m) as plant data (forward-filled) and its q4 (rad).
+    Jitted (``plant`` static): an eager ``mjx.forward`` would dispatch op by op."""
+    return _reference_state_jit(plant, p, jnp.asarray(q10))
+
+
+@functools.partial(jax.jit, static_argnames=("plant",))
+def _reference_state_jit(plant: SP.SkippyPlant, p: Params, q10):
     d = SP.skippy_init(plant, p, q10)
     d = mjx.forward(SP.plant_model(plant, p), d)
     return _Ref(d=d, q4=d.qpos[plant.qpos["q4"]], voltage=d.ctrl[0])
