@@ -53,11 +53,15 @@ def total_mass(mx: mjx.Model) -> jax.Array:
     return jnp.sum(mx.body_mass)
 
 
+def mass_center(m: jax.Array, x: jax.Array) -> jax.Array:
+    """The mass-weighted mean sum_b m_b x_b / sum_b m_b of per-body points (or velocities) ``x``
+    (nb, k) with masses ``m`` (nb,): the CoM, written once for every model of both families."""
+    return jnp.sum(m[:, None] * x, axis=0) / jnp.sum(m)
+
+
 def com(mx: mjx.Model, d: mjx.Data) -> jax.Array:
     """Whole-robot CoM (x, z) in the world (m), from the body masses and CoM positions."""
-    m = mx.body_mass
-    c = jnp.sum(m[:, None] * d.xipos, axis=0) / jnp.sum(m)
-    return c[jnp.array([0, 2])]
+    return mass_center(mx.body_mass, d.xipos)[jnp.array([0, 2])]
 
 
 # --------------------------------------------------------------------------------------------

@@ -78,7 +78,7 @@ from skippy_jax.signals import filters
 from skippy_jax.physics import motor as M
 from skippy_jax.skippy import plant as SP
 from skippy_jax.physics import springs as sp
-from skippy_jax.physics.balance import gains
+from skippy_jax.physics.balance import gains, mass_center
 from skippy_jax.skippy.kinematics import hopper_gq_checked
 from skippy_jax.params import Params
 from skippy_jax.skippy.info import apply_tree_params, skippy_controller_model
@@ -563,14 +563,9 @@ def _n_substeps(p: Params) -> int:
 def plant_com(plant: SP.SkippyPlant, p: Params, qpos, qvel):
     """Whole-robot CoM (x, z) (m) and its velocity (m/s) from the plant's planar kinematics
     (:func:`skippy_plant.planar_frames`, the same numbers as the MJCF); velocity by a JVP."""
-    D = SP._design(p)
-
     def com(qp):
-        o, th = SP.planar_frames(plant, p, qp)
-        nb = o.shape[0]
-        c = o + jnp.einsum("bij,bj->bi", jax.vmap(SP._rot)(th), D.com[:nb].astype(qp.dtype))
-        m = D.mass[:nb].astype(qp.dtype)
-        return jnp.sum(m[:, None] * c, 0) / jnp.sum(m)
+        c, _, m, _ = SP.body_coms(plant, p, qp)
+        return mass_center(m, c)
 
     return jax.jvp(com, (qpos,), (qvel.astype(qpos.dtype),))
 

@@ -93,6 +93,7 @@ from skippy_jax.physics import motor as M
 from skippy_jax.skippy import control as SC
 from skippy_jax.skippy import plant as SP
 from skippy_jax.params import Params, check_option, shipped_section
+from skippy_jax.physics.balance import mass_center
 from skippy_jax._compat import mjx
 
 __all__ = ["HopConfig", "HopTrajectory", "HopMetrics", "profile_voltage", "skippy_loop", "hop_rollout",
@@ -544,22 +545,16 @@ def plant_momentum(plant: SP.SkippyPlant, p: Params, qpos, qvel):
     the MJCF's numbers; the nut and push rod slide without rotating relative to their parents).
     In flight the last two are conserved (gravity has no moment about the CoM): smooth objectives
     for a take-off that leads to a recoverable landing."""
-    D = SP._design(p)
     dtype = qpos.dtype
+    _, _, m, I = SP.body_coms(plant, p, qpos)
 
     def bodies(qp):
-        o, th = SP.planar_frames(plant, p, qp)
-        nb = o.shape[0]
-        c = o + jnp.einsum("bij,bj->bi", jax.vmap(SP._rot)(th), D.com[:nb].astype(dtype))
+        c, th, _, _ = SP.body_coms(plant, p, qp)
         return c, th
 
     (c, th), (v, w) = jax.jvp(bodies, (qpos,), (qvel.astype(dtype),))
-    nb = c.shape[0]
-    m = D.mass[:nb].astype(dtype)
-    I = D.inertia[:nb].astype(dtype)
-    M_ = jnp.sum(m)
-    com = jnp.sum(m[:, None] * c, 0) / M_
-    vcom = jnp.sum(m[:, None] * v, 0) / M_
+    com = mass_center(m, c)
+    vcom = mass_center(m, v)
     r, dv = c - com, v - vcom
     L = jnp.sum(m * (r[:, 0] * dv[:, 1] - r[:, 1] * dv[:, 0]) + I * w)
     return com, vcom, L

@@ -126,7 +126,7 @@ def info(p: Params) -> dict:
     @jax.jit
     def run(p):
         mx_p = apply_tree_params(mx, p)
-        q = balanced_q(mx_p, p.kine, jnp.asarray(REFERENCE_Q10), 0.0, p.contact.radius)
+        q = balanced_q(mx_p, p.kine, jnp.asarray(p.hop.q10_ref), 0.0, p.contact.radius)
         cm = skippy_controller_model(mx, p, q, jnp.zeros(10), mx=mx_p)
         return q, cm
 
@@ -141,7 +141,7 @@ def info(p: Params) -> dict:
         "G_omega": None,
         "lean_q1": f(q[3]),
         "reference_q": f(q),
-        "reference_q10": REFERENCE_Q10,
+        "reference_q10": float(np.asarray(p.hop.q10_ref)),
         "Y1": f(cm.bal.Y1),
         "Y2": f(cm.bal.Y2),
         "D": f(cm.bal.D),

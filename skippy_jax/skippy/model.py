@@ -65,6 +65,7 @@ import numpy as np
 from mujoco import mjx
 
 from skippy_jax.params import Params
+from skippy_jax.physics.balance import mass_center
 from skippy_jax._mjcf import num, xz
 
 __all__ = [
@@ -239,9 +240,7 @@ def tree_com(mx: mjx.Model, q: jax.Array) -> jax.Array:
     """Whole-robot CoM (x, y) in the thesis's 2D world frame (m) at configuration ``q`` (10,)."""
     d = mjx.make_data(mx)
     d = mjx.kinematics(mx, d.replace(qpos=jnp.asarray(q, d.qpos.dtype)))
-    m = mx.body_mass
-    c = jnp.sum(m[:, None] * d.xipos, axis=0) / jnp.sum(m)
-    return c[jnp.array([0, 2])]
+    return mass_center(mx.body_mass, d.xipos)[jnp.array([0, 2])]
 
 
 def balanced_q(mx: mjx.Model, kine, q10, q5=0.0, rtoe=0.0) -> jax.Array:

@@ -144,6 +144,7 @@ from skippy_jax.physics import springs as sp
 from skippy_jax.physics.motor import screw_gear
 from skippy_jax.skippy.kinematics import hopper_gq_checked
 from skippy_jax.params import Params
+from skippy_jax.physics.balance import mass_center
 from skippy_jax.skippy.model import EPS_ROG, loop_points, tree_geometry
 from skippy_jax._mjcf import num, xz
 
@@ -687,6 +688,18 @@ def planar_frames(plant: SkippyPlant, p: Params, qpos):
     return jnp.stack(o), jnp.stack(th)
 
 
+def body_coms(plant: SkippyPlant, p: Params, qpos):
+    """(c (nb, 2) m, th (nb,) rad, m (nb,) kg, I (nb,) kg m^2): each body's CoM in the world and
+    its angle, mass and inertia at ``qpos`` (:func:`planar_frames` and the design's CoMs: the
+    same numbers as the MJCF). The CoM sum, momentum and equilibrium all start from these."""
+    D = _design(p)
+    o, th = planar_frames(plant, p, qpos)
+    nb = o.shape[0]
+    dt = qpos.dtype
+    c = o + jnp.einsum("bij,bj->bi", jax.vmap(_rot)(th), D.com[:nb].astype(dt))
+    return c, th, D.mass[:nb].astype(dt), D.inertia[:nb].astype(dt)
+
+
 def potential_energy(plant: SkippyPlant, p: Params, qpos) -> jax.Array:
     """Gravity plus spring potential energy (J) at ``qpos``; gravity zero at z = 0 (world)."""
     D = _design(p)
@@ -764,12 +777,8 @@ def _static_equilibrium(plant: SkippyPlant, p: Params, q10, q5, free_q5: bool,
     # toe centre; the contact point is r (sin a, -cos a) from it: x_com(q4) = rho sin(beta - q4))
     u0 = jnp.zeros(nu, dt)
     qpos0, _ = config(u0, q10)
-    o, th = planar_frames(plant, p, qpos0)
-    D = _design(p)
-    nb = o.shape[0]
-    com = o + jnp.einsum("bij,bj->bi", jax.vmap(_rot)(th), D.com[:nb].astype(dt))
-    m = D.mass[:nb].astype(dt)
-    c = jnp.sum(m[:, None] * com, 0) / jnp.sum(m) - qpos0[:2]
+    com, _, m, _ = body_coms(plant, p, qpos0)
+    c = mass_center(m, com) - qpos0[:2]
     rho = jnp.sqrt(c @ c)
     u0 = u0.at[0].set(jnp.arctan2(c[0], c[1]) - jnp.arcsin(r * jnp.sin(a) / rho))
     v0 = jnp.concatenate([u0, q10[None]]) if main else u0
