@@ -65,8 +65,9 @@ def main(argv=None):
         mean = K.load_profile(a.start) if a.start else K.default_profile(p)
     plant = SP.build_skippy_plant(p)
     tree = SC.build_controller_tree(p)
-    cfg = H.HopConfig(balance=SC.BalanceConfig.from_params(p, imu_latency=0.005, observer_delay=0.3),
-                      landing=a.landing, t_land=a.t_land, t_total=a.t_total)
+    bc = SC.BalanceConfig.from_params(p, imu_latency=0.005,
+                                      observer_delay=float(np.asarray(p.hop.observer_delay)))
+    cfg = H.HopConfig(balance=bc, landing=a.landing, t_land=a.t_land, t_total=a.t_total)
     std = np.full(mean.shape, a.std)
     if a.gains:
         mean = np.concatenate([mean, [float(v) for v in a.gains.split(",")]])
