@@ -60,3 +60,27 @@ def test_torque_beyond_the_slip_limit_is_reported(wide_foot, tmp_path):
     small = cmds.smooth_step(1e-3, amplitude=0.01, t_step=0.1, rise=0.3, duration=0.6)
     _, ms, _ = S.run(q, small, plant="ideal", controller="rolling")
     assert bool(ms.within_limits), ms
+
+
+def test_skippy_runs_are_keyed_by_structure_not_by_object():
+    """The Skippy hop and balance runs (app.skippy_run) are module-level jits with the plant, the
+    controller tree and the config static: two plants built from the same model compare and
+    hash equal (by their MJCF text), as do the wrapped trees, so the second run of a model finds
+    the first's compiled rollout whatever its traced values that the MJCF does not hold (poles,
+    profile, offsets); a model with other nominal numbers or another structure (the main springs)
+    is a new key. This
+    checks the keys without compiling a Skippy rollout (the compile count itself is measured on
+    the DP loop above)."""
+    from skippy_jax.app import skippy_run as K
+    from skippy_jax.skippy import plant as SP
+
+    p = sj.load("models/skippy2d.toml")
+    a, b = SP.build_skippy_plant(p), SP.build_skippy_plant(sj.load("models/skippy2d.toml"))
+    assert a == b and hash(a) == hash(b)
+    (pa, ta), (pb, tb) = K._models(p), K._models(p.set("control.lambda4", -7.0))  # not in the MJCF
+    assert pa == pb and ta == tb and hash(ta) == hash(tb)
+    # a design number is written into the MJCF (the static model's nominal values): a new key
+    assert K._models(p.set("dyn.torso_m", 4.5))[0] != pa
+    assert K._jitted() is K._jitted()
+    pm = p.set("springs.main_enabled", True)
+    assert SP.build_skippy_plant(pm) != a
