@@ -2,8 +2,8 @@
 vmapped batch, count the hops that re-balance.
 
 ``python -m experiments.hop_robustness [--main-springs] [--n 12] [--dv 0.2] [--dg 0.2] [--seed 0]``:
-the model's default profile and landing gains (``skippy_sim.default_profile``,
-``skippy_sim.default_landing``); hop 0 unperturbed, the others with N(0, ``dv``) V added to every
+the model's default profile and landing gains (``app.skippy_run.default_profile``,
+``app.skippy_run.default_landing``); hop 0 unperturbed, the others with N(0, ``dv``) V added to every
 profile sample and each gain scaled by U(1 -+ ``dg``). 6 s hops, float64, the MJX plant, 5 ms IMU
 latency. Prints one line per hop and the count. Measured (2-core CPU, ~70 s each): rigid 9 of 12,
 main springs 5 of 12 re-balanced (seed 0).

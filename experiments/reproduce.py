@@ -295,7 +295,7 @@ def _plot_qr(path, t, y, p, slopes):
 def _ch7_balance(out: Path, s: Summary, key: str, p, title: str, **kw) -> tuple[dict, np.ndarray]:
     """10 s of balance at q10 = 0.048 m, 5 ms IMU latency, 5 mm CoM-estimate offset (observer on):
     run, write ``out/key``, keep the metrics; returns them (and the trajectory's q4). ``kw`` go
-    to :func:`skippy_sim.run_balance` (``ankle_rate``)."""
+    to :func:`app.skippy_run.run_balance` (``ankle_rate``)."""
     from skippy_jax.app import skippy_run as K
 
     tr, m, info = K.run_balance(p, duration=10.0, imu_latency_ms=5.0, cx_offset=0.005, **kw)

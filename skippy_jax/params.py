@@ -237,7 +237,7 @@ _DP = {
     "body2.com_x": _any("m", default=0.0),
     "body2.com_y": _any("m"),
     "body2.length": _nonneg("m", "drawing length", default=0.3),
-    # The crossbar motor (Maxon DCX22L GB KL, physics.motor.dcx22l_capstan; dp.motor_loop.
+    # The crossbar motor (Maxon DCX22L GB KL, physics.motor.dcx22l_capstan; dp.loop.
     # motor_from_params). No defaults: the model files hold them with their sources.
     "actuator.kt": _pos("N m/A", "torque constant = back-EMF constant ke (SI)"),
     "actuator.R": _pos("ohm", "terminal resistance"),

@@ -9,7 +9,7 @@ Commands (``--command``):
   (``springs.main_enabled = true``), or a CSV file of samples (``--profile``, header ``V``); every
   option left None takes the model file's ``[hop]`` value.
 * ``balance``: ``duration`` s of balance at a constant q10 (default ``hop.q10_ref``;
-  :func:`skippy_control.balance_rollout`).
+  :func:`skippy.control.balance_rollout`).
 
 Both run in motor mode (1 kHz controller -> integrated q10 acceleration -> 5 kHz velocity servo ->
 the DC motor in the plant), with the IMU latency and CoM-estimate offset given, the CoM observer

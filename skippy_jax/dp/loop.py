@@ -37,7 +37,7 @@ torque clip), so the rotor's inertia acts on q2 as the reflected inertia ``J G^2
 replacement on the tree's model, whose mass matrix (MJX ``crb``) then carries ``J G^2`` on the q2
 diagonal, integrated with the ideal plant's RK4 (:func:`plants.dp_ideal_accel`). The armature is
 a traced value (the motor's ``rotor_inertia`` and ``gear``); the derived fields MJX does not
-recompute (``dof_invweight0``) only scale the mjx plant's contact softness (mjcf.apply_params).
+recompute (``dof_invweight0``) only scale the mjx plant's contact softness (dp.model.apply_params).
 The controller's own model does not include it: the controller's acceleration output does not
 depend on H22 (rows 0-1 of eq. 4.22), only its torque does, which motor mode does not use.
 
@@ -268,7 +268,7 @@ def closed_loop(plant: pl.Plant, tree: DPModel, p: Params, ctrl_params: Params, 
       y0: initial true [q1, q2] (rad); default: balanced lean at ``qc[0]``, at rest.
       sensors: traced sensor numbers (:class:`SensorParams`). motor: the actuator
         (default :func:`motor_from_params`). options: static options (:class:`LoopOptions`).
-      law: ``controller.control_law`` or ``rwp.control_law`` (same signature).
+      law: ``dp.control.control_law`` or ``rwp.control_law`` (same signature).
       substeps: plant (and servo) steps per control period (static; 5 = 5 kHz at 1 kHz).
       control_dt: controller period, s (static).
     Returns:

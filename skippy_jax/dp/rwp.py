@@ -114,7 +114,7 @@ def control_law(tree: DPModel, ctrl_params: Params, y, yd, u, Tc_star, *, contac
 
 
 def make_control_law(consts: dyn.RWPConstants):
-    """:func:`control_law` with its constants bound: a drop-in for ``controller.control_law``.
+    """:func:`control_law` with its constants bound: a drop-in for ``dp.control.control_law``.
 
     Build it inside the traced function (``consts`` are traced arrays)::
 

@@ -101,7 +101,7 @@ def dcx22l_capstan(gear: float = 12.5, battery_voltage: float = 18.0,
     """Crossbar actuator of Chs. 4-6: Maxon DCX22L GB KL 18 V, friction capstan, Pololu G2 24v13.
 
     The double-pendulum model files hold these numbers in ``[actuator]`` (with these notes) and
-    :func:`skippy_jax.dp.motor_loop.motor_from_params` passes them all in; the defaults here are
+    :func:`skippy_jax.dp.loop.motor_from_params` passes them all in; the defaults here are
     the same numbers, for use without a model file (tests/test_model_data.py checks they agree).
 
     Numbers and sources:

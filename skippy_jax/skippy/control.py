@@ -562,7 +562,7 @@ def _n_substeps(p: Params) -> int:
 
 def plant_com(plant: SP.SkippyPlant, p: Params, qpos, qvel):
     """Whole-robot CoM (x, z) (m) and its velocity (m/s) from the plant's planar kinematics
-    (:func:`skippy_plant.planar_frames`, the same numbers as the MJCF); velocity by a JVP."""
+    (:func:`skippy.plant.planar_frames`, the same numbers as the MJCF); velocity by a JVP."""
     def com(qp):
         c, _, m, _ = SP.body_coms(plant, p, qp)
         return mass_center(m, c)

@@ -1,10 +1,10 @@
 """Skippy's hop (thesis Sec. 7.4) as a phase machine inside one ``lax.scan``: the Skippy family's
 one closed loop.
 
-:func:`skippy_loop` is that loop (per 1 kHz period: :func:`skippy_control.measure`, the balance
-controller's update, :func:`skippy_control.plant_com`, :func:`skippy_control.motor_substeps`) on
+:func:`skippy_loop` is that loop (per 1 kHz period: :func:`skippy.control.measure`, the balance
+controller's update, :func:`skippy.control.plant_com`, :func:`skippy.control.motor_substeps`) on
 a schedule of phases (:class:`HopConfig`); :func:`hop_rollout` is the hop with its metrics, and
-:func:`skippy_control.balance_rollout` is the same loop on the no-push schedule
+:func:`skippy.control.balance_rollout` is the same loop on the no-push schedule
 (:meth:`HopConfig.balance_schedule`: balance at a command sequence ``u`` throughout).
 
 The experiment: balance at the leg-angle command q10 = 0.048 m; switch the balance controller off
@@ -32,7 +32,7 @@ Switching the controller back on. ``reengage = "time"``: at t_balance + t_push +
 ``"touchdown"``: the first control period whose toe height falls below ``touch_height`` after the
 toe has been above ``lift_height`` (a height test on the toe sphere; the plant's contact has no
 force sensor). The acceleration integrator restarts bumplessly (the servo's first voltage supplies
-the law's nut force, :func:`skippy_control.bumpless_velocity_command`), the CoM observer resumes
+the law's nut force, :func:`skippy.control.bumpless_velocity_command`), the CoM observer resumes
 from its value before the push, and the q10 command returns from where the nut is at that moment
 to q_ref along q_c(s) = q_ref + (q_on - q_ref) exp(-s / t_return), fed to the law as
 u = q_c + alpha1 q_c' + alpha2 q_c'' (4.19 with the zeros at lambda2 = lambda3; causal: the
@@ -132,7 +132,7 @@ def _num(x) -> float:
 class HopConfig:
     """Static options of the hop (hashable: a ``jit`` static argument). Times in s, lengths in m.
 
-    balance: the balance loop's options (:class:`skippy_control.BalanceConfig`).
+    balance: the balance loop's options (:class:`skippy.control.BalanceConfig`).
     t_balance: balancing before the push; t_push: the profile's duration.
     reengage: "time" (at t_push end + ``t_off``) or "touchdown" (toe height test, then
       ``t_settle`` more; with ``landing = "yield"`` the landing phase's ``t_land`` instead).
@@ -204,7 +204,7 @@ class HopConfig:
     def balance_schedule(cls, balance: SC.BalanceConfig, t_total: float) -> "HopConfig":
         """The closed loop's no-push schedule: balance for ``t_total`` s (a whole number of
         ``balance.control_dt``) at the command ``u`` of :func:`skippy_loop`, the controller on
-        and the servo driving the motor throughout (:func:`skippy_control.balance_rollout`)."""
+        and the servo driving the motor throughout (:func:`skippy.control.balance_rollout`)."""
         return cls(balance=balance, t_total=t_total, push=False, landing="none")
 
     @classmethod
@@ -310,10 +310,10 @@ def skippy_loop(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
     substeps`` plant steps, on the phase schedule of ``config`` (the hop of the module doc, or with
     ``config.push = False`` balance throughout: :meth:`HopConfig.balance_schedule`).
 
-    Each period: :func:`skippy_control.measure`, the controller's update
-    (:func:`skippy_control.balance_controller`; active while balancing and after re-engagement,
-    restarted bumplessly at re-engagement), the CoM (:func:`skippy_control.plant_com`), then
-    :func:`skippy_control.motor_substeps` with the servo on (the controller's command, or the
+    Each period: :func:`skippy.control.measure`, the controller's update
+    (:func:`skippy.control.balance_controller`; active while balancing and after re-engagement,
+    restarted bumplessly at re-engagement), the CoM (:func:`skippy.control.plant_com`), then
+    :func:`skippy.control.motor_substeps` with the servo on (the controller's command, or the
     landing's yield) or the push's feed-forward voltage.
 
     ``profile`` (K,) V: the push (traced; unused with ``push = False``); ``u`` (N,) m, N =
@@ -322,7 +322,7 @@ def skippy_loop(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
     and whose static equilibrium is the default start ``d0`` and the controller's initial input;
     ``cx_offset`` (m) the CoM-estimate offset; ``yield_gain``, ``yield_damping`` (traced; default
     ``config``'s). Returns (:class:`HopTrajectory`, the reference state at ``q_ref``,
-    :func:`skippy_control.reference_state`). Jit with ``plant`` and ``config`` static.
+    :func:`skippy.control.reference_state`). Jit with ``plant`` and ``config`` static.
     """
     bc = config.balance
     h, n_sub = bc.control_dt, bc.substeps
@@ -428,11 +428,11 @@ def hop_rollout(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
     period until the re-engagement (default: the constant ``q_ref``); ``q_ref`` (m) the leg-angle
     command; ``cx_offset`` (m) the CoM-estimate offset. Returns (:class:`HopTrajectory`,
     :class:`HopMetrics`). Jit with ``plant`` and ``config`` static (``config.push`` True: the
-    metrics read the push; the balance schedule is :func:`skippy_control.balance_rollout`'s).
+    metrics read the push; the balance schedule is :func:`skippy.control.balance_rollout`'s).
     """
     if not config.push:
         raise ValueError("hop_rollout needs a hop schedule (HopConfig.push = True); balance with "
-                         "skippy_control.balance_rollout")
+                         "skippy.control.balance_rollout")
     tr, _ = skippy_loop(plant, mx_tree, p, profile, u=u, q_ref=q_ref, cx_offset=cx_offset, d0=d0,
                         config=config, yield_gain=yield_gain, yield_damping=yield_damping)
     dtype = tr.q4.dtype
@@ -541,7 +541,7 @@ def push_rollout(plant: SP.SkippyPlant, p: Params, profile, d0: mjx.Data, t_push
 
 def plant_momentum(plant: SP.SkippyPlant, p: Params, qpos, qvel):
     """CoM (x, z) (m), its velocity (m/s) and the angular momentum about the CoM (kg m^2/s, CCW
-    positive) of the plant's bodies, from the planar kinematics (:func:`skippy_plant.planar_frames`,
+    positive) of the plant's bodies, from the planar kinematics (:func:`skippy.plant.planar_frames`,
     the MJCF's numbers; the nut and push rod slide without rotating relative to their parents).
     In flight the last two are conserved (gravity has no moment about the CoM): smooth objectives
     for a take-off that leads to a recoverable landing."""

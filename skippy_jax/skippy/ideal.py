@@ -7,7 +7,7 @@ coordinates y = (q4, q5, q10); forward dynamics in the RBDA form
     ydd = (G^T H G)^-1 G^T (tau - C - H g),   qdd = G ydd + g
 
 with H, C from MJX (the tree of :mod:`skippy_model`, design values written in by
-:func:`skippy_info.apply_tree_params`), G and g (velocity-product terms; the Baumgarte terms vanish
+:func:`skippy.info.apply_tree_params`), G and g (velocity-product terms; the Baumgarte terms vanish
 because the dependent joints are recomputed from y every evaluation) from ``hopper_gq``. Forces:
 the nut force on q10 (the input, N) and the ankle leaf spring between P8 (leg) and P9 (foot),
 Q = F(L) dL/dq (F positive in compression, :mod:`springs`). Classical RK4 at ``sim.dt``.

@@ -90,7 +90,7 @@ Modelling choices
   potential energy (gravity + springs; the rolling contact does no work): the lean puts the CoM
   above the contact point (balanced_q's condition), the ankle spring carries the weight, the main
   springs the linkage load; ``ctrl`` is the voltage that holds the nut (2.09 V at q10 = 0.048 m,
-  231 N). Agrees with ``skippy_model.balanced_q`` at the same ankle angle to 1e-4 rad.
+  231 N). Agrees with ``skippy.model.balanced_q`` at the same ankle angle to 1e-4 rad.
 
 Design parameters and MJX's derived fields
 ------------------------------------------
