@@ -7,7 +7,6 @@ dotted key can be swept (``sweep={"contact.radius": [0, 0.02, ...]}``); the whol
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from pathlib import Path
 from typing import Mapping, Sequence
@@ -79,8 +78,6 @@ def run(p: Params, command: cmds.Command, *, plant: str = "ideal", controller: s
     else:
         observer = ("rwp" if controller == "rwp" else "general") if imu_offset else "none"
         opts = loop.LoopOptions(actuation=actuation, imu_latency=lat, offset_observer=observer)
-        if actuation == "torque":  # ideal actuator, real sensors
-            opts = dataclasses.replace(opts, q2d_source="true")
 
     # refuse designs that cannot balance (Gv = 0, Sec. 6.1.5) before compiling the rollout
     for pp in _designs(p, sweep):

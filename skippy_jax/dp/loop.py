@@ -414,11 +414,11 @@ def _torque_demand(motor: mot.DCMotor, tau, motor_velocity):
 
 
 LIMITS = {
-    "torque_within_slip": ("actuator.slip_torque", "N m", "max_abs_torque"),
-    "voltage_within_battery": ("actuator.battery", "V", "max_demand_voltage"),
-    "current_within_limit": ("actuator.current_limit", "A", "max_demand_current"),
+    "torque_within_slip": ("actuator.slip_torque", "N m"),
+    "voltage_within_battery": ("actuator.battery", "V"),
+    "current_within_limit": ("actuator.current_limit", "A"),
 }
-"""Each limit flag of :class:`Metrics`: (the model value it checks, unit, what is compared)."""
+"""Each limit flag of :class:`Metrics`: (the model value it checks, its unit)."""
 
 
 def metrics(tr: Trajectory, motor: mot.DCMotor | None = None, fall_angle: float = 1.0,

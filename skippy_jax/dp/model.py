@@ -33,7 +33,7 @@ import numpy as np
 from skippy_jax._compat import mjx
 
 from skippy_jax.params import Params
-from skippy_jax._mjcf import num
+from skippy_jax._mjcf import num as _f  # MJCF numbers without float32 noise
 
 R_MIN = 1e-3  # m: the mjx plant's smallest foot sphere (a point foot is a 1 mm ball; Gv moves by
 # about -0.207 * 1e-3 = -2e-4 m, 1 % of idp's 0.0218 m, Sec. 6.1.5)
@@ -67,10 +67,6 @@ def dp_geometry(p: Params, radius=None) -> DPGeometry:
         c1y, L1 = b1.com_y, b1.length
     return DPGeometry(r=r, alpha=p.contact.slope, c1x=b1.com_x, c1y=c1y, L1=L1, c2x=b2.com_x,
                       c2y=b2.com_y, m1=b1.mass, I1=b1.inertia, m2=b2.mass, I2=b2.inertia)
-
-
-def _f(x) -> float:
-    return num(x)  # shortest repr of the value in its own dtype: no float32 noise in the MJCF
 
 
 ARM0 = 1e-6  # kg: armature on the fictitious joint 0 only. On flat ground q0 and q_r are parallel

@@ -66,7 +66,7 @@ from mujoco import mjx
 
 from skippy_jax.params import Params
 from skippy_jax.physics.balance import mass_center
-from skippy_jax._mjcf import num, xz
+from skippy_jax._mjcf import num as _f, xz as _xyz  # MJCF numbers without float32 noise
 
 __all__ = [
     "EPS_MASS", "EPS_ROG", "JOINTS", "BODIES", "TreeGeometry", "tree_geometry", "loop_points",
@@ -148,14 +148,6 @@ def loop_points(p: Params) -> dict[str, tuple[str, jax.Array]]:
         "P5_nut": ("nut", _v(0.0, 0.0)),
         "nut_centre": ("nut", _v(k.d56 - k.d6nut, 0.0)),
     }
-
-
-def _f(x) -> float:
-    return num(x)  # shortest repr of the value in its own dtype: no float32 noise in the MJCF
-
-
-def _xyz(v) -> str:
-    return xz(v)
 
 
 def skippy_tree_xml(params: Params) -> str:

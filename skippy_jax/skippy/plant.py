@@ -146,7 +146,7 @@ from skippy_jax.skippy.kinematics import hopper_gq_checked
 from skippy_jax.params import Params
 from skippy_jax.physics.balance import mass_center
 from skippy_jax.skippy.model import EPS_ROG, loop_points, tree_geometry
-from skippy_jax._mjcf import num, xz
+from skippy_jax._mjcf import num as _f, xz as _xyz  # MJCF numbers without float32 noise
 
 __all__ = [
     "R_MIN", "AUX_MASS", "AUX_ROG", "LOOP_TIMECONST", "SkippyPlant", "skippy_plant_xml",
@@ -164,14 +164,6 @@ LOOP_SOLIMP = "0.9999 0.9999 0.001"  # impedance of the loop closures and end st
 
 # plant bodies in MuJoCo body order (id = index + 1; 0 is the world); "rod" only with main springs
 _BODIES = ("foot", "leg", "lever", "torso", "follower", "rocker", "nut", "rod")
-
-
-def _f(x) -> float:
-    return num(x)  # shortest repr of the value in its own dtype: no float32 noise in the MJCF
-
-
-def _xyz(v) -> str:
-    return xz(v)
 
 
 def _quat_about_minus_y(angle):
