@@ -1,0 +1,132 @@
+"""The contract between the objectives and the optimiser runner of ``skippy optimise``.
+
+An *objective* (``skippy_jax/optimise/tracking.py``, ``skippy_jax/optimise/hop.py``, ...) is registered in
+:data:`OBJECTIVES` as an :class:`ObjectiveSpec`. Its ``build`` turns a loaded model, the
+``--vary`` / ``--target`` choices and the run options into a :class:`Problem`: a pure, jittable,
+differentiable ``evaluate(x)`` of the varied values ``x`` (shape ``(n,)``, physical units, the
+order of ``Problem.variables``), the constraints it reports, and ``verify``, the full-fidelity
+rerun of a finished design. The runner (``skippy_jax/optimise/run.py``) owns everything generic: bounds by
+reparameterisation, optax (Adam with a schedule, ``optax.lbfgs``), ``--starts M`` as one vmapped
+call, the stop on convergence, the progress bar, ``history.csv``, ``convergence.png``,
+``metrics.json`` and the ``design.toml`` it writes with :func:`with_values` applied.
+
+Keys of varied values are the model file's dotted keys (``contact.radius``,
+``control.lambda4``, ``springs.main_F25``); one element of an array key is written
+``hop.profile[3]`` (0-based); ``--vary hop.profile`` expands to every element.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+from typing import Any, Callable, Mapping, NamedTuple, Sequence
+
+import jax
+import jax.numpy as jnp
+
+from skippy_jax.params import Params
+
+_ELEMENT = re.compile(r"^(?P<key>[a-z_0-9]+\.[a-z_0-9]+)\[(?P<i>\d+)\]$")
+
+
+@dataclasses.dataclass(frozen=True)
+class Variable:
+    """One varied value: a model key (or ``key[i]``), its bounds and unit, and its start."""
+
+    key: str
+    lo: float
+    hi: float
+    unit: str
+    init: float
+
+
+@dataclasses.dataclass(frozen=True)
+class Constraint:
+    """A reported constraint: ``Evaluation.constraints[name] <= limit`` (``sense="<="``) or
+    ``>= limit`` (``sense=">="``) is satisfied. The objective folds its own penalty into
+    ``Evaluation.objective``; the runner reports ``{value, limit, ok}`` in ``metrics.json``."""
+
+    name: str
+    limit: float
+    unit: str
+    sense: str = "<="
+
+    def ok(self, value: float) -> bool:
+        return bool(value <= self.limit) if self.sense == "<=" else bool(value >= self.limit)
+
+
+class Evaluation(NamedTuple):
+    """What ``Problem.evaluate(x)`` returns (all scalars, traced)."""
+
+    objective: jax.Array  # the minimised value, penalties included
+    metrics: dict  # name -> scalar (e.g. v_takeoff, rms_error), written to history and metrics.json
+    constraints: dict  # name -> scalar, compared with Problem.constraints' limits
+
+
+@dataclasses.dataclass(frozen=True)
+class Problem:
+    """One optimisation problem, built by an :class:`ObjectiveSpec`.
+
+    ``evaluate(x) -> Evaluation``: pure, jittable, differentiable (reverse mode; forward mode
+    where the objective says so), vmappable over starts. ``verify(p) -> dict``: the full-fidelity
+    rerun of the design ``p`` (the same metrics ``skippy simulate`` writes for it) with an
+    ``"ok"`` bool (e.g. landed and re-balanced, within limits). ``grad_mode``: ``"reverse"`` or
+    ``"forward"`` (``jax.jacfwd``: cheaper for few variables through long rollouts)."""
+
+    name: str
+    variables: tuple[Variable, ...]
+    evaluate: Callable[[jax.Array], Evaluation]
+    constraints: tuple[Constraint, ...] = ()
+    verify: Callable[[Params], dict] | None = None
+    grad_mode: str = "reverse"
+    notes: str = ""
+
+
+@dataclasses.dataclass(frozen=True)
+class ObjectiveSpec:
+    """A registered objective. ``build(p, variables, targets, options) -> Problem``; ``variables``
+    are already parsed and bounded :class:`Variable`s (the runner expands ``natural_vary`` when
+    ``--vary`` is absent), ``targets`` the ``--target`` values merged over ``default_targets``,
+    ``options`` a dict with ``command`` (str | None), ``plant`` ("ideal" | "mjx"), ``robust`` (int,
+    0 = off), ``seed`` (int) and any objective-specific flags."""
+
+    name: str
+    kinds: tuple[str, ...]  # model kinds it applies to: "skippy2d", "double_pendulum"
+    natural_vary: tuple[str, ...]  # default --vary keys
+    default_targets: Mapping[str, float]
+    build: Callable[..., Problem]
+    doc: str = ""
+    needs_command: bool = False  # True: --command is required (DP tracking); False: refused if given
+
+
+OBJECTIVES: dict[str, ObjectiveSpec] = {}
+
+
+def register(spec: ObjectiveSpec) -> ObjectiveSpec:
+    OBJECTIVES[spec.name] = spec
+    return spec
+
+
+def split_key(key: str) -> tuple[str, int | None]:
+    """``"hop.profile[3]"`` -> ``("hop.profile", 3)``; ``"contact.radius"`` -> (key, None)."""
+    m = _ELEMENT.match(key)
+    return (m["key"], int(m["i"])) if m else (key, None)
+
+
+def with_values(p: Params, variables: Sequence[Variable], x) -> Params:
+    """``p`` with the varied values ``x`` ((n,), possibly traced) in place of the model's."""
+    x = jnp.asarray(x)
+    for j, v in enumerate(variables):
+        key, i = split_key(v.key)
+        sec, name = key.split(".", 1)
+        if i is None:
+            p = p.set(key, x[j])
+        else:
+            old = jnp.asarray(getattr(getattr(p, sec), name))
+            p = p.set(key, old.at[i].set(x[j].astype(old.dtype)))
+    return p
+
+
+def values_dict(variables: Sequence[Variable], x) -> dict[str, Any]:
+    """``{key: float}`` of the varied values (metrics.json ``values``)."""
+    return {v.key: float(xi) for v, xi in zip(variables, list(jnp.asarray(x)))}
