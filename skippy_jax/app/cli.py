@@ -5,6 +5,7 @@
     skippy simulate MODEL --command NAME|FILE [--plant ideal|mjx] [--controller KIND] [--sweep k=v1,v2] --out DIR
     skippy simulate models/skippy2d.toml --command hop|balance [--reengage touchdown|time] [--cx-offset M] --out DIR
     skippy reproduce ch4|ch5|ch6|ch7|tables --out DIR
+    skippy export MODEL [--set key=value ...] --out DIR
 
 MODEL is a parameter file path or the name of a shipped model (``rolling_dp``). Bad parameters are
 reported (key, value, unit, valid range) before anything is compiled, with exit status 2.
@@ -262,6 +263,20 @@ def _simulate_skippy(args, p, prog) -> int:
     return 0
 
 
+def cmd_export(args) -> int:
+    import jax
+
+    jax.config.update("jax_enable_x64", True)  # the application's choice: float64 golden vectors
+    from skippy_jax.app.export import export
+
+    doc = export(args.model, args.out, _overrides(args.set))
+    rows = ", ".join(f"{k} {v['rows']}" for k, v in doc["golden"].items())
+    print(f"wrote {args.out}: include/skippy_design.h ({len(doc['constants'])} constants, "
+          f"{len(doc['arrays'])} arrays), skippy_design.json, src/, golden/ ({rows} rows), "
+          f"test_golden.c, Makefile; run: make -C {args.out} test")
+    return 0
+
+
 def cmd_reproduce(args) -> int:
     from skippy_jax.experiments.reproduce import reproduce
 
@@ -345,6 +360,11 @@ def build_parser() -> argparse.ArgumentParser:
                     help="no progress bar on stderr (it is shown only when stderr is a terminal)")
     sp.add_argument("--out", required=True)
     sp.set_defaults(func=cmd_simulate)
+
+    sp = sub.add_parser("export", help="firmware export: C header, JSON, C sources, golden vectors, make test")
+    common(sp)
+    sp.add_argument("--out", required=True, help="output directory (written to a temporary folder, then renamed)")
+    sp.set_defaults(func=cmd_export)
 
     sp = sub.add_parser("reproduce", help="the thesis's tables and figures with summary.md")
     sp.add_argument("parts", nargs="+", help="ch4 ch5 ch6 ch7 tables")

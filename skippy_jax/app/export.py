@@ -1,0 +1,751 @@
+"""``skippy export MODEL --out DIR``: a design as firmware constants, C99 sources and golden vectors.
+
+For the robot's embedded controller (a single-precision FPU, the balance controller at 1 kHz and
+the motor servo at 5 kHz, Sec. 4.4.4). What is written (DESIGN.md "Contracts"):
+
+* ``include/skippy_design.h``: every value of the model (the file's numbers, the schema defaults
+  it leaves out, Skippy's derived ``kine`` quantities of App. B) as ``#define
+  SKIPPY_<SECTION>_<KEY> <float32 literal>`` with its unit and source; arrays (the hop profiles)
+  as ``static const float`` with a ``_LEN``; the derived controller constants ``SKIPPY_CTRL_*``
+  (Tc*, Gv, the pole-placement gains at the balanced reference, the acausal filter's alpha1,
+  alpha2 and coefficients, the theoretical response's, the servo gain, back-EMF constant and gear
+  ratio, the 400 rad/s Butterworth at the servo rate, the observers', the actuator limits and,
+  for Skippy, the hop's timing and landing gains); ``SKIPPY_MODEL_SHA256``, ``SKIPPY_JAX_VERSION``.
+* ``skippy_design.json``: ``{"constants": {NAME: {"value", "unit", "source"}}, "arrays", "model",
+  "model_sha256", "skippy_jax", ...}``: the same numbers in float64 (float32 of each equals the
+  header's literal).
+* ``include/skippy_filters.h``, ``src/skippy_filters.c`` (every model) and, for skippy2d,
+  ``skippy_kin.h/.c`` (App. B's hopper6gq) and ``skippy_hop.h/.c`` (the push profile and the hop's
+  phase machine): hand-written C99 in ``skippy_jax/app/firmware/`` (package data), copied as is;
+  their numbers come from the header.
+* ``golden/*.csv``: inputs and the JAX functions' outputs (float64, from float32 inputs),
+  ``test_golden.c`` and a ``Makefile`` whose ``make test`` compiles with ``cc -std=c99 -Wall
+  -Wextra -Werror -pedantic -O2`` and compares (tolerances in ``test_golden.c``, each justified).
+
+Every number is computed by the package's own functions (never retyped): ``params`` (values,
+units, docs), ``skippy.info`` / ``dp.dynamics`` (Tc, Gv, Y1, Y2), ``physics.balance.gains``,
+``signals.filters`` (coefficients, the golden filters), ``physics.motor``, ``signals.observers``,
+``skippy.kinematics`` (the golden hopper_gq), ``skippy.hop`` (the profile, the hop's timing).
+The hop phase machine's golden vectors are the exception: :func:`hop_phase_reference` is a
+line-by-line transcription of the phase logic of :func:`skippy_jax.skippy.hop.skippy_loop` on given
+measured signals (the loop itself needs the MJX plant); its switching times are tested against the
+closed form of the schedule (``tests/test_export.py``).
+
+Errors (:class:`~skippy_jax.params.ParamError`, ``skippy: error: ...``, exit 2) come before anything
+is written: the tree is built in a temporary folder beside ``DIR`` and renamed into place last.
+Golden vectors need float64: :func:`export` refuses to run without ``jax_enable_x64`` (the CLI
+enables it, as ``skippy info`` does).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import shutil
+import tempfile
+import tomllib
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+
+from skippy_jax.params import DERIVED, ParamError, load, validated_values
+
+__all__ = ["export", "c_float", "Constant", "design_constants", "hop_phase_reference", "FIRMWARE_DIR",
+           "parse_header"]
+
+FIRMWARE_DIR = Path(__file__).resolve().parent / "firmware"
+_COMMON_C = ("skippy_filters",)
+_SKIPPY_C = ("skippy_kin", "skippy_hop")
+_MARK = "skippy_design.json"  # an earlier export: the one kind of existing --out replaced
+
+
+@dataclasses.dataclass(frozen=True)
+class Constant:
+    """One exported number: ``#define name literal /* unit; doc; source */``."""
+
+    name: str
+    value: float | int
+    unit: str
+    source: str
+    doc: str = ""
+
+
+def c_float(x: float) -> str:
+    """The C float literal of ``float32(x)`` with the shortest digits that round-trip
+    (``0.245f``, ``7.28e-06f``, ``(-0.135315f)``): ``strtof`` of it gives ``float32(x)`` back."""
+    s = str(np.float32(x))
+    if not math.isfinite(float(np.float32(x))):
+        raise ParamError(f"value {x!r} is not finite in float32")
+    if not any(ch in s for ch in ".e"):
+        s += ".0"
+    return f"({s}f)" if s.startswith("-") else f"{s}f"
+
+
+def _name(dotted: str) -> str:
+    sec, key = dotted.split(".", 1)
+    return f"SKIPPY_{sec.upper()}_{key.upper()}"
+
+
+def _num(x) -> float:
+    return float(np.asarray(x))
+
+
+# --------------------------------------------------------------------------------------------
+# Loading and the --out check (all before any computation)
+# --------------------------------------------------------------------------------------------
+
+
+def _load(model, overrides):
+    try:
+        p = load(model, **overrides)
+        text = Path(p.source).read_bytes()
+        raw = tomllib.loads(text.decode())
+    except (UnicodeDecodeError, IsADirectoryError, PermissionError) as e:
+        raise ParamError(f"model {str(model)!r} is not a model file (a TOML text file): {e}") from None
+    kind, machine, schema, values = validated_values(raw, overrides, src=p.source)
+    file_keys = {f"{s}.{k}" for s, sec in raw.items() if isinstance(sec, dict) for k in sec}
+    return p, raw, text, schema, values, file_keys
+
+
+def _check_out(out) -> Path:
+    out = Path(out).expanduser().absolute()
+    if out.exists():
+        if not out.is_dir():
+            raise ParamError(f"--out {str(out)!r} exists and is not a directory")
+        if any(out.iterdir()) and not (out / _MARK).is_file():
+            raise ParamError(f"--out {str(out)!r} is a non-empty directory that is not an earlier "
+                             f"export (no {_MARK}): choose a new or empty directory")
+    anc = out.parent
+    while not anc.exists():
+        anc = anc.parent
+    if not anc.is_dir() or not os.access(anc, os.W_OK | os.X_OK):
+        raise ParamError(f"--out {str(out)!r} is not writable ({str(anc)!r} is not a writable directory)")
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# The constants
+# --------------------------------------------------------------------------------------------
+
+
+def _model_constants(p, schema, values, file_keys, src):
+    """Every validated value of the model: numbers as constants, lists as arrays, strings as options."""
+    consts, arrays, options = [], {}, {}
+    for k, v in values.items():
+        spec = schema[k]
+        where = src if k in file_keys else "default (skippy_jax.params schema)"
+        if spec.type == "array":
+            arrays[_name(k)] = {"value": [float(x) for x in v], "unit": spec.unit, "source": where,
+                                "doc": spec.doc}
+        elif spec.type == "str":
+            options[k] = v
+        elif spec.type in ("bool", "int"):
+            consts.append(Constant(_name(k), int(v), spec.unit, where, spec.doc))
+        else:
+            consts.append(Constant(_name(k), float(v), spec.unit, where, spec.doc))
+    if p.kind == "skippy2d":  # App. B's "Given Quantities", computed from the file's coordinates
+        seen = {}
+        for key, fn in DERIVED["kine"].items():
+            v = _num(fn(p.kine))
+            name = _name(f"kine.{key}")
+            if name in seen:  # A3 / a3, A5 / a5: one quantity under two spellings
+                if seen[name] != v:
+                    raise ParamError(f"derived kine.{key} = {v} differs from {name} = {seen[name]}")
+                continue
+            seen[name] = v
+            unit = "rad" if key[0] in "aA" or key == "bar4_phi" else "m"
+            consts.append(Constant(name, v, unit, "derived: skippy_jax.params.DERIVED['kine'] (App. B)",
+                                   f"App. B given quantity {key}"))
+    return consts, arrays, options
+
+
+def _first_order(dt, T):
+    from skippy_jax.signals import filters
+
+    return tuple(_num(c) for c in filters.low_pass_coefficients(dt, T, "foh"))
+
+
+def _butterworth(fs):
+    import scipy.signal
+
+    from skippy_jax.dp.loop import LoopOptions
+    from skippy_jax.signals import filters
+
+    cutoff = LoopOptions().velocity_cutoff  # rad/s, Sec. 4.4.3
+    b, a = filters.butterworth2_coefficients(cutoff, fs)
+    b, a = b / a[0], a / a[0]  # as filters.butterworth2 applies them
+    zi = scipy.signal.lfilter_zi(b, a)
+    return cutoff, b, a, zi
+
+
+def design_constants(p) -> tuple[list[Constant], SimpleNamespace]:
+    """The derived ``SKIPPY_CTRL_*`` constants of a loaded model (float64), and the numbers the
+    golden vectors need (``ctx``: Tc*, lambda4, rates, the hop's config ...)."""
+    import jax
+    import jax.numpy as jnp
+
+    from skippy_jax.physics import balance as bal
+    from skippy_jax.physics import motor as M
+    from skippy_jax.signals import filters
+
+    C = []
+
+    def add(name, value, unit, source, doc=""):
+        C.append(Constant("SKIPPY_CTRL_" + name, value, unit, source, doc))
+
+    control_dt, servo_dt = _num(p.sim.control_dt), _num(p.sim.servo_dt)
+    ctx = SimpleNamespace(control_dt=control_dt, servo_dt=servo_dt, kind=p.kind)
+    if p.kind == "skippy2d":
+        from skippy_jax.skippy import control as SC
+        from skippy_jax.skippy import info as SI
+        from skippy_jax.skippy import kinematics as K
+
+        pc = SC.controller_params(p)
+        inf = SI.info(pc)
+        src_m = ("skippy_jax.skippy.info.info of skippy.control.controller_params (toe radius "
+                 "max(r, 1 mm)) at the balanced reference q10 = hop.q10_ref")
+        Tc_ref, Gv, Y1, Y2, D, mass = (float(inf[k]) for k in ("Tc", "Gv", "Y1", "Y2", "D", "mass"))
+        gv_unit = "m/m"
+        motor = SC.skippy_motor(p)
+        src_motor = "skippy_jax.skippy.control.skippy_motor (model [motor])"
+    else:
+        from skippy_jax.app.dp_run import default_controller
+        from skippy_jax.dp import dynamics as dy
+        from skippy_jax.dp.control import controller_params
+        from skippy_jax.dp.loop import motor_from_params
+        from skippy_jax.dp.model import build_tree
+        from skippy_jax.signals.observers import ld_q1_sensitivity
+
+        controller = default_controller(p)
+        pc, contact = controller_params(p, controller)
+        tree = build_tree(pc)
+
+        @jax.jit
+        def run(pc):
+            i = dy.dp_info(tree, pc, contact=contact)
+            k = ld_q1_sensitivity(tree, pc, jnp.stack([i.lean_q1, jnp.zeros_like(i.lean_q1)]), contact=contact)
+            return i, k
+
+        inf, k_obs = run(pc)
+        src_m = (f"skippy_jax.dp.dynamics.dp_info (controller {controller!r}, contact {contact!r}) at the "
+                 f"balanced reference q2 = 0")
+        Tc_ref, Gv, Y1, Y2, D, mass = (_num(getattr(inf, k)) for k in ("Tc", "Gv", "Y1", "Y2", "D", "mass"))
+        gv_unit = "m"
+        motor = motor_from_params(p)
+        src_motor = "skippy_jax.dp.loop.motor_from_params (model [actuator])"
+        ctx.controller = controller
+    # Tc* and the poles as dp.control.tc_star / dp.loop.closed_loop choose them (both families)
+    Tc_given = _num(p.control.Tc_star)
+    Ts = Tc_given if Tc_given > 0 else Tc_ref
+    l23_given = _num(p.control.lambda23)
+    l23 = l23_given if l23_given < 0 else -1.0 / Ts
+    l4 = _num(p.control.lambda4)
+    l1 = -1.0 / Tc_ref
+    kdd, kd, kL, kq = (_num(x) for x in bal.gains(SimpleNamespace(Y1=Y1, Y2=Y2), l1, l23, l23, l4))
+    a1, a2 = (_num(x) for x in filters.feedforward_gains(l23, l23))
+    ctx.Ts, ctx.l4, ctx.l23, ctx.a1, ctx.a2 = Ts, l4, l23, a1, a2
+
+    src_tc = "control.Tc_star if > 0, else Tc at the reference (skippy_jax.dp.control.tc_star's rule)"
+    add("TC", Ts, "s", src_tc, "Tc*: the acausal filter's time constant Tf (4.19-4.20)")
+    add("TC_REF", Tc_ref, "s", src_m, "toppling time constant Tc at the balanced reference")
+    add("GV", Gv, gv_unit, src_m, "linear velocity gain Gv (6.28)")
+    add("Y1", Y1, "", src_m, "Y1 = H_R01 / D (6.22)")
+    add("Y2", Y2, "", src_m, "Y2 = H_R11 / (g D) (6.22)")
+    add("D", D, "", src_m, "D (6.23); 0: unable to balance")
+    add("MASS", mass, "kg", src_m, "total mass of the controller's model")
+    add("LAMBDA1", l1, "1/s", "-1 / SKIPPY_CTRL_TC_REF (Sec. 5.2)", "pole lambda1 at the reference")
+    add("LAMBDA23", l23, "1/s", "control.lambda23 if < 0, else -1/Tc* (dp.loop.closed_loop)",
+        "poles lambda2 = lambda3")
+    add("LAMBDA4", l4, "1/s", "control.lambda4", "bandwidth pole")
+    src_g = "skippy_jax.physics.balance.gains (4.17-4.18) with Y1, Y2 at the reference"
+    add("KDD", kdd, "1/s", src_g, "gain on L'' of the law 4.16 (the law recomputes it per step from Tc(q))")
+    add("KD", kd, "1/s^2", src_g, "gain on L'")
+    add("KL", kL, "1/s^3", src_g, "gain on L")
+    add("KQ", kq, "(N m/s) per actuated unit", src_g, "gain on q_a - u")
+    src_a = "skippy_jax.signals.filters.feedforward_gains(lambda23, lambda23)"
+    add("ALPHA1", a1, "s", src_a, "u = q_f + alpha1 dq_f + alpha2 ddq_f (4.19)")
+    add("ALPHA2", a2, "s^2", src_a, "(4.19)")
+    src_lp = "skippy_jax.signals.filters.low_pass_coefficients(sim.control_dt, T, 'foh')"
+    for pre, T, what in (("AF", Ts, "acausal filter AF, T = Tc* (4.19)"),
+                         ("TR", -1.0 / l4, "theoretical response, T = -1/lambda4 (4.21)")):
+        a, b0, b1 = _first_order(control_dt, T)
+        add(pre + "_T", T, "s", src_lp, what)
+        add(pre + "_A", a, "", src_lp, f"{what}: y[k+1] = a y[k] + b0 x[k+1] + b1 x[k]")
+        add(pre + "_B0", b0, "", src_lp, what)
+        add(pre + "_B1", b1, "", src_lp, what)
+    add("CONTROL_RATE", 1.0 / control_dt, "Hz", "1 / sim.control_dt", "balance controller rate")
+    add("SERVO_RATE", 1.0 / servo_dt, "Hz", "1 / sim.servo_dt", "velocity servo rate")
+    add("SERVO_KP", _num(M.servo_gain(p.actuator)), "V/(rad/s)",
+        "skippy_jax.physics.motor.servo_gain (actuator.Kp, actuator.Kp_units)",
+        "velocity servo gain V = Kp (w_cmd - w) + ke w_cmd (Sec. 4.4.4)")
+    add("KE", _num(motor.ke), "V s/rad", src_motor, "back-EMF constant (= kt, SI)")
+    add("KT", _num(motor.kt), "N m/A", src_motor, "torque constant")
+    add("GEAR", _num(motor.gear), "rad/m" if p.kind == "skippy2d" else "1", src_motor,
+        "motor rad per joint unit" + (" (2 pi / motor.lead)" if p.kind == "skippy2d" else " (actuator.gear)"))
+    add("REFLECTED_INERTIA", _num(M.reflected_inertia(motor)), "kg" if p.kind == "skippy2d" else "kg m^2",
+        "skippy_jax.physics.motor.reflected_inertia", "rotor inertia J G^2 at the joint")
+    add("BATTERY", _num(motor.battery_voltage), "V", src_motor, "the driver saturates the voltage at +-this")
+    add("CURRENT_LIMIT", _num(motor.current_limit), "A", src_motor, "the driver's active current limit")
+    if motor.output_torque_limit is not None:
+        add("SLIP_TORQUE", _num(motor.output_torque_limit), "N m", src_motor, "capstan slip limit (Sec. 4.4.1)")
+    cutoff, b, a, zi = _butterworth(1.0 / servo_dt)
+    src_bw = "skippy_jax.signals.filters.butterworth2_coefficients + scipy.signal.lfilter_zi (Sec. 4.4.3)"
+    add("BW_CUTOFF", cutoff, "rad/s", "skippy_jax.dp.loop.LoopOptions.velocity_cutoff", "velocity filter cutoff")
+    for i, name in enumerate(("B0", "B1", "B2")):
+        add("BW_" + name, float(b[i]), "", src_bw, "Butterworth numerator at the servo rate (a0 = 1)")
+    add("BW_A1", float(a[1]), "", src_bw, "Butterworth denominator")
+    add("BW_A2", float(a[2]), "", src_bw, "Butterworth denominator")
+    add("BW_ZI1", float(zi[0]), "", src_bw, "steady-state register 1 per unit input")
+    add("BW_ZI2", float(zi[1]), "", src_bw, "steady-state register 2 per unit input")
+    ctx.bw_cutoff = cutoff
+    g = _num(p.sim.gravity)
+    if p.kind == "skippy2d":
+        from skippy_jax.skippy.control import BalanceConfig
+
+        T_obs = BalanceConfig().observer_T
+        src_obs = "skippy_jax.skippy.control.BalanceConfig.observer_T (Sec. 7.3)"
+    else:
+        from skippy_jax.signals.observers import T_OBSERVER
+
+        T_obs = T_OBSERVER
+        src_obs = "skippy_jax.signals.observers.T_OBSERVER (Secs. 4.3, 7.3)"
+        add("OBS_K", _num(k_obs), "N m/rad", "skippy_jax.signals.observers.ld_q1_sensitivity at the reference",
+            "balance-offset observer sensitivity k = dLd/dq1: q_o = LPF(a + (Ld - dL/dt)/k)")
+    a_o, b0_o, b1_o = _first_order(control_dt, T_obs)
+    add("OBS_T", T_obs, "s", src_obs, "observers' low-pass time constant (1 rad/s)")
+    add("OBS_A", a_o, "", src_lp, "observers' low-pass, T = OBS_T")
+    add("OBS_B0", b0_o, "", src_lp, "observers' low-pass")
+    add("OBS_B1", b1_o, "", src_lp, "observers' low-pass")
+    add("COM_OBS_K", -mass * g, "N", "skippy_jax.signals.observers.com_observer (k = -m g)",
+        "CoM observer (7.9): c_xo = LPF(b + (Ld - dL/dt)/k)")
+    if p.kind == "skippy2d":
+        from skippy_jax.skippy import hop as H
+
+        add("TSTAB", K.TSTAB, "s", "skippy_jax.skippy.kinematics.TSTAB", "hopper6gq's Baumgarte time constant")
+        add("SERVO_STIFFNESS", _num(SC.servo_stiffness(p)), "N/(m/s)", "skippy_jax.skippy.control.servo_stiffness",
+            "nut force per m/s of velocity error, eta kt G^2 (Kp + ke) / R")
+        cfg = H.HopConfig.from_params(p)
+        h = cfg.balance.control_dt
+        src_h = "skippy_jax.skippy.hop.HopConfig.from_params (model [hop])"
+        t_wait = cfg.t_land if cfg.landing == "yield" else cfg.t_settle
+        k_bal = int(round(cfg.t_balance / h))
+        k_end = int(round((cfg.t_balance + cfg.t_push) / h))
+        # skippy_loop's tests t >= t0 + T - 1e-9 on t = k h: the first period k >= k0 + ceil(T/h - 1e-6)
+        n_wait = int(math.ceil(t_wait / h - 1e-6))
+        n_off = int(math.ceil(cfg.t_off / h - 1e-6))
+        ret_gain = _num(H._u_return(0.0, 1.0, 0.0, cfg.t_return, a1, a2))  # 1 - a1/T + a2/T^2
+        decay = _num(H._u_return(0.0, 1.0, h, cfg.t_return, 0.0, 0.0))  # exp(-h/T)
+        add("HOP_T_BALANCE", cfg.t_balance, "s", src_h, "balancing before the push")
+        add("HOP_K_BALANCE", k_bal, "periods", src_h, "the push starts at this controller period")
+        add("HOP_K_PUSH_END", k_end, "periods", src_h, "the push ends at this period (t_balance + t_push)")
+        add("HOP_T_LAND", t_wait, "s", src_h, "landing phase after the touchdown (active spring variant)")
+        add("HOP_N_LAND", n_wait, "periods", src_h, "controller back on this many periods after the touchdown")
+        add("HOP_N_OFF", n_off, "periods", src_h, "timed re-engagement: periods after the push's end (t_off)")
+        add("HOP_YIELD_GAIN", cfg.yield_gain, "(m/s)/rad", src_h, "landing nut speed per rad of ankle deflection")
+        add("HOP_YIELD_DAMPING", cfg.yield_damping, "(m/s)/(rad/s)", src_h, "landing nut speed per ankle rate")
+        add("HOP_LIFT_HEIGHT", cfg.lift_height, "m", src_h, "toe above this after the push began: flying")
+        add("HOP_TOUCH_HEIGHT", cfg.touch_height, "m", src_h, "toe below this after a flight: touchdown")
+        add("HOP_T_RETURN", cfg.t_return, "s", src_h, "time constant of the q10 command's return to q10_ref")
+        add("HOP_RETURN_GAIN", ret_gain, "", "skippy_jax.skippy.hop._u_return: 1 - alpha1/T + alpha2/T^2",
+            "u = q_ref + e (this), e = (q_on - q_ref) exp(-s/T)")
+        add("HOP_RETURN_DECAY", decay, "", "skippy_jax.skippy.hop._u_return: exp(-control_dt/T)",
+            "e's factor per controller period")
+        add("HOP_OBSERVER_DELAY", cfg.balance.observer_delay, "s", src_h,
+            "CoM observer held this long after the controller (re)starts")
+        lo, hi = (_num(x) for x in K.q10_valid_range(p.kine))
+        src_k = "skippy_jax.skippy.kinematics.q10_valid_range"
+        C.append(Constant("SKIPPY_KINE_Q10_VALID_LO", lo, "m", src_k, "loops close for q10 above this (open)"))
+        C.append(Constant("SKIPPY_KINE_Q10_VALID_HI", hi, "m", src_k, "loops close for q10 below this (open)"))
+        ctx.cfg, ctx.q10_lo, ctx.q10_hi = cfg, lo, hi
+        ctx.n = dict(k_bal=k_bal, k_end=k_end, n_wait=n_wait)
+    return C, ctx
+
+
+# --------------------------------------------------------------------------------------------
+# Golden vectors (float64 JAX on float32-representable inputs)
+# --------------------------------------------------------------------------------------------
+
+
+def _f32(x) -> np.ndarray:
+    """float32-rounded values held as float64: what the C reads from the CSV, exactly."""
+    return np.asarray(np.asarray(x, np.float64).astype(np.float32), np.float64)
+
+
+def _golden_filters(ctx) -> dict[str, tuple[list[str], np.ndarray]]:
+    import jax
+    import jax.numpy as jnp
+
+    from skippy_jax.signals import filters
+
+    rng = np.random.default_rng(10)
+    out = {}
+    # commands at the controller rate, amplitude ~1 (the filters are linear: any unit)
+    n = 2000
+    t = np.arange(n) * ctx.control_dt
+    x = (0.3 * np.sin(2 * np.pi * 1.3 * t) + 0.5 * (t >= 0.5) + 0.4 * np.clip(t - 1.2, 0.0, 0.3) / 0.3
+         - 0.2 * (t >= 1.7) + 0.01 * rng.standard_normal(n))
+    x = _f32(x)
+    out["acausal"] = (["x", "qf"], np.column_stack([x, np.asarray(filters.acausal_filter(jnp.asarray(x), ctx.control_dt, ctx.Ts))]))
+    out["response"] = (["x", "qt"], np.column_stack([x, np.asarray(filters.theoretical_response(jnp.asarray(x), ctx.control_dt, ctx.l4))]))
+    # at the servo rate: a velocity-like signal (rad/s) and an encoder angle (rad)
+    fs = 1.0 / ctx.servo_dt
+    n = 1500
+    t = np.arange(n) * ctx.servo_dt
+    v = 80 * np.sin(2 * np.pi * 30 * t) + 50 * (t >= 0.05) - 120 * (t >= 0.2) + 10 * rng.standard_normal(n)
+    v = _f32(v)
+    bw = filters.butterworth2(ctx.bw_cutoff, fs)
+    _, yb = jax.lax.scan(lambda s, xk: bw.update(s, xk), bw.init(jnp.asarray(v[0])), jnp.asarray(v))
+    out["butter"] = (["x", "y"], np.column_stack([v, np.asarray(yb)]))
+    pos = _f32(2.0 + np.cumsum(v) * ctx.servo_dt)
+    ve = filters.velocity_estimator(fs, ctx.bw_cutoff)
+    _, yv = jax.lax.scan(lambda s, xk: ve.update(s, xk), ve.init(jnp.asarray(pos[0])), jnp.asarray(pos))
+    out["velest"] = (["x", "v"], np.column_stack([pos, np.asarray(yv)]))
+    return out
+
+
+def _golden_kin(p, ctx) -> tuple[list[str], np.ndarray]:
+    """hopper_gq at random consistent states over the nut's travel and the wider range where the
+    loops close, the edges of both, states whose dependents are off the constraints (the
+    Baumgarte terms), and q10 outside the valid range (the flag)."""
+    import jax
+    import jax.numpy as jnp
+
+    from skippy_jax.skippy import kinematics as K
+
+    rng = np.random.default_rng(7)
+    kine, rtoe = p.kine, p.contact.radius
+    lo, hi = ctx.q10_lo, ctx.q10_hi
+    qmin, qmax = _num(kine.q10_min), _num(kine.q10_max)
+    edges = [qmin, qmax, _num(K.q10_fold(kine)), _num(K.q10_stretch(kine)), lo + 1e-3, hi - 1e-3,
+             0.5 * (lo + hi)]
+    bad = [lo - 1e-3, hi + 1e-3, lo - 0.05, hi + 0.05]
+    q10 = np.concatenate([rng.uniform(qmin, qmax, 180), rng.uniform(lo + 1e-3, hi - 1e-3, 40), edges, bad])
+    n = q10.size
+    Q = np.zeros((n, 10))
+    QD = np.zeros((n, 10))
+    Q[:, 0] = rng.uniform(-1.0, 1.0, n)  # m, thesis q1 (the contact's x)
+    Q[:, 1] = rng.uniform(-0.2, 0.2, n)  # thesis q2
+    Q[:, 3] = rng.uniform(-0.8, 0.8, n)  # rad, foot angle q4
+    Q[:, 4] = rng.uniform(-0.2, 0.8, n)  # rad, ankle q5
+    Q[:, 9] = q10
+    QD[:, [0, 1]] = rng.uniform(-2.0, 2.0, (n, 2))
+    QD[:, [3, 4]] = rng.uniform(-5.0, 5.0, (n, 2))
+    QD[:, 9] = rng.uniform(-0.5, 0.5, n)  # m/s
+    f = jax.jit(jax.vmap(lambda q, qd: K.hopper_gq_checked(q, qd, kine, rtoe)))
+    qn, qdn, _, _, _ = f(jnp.asarray(_f32(Q)), jnp.asarray(_f32(QD)))
+    Q, QD = np.array(qn), np.array(qdn)  # consistent states (writable copies)
+    dep = [2, 5, 6, 7, 8]
+    off = rng.random(n) < 0.25  # a quarter off the constraints: the Baumgarte terms
+    Q[np.ix_(off, dep)] += 1e-3 * rng.standard_normal((off.sum(), len(dep)))
+    QD[np.ix_(off, dep)] += 1e-2 * rng.standard_normal((off.sum(), len(dep)))
+    Q, QD = _f32(Q), _f32(QD)
+    qn, qdn, G, gs, valid = (np.asarray(a) for a in f(jnp.asarray(Q), jnp.asarray(QD)))
+    cols = ([f"q{i}" for i in range(10)] + [f"qd{i}" for i in range(10)] + ["valid"]
+            + [f"qn{i}" for i in range(10)] + [f"qdn{i}" for i in range(10)]
+            + [f"G{i}_{j}" for i in range(10) for j in range(5)] + [f"g{i}" for i in range(10)])
+    data = np.column_stack([Q, QD, valid.astype(float), qn, qdn, G.reshape(n, 50), gs])
+    return cols, data
+
+
+def _golden_hop_voltage(p, ctx):
+    import jax.numpy as jnp
+
+    from skippy_jax.skippy import hop as H
+
+    prof = p.hop.profile_main_springs if bool(p.springs.main_enabled) else p.hop.profile
+    prof = _f32(np.asarray(prof))
+    # the firmware's t_push is float32: evaluate with it, or the edge sample s = float32(t_push)
+    # would fall on different sides of the push's end in the two
+    tp = float(_f32(_num(p.hop.t_push)))
+    K = prof.size
+    t32 = np.float32(tp)
+    edges = [0.0, -1e-6, 1e-6, tp, float(np.nextafter(t32, np.float32(0))), float(np.nextafter(t32, np.float32(1)))]
+    s = np.concatenate([np.linspace(-0.02, tp + 0.02, 361), edges, np.arange(K) * tp / (K - 1)])
+    s = _f32(s)
+    v = np.asarray(H.profile_voltage(jnp.asarray(prof), tp, jnp.asarray(s)))
+    return ["t", "V"], np.column_stack([s, v])
+
+
+def hop_phase_reference(cfg, q_ref, a1, a2, toe_z, toe_z_max, q5, q5d, q10_hip, u_cmd):
+    """The phase logic of :func:`skippy_jax.skippy.hop.skippy_loop` (touchdown re-engagement, its
+    landing option), one row per control period k, on given measured signals (arrays (N,)):
+    ``toe_z`` the toe height at the period's start and ``toe_z_max`` its highest point over the
+    period, the ankle angle and rate, the hip's q10, the command. Returns a dict of arrays: phase,
+    active, restart, servo_on, landing, u (m), nut_speed (m/s), push_time (s).
+
+    A transcription (the loop needs the MJX plant): the same tests in the same order, t = k h with
+    the loop's 1e-9 s margins, the command's return by :func:`skippy.hop._u_return` itself."""
+    import jax.numpy as jnp
+
+    from skippy_jax.skippy import hop as H
+
+    if cfg.reengage != "touchdown":
+        raise ValueError("hop_phase_reference follows reengage = 'touchdown' (the CLI's default)")
+    h = cfg.balance.control_dt
+    t_b, t_p = cfg.t_balance, cfg.t_push
+    t_wait = cfg.t_land if cfg.landing == "yield" else cfg.t_settle
+    N = len(toe_z)
+    rows = {k: np.zeros(N) for k in ("phase", "active", "restart", "servo_on", "landing", "nut_speed", "push_time")}
+    on_k, t_on_k, q_on_k = np.zeros(N, bool), np.zeros(N), np.zeros(N)
+    flying = on = landed = False
+    t_on, q_on, t_td, q5_s = 0.0, q_ref, 0.0, q5[0]
+    for k in range(N):
+        t = k * h
+        pushing = (t >= t_b - 1e-9) and (t < t_b + t_p - 1e-9)
+        before = t < t_b - 1e-9
+        after = t >= t_b + t_p - 1e-9
+        td = after and flying and (toe_z[k] < cfg.touch_height)
+        flying = flying and not td
+        if td and not landed:
+            t_td = t
+        landed = landed or td
+        on_new = on or (landed and t >= t_td + t_wait - 1e-9)
+        start = on_new and not on
+        if start:
+            t_on, q_on = t, q10_hip[k]
+        active = before or on_new
+        if before:
+            q5_s = q5[k]
+        land = cfg.landing == "yield" and after and landed and not flying and not on_new
+        rows["nut_speed"][k] = (-cfg.yield_gain * (q5[k] - q5_s) - cfg.yield_damping * q5d[k]) if land else 0.0
+        rows["servo_on"][k] = active or land
+        rows["phase"][k] = 0 if before else 1 if pushing else 3 if on_new else 4 if land else 2
+        rows["active"][k], rows["restart"][k], rows["landing"][k] = active, start, land
+        rows["push_time"][k] = t - t_b
+        on_k[k], t_on_k[k], q_on_k[k] = on_new, t_on, q_on
+        flying = flying or ((not before) and toe_z_max[k] > cfg.lift_height)  # after the period's substeps
+        on = on_new
+    t = np.arange(N) * h
+    u_ret = np.asarray(H._u_return(q_ref, jnp.asarray(q_on_k), jnp.asarray(t - t_on_k), cfg.t_return, a1, a2))
+    rows["u"] = np.where(on_k, u_ret, u_cmd)
+    return rows
+
+
+def _hop_inputs(ctx, q_ref):
+    """A scripted hop's measured signals: standing, the push, a 1 m/s ballistic toe flight, a
+    touchdown, a 3 mm bounce during the landing phase, standing again."""
+    cfg = ctx.cfg
+    h = cfg.balance.control_dt
+    N = int(round(cfg.t_total / h))
+    t = np.arange(N) * h
+    t_lift = cfg.t_balance + cfg.t_push + 0.005
+
+    def z_of(tt):
+        s = tt - t_lift
+        z = np.where(s > 0, 1.0 * s - 0.5 * 9.81 * s * s, 0.0)
+        t_land = 2 * 1.0 / 9.81
+        t_b2 = t_lift + t_land + 0.06  # the bounce, within the landing phase
+        bounce = np.where((tt > t_b2) & (tt < t_b2 + 0.03), 3e-3 * np.sin(np.pi * (tt - t_b2) / 0.03), 0.0)
+        return np.maximum(z, 0.0) + bounce
+
+    fine = t[:, None] + np.linspace(0.0, h, 6)[None, :-1]  # the period's substeps
+    toe_z = _f32(z_of(t))
+    toe_max = _f32(z_of(fine).max(axis=1))
+    toe_max_prev = np.concatenate([[0.0], toe_max[:-1]])
+    q5 = 0.19 + 0.05 * np.sin(2 * np.pi * 2.0 * t) + 0.3 * np.exp(-np.maximum(t - t_lift - 0.2, 0) / 0.05) * (t > t_lift + 0.2)
+    q5d = np.gradient(q5, h)
+    q10 = 0.048 + 0.02 * np.sin(2 * np.pi * 0.7 * t)
+    u = np.full(N, q_ref)
+    return [_f32(a) for a in (toe_z, toe_max, toe_max_prev, q5, q5d, q10, u)]
+
+
+def _golden_hop_phase(p, ctx):
+    q_ref = float(_f32(_num(p.hop.q10_ref)))  # the firmware's float32 q10_ref
+    toe_z, toe_max, toe_max_prev, q5, q5d, q10, u = _hop_inputs(ctx, q_ref)
+    r = hop_phase_reference(ctx.cfg, q_ref, ctx.a1, ctx.a2, toe_z, toe_max, q5, q5d, q10, u)
+    cols = ["toe_z", "toe_z_max_prev", "q5", "q5d", "q10_hip", "u_cmd", "phase", "active", "restart",
+            "servo_on", "landing", "u", "nut_speed", "push_time"]
+    data = np.column_stack([toe_z, toe_max_prev, q5, q5d, q10, u] + [r[k] for k in cols[6:]])
+    return cols, data
+
+
+def _write_csv(path: Path, cols: list[str], data: np.ndarray, n_inputs: int):
+    lines = [",".join(cols)]
+    for row in data:
+        ins = [str(np.float32(x)) for x in row[:n_inputs]]
+        outs = [repr(float(x)) for x in row[n_inputs:]]
+        lines.append(",".join(ins + outs))
+    path.write_text("\n".join(lines) + "\n")
+
+
+# --------------------------------------------------------------------------------------------
+# Writing
+# --------------------------------------------------------------------------------------------
+
+
+def _comment(*parts) -> str:
+    s = "; ".join(x for x in parts if x)
+    return s.replace("*/", "* /").replace("\n", " ")
+
+
+def _literal(c: Constant) -> str:
+    if isinstance(c.value, (bool, int, np.integer)) and not isinstance(c.value, float):
+        return str(int(c.value))
+    return c_float(c.value)
+
+
+def header_text(p, consts, arrays, sha, version, options) -> str:
+    import skippy_jax  # noqa: F401
+
+    L = [f"/* skippy_design.h: {p.machine} ({p.kind}) for the firmware, written by `skippy export`",
+         f" * (skippy_jax {version}) from {_comment(p.source)}",
+         f" * model sha256 {sha}",
+         " *",
+         " * Every number is a float32 literal with the shortest digits that round-trip (strtof gives",
+         " * float32 of the simulator's float64 value); skippy_design.json holds the float64 values.",
+         " * Integers (options, counts) are int literals. Units and sources in each comment.",
+         " * SKIPPY_<SECTION>_<KEY>: the model's values; SKIPPY_CTRL_*: derived controller constants.",
+         " */",
+         "#ifndef SKIPPY_DESIGN_H", "#define SKIPPY_DESIGN_H", "",
+         f'#define SKIPPY_MACHINE "{p.machine}"',
+         f'#define SKIPPY_KIND "{p.kind}"',
+         f"#define SKIPPY_KIND_{p.kind.upper()} 1",
+         f'#define SKIPPY_MODEL_SHA256 "{sha}"',
+         f'#define SKIPPY_JAX_VERSION "{version}"']
+    for k, v in options.items():
+        L.append(f"/* option {k} = {v!r} (a string, not exported as a number) */")
+    last = None
+    for c in consts:
+        sec = c.name.split("_")[1]
+        if sec != last:
+            L += ["", f"/* ---- {sec.lower()} {'(derived)' if sec == 'CTRL' else ''} ---- */"]
+            last = sec
+        L.append(f"#define {c.name} {_literal(c)} /* {_comment(c.unit, c.doc, c.source)} */")
+    L += ["", "/* ---- arrays ---- */"]
+    for name, a in arrays.items():
+        vals = ", ".join(c_float(x) for x in a["value"])
+        L.append(f"/* {_comment(a['unit'], a['doc'], a['source'])} */")
+        L.append(f"#define {name}_LEN {len(a['value'])}")
+        L.append(f"static const float {name}[{name}_LEN] = {{{vals}}};")
+    L += ["", "#endif /* SKIPPY_DESIGN_H */", ""]
+    return "\n".join(L)
+
+
+def makefile_text(sources: list[str]) -> str:
+    src = " ".join(f"src/{s}.c" for s in sources)
+    return f"""# Written by `skippy export`: `make test` builds test_golden with the firmware's flags and runs it
+# against the golden vectors of skippy_jax (golden/*.csv). Use the sources with -Iinclude.
+CC = cc
+CFLAGS = -std=c99 -Wall -Wextra -Werror -pedantic -O2
+SRC = {src}
+
+test: test_golden
+\t./test_golden
+
+test_golden: test_golden.c $(SRC) include/*.h
+\t$(CC) $(CFLAGS) -Iinclude -o $@ test_golden.c $(SRC) -lm
+
+clean:
+\trm -f test_golden
+
+.PHONY: test clean
+"""
+
+
+def export(model, out, overrides: dict | None = None) -> dict:
+    """Write the firmware export of ``model`` (a path or shipped name; ``overrides`` dotted keys)
+    to the directory ``out``; returns the JSON document. Raises ``ParamError`` for bad input
+    before anything is written."""
+    import jax
+
+    import skippy_jax
+
+    overrides = dict(overrides or {})
+    p, raw, text, schema, values, file_keys = _load(model, overrides)
+    out = _check_out(out)
+    if not jax.config.jax_enable_x64:
+        raise ParamError("skippy export needs float64 for its golden vectors: enable jax_enable_x64 "
+                         "(the skippy CLI does)")
+    sha = hashlib.sha256(text).hexdigest()
+    version = skippy_jax.__version__
+    consts, arrays, options = _model_constants(p, schema, values, file_keys, f"model file {Path(p.source).name}")
+    order = {}
+    for c in consts:  # one block per section, in the order the sections first appear
+        order.setdefault(c.name.split("_")[1], len(order))
+    consts = sorted(consts, key=lambda c: order[c.name.split("_")[1]])
+    derived, ctx = design_constants(p)
+    consts = consts + derived
+    names = [c.name for c in consts] + list(arrays)
+    if len(set(names)) != len(names):
+        dup = sorted({n for n in names if names.count(n) > 1})
+        raise ParamError(f"{p.source}: the exported names {dup} collide")
+    golden = {k: (v, 1) for k, v in _golden_filters(ctx).items()}
+    if p.kind == "skippy2d":
+        golden["hopper_gq"] = (_golden_kin(p, ctx), 20)
+        golden["hop_voltage"] = (_golden_hop_voltage(p, ctx), 1)
+        golden["hop_phase"] = (_golden_hop_phase(p, ctx), 6)
+    sources = list(_COMMON_C) + (list(_SKIPPY_C) if p.kind == "skippy2d" else [])
+    doc = {
+        "constants": {c.name: {"value": c.value, "unit": c.unit, "source": c.source, "doc": c.doc} for c in consts},
+        "arrays": arrays,
+        "options": options,
+        "model": {"machine": p.machine, "kind": p.kind, "source": p.source, "description": p.description,
+                  "overrides": overrides},
+        "model_sha256": sha,
+        "skippy_jax": version,
+        "golden": {name: {"file": f"golden/{name}.csv", "rows": int(data.shape[0]), "columns": cols,
+                          "inputs": n_in} for name, ((cols, data), n_in) in golden.items()},
+        "sources": [f"include/{s}.h" for s in sources] + [f"src/{s}.c" for s in sources],
+    }
+    header = header_text(p, consts, arrays, sha, version, options)
+
+    created = []
+    anc = out.parent
+    while not anc.exists():
+        created.append(anc)
+        anc = anc.parent
+    tmp = None
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+        (tmp / "include").mkdir()
+        (tmp / "src").mkdir()
+        (tmp / "golden").mkdir()
+        (tmp / "include" / "skippy_design.h").write_text(header)
+        for s in sources:
+            shutil.copyfile(FIRMWARE_DIR / f"{s}.h", tmp / "include" / f"{s}.h")
+            shutil.copyfile(FIRMWARE_DIR / f"{s}.c", tmp / "src" / f"{s}.c")
+        shutil.copyfile(FIRMWARE_DIR / "test_golden.c", tmp / "test_golden.c")
+        (tmp / "Makefile").write_text(makefile_text(sources))
+        for name, ((cols, data), n_in) in golden.items():
+            _write_csv(tmp / "golden" / f"{name}.csv", cols, data, n_in)
+        (tmp / _MARK).write_text(json.dumps(doc, indent=2) + "\n")
+        os.chmod(tmp, 0o755)
+        if out.exists():  # an earlier export (checked above): swap it out, then drop it
+            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old.", dir=out.parent))
+            os.rename(out, old / "x")
+            os.rename(tmp, out)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.rename(tmp, out)
+        tmp = None
+    except OSError as e:
+        raise ParamError(f"--out {str(out)!r}: cannot write the export: {e}") from None
+    finally:
+        if tmp is not None:
+            shutil.rmtree(tmp, ignore_errors=True)
+            for d in created:
+                try:
+                    d.rmdir()
+                except OSError:
+                    pass
+    return doc
+
+
+def parse_header(text: str) -> dict[str, float | int | list[float]]:
+    """The numbers of an exported ``skippy_design.h``: ``{NAME: float32 value (as a Python float)
+    or int}`` for each ``#define`` of a number, and ``{NAME: [floats]}`` for each array (a reader
+    for the tests and for tools that check a firmware build against its JSON)."""
+    import re
+
+    out: dict = {}
+    for m in re.finditer(r"^#define (SKIPPY_\w+) \(?(-?[0-9][0-9.eE+-]*)(f?)\)?", text, re.M):
+        name, num, f = m.groups()
+        out[name] = float(np.float32(num)) if f else int(num)
+    for m in re.finditer(r"^static const float (SKIPPY_\w+)\[\w+\] = \{([^}]*)\};", text, re.M):
+        out[m.group(1)] = [float(np.float32(x.strip().strip("()").rstrip("f"))) for x in m.group(2).split(",")]
+    return out
