@@ -132,12 +132,13 @@ def _check_out(out) -> Path:
 # --------------------------------------------------------------------------------------------
 
 
-def _model_constants(p, schema, values, file_keys, src):
+def _model_constants(p, schema, values, file_keys, src, overrides=()):
     """Every validated value of the model: numbers as constants, lists as arrays, strings as options."""
     consts, arrays, options = [], {}, {}
     for k, v in values.items():
         spec = schema[k]
-        where = src if k in file_keys else "default (skippy_jax.params schema)"
+        where = ("--set override" if k in overrides else src if k in file_keys
+                 else "default (skippy_jax.params schema)")
         if spec.type == "array":
             arrays[_name(k)] = {"value": [float(x) for x in v], "unit": spec.unit, "source": where,
                                 "doc": spec.doc}
@@ -612,7 +613,7 @@ def header_text(p, consts, arrays, sha, version, options) -> str:
     for c in consts:
         sec = c.name.split("_")[1]
         if sec != last:
-            L += ["", f"/* ---- {sec.lower()} {'(derived)' if sec == 'CTRL' else ''} ---- */"]
+            L += ["", f"/* ---- {sec.lower()}{' (derived)' if sec == 'CTRL' else ''} ---- */"]
             last = sec
         L.append(f"#define {c.name} {_literal(c)} /* {_comment(c.unit, c.doc, c.source)} */")
     L += ["", "/* ---- arrays ---- */"]
@@ -662,7 +663,8 @@ def export(model, out, overrides: dict | None = None) -> dict:
                          "(the skippy CLI does)")
     sha = hashlib.sha256(text).hexdigest()
     version = skippy_jax.__version__
-    consts, arrays, options = _model_constants(p, schema, values, file_keys, f"model file {Path(p.source).name}")
+    consts, arrays, options = _model_constants(p, schema, values, file_keys, f"model file {Path(p.source).name}",
+                                              overrides)
     order = {}
     for c in consts:  # one block per section, in the order the sections first appear
         order.setdefault(c.name.split("_")[1], len(order))
