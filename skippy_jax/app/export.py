@@ -60,6 +60,7 @@ __all__ = ["export", "c_float", "Constant", "design_constants", "hop_phase_refer
 FIRMWARE_DIR = Path(__file__).resolve().parent / "firmware"
 _COMMON_C = ("skippy_filters",)
 _SKIPPY_C = ("skippy_kin", "skippy_hop")
+_DP_C = ("skippy_dp",)
 _MARK = "skippy_design.json"  # an earlier export: the one kind of existing --out replaced
 
 
@@ -218,7 +219,7 @@ def design_constants(p) -> tuple[list[Constant], SimpleNamespace]:
         from skippy_jax.dp import dynamics as dy
         from skippy_jax.dp.control import controller_params
         from skippy_jax.dp.loop import motor_from_params
-        from skippy_jax.dp.model import build_tree
+        from skippy_jax.dp.model import build_tree, dp_geometry
         from skippy_jax.signals.observers import ld_q1_sensitivity
 
         controller = default_controller(p)
@@ -239,6 +240,22 @@ def design_constants(p) -> tuple[list[Constant], SimpleNamespace]:
         motor = motor_from_params(p)
         src_motor = "skippy_jax.dp.loop.motor_from_params (model [actuator])"
         ctx.controller = controller
+        ctx.dp = SimpleNamespace(tree=tree, pc=pc, contact=contact)
+        geo = dp_geometry(pc)
+        src_geo = (f"skippy_jax.dp.model.dp_geometry of the controller's model "
+                   f"(dp.control.controller_params, {controller!r})")
+        for key, unit, what in (("r", "m", "the tree's contact radius"), ("alpha", "rad", "the tree's slope"),
+                                ("c1x", "m", "body 1 CoM x from the circle's centre"),
+                                ("c1y", "m", "body 1 CoM y from the circle's centre"),
+                                ("L1", "m", "joint 2 above the circle's centre"), ("c2x", "m", "body 2 CoM x"),
+                                ("c2y", "m", "body 2 CoM y from joint 2"), ("m1", "kg", "body 1 mass"),
+                                ("m2", "kg", "body 2 mass"), ("I1", "kg m^2", "body 1 inertia about its CoM"),
+                                ("I2", "kg m^2", "body 2 inertia about its CoM")):
+            add("DP_" + key.upper(), _num(getattr(geo, key)), unit, src_geo, what + " (skippy_dp.c)")
+        add("DP_CONTACT_R", _num(geo.r) if contact in ("rolling", "slope") else 0.0, "m",
+            "dp.control.control_law: r for contact 'rolling' / 'slope', else 0", "the contact matrix's radius")
+        add("DP_CONTACT_ALPHA", _num(geo.alpha) if contact == "slope" else 0.0, "rad",
+            "dp.control.control_law: alpha for contact 'slope', else 0", "the contact matrix's slope")
     # Tc* and the poles as dp.control.tc_star / dp.loop.closed_loop choose them (both families)
     Tc_given = _num(p.control.Tc_star)
     Ts = Tc_given if Tc_given > 0 else Tc_ref
@@ -564,6 +581,31 @@ def _golden_hop_phase(p, ctx):
     return cols, data
 
 
+def _golden_dp_control(ctx):
+    """dp.control.control_law (the model's own controller, lambda23 as dp.loop passes it) at
+    random states around upright, commands and CoM offsets."""
+    import jax
+    import jax.numpy as jnp
+
+    from skippy_jax.dp.control import control_law
+    from skippy_jax.dp.model import apply_params
+
+    rng = np.random.default_rng(11)
+    n = 300
+    Y = _f32(np.column_stack([rng.uniform(-0.3, 0.3, n), rng.uniform(-0.8, 0.8, n)]))
+    YD = _f32(rng.uniform(-2.0, 2.0, (n, 2)))
+    U = _f32(rng.uniform(-0.5, 0.5, n))
+    B = _f32(np.where(rng.random(n) < 0.5, 0.0, rng.uniform(-0.01, 0.01, n)))
+    dp = ctx.dp
+    mx = apply_params(dp.tree, dp.pc)
+    f = jax.jit(jax.vmap(lambda y, yd, u, b: control_law(dp.tree, dp.pc, y, yd, u, ctx.Ts, contact=dp.contact,
+                                                         mx=mx, lam23=ctx.l23, cx_offset=b)))
+    o = f(jnp.asarray(Y), jnp.asarray(YD), jnp.asarray(U), jnp.asarray(B))
+    cols = ["q1", "q2", "q1d", "q2d", "u", "cx_offset", "tau", "qdd", "L", "Ld", "Ldd", "D", "Tc"]
+    data = np.column_stack([Y, YD, U, B] + [np.asarray(getattr(o, k)) for k in ("tau", "qdd", "L", "Ld", "Ldd", "D", "Tc")])
+    return cols, data
+
+
 def _write_csv(path: Path, cols: list[str], data: np.ndarray, n_inputs: int):
     lines = [",".join(cols)]
     for row in data:
@@ -680,7 +722,9 @@ def export(model, out, overrides: dict | None = None) -> dict:
         golden["hopper_gq"] = (_golden_kin(p, ctx), 20)
         golden["hop_voltage"] = (_golden_hop_voltage(p, ctx), 1)
         golden["hop_phase"] = (_golden_hop_phase(p, ctx), 6)
-    sources = list(_COMMON_C) + (list(_SKIPPY_C) if p.kind == "skippy2d" else [])
+    else:
+        golden["dp_control"] = (_golden_dp_control(ctx), 6)
+    sources = list(_COMMON_C) + list(_SKIPPY_C if p.kind == "skippy2d" else _DP_C)
     doc = {
         "constants": {c.name: {"value": c.value, "unit": c.unit, "source": c.source, "doc": c.doc} for c in consts},
         "arrays": arrays,

@@ -15,6 +15,9 @@
 
 #include "skippy_design.h"
 #include "skippy_filters.h"
+#ifdef SKIPPY_KIND_DOUBLE_PENDULUM
+#include "skippy_dp.h"
+#endif
 #ifdef SKIPPY_KIND_SKIPPY2D
 #include "skippy_hop.h"
 #include "skippy_kin.h"
@@ -70,6 +73,19 @@
 #define HOP_U_ATOL 1e-6
 #define HOP_NUT_ATOL 1e-6
 #define HOP_T_ATOL 2e-6
+#endif
+#ifdef SKIPPY_KIND_DOUBLE_PENDULUM
+/* DP balance law: H_G, C_G in closed form against MJX's (float64). D = H01 H12 - H11 H02 is a
+ * difference of nearly equal products (|D| ~ 4e-3 against products ~ 0.3 for rolling_dp_hw), so
+ * its float32 relative error is ~eps 0.3/4e-3 ~ 1e-5; the outputs divide by D (Y1, Y2, gains
+ * ~1e3, the solve of 6.27): torque and accelerations to ~1e-5 relative (measured 2e-6 to 6e-6 on
+ * the shipped models, rwp to wheel and a slope). Absolute floors for values near 0: the torque
+ * (N m) and L terms (kg m^2/s, N m, N m/s) ~ 10 ops of eps at magnitudes ~1; qdd (rad/s^2) is a
+ * difference of terms ~1e3 (the gains times the state). */
+#define DP_RTOL 5e-5
+#define DP_ATOL_TAU 1e-4
+#define DP_ATOL_QDD 1e-2
+#define DP_ATOL_L 5e-6
 #endif
 
 typedef struct {
@@ -337,6 +353,39 @@ static int test_hop_phase(void)
 }
 #endif
 
+#ifdef SKIPPY_KIND_DOUBLE_PENDULUM
+static int test_dp_control(void)
+{
+    csv_t c;
+    check_t kt, kq, kl, kd;
+    double v[MAX_COLS];
+    skippy_dp_out_t o;
+    float y[2], yd[2];
+    if (csv_open(&c, "dp_control")) return 1;
+    check_init(&kt, "dp_control tau");
+    check_init(&kq, "dp_control qdd");
+    check_init(&kl, "dp_control L, Ld, Ldd");
+    check_init(&kd, "dp_control D, Tc");
+    /* q1, q2, q1d, q2d, u, cx_offset | tau, qdd, L, Ld, Ldd, D, Tc */
+    while (csv_row(&c, v)) {
+        y[0] = (float)v[0];
+        y[1] = (float)v[1];
+        yd[0] = (float)v[2];
+        yd[1] = (float)v[3];
+        skippy_dp_control(y, yd, (float)v[4], (float)v[5], &o);
+        check(&kt, o.tau, v[6], DP_ATOL_TAU, DP_RTOL);
+        check(&kq, o.qdd, v[7], DP_ATOL_QDD, DP_RTOL);
+        check(&kl, o.L, v[8], DP_ATOL_L, DP_RTOL);
+        check(&kl, o.Ld, v[9], DP_ATOL_L, DP_RTOL);
+        check(&kl, o.Ldd, v[10], DP_ATOL_L, DP_RTOL);
+        check(&kd, o.D, v[11], 0.0, DP_RTOL);
+        check(&kd, o.Tc, v[12], 0.0, DP_RTOL);
+    }
+    fclose(c.f);
+    return report(&kt) | report(&kq) | report(&kl) | report(&kd);
+}
+#endif
+
 int main(void)
 {
     int bad = 0;
@@ -350,6 +399,9 @@ int main(void)
     bad |= test_kin();
     bad |= test_hop_voltage();
     bad |= test_hop_phase();
+#endif
+#ifdef SKIPPY_KIND_DOUBLE_PENDULUM
+    bad |= test_dp_control();
 #endif
     printf(bad ? "FAILED\n" : "all golden vectors within tolerance\n");
     return bad ? 1 : 0;
