@@ -66,6 +66,8 @@ def test_make_test_passes(trees, name):
     expected = {"butter", "velest", "acausal", "response"}
     if name == "skippy2d":
         expected |= {"hopper_gq qn", "hopper_gq qdn", "hopper_gq G", "hopper_gq g", "hop_voltage", "hop_phase phase"}
+    else:  # the beyond part of issue 10: the DP balance law against dp.control.control_law
+        expected |= {"dp_control tau", "dp_control qdd"}
     found = {m.group(1).strip() for m in re.finditer(r"^(\w[\w _]*?)\s+\d+ values", log, re.M)}
     assert expected <= found, (expected - found, log)
     print(log)
@@ -77,9 +79,9 @@ def test_c_uses_only_the_allowed_libm(trees, tmp_path):
     the undefined symbols of each object compiled at -O0, from nm (at -O2 gcc on glibc fuses a
     sinf/cosf pair of one angle into sincosf, a glibc extension: a compiler choice, not a call the
     source makes; a target libm without it gets sinf and cosf)."""
-    d = trees["skippy2d"]
     allowed = {"sqrtf", "sinf", "cosf", "atan2f", "acosf"}
-    for c in sorted((d / "src").glob("*.c")):
+    for c in sorted((trees["skippy2d"] / "src").glob("*.c")) + sorted((trees["rolling_dp_hw"] / "src").glob("*.c")):
+        d = c.parent.parent
         obj = tmp_path / (c.stem + ".o")
         subprocess.run([CC, "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O0", "-I", str(d / "include"),
                         "-c", str(c), "-o", str(obj)], check=True)
@@ -144,6 +146,8 @@ def test_exported_values(trees):
     assert dp["SKIPPY_CTRL_TC"] == pytest.approx(0.192, abs=5e-4)  # Sec. 6.1.6: Tc* = 0.192 s
     assert "SKIPPY_KINE_D05" in sk and "SKIPPY_KINE_D05" not in dp
     assert not (trees["rolling_dp_hw"] / "src" / "skippy_kin.c").exists()
+    assert (trees["rolling_dp_hw"] / "src" / "skippy_dp.c").exists()
+    assert dp["SKIPPY_CTRL_DP_CONTACT_R"] == f32(0.03) and dp["SKIPPY_CTRL_DP_C1Y"] == f32(0.22)
 
 
 def test_golden_kinematics_rows(trees):

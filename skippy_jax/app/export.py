@@ -16,7 +16,8 @@ the motor servo at 5 kHz, Sec. 4.4.4). What is written (DESIGN.md "Contracts"):
   header's literal).
 * ``include/skippy_filters.h``, ``src/skippy_filters.c`` (every model) and, for skippy2d,
   ``skippy_kin.h/.c`` (App. B's hopper6gq) and ``skippy_hop.h/.c`` (the push profile and the hop's
-  phase machine): hand-written C99 in ``skippy_jax/app/firmware/`` (package data), copied as is;
+  phase machine), for the double pendulums ``skippy_dp.h/.c`` (the balance law of
+  ``dp.control.control_law``, H_G and C_G in closed form): hand-written C99 in ``skippy_jax/app/firmware/`` (package data), copied as is;
   their numbers come from the header.
 * ``golden/*.csv``: inputs and the JAX functions' outputs (float64, from float32 inputs),
   ``test_golden.c`` and a ``Makefile`` whose ``make test`` compiles with ``cc -std=c99 -Wall
