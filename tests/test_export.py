@@ -88,6 +88,11 @@ def test_c_uses_only_the_allowed_libm(trees, tmp_path):
         und = subprocess.run(["nm", "-u", str(obj)], capture_output=True, text=True, check=True).stdout.split()
         syms = {s for s in und if s not in ("U", "w")}
         assert syms <= allowed, (c.name, syms - allowed)
+    # the hop's timed re-engagement (no golden vectors: the CLI's default is the touchdown) compiles too
+    d = trees["skippy2d"]
+    subprocess.run([CC, "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O2", "-DSKIPPY_HOP_REENGAGE_TIME=1",
+                    "-I", str(d / "include"), "-c", str(d / "src" / "skippy_hop.c"), "-o", str(tmp_path / "t.o")],
+                   check=True)
 
 
 @pytest.mark.parametrize("name", ["skippy2d", "rolling_dp_hw"])
@@ -200,13 +205,15 @@ BAD_MODELS = {
     "nan": ("rolling_dp_hw", lambda t: t.replace("radius = 0.03 ", "radius = nan "), "not finite"),
     "kind": ("rolling_dp_hw", lambda t: t.replace('kind = "double_pendulum"', 'kind = "tricycle"'), "kind"),
     "not_toml": (None, lambda t: "this is not a model file\n[[[", "not valid TOML"),
+    "other_toml": (None, lambda t: (ROOT / "pyproject.toml").read_text(), "kind = None is unknown"),
     "binary": (None, None, "not a model file"),
 }
 
 
 @pytest.mark.parametrize("case", sorted(BAD_MODELS))
 def test_bad_model_exits_2_and_writes_nothing(tmp_path, capsys, case):
-    """A NaN value, an unknown kind, a file that is not TOML, a binary file: one `skippy: error:`
+    """A NaN value, an unknown kind, a file that is not TOML, a TOML file that is not a model (the
+    project's pyproject.toml), a binary file: one `skippy: error:`
     line, exit status 2, no output directory (checked before any computation)."""
     base, edit, words = BAD_MODELS[case]
     f = tmp_path / "model.toml"

@@ -272,9 +272,9 @@ def design_constants(p) -> tuple[list[Constant], SimpleNamespace]:
     add("TC", Ts, "s", src_tc, "Tc*: the acausal filter's time constant Tf (4.19-4.20)")
     add("TC_REF", Tc_ref, "s", src_m, "toppling time constant Tc at the balanced reference")
     add("GV", Gv, gv_unit, src_m, "linear velocity gain Gv (6.28)")
-    add("Y1", Y1, "", src_m, "Y1 = H_R01 / D (6.22)")
-    add("Y2", Y2, "", src_m, "Y2 = H_R11 / (g D) (6.22)")
-    add("D", D, "", src_m, "D (6.23); 0: unable to balance")
+    add("Y1", Y1, "(6.22)", src_m, "Y1 = H_R01 / D (6.22)")
+    add("Y2", Y2, "(6.22)", src_m, "Y2 = H_R11 / (g D) (6.22)")
+    add("D", D, "(6.23)", src_m, "D = H01 H12 - H11 H02 (6.23); 0: unable to balance")
     add("MASS", mass, "kg", src_m, "total mass of the controller's model")
     add("LAMBDA1", l1, "1/s", "-1 / SKIPPY_CTRL_TC_REF (Sec. 5.2)", "pole lambda1 at the reference")
     add("LAMBDA23", l23, "1/s", "control.lambda23 if < 0, else -1/Tc* (dp.loop.closed_loop)",
@@ -284,7 +284,7 @@ def design_constants(p) -> tuple[list[Constant], SimpleNamespace]:
     add("KDD", kdd, "1/s", src_g, "gain on L'' of the law 4.16 (the law recomputes it per step from Tc(q))")
     add("KD", kd, "1/s^2", src_g, "gain on L'")
     add("KL", kL, "1/s^3", src_g, "gain on L")
-    add("KQ", kq, "(N m/s) per actuated unit", src_g, "gain on q_a - u")
+    add("KQ", kq, "N m/s^2 per " + ("m" if p.kind == "skippy2d" else "rad"), src_g, "gain on q_a - u")
     src_a = "skippy_jax.signals.filters.feedforward_gains(lambda23, lambda23)"
     add("ALPHA1", a1, "s", src_a, "u = q_f + alpha1 dq_f + alpha2 ddq_f (4.19)")
     add("ALPHA2", a2, "s^2", src_a, "(4.19)")
@@ -629,12 +629,13 @@ def _comment(*parts) -> str:
 def _literal(c: Constant) -> str:
     if isinstance(c.value, (bool, int, np.integer)) and not isinstance(c.value, float):
         return str(int(c.value))
+    if not math.isfinite(float(np.float32(c.value))):
+        raise ParamError(f"{c.name} = {c.value!r} {c.unit} ({c.source}) is not finite in float32: "
+                         f"this design cannot be exported")
     return c_float(c.value)
 
 
 def header_text(p, consts, arrays, sha, version, options) -> str:
-    import skippy_jax  # noqa: F401
-
     L = [f"/* skippy_design.h: {p.machine} ({p.kind}) for the firmware, written by `skippy export`",
          f" * (skippy_jax {version}) from {_comment(p.source)}",
          f" * model sha256 {sha}",
@@ -725,6 +726,9 @@ def export(model, out, overrides: dict | None = None) -> dict:
         golden["hop_phase"] = (_golden_hop_phase(p, ctx), 6)
     else:
         golden["dp_control"] = (_golden_dp_control(ctx), 6)
+    for name, ((cols, data), _) in golden.items():
+        if not np.all(np.isfinite(data)):
+            raise ParamError(f"{p.source}: the golden vectors of {name} are not finite for this design")
     sources = list(_COMMON_C) + list(_SKIPPY_C if p.kind == "skippy2d" else _DP_C)
     doc = {
         "constants": {c.name: {"value": c.value, "unit": c.unit, "source": c.source, "doc": c.doc} for c in consts},

@@ -46,7 +46,9 @@ typedef struct {
 } skippy_hop_state_t;
 
 typedef struct {
-    float toe_z;          /* m: toe height now (the period's start) */
+    float toe_z;          /* m: toe height now (the period's start): the robot has no contact sensor;
+                             the simulator's test is this height test, the firmware estimates it from
+                             the IMU's torso angle and the encoders through the kinematics */
     float toe_z_max_prev; /* m: the highest toe height over the previous period */
     float q5;             /* rad: ankle encoder */
     float q5d;            /* rad/s: ankle rate */
