@@ -27,10 +27,11 @@ Every number is computed by the package's own functions (never retyped): ``param
 units, docs), ``skippy.info`` / ``dp.dynamics`` (Tc, Gv, Y1, Y2), ``physics.balance.gains``,
 ``signals.filters`` (coefficients, the golden filters), ``physics.motor``, ``signals.observers``,
 ``skippy.kinematics`` (the golden hopper_gq), ``skippy.hop`` (the profile, the hop's timing).
-The hop phase machine's golden vectors are the exception: :func:`hop_phase_reference` is a
-line-by-line transcription of the phase logic of :func:`skippy_jax.skippy.hop.skippy_loop` on given
-measured signals (the loop itself needs the MJX plant); its switching times are tested against the
-closed form of the schedule (``tests/test_export.py``).
+The hop phase machine's golden vectors come from the loop's own phase functions
+(:func:`skippy_jax.skippy.hop.phase_step`, :func:`~skippy_jax.skippy.hop.phase_after_period`, which
+:func:`~skippy_jax.skippy.hop.skippy_loop` runs every period) on scripted measured signals
+(:func:`hop_phase_reference`); their switching times are also tested against the closed form of
+the schedule (``tests/test_export.py``).
 
 Errors (:class:`~skippy_jax.params.ParamError`, ``skippy: error: ...``, exit 2) come before anything
 is written: the tree is built in a temporary folder beside ``DIR`` and renamed into place last.
@@ -490,14 +491,14 @@ def _golden_hop_voltage(p, ctx):
 
 
 def hop_phase_reference(cfg, q_ref, a1, a2, toe_z, toe_z_max, q5, q5d, q10_hip, u_cmd):
-    """The phase logic of :func:`skippy_jax.skippy.hop.skippy_loop` (touchdown re-engagement, its
-    landing option), one row per control period k, on given measured signals (arrays (N,)):
-    ``toe_z`` the toe height at the period's start and ``toe_z_max`` its highest point over the
-    period, the ankle angle and rate, the hip's q10, the command. Returns a dict of arrays: phase,
-    active, restart, servo_on, landing, u (m), nut_speed (m/s), push_time (s).
-
-    A transcription (the loop needs the MJX plant): the same tests in the same order, t = k h with
-    the loop's 1e-9 s margins, the command's return by :func:`skippy.hop._u_return` itself."""
+    """The hop's phase machine as :func:`skippy_jax.skippy.hop.skippy_loop` runs it
+    (:func:`~skippy_jax.skippy.hop.phase_step` then :func:`~skippy_jax.skippy.hop.phase_after_period`
+    each control period, the loop's own functions, jitted in one ``lax.scan``), one row per
+    control period k, on given measured signals (arrays (N,)): ``toe_z`` the toe height at the
+    period's start and ``toe_z_max`` its highest point over the period, the ankle angle and rate,
+    the hip's q10, the command. Returns a dict of numpy arrays: phase, active, restart, servo_on,
+    landing, u (m), nut_speed (m/s, 0 outside the landing phase), push_time (s)."""
+    import jax
     import jax.numpy as jnp
 
     from skippy_jax.skippy import hop as H
@@ -505,43 +506,29 @@ def hop_phase_reference(cfg, q_ref, a1, a2, toe_z, toe_z_max, q5, q5d, q10_hip, 
     if cfg.reengage != "touchdown":
         raise ValueError("hop_phase_reference follows reengage = 'touchdown' (the CLI's default)")
     h = cfg.balance.control_dt
-    t_b, t_p = cfg.t_balance, cfg.t_push
-    t_wait = cfg.t_land if cfg.landing == "yield" else cfg.t_settle
-    N = len(toe_z)
-    rows = {k: np.zeros(N) for k in ("phase", "active", "restart", "servo_on", "landing", "nut_speed", "push_time")}
-    on_k, t_on_k, q_on_k = np.zeros(N, bool), np.zeros(N), np.zeros(N)
-    flying = on = landed = False
-    t_on, q_on, t_td, q5_s = 0.0, q_ref, 0.0, q5[0]
-    for k in range(N):
-        t = k * h
-        pushing = (t >= t_b - 1e-9) and (t < t_b + t_p - 1e-9)
-        before = t < t_b - 1e-9
-        after = t >= t_b + t_p - 1e-9
-        td = after and flying and (toe_z[k] < cfg.touch_height)
-        flying = flying and not td
-        if td and not landed:
-            t_td = t
-        landed = landed or td
-        on_new = on or (landed and t >= t_td + t_wait - 1e-9)
-        start = on_new and not on
-        if start:
-            t_on, q_on = t, q10_hip[k]
-        active = before or on_new
-        if before:
-            q5_s = q5[k]
-        land = cfg.landing == "yield" and after and landed and not flying and not on_new
-        rows["nut_speed"][k] = (-cfg.yield_gain * (q5[k] - q5_s) - cfg.yield_damping * q5d[k]) if land else 0.0
-        rows["servo_on"][k] = active or land
-        rows["phase"][k] = 0 if before else 1 if pushing else 3 if on_new else 4 if land else 2
-        rows["active"][k], rows["restart"][k], rows["landing"][k] = active, start, land
-        rows["push_time"][k] = t - t_b
-        on_k[k], t_on_k[k], q_on_k[k] = on_new, t_on, q_on
-        flying = flying or ((not before) and toe_z_max[k] > cfg.lift_height)  # after the period's substeps
-        on = on_new
-    t = np.arange(N) * h
-    u_ret = np.asarray(H._u_return(q_ref, jnp.asarray(q_on_k), jnp.asarray(t - t_on_k), cfg.t_return, a1, a2))
-    rows["u"] = np.where(on_k, u_ret, u_cmd)
-    return rows
+    f64 = lambda x: jnp.asarray(np.asarray(x, float), jnp.float64)  # noqa: E731
+    xs = tuple(map(f64, (np.arange(len(toe_z)) * h, toe_z, toe_z_max, q5, q5d, q10_hip, u_cmd)))
+    ky, kd, qr = f64(cfg.yield_gain), f64(cfg.yield_damping), f64(q_ref)
+
+    @jax.jit
+    def run(xs):
+        f, z = jnp.zeros((), bool), jnp.zeros((), jnp.float64)
+        ps0 = H.PhaseState(flying=f, on=f, t_on=z, q_on=qr, landed=f, t_td=z, q5_s=xs[3][0])
+
+        def period(ps, x):
+            t, tz, tmax, a, ad, q10, uk = x
+            ps, out = H.phase_step(cfg, ps, t, tz, a, ad, q10, uk, qr, a1, a2, ky, kd)
+            return H.phase_after_period(cfg, ps, out, tmax), out
+
+        return jax.lax.scan(period, ps0, xs)[1]
+
+    out = run(xs)
+    land = np.asarray(out.land)
+    return {"phase": np.asarray(out.phase, float), "active": np.asarray(out.active, float),
+            "restart": np.asarray(out.start, float), "servo_on": np.asarray(out.servo_on, float),
+            "landing": land.astype(float), "u": np.asarray(out.u),
+            "nut_speed": np.where(land, np.asarray(out.nut_speed), 0.0),
+            "push_time": np.asarray(xs[0]) - cfg.t_balance}
 
 
 def _hop_inputs(ctx, q_ref):

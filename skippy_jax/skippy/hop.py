@@ -288,6 +288,18 @@ class HopMetrics(NamedTuple):
 class _Carry(NamedTuple):
     d: mjx.Data
     ctrl: SC.ControllerState
+    phase: "PhaseState"
+
+
+def _u_return(q_ref, q_on, s, T, a1, a2):
+    """4.19's input for q_c(s) = q_ref + (q_on - q_ref) exp(-s/T) (s >= 0)."""
+    e = (q_on - q_ref) * jnp.exp(-jnp.maximum(s, 0.0) / T)
+    return q_ref + e * (1.0 - a1 / T + a2 / T**2)
+
+
+class PhaseState(NamedTuple):
+    """The hop's phase machine's memory between control periods (see :func:`phase_step`)."""
+
     flying: jax.Array  # bool: the toe went above lift_height after the push began and has not come back down
     on: jax.Array  # bool: controller re-engaged
     t_on: jax.Array  # s
@@ -297,10 +309,76 @@ class _Carry(NamedTuple):
     q5_s: jax.Array  # rad: the ankle angle while standing (the last value before the push)
 
 
-def _u_return(q_ref, q_on, s, T, a1, a2):
-    """4.19's input for q_c(s) = q_ref + (q_on - q_ref) exp(-s/T) (s >= 0)."""
-    e = (q_on - q_ref) * jnp.exp(-jnp.maximum(s, 0.0) / T)
-    return q_ref + e * (1.0 - a1 / T + a2 / T**2)
+class PhaseOut(NamedTuple):
+    """What the phase machine decides for one control period."""
+
+    phase: jax.Array  # 0 balance, 1 push, 2 flight, 3 re-balance (controller on), 4 landing (yield)
+    before: jax.Array  # bool: before the push
+    pushing: jax.Array  # bool: the push's feed-forward voltage is applied
+    active: jax.Array  # bool: the balance controller runs (before the push, or re-engaged)
+    start: jax.Array  # bool: the controller re-engages in this period (bumpless restart)
+    land: jax.Array  # bool: the landing phase's yield drives the servo
+    servo_on: jax.Array  # bool: the servo tracks a commanded motor speed (active or land)
+    u: jax.Array  # m: the controller's q10 input (the command, or the return after re-engagement)
+    nut_speed: jax.Array  # m/s: the landing's yield command (the servo's nut speed while ``land``)
+
+
+def phase_step(config: HopConfig, ps: PhaseState, t, toe_z, q5, q5d, q10_hip, u_k, q_ref, a1, a2,
+               yield_gain, yield_damping) -> tuple[PhaseState, PhaseOut]:
+    """One control period of the hop's phase machine on the signals the robot measures at the
+    period's start (time ``t`` s, toe height ``toe_z`` m, ankle ``q5`` rad and ``q5d`` rad/s, the
+    hip's ``q10_hip`` m, the command ``u_k`` m): the schedule of ``config`` (balance until
+    ``t_balance``, the push for ``t_push``, then the flight), the touchdown that ends a flight,
+    the landing phase, the re-engagement (``reengage``) and the command's return to ``q_ref``
+    (``a1``, ``a2`` the acausal filter's gains, 4.19). :func:`skippy_loop` runs it every period,
+    then :func:`phase_after_period` with the period's highest toe; ``skippy export`` writes its
+    outputs as the golden vectors of the firmware's ``skippy_hop_step``. Pure, traced."""
+    if config.push:
+        pushing = (t >= config.t_balance - 1e-9) & (t < config.t_balance + config.t_push - 1e-9)
+        before = t < config.t_balance - 1e-9
+        after_push = t >= config.t_balance + config.t_push - 1e-9
+    else:  # the balance schedule: balancing throughout, never a push or a re-engagement
+        pushing = after_push = jnp.zeros((), bool)
+        before = jnp.ones((), bool)
+    t_wait = config.t_land if config.landing == "yield" else config.t_settle
+    if config.reengage == "time":
+        trigger = after_push & (t >= config.t_balance + config.t_push + config.t_off - 1e-9)
+        start = trigger & jnp.logical_not(ps.on)
+        on = ps.on | start
+        flying, landed, t_td = ps.flying, ps.landed, ps.t_td
+    else:
+        # a touchdown ends a flight (the landing phase stops yielding if the toe leaves
+        # the ground again); the controller comes on t_wait after the first touchdown
+        td = after_push & ps.flying & (toe_z < config.touch_height)
+        flying = ps.flying & ~td
+        t_td = jnp.where(td & ~ps.landed, t, ps.t_td)
+        landed = ps.landed | td
+        on = ps.on | (landed & (t >= t_td + t_wait - 1e-9))
+        start = on & jnp.logical_not(ps.on)
+    t_on = jnp.where(start, t, ps.t_on)
+    q_on = jnp.where(start, q10_hip, ps.q_on)
+    active = before | on
+    u = jnp.where(on, _u_return(q_ref, q_on, t - t_on, config.t_return, a1, a2), u_k)
+    q5_s = jnp.where(before, q5, ps.q5_s)
+    if config.landing == "yield":
+        # the landing phase: from the touchdown until the controller comes back on, the
+        # servo yields the hip at a nut speed set by the ankle's deflection beyond its
+        # standing value (a damper in series with the ankle spring: see the module doc)
+        land = after_push & landed & ~flying & ~on
+        nut_speed = -yield_gain * (q5 - q5_s) - yield_damping * q5d
+    else:
+        land = jnp.zeros((), bool)
+        nut_speed = jnp.zeros_like(q5)
+    phase = jnp.where(before, 0, jnp.where(pushing, 1, jnp.where(on, 3, jnp.where(land, 4, 2))))
+    out = PhaseOut(phase=phase, before=before, pushing=pushing, active=active, start=start, land=land,
+                   servo_on=active | land, u=u, nut_speed=nut_speed)
+    return PhaseState(flying=flying, on=on, t_on=t_on, q_on=q_on, landed=landed, t_td=t_td, q5_s=q5_s), out
+
+
+def phase_after_period(config: HopConfig, ps: PhaseState, out: PhaseOut, toe_z_max) -> PhaseState:
+    """The end of a period: a flight begins once the push has begun and the toe's highest point
+    over the period's plant steps (``toe_z_max``, m) is above ``config.lift_height``."""
+    return ps._replace(flying=ps.flying | (~out.before & (toe_z_max > config.lift_height)))
 
 
 def skippy_loop(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *, u=None,
@@ -347,72 +425,30 @@ def skippy_loop(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
     ky = jnp.asarray(config.yield_gain if yield_gain is None else yield_gain, dtype)
     kd = jnp.asarray(config.yield_damping if yield_damping is None else yield_damping, dtype)
     G = M.screw_gear(p.motor.lead)
-    t_wait = config.t_land if config.landing == "yield" else config.t_settle
-    c0 = _Carry(d=d0, ctrl=s0, flying=f, on=f, t_on=z, q_on=q_ref, landed=f, t_td=z,
-                q5_s=SC.measure(plant, p, d0).q5)
+    c0 = _Carry(d=d0, ctrl=s0, phase=PhaseState(flying=f, on=f, t_on=z, q_on=q_ref, landed=f, t_td=z,
+                                                 q5_s=SC.measure(plant, p, d0).q5))
     sub_t = jnp.arange(n_sub) * dt
 
     def period(c: _Carry, xs):
         k, u_k = xs
         t = k * h
         meas = SC.measure(plant, p, c.d)
-        if config.push:
-            pushing = (t >= t_b - 1e-9) & (t < t_b + t_p - 1e-9)
-            before = t < t_b - 1e-9
-            after_push = t >= t_b + t_p - 1e-9
-        else:  # the balance schedule: balancing throughout, never a push or a re-engagement
-            pushing = after_push = jnp.zeros((), bool)
-            before = jnp.ones((), bool)
-        started = ~before  # the push has begun
-        if config.reengage == "time":
-            trigger = after_push & (t >= t_b + t_p + config.t_off - 1e-9)
-            start = trigger & jnp.logical_not(c.on)
-            on = c.on | start
-            flying = c.flying
-        else:
-            # a touchdown ends a flight (the landing phase stops yielding if the toe leaves
-            # the ground again); the controller comes on t_wait after the first touchdown
-            td = after_push & c.flying & (meas.toe_z < config.touch_height)
-            flying = c.flying & ~td
-            t_td = jnp.where(td & ~c.landed, t, c.t_td)
-            landed = c.landed | td
-            on = c.on | (landed & (t >= t_td + t_wait - 1e-9))
-            start = on & jnp.logical_not(c.on)
-        t_on = jnp.where(start, t, c.t_on)
-        q_on = jnp.where(start, meas.q10_hip, c.q_on)
-        active = before | on
-        u = jnp.where(on, _u_return(q_ref, q_on, t - t_on, config.t_return, a1, a2), u_k)
-        s, st = ctrl.update(c.ctrl, p, meas, u, cx_offset, active=active, restart=start, mx=mxc)
+        ps, ph = phase_step(config, c.phase, t, meas.toe_z, meas.q5, meas.q5d, meas.q10_hip, u_k, q_ref,
+                            a1, a2, ky, kd)
+        s, st = ctrl.update(c.ctrl, p, meas, ph.u, cx_offset, active=ph.active, restart=ph.start, mx=mxc)
         if config.push:
             v_ff = profile_voltage(profile, t_p, t + sub_t - t_b).astype(dtype)
         else:
             v_ff = jnp.zeros((n_sub,), dtype)
         cm, vc = SC.plant_com(plant, p, c.d.qpos, c.d.qvel)
-        q5_s = jnp.where(before, meas.q5, c.q5_s)
-        if config.landing == "yield":
-            # the landing phase: from the touchdown until the controller comes back on, the
-            # servo yields the hip at a nut speed set by the ankle's deflection beyond its
-            # standing value (a damper in series with the ankle spring: see the module doc)
-            land = after_push & landed & ~flying & ~on
-            v_land = -ky * (meas.q5 - q5_s) - kd * meas.q5d
-            w_cmd = jnp.where(land, G * v_land, st.w_cmd)
-            servo_on = active | land
-        else:
-            land = jnp.zeros((), bool)
-            w_cmd, servo_on = st.w_cmd, active
-        d, (vmean, vmax, rmax, zmax) = SC.motor_substeps(plant, p, c.d, w_cmd, servo_on, v_ff, n_sub)
-        flying = flying | (started & (zmax > config.lift_height))
-        phase = jnp.where(before, 0, jnp.where(pushing, 1, jnp.where(on, 3, jnp.where(land, 4, 2))))
-        row = HopTrajectory(t=t, phase=phase, com=cm, vcom=vc, x_toe=c.d.qpos[plant.qpos["x"]],
-                            toe_z=zmax, q4=meas.q4, q5=meas.q5, q10=meas.q10_hip, u=u, voltage=vmean, voltage_cmd=vmax,
-                            residual=rmax, cxo=st.cxo, cx_ctrl=st.out.cx, qdd=st.out.qdd, force=st.out.force,
-                            D=st.out.D, Tc=st.out.Tc)
-        if config.reengage == "time":
-            landed_c, t_td_c = c.landed, c.t_td
-        else:
-            landed_c, t_td_c = landed, t_td
-        return _Carry(d=d, ctrl=s, flying=flying, on=on, t_on=t_on, q_on=q_on,
-                      landed=landed_c, t_td=t_td_c, q5_s=q5_s), row
+        w_cmd = jnp.where(ph.land, G * ph.nut_speed, st.w_cmd) if config.landing == "yield" else st.w_cmd
+        d, (vmean, vmax, rmax, zmax) = SC.motor_substeps(plant, p, c.d, w_cmd, ph.servo_on, v_ff, n_sub)
+        ps = phase_after_period(config, ps, ph, zmax)
+        row = HopTrajectory(t=t, phase=ph.phase, com=cm, vcom=vc, x_toe=c.d.qpos[plant.qpos["x"]],
+                            toe_z=zmax, q4=meas.q4, q5=meas.q5, q10=meas.q10_hip, u=ph.u, voltage=vmean,
+                            voltage_cmd=vmax, residual=rmax, cxo=st.cxo, cx_ctrl=st.out.cx, qdd=st.out.qdd,
+                            force=st.out.force, D=st.out.D, Tc=st.out.Tc)
+        return _Carry(d=d, ctrl=s, phase=ps), row
 
     _, tr = jax.lax.scan(period, c0, (jnp.arange(N), u))
     return tr, ref
