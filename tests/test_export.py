@@ -179,7 +179,7 @@ def test_golden_kinematics_rows(trees):
 
 
 def test_golden_hop_phases_follow_the_schedule(trees):
-    """The phase machine's golden phases (a transcription of skippy_loop's logic) switch where the
+    """The phase machine's golden phases (skippy_loop's own phase_step and phase_after_period on scripted signals) switch where the
     schedule says, computed here from the exported times: balance until t_balance, the push for
     t_push, off until the first period after the flight with the toe below the touch height,
     landing (off again while the scripted bounce is above the lift height), the controller on
