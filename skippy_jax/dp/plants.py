@@ -2,9 +2,13 @@
 
 * ``ideal``: the kinematic tree driven through the explicit constraints (exact rolling, no slip, no
   lift-off), the thesis's own simulation setting. Forward dynamics in the RBDA form that spatial_v2
-  uses: ydd = (G^T H G)^-1 G^T (tau - C - H g), qdd = G ydd + g, with H, C from MJX (the tree's
-  ``qM`` and ``qfrc_bias``). Fixed-step classical RK4: at 0.2 ms its local error is ~1e-14 of the
-  state for these machines (energy drift < 1e-9 over 2 s, ``tests/test_plants.py``).
+  uses: ydd = (G^T H G)^-1 G^T (tau - C - H g), qdd = G ydd + g (g = 0: G is constant). The 2 x 2
+  H_G = G^T H G and C_G = G^T C are written in closed form (:func:`dp_reduced_H_C`, the Lagrangian
+  of the two bodies in the independent coordinates [q1, q2]; equal to MJX's ``qM`` and
+  ``qfrc_bias`` of the tree reduced by G to round-off, ``tests/test_plants.py``): one RK4 step is
+  four evaluations of a few dozen flops instead of four MJX kinematics/CRB/RNE passes (the
+  benchmark's ideal plant, ``skippy bench``). Fixed-step classical RK4: at 0.2 ms its local error
+  is ~1e-14 of the state for these machines (energy drift < 1e-9 over 2 s, energy from MJX).
 * ``mjx``: MJX stepping the plant MJCF (sphere foot on an inclinable plane, friction; rolling
   emerges from contact). The gradient path uses ``opt.iterations = 1`` (MJX's solver loop is a
   ``while_loop`` otherwise) and the pyramidal cone; ``tests/test_plants.py`` measures what one
@@ -36,8 +40,63 @@ class IdealState(NamedTuple):
     t: jax.Array  # () s
 
 
+def _rot(t):
+    """Rotation (2 x 2) in MuJoCo's x-z plane by ``t`` about the hinges' axis (0, -1, 0): CCW."""
+    c, s = jnp.cos(t), jnp.sin(t)
+    return jnp.stack([jnp.stack([c, -s]), jnp.stack([s, c])])
+
+
+def dp_reduced_H_C(p: Params, y, yd, arm=None):
+    """(H_G (2, 2), C_G (2,)) of the rolling double pendulum in [q1, q2], closed form.
+
+    Body 1's circle centre moves along the slope u = (cos a, sin a) by q_r = -r q1 (6.2); its CoM
+    sits at R(q1) c1 from the centre, joint 2 at R(q1) (0, L1), body 2's CoM at R(q1 + q2) c2
+    from joint 2 (x-z plane, R the CCW rotation). With J_b the CoM Jacobians (2 x 2), the
+    velocity-product accelerations a_b = -sum R' terms x rate^2 and gravity along -z:
+    H_G = sum m_b J_b^T J_b + [[I1 + I2, I2], [I2, I2]] (+ armature), C_G = sum m_b J_b^T a_b +
+    g sum m_b J_b[z]. This is G^T H G and G^T C of the MJX tree (joints q0, q_r, q1, q2) with
+    G's q1, q2 columns; ``arm`` (4,) the tree's ``dof_armature`` (kg m^2 / kg) adds
+    r^2 arm_r + arm_1 to H_G[0, 0] and arm_2 to H_G[1, 1].
+    """
+    g = dp_geometry(p)
+    q1, q2 = y[0], y[1]
+    w1, w12 = yd[0], yd[0] + yd[1]
+    u = jnp.stack([jnp.cos(g.alpha), jnp.sin(g.alpha)])
+    R1, R12 = _rot(q1), _rot(q1 + q2)
+    P = jnp.array([[0.0, -1.0], [1.0, 0.0]], dtype=R1.dtype)  # R' = P R (d/dt: rate x P R v)
+    c1 = jnp.stack([g.c1x, g.c1y])
+    l1 = jnp.stack([jnp.zeros_like(g.L1), g.L1])
+    c2 = jnp.stack([g.c2x, g.c2y])
+    a1, a2, b2 = R1 @ c1, R1 @ l1, R12 @ c2  # body-1 CoM, joint 2, body-2 CoM offsets (world)
+    roll = -g.r * u  # d(centre)/d q1
+    z = jnp.zeros_like(roll)
+    J1 = jnp.stack([roll + P @ a1, z], axis=1)
+    J2 = jnp.stack([roll + P @ (a2 + b2), P @ b2], axis=1)
+    acc1 = -a1 * w1**2
+    acc2 = -a2 * w1**2 - b2 * w12**2
+    Irot = jnp.stack([jnp.stack([g.I1 + g.I2, g.I2]), jnp.stack([g.I2, g.I2])])
+    H = g.m1 * J1.T @ J1 + g.m2 * J2.T @ J2 + Irot
+    C = g.m1 * J1.T @ acc1 + g.m2 * J2.T @ acc2 + p.sim.gravity * (g.m1 * J1[1] + g.m2 * J2[1])
+    if arm is not None:
+        H = H + jnp.diag(jnp.stack([g.r**2 * arm[1] + arm[2], arm[3]]))
+    return H, C
+
+
 def dp_ideal_accel(tree: DPModel, p: Params, y, yd, tau2, mx=None):
-    """ydd (2,) of the rolling double pendulum: (G^T H G)^-1 G^T (tau - C) (g = 0 for rolling)."""
+    """ydd (2,) of the rolling double pendulum: H_G^-1 (G^T tau - C_G) (g = 0 for rolling), with
+    H_G, C_G in closed form (:func:`dp_reduced_H_C`). ``mx``: the tree's MJX model when it carries
+    an armature (:func:`skippy_jax.dp.loop.with_armature`); its ``dof_armature`` is added to H_G.
+    The 2 x 2 system is solved by Cramer's rule (H_G is symmetric positive definite)."""
+    arm = None if mx is None else mx.dof_armature
+    H, C = dp_reduced_H_C(p, y, yd, arm)
+    r0, r1 = -C[0], tau2 - C[1]
+    det = H[0, 0] * H[1, 1] - H[0, 1] * H[1, 0]
+    return jnp.stack([H[1, 1] * r0 - H[0, 1] * r1, H[0, 0] * r1 - H[1, 0] * r0]) / det
+
+
+def dp_ideal_accel_mjx(tree: DPModel, p: Params, y, yd, tau2, mx=None):
+    """ydd (2,) as :func:`dp_ideal_accel` with H and C from MJX (``qM``, ``qfrc_bias`` of the
+    tree, reduced by G): the reference the closed form is tested against."""
     if mx is None:
         mx = apply_params(tree, p)
     r = dp_geometry(p).r
@@ -51,11 +110,10 @@ def dp_ideal_accel(tree: DPModel, p: Params, y, yd, tau2, mx=None):
 
 def ideal_step(tree: DPModel, p: Params, s: IdealState, tau2) -> IdealState:
     """One classical RK4 step of ``p.sim.dt`` with the torque held constant (zero-order hold)."""
-    mx = apply_params(tree, p)
     dt = p.sim.dt
 
     def f(y, yd):
-        return yd, dp_ideal_accel(tree, p, y, yd, tau2, mx=mx)
+        return yd, dp_ideal_accel(tree, p, y, yd, tau2)
 
     k1y, k1v = f(s.y, s.yd)
     k2y, k2v = f(s.y + 0.5 * dt * k1y, s.yd + 0.5 * dt * k1v)
@@ -185,4 +243,5 @@ def open_loop_rollout(plant: Plant, p: Params, state0, torques, *, checkpoint: b
 
 
 __all__ = ["IdealState", "ideal_step", "ideal_init", "dp_energy", "mjx_init", "mjx_step",
-           "mjx_observe", "make_plant", "plant_from_model", "Plant", "open_loop_rollout", "dp_ideal_accel"]
+           "mjx_observe", "make_plant", "plant_from_model", "Plant", "open_loop_rollout", "dp_ideal_accel",
+           "dp_ideal_accel_mjx", "dp_reduced_H_C"]
