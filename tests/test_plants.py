@@ -146,3 +146,39 @@ def test_ideal_and_mjx_agree_on_passive_rocking(p, ideal, mjxp):
     _, (y1, _) = jax.jit(lambda p, s: pl.open_loop_rollout(ideal, p, s, jnp.zeros(T)))(p, s0)
     _, (y2, _) = jax.jit(lambda p, d: pl.open_loop_rollout(mjxp, p, d, jnp.zeros(T)))(p, d0)
     assert float(jnp.max(jnp.abs(y1 - y2))) < 2e-3
+
+
+def test_closed_form_H_C_equal_mjx_reduced():
+    """The ideal plant's closed-form H_G, C_G (``dp_reduced_H_C``) against MJX's ``qM`` and
+    ``qfrc_bias`` of the controller tree reduced by the explicit constraints, G^T H G and G^T C
+    (an independent computation: MJX's CRB and RNE on the MJCF). Random states over large angles
+    and rates (|q| <= 2 rad, |qd| <= 5 rad/s), on rolling_dp off its nominal (r = 0.07 m, slope
+    0.1 rad: the tree is built at the file's values and the design enters traced, as in a sweep)
+    and on idp (point-foot keys), with an armature on every reduced dof; the accelerations too.
+    float64: equal to round-off, 1e-12 relative (measured ~5e-16)."""
+    from skippy_jax.dp import dynamics as dyn
+    from skippy_jax.dp.model import apply_params, build_tree, dp_geometry
+
+    rng = np.random.default_rng(3)
+    y = jnp.asarray(rng.uniform(-2.0, 2.0, (16, 2)))
+    yd = jnp.asarray(rng.uniform(-5.0, 5.0, (16, 2)))
+    for name, kw in (("rolling_dp", {"contact.radius": 0.07, "contact.slope": 0.1}), ("idp", {})):
+        p0 = sj.load(f"models/{name}.toml")
+        tree = build_tree(p0)
+        p = sj.load(f"models/{name}.toml", **kw)
+
+        def both(p, y, yd, tree=tree):
+            mx = apply_params(tree, p)
+            mx = mx.replace(dof_armature=mx.dof_armature + jnp.array([0.0, 0.3, 2e-3, 1.5e-4]))
+            r = dp_geometry(p).r
+            q, qd = dyn.dp_full_q(r, y, yd)
+            H, C, _ = dyn.tree_H_C(mx, q, qd)
+            G = dyn.dp_G(r)[:, 1:]
+            Hc, Cc = pl.dp_reduced_H_C(p, y, yd, mx.dof_armature)
+            a = pl.dp_ideal_accel(tree, p, y, yd, 0.3, mx=mx)
+            a_ref = pl.dp_ideal_accel_mjx(tree, p, y, yd, 0.3, mx=mx)
+            return G.T @ H @ G, G.T @ C, Hc, Cc, a, a_ref
+
+        Hm, Cm, Hc, Cc, a, a_ref = (np.asarray(x) for x in jax.jit(jax.vmap(both, (None, 0, 0)))(p, y, yd))
+        for got, ref in ((Hc, Hm), (Cc, Cm), (a, a_ref)):
+            assert np.max(np.abs(got - ref)) <= 1e-12 * np.max(np.abs(ref)), (name, got - ref)

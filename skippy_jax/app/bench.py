@@ -1,84 +1,557 @@
-"""``skippy bench``: throughput of batched closed-loop rollouts, recorded with the device named.
+"""``skippy bench``: the product's throughput beside its anchors, measured in the same run.
 
-Speed targets live here, never in timed tests. Each case is one jit-compiled, vmapped call over a
-batch of contact radii (rolling_dp, rolling controller, torque mode, a smooth-step command); the
-batch axis is sharded over all local devices (``jax.sharding``), so one GPU, several GPUs or the
-CPU run the same code. Reported: compile time, steady run time (best of ``repeats``), rollouts per
-second and simulated plant steps per second.
+Speed targets live here, never in timed tests. Two groups, each with its own anchors on the same
+MJCF, run in one process so every ratio is between numbers of the same machine and the same run:
+
+* ``dp`` (float32, as the product runs the double pendulums): the rolling DP plant MJCF
+  (``dp.model.plant_xml``) stepped open loop by MuJoCo C (``mujoco.rollout`` on all host
+  threads, float64 as MuJoCo C always is) and by generic MJX (``mjx.step`` vmapped and scanned,
+  MuJoCo's default solver settings, 100 iterations / 50 line-search iterations, and the MJCF as
+  written, ``iterations = 1``); then ours: the closed loop (``dp.loop.closed_loop``, rolling
+  controller, torque mode, a smooth-step command) on the ideal plant and on the MJX plant.
+* ``skippy`` (float64, as the product runs Skippy): the skippy2d plant MJCF
+  (``skippy.plant.skippy_plant_xml``, what ``skippy model skippy2d --xml`` writes) open loop by
+  MuJoCo C and generic MJX (both without the JAX-side springs), then ours: the balance
+  (``skippy.control.balance_rollout``), the whole hop (``skippy.hop.hop_rollout``) batched, our
+  plant step alone open loop at the hop's batch (how much of the hop is the plant), one push
+  (``skippy.hop.push_rollout``, the 11-sample profile) forward, and the take-off velocity's
+  gradient by reverse mode (``jax.grad``), forward mode (``jax.jacfwd``: 11 tangents vmapped)
+  and central finite differences (22 pushes vmapped).
+
+Each case: compile time (trace + lower + XLA compile) apart from run time (best of ``repeats``
+steady calls), plant steps per second, the ratio to its group's MuJoCo C anchor (the gradient
+cases: time in forward passes), and FLOPs per plant step from XLA's ``cost_analysis`` of one step
+(XLA counts a loop body once, so one step is lowered on its own; a closed loop adds its
+controller's evaluation / substeps) times steps/s against the card's FP32 or FP64 peak
+(:data:`PEAKS`). Written atomically: ``<out>/<device>.json`` and ``<out>/<device>.md``, with
+``<device>`` the JAX device kind and the host CPU.
 """
 
 from __future__ import annotations
 
+import copy
 import json
+import os
 import platform
+import re
+import shutil
+import tempfile
 import time
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-import skippy_jax as sj
-from skippy_jax.signals import commands as cmds
-from skippy_jax.dp.control import controller_params
-from skippy_jax.dp.model import build_tree
-from skippy_jax.dp.plants import make_plant
-from skippy_jax.dp.loop import TORQUE, closed_loop, metrics
+# Datasheet peaks (FLOP/s, non-tensor-core) by device kind: NVIDIA H100 SXM5 67 TFLOP/s FP32,
+# 34 TFLOP/s FP64 (the H200 has the same GH100 SMs and clocks); None where unknown (CPUs).
+PEAKS = {"H100": {"float32": 67e12, "float64": 34e12}, "H200": {"float32": 67e12, "float64": 34e12}}
+
+GROUPS = ("dp", "skippy")
+
+# batch sizes and horizons; --quick: tiny, for a 2-core CPU
+SIZES = {
+    False: dict(c_batch=4096, c_steps=1000, mjx_batch=65536, mjx_steps=1000, dp_batch=131072, dp_duration=1.0,
+                sk_c_batch=4096, sk_c_steps=1000, sk_mjx_batch=4096, sk_mjx_steps=500, sk_repeats=1, bal_batch=4096,
+                bal_duration=1.0, hop_batch=16384, hop_total=4.0, hop_repeats=0, plant_steps=5000, t_push=None, repeats=1),
+    True: dict(c_batch=64, c_steps=200, mjx_batch=8, mjx_steps=50, dp_batch=8, dp_duration=0.05,
+               sk_c_batch=16, sk_c_steps=200, sk_mjx_batch=2, sk_mjx_steps=20, sk_repeats=1, bal_batch=2,
+               bal_duration=0.02, hop_batch=2, hop_total=1.0, hop_repeats=0, plant_steps=50, t_push=0.02, repeats=1),
+}
+
+
+# --------------------------------------------------------------------------------------------
+# The machine
+# --------------------------------------------------------------------------------------------
+
+
+def host_cpu() -> str:
+    """The host CPU's model name (Linux /proc/cpuinfo; else platform's)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def host_threads() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:
+        return os.cpu_count() or 1
 
 
 def device_info() -> dict:
     d = jax.devices()
-    return {"backend": jax.default_backend(), "devices": [str(x.device_kind) for x in d], "count": len(d),
-            "jax": jax.__version__, "host": platform.processor() or platform.machine()}
+    kind = str(d[0].device_kind)
+    cpu, n = host_cpu(), host_threads()
+    slug = re.sub(r"[^a-z0-9]+", "-", f"{kind} {cpu} {n}t".lower()).strip("-")
+    peak = next((v for k, v in PEAKS.items() if k in kind), {"float32": None, "float64": None})
+    return {"name": slug, "backend": jax.default_backend(), "device_kind": kind, "count": len(d),
+            "host_cpu": cpu, "host_threads": n, "jax": jax.__version__, "mujoco": mujoco.__version__,
+            "peak_flops": peak}
+
+
+# --------------------------------------------------------------------------------------------
+# Timing
+# --------------------------------------------------------------------------------------------
+
+
+def _finite(tree) -> bool:
+    leaves = [np.asarray(x) for x in jax.tree_util.tree_leaves(tree)]
+    return bool(all(np.all(np.isfinite(x)) for x in leaves if np.issubdtype(x.dtype, np.floating)))
 
 
 def _sharded(x):
+    """The batch axis over all local devices (one GPU, several, or the CPU run the same code)."""
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
     devs = np.array(jax.devices())
-    if x.shape[0] % len(devs):
+    if len(devs) == 1 or x.shape[0] % len(devs):
         return x
-    mesh = Mesh(devs, ("batch",))
-    return jax.device_put(x, NamedSharding(mesh, PartitionSpec("batch")))
+    return jax.device_put(x, NamedSharding(Mesh(devs, ("batch",)), PartitionSpec("batch")))
 
 
-def bench_case(plant_kind: str, batch: int, duration: float, repeats: int = 3, dtype=jnp.float32) -> dict:
-    p = sj.load("models/rolling_dp.toml")
-    p = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), p)
-    c = cmds.smooth_step(1e-3, amplitude=0.2, t_step=0.6, rise=0.3, duration=duration)
-    qc, dqc, ddqc = (jnp.asarray(x, dtype) for x in (c.q, c.dq, c.ddq))
-    pl = make_plant(p, plant_kind)
-    tree = build_tree(p)
-
-    def one(r):
-        pp = p.set("contact.radius", r)
-        pc, contact = controller_params(pp, "rolling")
-        return metrics(closed_loop(pl, tree, pp, pc, contact, qc, dqc, ddqc, options=TORQUE)).rms_error
-
-    f = jax.jit(jax.vmap(one))
-    radii = _sharded(jnp.linspace(0.0, 0.08, batch, dtype=dtype))
+def timed(fn, *args, repeats: int = 2):
+    """(output, compile_s, run_s): ``jax.jit(fn)`` lowered and compiled (timed apart), then the best
+    of ``repeats`` steady calls after a first one (``repeats = 0``: the first call after the
+    compile is the time, for the long cases)."""
     t0 = time.perf_counter()
-    out = f(radii).block_until_ready()
+    compiled = jax.jit(fn).lower(*args).compile()
     t_compile = time.perf_counter() - t0
-    runs = []
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(compiled(*args))
+    runs = [time.perf_counter() - t0] if repeats == 0 else []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        f(radii).block_until_ready()
+        jax.block_until_ready(compiled(*args))
+        runs.append(time.perf_counter() - t0)
+    return out, t_compile, min(runs)
+
+
+def flops(fn, *args) -> float | None:
+    """XLA's FLOP count of ``jax.jit(fn)`` at ``args`` (None where the backend gives none)."""
+    try:
+        ca = jax.jit(fn).lower(*args).compile().cost_analysis()
+    except Exception:  # noqa: BLE001  (a backend without cost analysis)
+        return None
+    if isinstance(ca, (list, tuple)):
+        ca = ca[0] if ca else {}
+    f = (ca or {}).get("flops")
+    return float(f) if f is not None and f >= 0 else None
+
+
+def cost(fn, *args) -> dict:
+    """FLOPs and bytes accessed of ``jax.jit(fn)`` at ``args`` (XLA's cost analysis)."""
+    ca = jax.jit(fn).lower(*args).compile().cost_analysis()
+    if isinstance(ca, (list, tuple)):
+        ca = ca[0] if ca else {}
+    ca = ca or {}
+    return {"flops": float(ca.get("flops", float("nan"))), "bytes": float(ca.get("bytes accessed", float("nan")))}
+
+
+def case(group, what, *, batch, steps, dtype, compile_s, run_s, finite, flops_per_step=None, **extra) -> dict:
+    sps = batch * steps / run_s
+    return {"group": group, "what": what, "batch": int(batch), "steps": int(steps), "dtype": np.dtype(dtype).name,
+            "compile_s": float(compile_s), "run_s": float(run_s), "steps_per_s": float(sps),
+            "flops_per_step": flops_per_step, "finite": bool(finite), **extra}
+
+
+# --------------------------------------------------------------------------------------------
+# Anchors: MuJoCo C rollout and generic MJX on the same MJCF
+# --------------------------------------------------------------------------------------------
+
+
+def mujoco_c_case(group, what, mj, qpos, qvel, ctrl, nstep, repeats):
+    """``mujoco.rollout`` of ``mj`` open loop on all host threads: ``qpos`` (B, nq) start states,
+    ``ctrl`` (B, nu) held. No JAX compile (compile_s is the first call's extra time)."""
+    from mujoco import rollout
+
+    B = qpos.shape[0]
+    n = host_threads()
+    data = [mujoco.MjData(mj) for _ in range(n)]
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+    d = mujoco.MjData(mj)
+    size = mujoco.mj_stateSize(mj, spec)
+    init = np.empty((B, size))
+    for i in range(B):
+        d.qpos[:], d.qvel[:] = qpos[i], qvel[i]
+        mujoco.mj_getState(mj, d, init[i], spec)
+    u = np.repeat(np.asarray(ctrl, float)[:, None, :], nstep, axis=1)
+    out = np.empty((B, nstep, size))
+    t0 = time.perf_counter()
+    rollout.rollout(mj, data, init, u, state=out)
+    t_first = time.perf_counter() - t0
+    runs = []
+    for _ in range(max(repeats, 1)):
+        t0 = time.perf_counter()
+        rollout.rollout(mj, data, init, u, state=out)
         runs.append(time.perf_counter() - t0)
     t = min(runs)
-    steps = batch * qc.shape[0] * 5
-    return {"plant": plant_kind, "batch": batch, "sim_seconds": duration, "dtype": str(np.dtype(dtype)),
-            "first_call_s": t_compile, "run_s": t, "rollouts_per_s": batch / t, "plant_steps_per_s": steps / t,
-            "finite": bool(np.all(np.isfinite(np.asarray(out))))}
+    return case(group, what, batch=B, steps=nstep, dtype="float64", compile_s=max(t_first - t, 0.0),
+                run_s=t, finite=np.all(np.isfinite(out[:, -1])), threads=n)
 
 
-def run_bench(out: str | Path, batches=(1, 64), duration: float = 1.0, plants=("ideal", "mjx")) -> dict:
-    res = {"device": device_info(), "cases": []}
-    for pk in plants:
-        for b in batches:
-            r = bench_case(pk, b, duration)
-            res["cases"].append(r)
-            print(json.dumps(r))
+def _solver_settings(mj: mujoco.MjModel, default: bool) -> mujoco.MjModel:
+    m = copy.deepcopy(mj)
+    if default:  # MuJoCo's defaults (the MJCF's <option> says 1 / 8)
+        m.opt.iterations, m.opt.ls_iterations = 100, 50
+    return m
+
+
+def mjx_generic_case(group, what, mj, qpos, qvel, ctrl, nstep, repeats, *, default_solver: bool):
+    """Generic MJX: ``mjx.step`` vmapped over the batch and scanned open loop, ctrl held."""
+    from skippy_jax._compat import mjx
+
+    mx = mjx.put_model(_solver_settings(mj, default_solver))
+    d0 = mjx.make_data(mx)
+    dt = d0.qpos.dtype
+
+    def one(qp, qv, u):
+        d = d0.replace(qpos=qp, qvel=qv, ctrl=u)
+        return jax.lax.scan(lambda d, _: (mjx.step(mx, d), None), d, None, length=nstep)[0].qpos
+
+    args = tuple(_sharded(jnp.asarray(a, dt)) for a in (qpos, qvel, ctrl))
+    out, tc, tr = timed(jax.vmap(one), *args, repeats=repeats)
+    f = flops(lambda qp, qv, u: mjx.step(mx, d0.replace(qpos=qp, qvel=qv, ctrl=u)).qpos,
+              *(a[0] for a in args))
+    return case(group, what, batch=qpos.shape[0], steps=nstep, dtype=dt, compile_s=tc, run_s=tr,
+                finite=_finite(out), flops_per_step=f,
+                solver=f"Newton, iterations {mx.opt.iterations}, ls_iterations {mx.opt.ls_iterations}")
+
+
+# --------------------------------------------------------------------------------------------
+# Double pendulum (float32)
+# --------------------------------------------------------------------------------------------
+
+
+def _ideal_step_mjx(tree, p, s, tau2):
+    """The ideal plant's RK4 step with H and C from MJX (``plants.dp_ideal_accel_mjx``): the
+    ideal plant as it was before the closed form, kept for the benchmark's before/after."""
+    from skippy_jax.dp import plants as pl
+    from skippy_jax.dp.model import apply_params
+
+    mx = apply_params(tree, p)
+    dt = p.sim.dt
+
+    def f(y, yd):
+        return yd, pl.dp_ideal_accel_mjx(tree, p, y, yd, tau2, mx=mx)
+
+    k1y, k1v = f(s.y, s.yd)
+    k2y, k2v = f(s.y + 0.5 * dt * k1y, s.yd + 0.5 * dt * k1v)
+    k3y, k3v = f(s.y + 0.5 * dt * k2y, s.yd + 0.5 * dt * k2v)
+    k4y, k4v = f(s.y + dt * k3y, s.yd + dt * k3v)
+    return pl.IdealState(y=s.y + dt / 6 * (k1y + 2 * k2y + 2 * k3y + k4y),
+                         yd=s.yd + dt / 6 * (k1v + 2 * k2v + 2 * k3v + k4v), t=s.t + dt)
+
+
+def dp_group(sz: dict, log) -> dict:
+    import skippy_jax as sj
+    from skippy_jax.signals import commands as cmds
+    from skippy_jax.dp.control import control_law, controller_params, tc_star
+    from skippy_jax.dp.loop import TORQUE, closed_loop, metrics
+    from skippy_jax.dp.model import apply_params, build_plant, build_tree
+    from skippy_jax.dp.plants import make_plant
+
+    out = {}
+    dtype = jnp.float32
+    p = sj.load("models/rolling_dp.toml")
+    p = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), p)
+    r = float(p.contact.radius)
+    mj = build_plant(p).mj  # the mjx plant's MJCF (planar free body, sphere foot, plane)
+    R = sz["repeats"]
+
+    def starts(B):  # leans 0..0.05 rad, at rest, on the ground (x, z, q1, q2)
+        q1 = np.linspace(0.0, 0.05, B)
+        qpos = np.stack([np.zeros(B), np.full(B, r), q1, np.zeros(B)], axis=1)
+        return qpos, np.zeros_like(qpos), np.zeros((B, mj.nu))
+
+    out["mujoco_c_dp"] = mujoco_c_case("dp", "MuJoCo C rollout, rolling DP plant MJCF, open loop", mj,
+                                       *starts(sz["c_batch"]), sz["c_steps"], R)
+    log(out["mujoco_c_dp"])
+    for key, default in (("mjx_dp_default", True), ("mjx_dp_iter1", False)):
+        out[key] = mjx_generic_case("dp", "generic MJX (mjx.step vmapped), same MJCF, open loop", mj,
+                                    *starts(sz["mjx_batch"]), sz["mjx_steps"], R, default_solver=default)
+        log(out[key])
+
+    T = sz["dp_duration"]
+    c = cmds.smooth_step(1e-3, amplitude=0.2, t_step=0.2 * T, rise=0.3 * T, duration=T)
+    qc, dqc, ddqc = (jnp.asarray(x, dtype) for x in (c.q, c.dq, c.ddq))
+    tree = build_tree(p)
+    B = sz["dp_batch"]
+    radii = _sharded(jnp.linspace(0.0, 0.08, B, dtype=dtype))
+    pc0, contact = controller_params(p, "rolling")
+    Ts = tc_star(tree, pc0, contact)
+    ideal = make_plant(p, "ideal")
+    # before: the ideal plant with H, C from four MJX evaluations per RK4 step (the reference of
+    # the closed form; same loop, same numbers to round-off)
+    before = ideal._replace(step=_ideal_step_mjx)
+    for kind, pl_ in (("ideal", ideal), ("ideal_mjx_HC", before), ("mjx", make_plant(p, "mjx"))):
+
+        def one(rr, pl_=pl_):
+            pp = p.set("contact.radius", rr)
+            pc, ct = controller_params(pp, "rolling")
+            tr = closed_loop(pl_, tree, pp, pc, ct, qc, dqc, ddqc, options=TORQUE)
+            return metrics(tr).rms_error, tr.y[-1]
+
+        res, tc, trun = timed(jax.vmap(one), radii, repeats=R)
+        # FLOPs per plant step: one plant step + one controller evaluation / 5 substeps
+        s0 = pl_.init(p, 0.01, 0.0)
+        f_step = flops(lambda s: pl_.step(pl_.model, p, s, jnp.asarray(0.1, dtype)), s0)
+        y, yd = jnp.asarray([0.01, 0.0], dtype), jnp.zeros(2, dtype)
+        f_law = flops(lambda y, yd: control_law(tree, pc0, y, yd, jnp.asarray(0.0, dtype), Ts, contact=contact,
+                                                mx=apply_params(tree, pc0)).tau, y, yd)
+        fps = None if f_step is None or f_law is None else f_step + f_law / 5
+        key = f"ours_dp_{kind}"
+        what = {"ideal": "ideal plant (closed-form H, C)", "ideal_mjx_HC": "ideal plant, H and C from MJX "
+                "(4 evaluations per RK4 step: before)", "mjx": "MJX plant"}[kind]
+        out[key] = case("dp", f"ours: closed loop, {what}, rolling controller, torque mode", batch=B,
+                        steps=qc.shape[0] * 5, dtype=dtype, compile_s=tc, run_s=trun, finite=_finite(res),
+                        flops_per_step=fps, flops_plant_step=f_step, flops_controller=f_law)
+        if kind == "ideal":
+            res_cf = res
+        elif kind == "ideal_mjx_HC":  # the same loop to float32 round-off
+            out[key]["max_abs_diff_vs_closed_form"] = float(max(
+                np.max(np.abs(np.asarray(a) - np.asarray(b))) for a, b in zip(res, res_cf)))
+        log(out[key])
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Skippy (float64)
+# --------------------------------------------------------------------------------------------
+
+
+def skippy_group(sz: dict, log) -> tuple[dict, dict]:
+    import skippy_jax as sj
+    from skippy_jax._compat import mjx
+    from mujoco.mjx._src import solver as _solver
+    from skippy_jax.skippy import control as SC
+    from skippy_jax.skippy import hop as H
+    from skippy_jax.skippy import plant as SP
+
+    out = {}
+    R = sz["sk_repeats"]
+    p = sj.load("models/skippy2d.toml")
+    p = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64), p)
+    plant = SP.build_skippy_plant(p)
+    tree = SC.build_controller_tree(p)
+    ref = SC.reference_state(plant, p, SC.REFERENCE_Q10)
+    mj = plant.mj
+    qpos0, qvel0 = np.asarray(ref.d.qpos), np.asarray(ref.d.qvel)
+    v_ref = float(ref.voltage)
+
+    def starts(B):  # the static equilibrium, the holding voltage +-0.1 %
+        u = v_ref * (1.0 + 1e-3 * np.linspace(-1.0, 1.0, B))[:, None]
+        return np.tile(qpos0, (B, 1)), np.tile(qvel0, (B, 1)), u
+
+    out["mujoco_c_skippy"] = mujoco_c_case("skippy", "MuJoCo C rollout, skippy2d plant MJCF, open loop, no springs",
+                                           mj, *starts(sz["sk_c_batch"]), sz["sk_c_steps"], R)
+    log(out["mujoco_c_skippy"])
+    for key, default in (("mjx_skippy_iter1", False),):
+        out[key] = mjx_generic_case("skippy", "generic MJX (mjx.step vmapped), same MJCF, open loop, no springs",
+                                    mj, *starts(sz["sk_mjx_batch"]), sz["sk_mjx_steps"], R, default_solver=default)
+        log(out[key])
+
+    f_step = flops(lambda d: SP.skippy_step(plant, p, d, ref.voltage), ref.d)
+
+    # the whole hop, batched over profile scalings +-1 %
+    cfg = H.HopConfig(t_total=sz["hop_total"])
+    n_hop = int(round(cfg.t_total / cfg.balance.control_dt))
+    B = sz["hop_batch"]
+    prof = jnp.asarray(H.DEFAULT_PROFILE)
+    scales = _sharded(1.0 + 0.01 * jnp.linspace(-1.0, 1.0, B))
+    res, tc, trun = timed(jax.vmap(lambda s: H.hop_rollout(plant, tree, p, s * prof, config=cfg)[1]), scales,
+                          repeats=sz["hop_repeats"])
+    out["ours_skippy_hop"] = case("skippy", f"ours: whole hop (hop_rollout, {cfg.t_total:g} s)", batch=B,
+                                  steps=n_hop * cfg.balance.substeps, dtype="float64", compile_s=tc, run_s=trun,
+                                  finite=_finite(res.v_takeoff), flops_per_step=f_step, flops_note="plant step only",
+                                  hops_per_s=B / trun)
+    log(out["ours_skippy_hop"])
+
+    # our plant step alone at the hop's batch, open loop: the plant's share of the hop
+    n_pl = sz["plant_steps"]
+    d0 = ref.d
+
+    def plant_only(s):
+        v = s * ref.voltage
+        return jax.lax.scan(lambda d, _: (SP.skippy_step(plant, p, d, v), None), d0, None, length=n_pl)[0].qpos
+
+    res, tc, trun = timed(jax.vmap(plant_only), scales, repeats=R)
+    out["ours_skippy_plant"] = case("skippy", "ours: plant step alone (skippy_step), open loop, hop's batch",
+                                    batch=B, steps=n_pl, dtype="float64", compile_s=tc, run_s=trun,
+                                    finite=_finite(res), flops_per_step=f_step)
+    log(out["ours_skippy_plant"])
+
+    # one push: forward, and d v_takeoff / d profile by reverse, forward mode and central FD
+    t_push = H.DEFAULT_T_PUSH if sz["t_push"] is None else sz["t_push"]
+    n_push = int(round(t_push / float(p.sim.dt)))
+
+    def vz(x):
+        return H.push_rollout(plant, p, x, d0, t_push, 0.0).vcom[1]
+
+    x = prof
+    v, tc, trun = timed(vz, x, repeats=R)
+    out["ours_push_forward"] = case("skippy", f"ours: one push (push_rollout, {n_push} steps, K = 11)", batch=1,
+                                    steps=n_push, dtype="float64", compile_s=tc, run_s=trun, finite=_finite(v),
+                                    flops_per_step=f_step)
+    log(out["ours_push_forward"])
+    g_rev, tc, trun = timed(jax.grad(vz), x, repeats=R)
+    out["ours_grad_reverse"] = case("skippy", "ours: d v / d profile, reverse mode (jax.grad, checkpointed)",
+                                    batch=1, steps=n_push, dtype="float64", compile_s=tc, run_s=trun,
+                                    finite=_finite(g_rev))
+    log(out["ours_grad_reverse"])
+    g_fwd, tc, trun = timed(jax.jacfwd(vz), x, repeats=R)
+    out["ours_grad_forward"] = case("skippy", "ours: d v / d profile, forward mode (jax.jacfwd, 11 tangents vmapped)",
+                                    batch=1, steps=n_push, dtype="float64", compile_s=tc, run_s=trun,
+                                    finite=_finite(g_fwd))
+    log(out["ours_grad_forward"])
+    h = 1e-4
+    E = jnp.eye(x.shape[0])
+    xs = _sharded(jnp.concatenate([x + h * E, x - h * E]))
+
+    def fd(xs):
+        f = jax.vmap(vz)(xs)
+        k = x.shape[0]
+        return (f[:k] - f[k:]) / (2 * h)
+
+    g_fd, tc, trun = timed(fd, xs, repeats=R)
+    out["ours_grad_fd"] = case("skippy", "ours: d v / d profile, central differences (22 pushes vmapped)",
+                               batch=1, steps=n_push, dtype="float64", compile_s=tc, run_s=trun,
+                               finite=_finite(g_fd))
+    log(out["ours_grad_fd"])
+    g_rev, g_fwd, g_fd = (np.asarray(a) for a in (g_rev, g_fwd, g_fd))
+    scale = float(np.max(np.abs(g_fd))) or 1.0
+    out["ours_grad_forward"]["max_rel_diff_vs_reverse"] = float(np.max(np.abs(g_fwd - g_rev)) / scale)
+    out["ours_grad_fd"]["max_rel_diff_vs_reverse"] = float(np.max(np.abs(g_fd - g_rev)) / scale)
+    # balance: one vmapped call over CoM-estimate offsets
+    bc = SC.BalanceConfig(imu_latency=0.005, observer=True)
+    n_bal = int(round(sz["bal_duration"] / bc.control_dt))
+    B = sz["bal_batch"]
+    offs = _sharded(jnp.linspace(-5e-3, 5e-3, B))
+    u_bal = jnp.full(n_bal, SC.REFERENCE_Q10)
+    res, tc, trun = timed(jax.vmap(lambda o: SC.balance_rollout(plant, tree, p, u_bal, cx_offset=o, config=bc)[1]),
+                          offs, repeats=R)
+    out["ours_skippy_balance"] = case("skippy", "ours: balance (balance_rollout), motor mode, 5 ms IMU latency",
+                                      batch=B, steps=n_bal * bc.substeps, dtype="float64", compile_s=tc,
+                                      run_s=trun, finite=_finite(res), flops_per_step=f_step,
+                                      flops_note="plant step only")
+    log(out["ours_skippy_balance"])
+
+    for key, default in (("mjx_skippy_default", True),):
+        out[key] = mjx_generic_case("skippy", "generic MJX (mjx.step vmapped), same MJCF, open loop, no springs",
+                                    mj, *starts(sz["sk_mjx_batch"]), sz["sk_mjx_steps"], R, default_solver=default)
+        log(out[key])
+
+
+
+    # where a plant step's work goes: XLA's cost of each stage of skippy_step (one unbatched step)
+    mx = SP.plant_model(plant, p)
+    dp_ = mjx.fwd_position(mx, ref.d)
+    dv_ = mjx.fwd_velocity(mx, dp_)
+    da_ = mjx.fwd_acceleration(mx, mjx.fwd_actuation(mx, SP._connect_jdotv(plant, mx, dv_)))
+    ds_ = _solver.solve(mx, da_)
+    stages = {
+        "fwd_position (kinematics, CRB, contact, constraint rows)": (lambda d: mjx.fwd_position(mx, d), ref.d),
+        "springs (passive_forces)": (lambda d: SP.passive_forces(plant, p, d), dp_),
+        "fwd_velocity (RNE bias)": (lambda d: mjx.fwd_velocity(mx, d), dp_),
+        "loop closures' velocity-product term": (lambda d: SP._connect_jdotv(plant, mx, d), dv_),
+        "fwd_actuation + fwd_acceleration": (lambda d: mjx.fwd_acceleration(mx, mjx.fwd_actuation(mx, d)), dv_),
+        "constraint solver (Newton, 1 iteration)": (lambda d: _solver.solve(mx, d), da_),
+        "integrator (Euler)": (lambda d: mjx.euler(mx, d), ds_),
+    }
+    breakdown = {k: cost(f, a) for k, (f, a) in stages.items()}
+    return out, breakdown
+
+
+# --------------------------------------------------------------------------------------------
+# The run
+# --------------------------------------------------------------------------------------------
+
+
+ANCHOR = {"dp": "mujoco_c_dp", "skippy": "mujoco_c_skippy"}
+GRADS = ("ours_grad_reverse", "ours_grad_forward", "ours_grad_fd")
+
+
+def finish(res: dict) -> dict:
+    """Ratios to the group's MuJoCo C anchor (gradients: in forward passes) and the share of the
+    card's peak FLOP/s."""
+    cases = res["cases"]
+    peaks = res["device"]["peak_flops"]
+    for name, c in cases.items():
+        a = cases.get(ANCHOR[c["group"]])
+        c["x_mujoco_c"] = c["steps_per_s"] / a["steps_per_s"] if a else None
+        if name in GRADS and "ours_push_forward" in cases:
+            c["forward_passes"] = c["run_s"] / cases["ours_push_forward"]["run_s"]
+        f = c.get("flops_per_step")
+        c["flop_per_s"] = f * c["steps_per_s"] if f else None
+        pk = peaks.get(c["dtype"]) if c["dtype"] in peaks else None
+        c["fraction_of_peak"] = c["flop_per_s"] / pk if (pk and c["flop_per_s"]) else None
+    return res
+
+
+def _g(x, fmt="{:.3g}"):
+    return "" if x is None else fmt.format(x)
+
+
+def markdown(res: dict) -> str:
+    dv = res["device"]
+    pk = dv["peak_flops"]
+    lines = [f"# skippy bench: {dv['device_kind']} ({dv['backend']}), host {dv['host_cpu']}, "
+             f"{dv['host_threads']} threads{' (--quick)' if res['quick'] else ''}", "",
+             f"jax {dv['jax']}, mujoco {dv['mujoco']}. Peak used for the FLOP share: "
+             + (f"FP32 {pk['float32'] / 1e12:g} TFLOP/s, FP64 {pk['float64'] / 1e12:g} TFLOP/s (datasheet, "
+                "non-tensor)." if pk.get("float32") else "none known for this device."), "",
+             "| case | what | dtype | batch | steps | compile (s) | run (s) | steps/s | x MuJoCo C | "
+             "forward passes | FLOP/step | share of peak | finite |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for name, c in res["cases"].items():
+        lines.append(f"| {name} | {c['what']} | {c['dtype']} | {c['batch']} | {c['steps']} | "
+                     f"{c['compile_s']:.1f} | {c['run_s']:.3g} | {c['steps_per_s']:.3g} | {_g(c['x_mujoco_c'])} | "
+                     f"{_g(c.get('forward_passes'))} | {_g(c['flops_per_step'], '{:.3g}')} | "
+                     f"{_g(c['fraction_of_peak'], '{:.2%}')} | {c['finite']} |")
+    if res.get("hop_breakdown"):
+        lines += ["", "One Skippy plant step by stage (XLA cost analysis, unbatched):", "",
+                  "| stage | FLOPs | bytes accessed |", "| --- | --- | --- |"]
+        for k, v in res["hop_breakdown"].items():
+            lines.append(f"| {k} | {v['flops']:.3g} | {v['bytes']:.3g} |")
+    return "\n".join(lines) + "\n"
+
+
+def run_bench(out: str | Path = "bench", quick: bool = False, groups=GROUPS, log=None) -> dict:
+    """Measure ``groups`` ("dp", "skippy") and write ``<out>/<device>.json`` and ``.md``
+    (atomically: a temp dir beside ``out``, moved into place at the end)."""
+    bad = [g for g in groups if g not in GROUPS]
+    if bad:
+        from skippy_jax.params import ParamError
+
+        raise ParamError(f"--groups {','.join(groups)}: {', '.join(bad)} unknown; valid: {', '.join(GROUPS)}")
+    log = log or (lambda c: print(json.dumps(c), flush=True))
+    sz = SIZES[bool(quick)]
+    res = {"device": device_info(), "quick": bool(quick), "groups": list(groups), "cases": {}}
+    if "dp" in groups:
+        with jax.enable_x64(False):
+            res["cases"].update(dp_group(sz, log))
+    if "skippy" in groups:
+        with jax.enable_x64(True):
+            cases, breakdown = skippy_group(sz, log)
+        res["cases"].update(cases)
+        res["hop_breakdown"] = breakdown
+    finish(res)
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "metrics.json").write_text(json.dumps(res, indent=2))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    name = res["device"]["name"] + ("-quick" if quick else "")
+    tmp = Path(tempfile.mkdtemp(prefix=".bench-", dir=out.parent))
+    try:
+        (tmp / f"{name}.json").write_text(json.dumps(res, indent=2))
+        (tmp / f"{name}.md").write_text(markdown(res))
+        out.mkdir(exist_ok=True)
+        for f in tmp.iterdir():
+            os.replace(f, out / f.name)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    res["files"] = [str(out / f"{name}.json"), str(out / f"{name}.md")]
     return res

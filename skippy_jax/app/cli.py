@@ -273,9 +273,9 @@ def cmd_reproduce(args) -> int:
 def cmd_bench(args) -> int:
     from skippy_jax.app.bench import run_bench
 
-    batches = [int(x) for x in args.batch.split(",")]
-    run_bench(args.out, batches=batches, duration=args.duration, plants=args.plants.split(","))
-    print(f"wrote {args.out}/metrics.json")
+    res = run_bench(args.out, quick=args.quick, groups=tuple(args.groups.split(",")))
+    print(open(res["files"][1]).read())
+    print("wrote " + ", ".join(res["files"]))
     return 0
 
 
@@ -351,11 +351,11 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--out", required=True)
     sp.set_defaults(func=cmd_reproduce)
 
-    sp = sub.add_parser("bench", help="throughput of batched closed-loop rollouts on this machine's devices")
-    sp.add_argument("--batch", default="1,64", help="comma-separated batch sizes")
-    sp.add_argument("--duration", type=float, default=1.0, help="simulated seconds per rollout")
-    sp.add_argument("--plants", default="ideal,mjx")
-    sp.add_argument("--out", required=True)
+    sp = sub.add_parser("bench", help="throughput beside its anchors (MuJoCo C, generic MJX) in one run: "
+                        "OUT/<device>.json and .md")
+    sp.add_argument("--quick", action="store_true", help="tiny batches and horizons (a CPU check, minutes)")
+    sp.add_argument("--groups", default="dp,skippy", help="comma-separated: dp, skippy (each with its anchors)")
+    sp.add_argument("--out", default="bench", help="output directory (default: bench)")
     sp.set_defaults(func=cmd_bench)
     return ap
 

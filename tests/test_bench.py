@@ -1,0 +1,81 @@
+"""``skippy bench --quick``: the JSON's structure, every case finite, the bad-input path.
+
+No speed is asserted here (speed targets live in the benchmark's output, never in tests). What
+is compared: the written JSON against the keys the README and DESIGN.md promise (each case's
+compile and run times apart, steps/s, the ratio to its group's MuJoCo C anchor measured in the same
+run), and every case's outputs against "all finite". Cost: the dp group's compiles (generic MJX
+twice, three closed loops, one-step FLOP counts), about a minute on 2 cores; the skippy group
+(hop, balance, reverse-mode push: 10-20 minutes of compile on 2 cores) runs only with
+``SKIPPY_BENCH_ALL=1``.
+"""
+
+import json
+import math
+import os
+
+import pytest
+
+from skippy_jax.app import cli
+
+CASE_KEYS = {"group", "what", "batch", "steps", "dtype", "compile_s", "run_s", "steps_per_s", "flops_per_step",
+             "finite", "x_mujoco_c", "flop_per_s", "fraction_of_peak"}
+DP_CASES = {"mujoco_c_dp", "mjx_dp_default", "mjx_dp_iter1", "ours_dp_ideal", "ours_dp_ideal_mjx_HC", "ours_dp_mjx"}
+SKIPPY_CASES = {"mujoco_c_skippy", "mjx_skippy_iter1", "mjx_skippy_default", "ours_skippy_hop", "ours_skippy_plant",
+                "ours_skippy_balance", "ours_push_forward", "ours_grad_reverse", "ours_grad_forward", "ours_grad_fd"}
+
+
+def _run(tmp_path, groups):
+    assert cli.main(["bench", "--quick", "--groups", groups, "--out", str(tmp_path)]) == 0
+    js = sorted(tmp_path.glob("*-quick.json"))
+    mds = sorted(tmp_path.glob("*-quick.md"))
+    assert len(js) == 1 and len(mds) == 1 and js[0].stem == mds[0].stem
+    assert not list(tmp_path.parent.glob(".bench-*"))  # no temp dir left behind
+    return json.loads(js[0].read_text()), mds[0].read_text()
+
+
+def _check(res, md, names, anchor):
+    dv = res["device"]
+    assert {"name", "backend", "device_kind", "host_cpu", "host_threads", "jax", "mujoco", "peak_flops"} <= set(dv)
+    assert res["quick"] is True
+    assert set(res["cases"]) == names
+    for name, c in res["cases"].items():
+        assert CASE_KEYS <= set(c), (name, CASE_KEYS - set(c))
+        assert c["finite"] is True, name  # the case's outputs: every float finite
+        for k in ("compile_s", "run_s", "steps_per_s", "x_mujoco_c"):
+            assert math.isfinite(c[k]) and c[k] >= 0.0, (name, k, c[k])
+        assert f"| {name} |" in md
+    assert res["cases"][anchor]["x_mujoco_c"] == 1.0
+    return res["cases"]
+
+
+def test_bench_quick_dp_group(tmp_path):
+    """The dp group: MuJoCo C and generic MJX on the rolling DP's plant MJCF, then our closed
+    loops (ideal closed form, ideal with MJX's H and C, MJX plant) in float32, the product's
+    dtype; the closed form and the MJX reduction give the same loop (float32 round-off)."""
+    res, md = _run(tmp_path, "dp")
+    cases = _check(res, md, DP_CASES, "mujoco_c_dp")
+    for k in ("ours_dp_ideal", "ours_dp_ideal_mjx_HC", "ours_dp_mjx", "mjx_dp_iter1"):
+        assert cases[k]["dtype"] == "float32" and cases[k]["flops_per_step"] > 0
+    assert cases["ours_dp_ideal_mjx_HC"]["max_abs_diff_vs_closed_form"] < 1e-4
+
+
+@pytest.mark.skipif(os.environ.get("SKIPPY_BENCH_ALL") != "1",
+                    reason="the skippy group compiles for 10-20 min on 2 cores; SKIPPY_BENCH_ALL=1 runs it")
+def test_bench_quick_skippy_group(tmp_path):
+    """The skippy group (float64): anchors, balance, hop, plant alone, push and its gradient three
+    ways; reverse mode and forward mode agree (both exact derivatives: 1e-9 of the largest
+    component), central differences within 1e-3 (h = 1e-4 V, as tests/test_hop.py measures)."""
+    res, md = _run(tmp_path, "skippy")
+    cases = _check(res, md, SKIPPY_CASES, "mujoco_c_skippy")
+    assert cases["ours_grad_forward"]["max_rel_diff_vs_reverse"] < 1e-9
+    assert cases["ours_grad_fd"]["max_rel_diff_vs_reverse"] < 1e-3
+    assert res["hop_breakdown"] and all(v["flops"] > 0 for v in res["hop_breakdown"].values())
+
+
+def test_bench_rejects_unknown_group(tmp_path, capsys):
+    """A bad --groups value: the error line names it and the valid ones, exit status 2, before
+    anything is compiled or written."""
+    assert cli.main(["bench", "--quick", "--groups", "dp,gpu", "--out", str(tmp_path / "b")]) == 2
+    err = capsys.readouterr().err
+    assert "skippy: error:" in err and "gpu" in err and "dp, skippy" in err
+    assert not (tmp_path / "b").exists()
