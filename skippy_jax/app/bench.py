@@ -271,11 +271,11 @@ def dp_group(sz: dict, log) -> dict:
 
     out["mujoco_c_dp"] = mujoco_c_case("dp", "MuJoCo C rollout, rolling DP plant MJCF, open loop", mj,
                                        *starts(sz["c_batch"]), sz["c_steps"], R)
-    log(out["mujoco_c_dp"])
+    log("mujoco_c_dp", out["mujoco_c_dp"])
     for key, default in (("mjx_dp_default", True), ("mjx_dp_iter1", False)):
         out[key] = mjx_generic_case("dp", "generic MJX (mjx.step vmapped), same MJCF, open loop", mj,
                                     *starts(sz["mjx_batch"]), sz["mjx_steps"], R, default_solver=default)
-        log(out[key])
+        log(key, out[key])
 
     T = sz["dp_duration"]
     c = cmds.smooth_step(1e-3, amplitude=0.2, t_step=0.2 * T, rise=0.3 * T, duration=T)
@@ -316,7 +316,7 @@ def dp_group(sz: dict, log) -> dict:
         elif kind == "ideal_mjx_HC":  # the same loop to float32 round-off
             out[key]["max_abs_diff_vs_closed_form"] = float(max(
                 np.max(np.abs(np.asarray(a) - np.asarray(b))) for a, b in zip(res, res_cf)))
-        log(out[key])
+        log(key, out[key])
     return out
 
 
@@ -350,11 +350,11 @@ def skippy_group(sz: dict, log) -> tuple[dict, dict]:
 
     out["mujoco_c_skippy"] = mujoco_c_case("skippy", "MuJoCo C rollout, skippy2d plant MJCF, open loop, no springs",
                                            mj, *starts(sz["sk_c_batch"]), sz["sk_c_steps"], R)
-    log(out["mujoco_c_skippy"])
+    log("mujoco_c_skippy", out["mujoco_c_skippy"])
     for key, default in (("mjx_skippy_iter1", False),):
         out[key] = mjx_generic_case("skippy", "generic MJX (mjx.step vmapped), same MJCF, open loop, no springs",
                                     mj, *starts(sz["sk_mjx_batch"]), sz["sk_mjx_steps"], R, default_solver=default)
-        log(out[key])
+        log(key, out[key])
 
     f_step = flops(lambda d: SP.skippy_step(plant, p, d, ref.voltage), ref.d)
 
@@ -370,7 +370,7 @@ def skippy_group(sz: dict, log) -> tuple[dict, dict]:
                                   steps=n_hop * cfg.balance.substeps, dtype="float64", compile_s=tc, run_s=trun,
                                   finite=_finite(res.v_takeoff), flops_per_step=f_step, flops_note="plant step only",
                                   hops_per_s=B / trun)
-    log(out["ours_skippy_hop"])
+    log("ours_skippy_hop", out["ours_skippy_hop"])
 
     # our plant step alone at the hop's batch, open loop: the plant's share of the hop
     n_pl = sz["plant_steps"]
@@ -384,7 +384,7 @@ def skippy_group(sz: dict, log) -> tuple[dict, dict]:
     out["ours_skippy_plant"] = case("skippy", "ours: plant step alone (skippy_step), open loop, hop's batch",
                                     batch=B, steps=n_pl, dtype="float64", compile_s=tc, run_s=trun,
                                     finite=_finite(res), flops_per_step=f_step)
-    log(out["ours_skippy_plant"])
+    log("ours_skippy_plant", out["ours_skippy_plant"])
 
     # one push: forward, and d v_takeoff / d profile by reverse, forward mode and central FD
     t_push = H.DEFAULT_T_PUSH if sz["t_push"] is None else sz["t_push"]
@@ -398,17 +398,17 @@ def skippy_group(sz: dict, log) -> tuple[dict, dict]:
     out["ours_push_forward"] = case("skippy", f"ours: one push (push_rollout, {n_push} steps, K = 11)", batch=1,
                                     steps=n_push, dtype="float64", compile_s=tc, run_s=trun, finite=_finite(v),
                                     flops_per_step=f_step)
-    log(out["ours_push_forward"])
+    log("ours_push_forward", out["ours_push_forward"])
     g_rev, tc, trun = timed(jax.grad(vz), x, repeats=R)
     out["ours_grad_reverse"] = case("skippy", "ours: d v / d profile, reverse mode (jax.grad, checkpointed)",
                                     batch=1, steps=n_push, dtype="float64", compile_s=tc, run_s=trun,
                                     finite=_finite(g_rev))
-    log(out["ours_grad_reverse"])
+    log("ours_grad_reverse", out["ours_grad_reverse"])
     g_fwd, tc, trun = timed(jax.jacfwd(vz), x, repeats=R)
     out["ours_grad_forward"] = case("skippy", "ours: d v / d profile, forward mode (jax.jacfwd, 11 tangents vmapped)",
                                     batch=1, steps=n_push, dtype="float64", compile_s=tc, run_s=trun,
                                     finite=_finite(g_fwd))
-    log(out["ours_grad_forward"])
+    log("ours_grad_forward", out["ours_grad_forward"])
     h = 1e-4
     E = jnp.eye(x.shape[0])
     xs = _sharded(jnp.concatenate([x + h * E, x - h * E]))
@@ -422,7 +422,7 @@ def skippy_group(sz: dict, log) -> tuple[dict, dict]:
     out["ours_grad_fd"] = case("skippy", "ours: d v / d profile, central differences (22 pushes vmapped)",
                                batch=1, steps=n_push, dtype="float64", compile_s=tc, run_s=trun,
                                finite=_finite(g_fd))
-    log(out["ours_grad_fd"])
+    log("ours_grad_fd", out["ours_grad_fd"])
     g_rev, g_fwd, g_fd = (np.asarray(a) for a in (g_rev, g_fwd, g_fd))
     scale = float(np.max(np.abs(g_fd))) or 1.0
     out["ours_grad_forward"]["max_rel_diff_vs_reverse"] = float(np.max(np.abs(g_fwd - g_rev)) / scale)
@@ -439,12 +439,12 @@ def skippy_group(sz: dict, log) -> tuple[dict, dict]:
                                       batch=B, steps=n_bal * bc.substeps, dtype="float64", compile_s=tc,
                                       run_s=trun, finite=_finite(res), flops_per_step=f_step,
                                       flops_note="plant step only")
-    log(out["ours_skippy_balance"])
+    log("ours_skippy_balance", out["ours_skippy_balance"])
 
     for key, default in (("mjx_skippy_default", True),):
         out[key] = mjx_generic_case("skippy", "generic MJX (mjx.step vmapped), same MJCF, open loop, no springs",
                                     mj, *starts(sz["sk_mjx_batch"]), sz["sk_mjx_steps"], R, default_solver=default)
-        log(out[key])
+        log(key, out[key])
 
 
 
@@ -521,29 +521,10 @@ def markdown(res: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def run_bench(out: str | Path = "bench", quick: bool = False, groups=GROUPS, log=None) -> dict:
-    """Measure ``groups`` ("dp", "skippy") and write ``<out>/<device>.json`` and ``.md``
-    (atomically: a temp dir beside ``out``, moved into place at the end)."""
-    bad = [g for g in groups if g not in GROUPS]
-    if bad:
-        from skippy_jax.params import ParamError
-
-        raise ParamError(f"--groups {','.join(groups)}: {', '.join(bad)} unknown; valid: {', '.join(GROUPS)}")
-    log = log or (lambda c: print(json.dumps(c), flush=True))
-    sz = SIZES[bool(quick)]
-    res = {"device": device_info(), "quick": bool(quick), "groups": list(groups), "cases": {}}
-    if "dp" in groups:
-        with jax.enable_x64(False):
-            res["cases"].update(dp_group(sz, log))
-    if "skippy" in groups:
-        with jax.enable_x64(True):
-            cases, breakdown = skippy_group(sz, log)
-        res["cases"].update(cases)
-        res["hop_breakdown"] = breakdown
-    finish(res)
-    out = Path(out)
+def _write(res: dict, out: Path, name: str) -> list[str]:
+    """``<out>/<name>.json`` and ``.md`` of ``res``, each replaced atomically (a temp dir beside
+    ``out``, then a rename)."""
     out.parent.mkdir(parents=True, exist_ok=True)
-    name = res["device"]["name"] + ("-quick" if quick else "")
     tmp = Path(tempfile.mkdtemp(prefix=".bench-", dir=out.parent))
     try:
         (tmp / f"{name}.json").write_text(json.dumps(res, indent=2))
@@ -553,5 +534,37 @@ def run_bench(out: str | Path = "bench", quick: bool = False, groups=GROUPS, log
             os.replace(f, out / f.name)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    res["files"] = [str(out / f"{name}.json"), str(out / f"{name}.md")]
+    return [str(out / f"{name}.json"), str(out / f"{name}.md")]
+
+
+def run_bench(out: str | Path = "bench", quick: bool = False, groups=GROUPS, log=None) -> dict:
+    """Measure ``groups`` ("dp", "skippy") and write ``<out>/<device>.json`` and ``.md``. The
+    files are rewritten (atomically) after every case with ``"complete": false`` until the run
+    ends, so a run cut short by a time limit keeps what it measured, marked as such."""
+    bad = [g for g in groups if g not in GROUPS]
+    if bad:
+        from skippy_jax.params import ParamError
+
+        raise ParamError(f"--groups {','.join(groups)}: {', '.join(bad)} unknown; valid: {', '.join(GROUPS)}")
+    show = log or (lambda key, c: print(json.dumps({"case": key, **c}), flush=True))
+    sz = SIZES[bool(quick)]
+    res = {"device": device_info(), "quick": bool(quick), "groups": list(groups), "complete": False, "cases": {}}
+    out = Path(out)
+    name = res["device"]["name"] + ("-quick" if quick else "")
+
+    def log_(key, c):
+        res["cases"][key] = c
+        show(key, c)
+        _write(finish(copy.deepcopy(res)), out, name)
+
+    if "dp" in groups:
+        with jax.enable_x64(False):
+            dp_group(sz, log_)
+    if "skippy" in groups:
+        with jax.enable_x64(True):
+            _, breakdown = skippy_group(sz, log_)
+        res["hop_breakdown"] = breakdown
+    res["complete"] = True
+    finish(res)
+    res["files"] = _write(res, out, name)
     return res
