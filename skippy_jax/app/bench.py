@@ -115,13 +115,60 @@ def _sharded(x):
     return jax.device_put(x, NamedSharding(Mesh(devs, ("batch",)), PartitionSpec("batch")))
 
 
+class _Compiler:
+    """Every compile of a run, done ahead in parallel on the host's cores.
+
+    The run goes through the groups twice with the same calls in the same order: a first pass
+    (``planning``) only traces and lowers each function (main thread, timed) and hands the XLA
+    compile to a thread pool (XLA releases the GIL), returning zeros of the output's shape; the
+    second pass takes the n-th compiled executable for its n-th call and times the runs. A case's
+    ``compile_s`` is its lowering plus its own compile's wall time, measured while the other
+    compiles ran beside it on the other cores (``compile_parallel`` in the JSON says so)."""
+
+    def __init__(self):
+        self.planning = False
+        self.pool = None
+        self.futures: list = []
+        self.i = 0
+
+    def compile(self, fn, *args):
+        """(compiled, compile_s) of ``jax.jit(fn)`` at ``args``."""
+        if self.pool is None:  # not planned: compile here
+            t0 = time.perf_counter()
+            c = jax.jit(fn).lower(*args).compile()
+            return c, time.perf_counter() - t0
+        if self.planning:
+            t0 = time.perf_counter()
+            lowered = jax.jit(fn).lower(*args)
+            t_lower = time.perf_counter() - t0
+
+            def job(lowered=lowered, t_lower=t_lower):
+                t0 = time.perf_counter()
+                c = lowered.compile()
+                return c, t_lower + time.perf_counter() - t0
+
+            self.futures.append((self.pool.submit(job), jax.eval_shape(fn, *args)))
+            return None, 0.0
+        fut, _ = self.futures[self.i]
+        self.i += 1
+        return fut.result()
+
+    def dummy(self):
+        """Zeros shaped as the output of the last planned function."""
+        shape = self.futures[-1][1]
+        return jax.tree_util.tree_map(lambda s: np.zeros(s.shape, s.dtype), shape)
+
+
+_COMPILER = _Compiler()
+
+
 def timed(fn, *args, repeats: int = 2):
     """(output, compile_s, run_s): ``jax.jit(fn)`` lowered and compiled (timed apart), then the best
     of ``repeats`` steady calls after a first one (``repeats = 0``: the first call after the
     compile is the time, for the long cases)."""
-    t0 = time.perf_counter()
-    compiled = jax.jit(fn).lower(*args).compile()
-    t_compile = time.perf_counter() - t0
+    compiled, t_compile = _COMPILER.compile(fn, *args)
+    if compiled is None:  # planning pass
+        return _COMPILER.dummy(), 0.0, 1.0
     t0 = time.perf_counter()
     out = jax.block_until_ready(compiled(*args))
     runs = [time.perf_counter() - t0] if repeats == 0 else []
@@ -132,24 +179,28 @@ def timed(fn, *args, repeats: int = 2):
     return out, t_compile, min(runs)
 
 
-def flops(fn, *args) -> float | None:
-    """XLA's FLOP count of ``jax.jit(fn)`` at ``args`` (None where the backend gives none)."""
+def _cost_analysis(fn, *args) -> dict:
+    compiled, _ = _COMPILER.compile(fn, *args)
+    if compiled is None:
+        return {}
     try:
-        ca = jax.jit(fn).lower(*args).compile().cost_analysis()
+        ca = compiled.cost_analysis()
     except Exception:  # noqa: BLE001  (a backend without cost analysis)
-        return None
+        return {}
     if isinstance(ca, (list, tuple)):
         ca = ca[0] if ca else {}
-    f = (ca or {}).get("flops")
+    return ca or {}
+
+
+def flops(fn, *args) -> float | None:
+    """XLA's FLOP count of ``jax.jit(fn)`` at ``args`` (None where the backend gives none)."""
+    f = _cost_analysis(fn, *args).get("flops")
     return float(f) if f is not None and f >= 0 else None
 
 
 def cost(fn, *args) -> dict:
     """FLOPs and bytes accessed of ``jax.jit(fn)`` at ``args`` (XLA's cost analysis)."""
-    ca = jax.jit(fn).lower(*args).compile().cost_analysis()
-    if isinstance(ca, (list, tuple)):
-        ca = ca[0] if ca else {}
-    ca = ca or {}
+    ca = _cost_analysis(fn, *args)
     return {"flops": float(ca.get("flops", float("nan"))), "bytes": float(ca.get("bytes accessed", float("nan")))}
 
 
@@ -171,6 +222,8 @@ def mujoco_c_case(group, what, mj, qpos, qvel, ctrl, nstep, repeats):
     from mujoco import rollout
 
     B = qpos.shape[0]
+    if _COMPILER.planning:
+        return case(group, what, batch=B, steps=nstep, dtype="float64", compile_s=0.0, run_s=1.0, finite=True)
     n = host_threads()
     data = [mujoco.MjData(mj) for _ in range(n)]
     spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
@@ -450,10 +503,12 @@ def skippy_group(sz: dict, log) -> tuple[dict, dict]:
 
     # where a plant step's work goes: XLA's cost of each stage of skippy_step (one unbatched step)
     mx = SP.plant_model(plant, p)
-    dp_ = mjx.fwd_position(mx, ref.d)
-    dv_ = mjx.fwd_velocity(mx, dp_)
-    da_ = mjx.fwd_acceleration(mx, mjx.fwd_actuation(mx, SP._connect_jdotv(plant, mx, dv_)))
-    ds_ = _solver.solve(mx, da_)
+    # (the stages' inputs as abstract shapes: the costs need no values)
+    dp_ = jax.eval_shape(lambda d: mjx.fwd_position(mx, d), ref.d)
+    dv_ = jax.eval_shape(lambda d: mjx.fwd_velocity(mx, d), dp_)
+    da_ = jax.eval_shape(lambda d: mjx.fwd_acceleration(mx, mjx.fwd_actuation(mx, SP._connect_jdotv(plant, mx, d))),
+                         dv_)
+    ds_ = jax.eval_shape(lambda d: _solver.solve(mx, d), da_)
     stages = {
         "fwd_position (kinematics, CRB, contact, constraint rows)": (lambda d: mjx.fwd_position(mx, d), ref.d),
         "springs (passive_forces)": (lambda d: SP.passive_forces(plant, p, d), dp_),
@@ -537,10 +592,12 @@ def _write(res: dict, out: Path, name: str) -> list[str]:
     return [str(out / f"{name}.json"), str(out / f"{name}.md")]
 
 
-def run_bench(out: str | Path = "bench", quick: bool = False, groups=GROUPS, log=None) -> dict:
+def run_bench(out: str | Path = "bench", quick: bool = False, groups=GROUPS, log=None, parallel=None) -> dict:
     """Measure ``groups`` ("dp", "skippy") and write ``<out>/<device>.json`` and ``.md``. The
     files are rewritten (atomically) after every case with ``"complete": false`` until the run
-    ends, so a run cut short by a time limit keeps what it measured, marked as such."""
+    ends, so a run cut short by a time limit keeps what it measured, marked as such. ``parallel``:
+    compile everything ahead on the host's cores (default: where it has more than 2 and not
+    ``quick``)."""
     bad = [g for g in groups if g not in GROUPS]
     if bad:
         from skippy_jax.params import ParamError
@@ -553,17 +610,45 @@ def run_bench(out: str | Path = "bench", quick: bool = False, groups=GROUPS, log
     name = res["device"]["name"] + ("-quick" if quick else "")
 
     def log_(key, c):
+        if _COMPILER.planning:
+            return
+        c["compile_parallel"] = parallel
         res["cases"][key] = c
         show(key, c)
         _write(finish(copy.deepcopy(res)), out, name)
 
-    if "dp" in groups:
-        with jax.enable_x64(False):
-            dp_group(sz, log_)
-    if "skippy" in groups:
-        with jax.enable_x64(True):
-            _, breakdown = skippy_group(sz, log_)
-        res["hop_breakdown"] = breakdown
+    def groups_pass():
+        if "dp" in groups:
+            with jax.enable_x64(False):
+                dp_group(sz, log_)
+        if "skippy" in groups:
+            with jax.enable_x64(True):
+                _, breakdown = skippy_group(sz, log_)
+            res["hop_breakdown"] = breakdown
+
+    from concurrent.futures import ThreadPoolExecutor
+
+    if parallel is None:  # compiles ahead in parallel where there are cores to spare
+        parallel = host_threads() > 2 and not quick
+    if parallel:  # every compile ahead, in parallel (see _Compiler)
+        _COMPILER.__init__()
+        _COMPILER.pool = ThreadPoolExecutor(max(1, host_threads() - 1))
+        _COMPILER.planning = True
+        t0 = time.perf_counter()
+        try:
+            groups_pass()
+        finally:
+            _COMPILER.planning = False
+        for fut, _ in _COMPILER.futures:
+            fut.result()
+        res["compile_all_s"] = time.perf_counter() - t0
+        print(json.dumps({"compiled": len(_COMPILER.futures), "compile_all_s": res["compile_all_s"]}), flush=True)
+    try:
+        groups_pass()
+    finally:
+        if _COMPILER.pool is not None:
+            _COMPILER.pool.shutdown(wait=False)
+        _COMPILER.__init__()
     res["complete"] = True
     finish(res)
     res["files"] = _write(res, out, name)
