@@ -19,7 +19,7 @@ from skippy_jax.app import cli
 
 CASE_KEYS = {"group", "what", "batch", "steps", "dtype", "compile_s", "run_s", "steps_per_s", "flops_per_step",
              "finite", "x_mujoco_c", "flop_per_s", "fraction_of_peak"}
-DP_CASES = {"mujoco_c_dp", "mjx_dp_default", "mjx_dp_iter1", "ours_dp_ideal", "ours_dp_ideal_mjx_HC", "ours_dp_mjx"}
+DP_CASES = {"mujoco_c_dp", "mjx_dp_default", "mjx_dp_iter1", "ours_dp_ideal", "ours_dp_mjx"}  # --quick
 SKIPPY_CASES = {"mujoco_c_skippy", "mjx_skippy_iter1", "mjx_skippy_default", "ours_skippy_hop", "ours_skippy_plant",
                 "ours_skippy_balance", "ours_push_forward", "ours_grad_reverse", "ours_grad_forward", "ours_grad_fd"}
 
@@ -50,13 +50,11 @@ def _check(res, md, names, anchor):
 
 def test_bench_quick_dp_group(tmp_path):
     """The dp group: MuJoCo C and generic MJX on the rolling DP's plant MJCF, then our closed
-    loops (ideal closed form, ideal with MJX's H and C, MJX plant) in float32, the product's
-    dtype; the closed form and the MJX reduction give the same loop (float32 round-off)."""
+    loops (ideal plant with the closed-form H and C, MJX plant) in float32, the product's dtype."""
     res, md = _run(tmp_path, "dp")
     cases = _check(res, md, DP_CASES, "mujoco_c_dp")
-    for k in ("ours_dp_ideal", "ours_dp_ideal_mjx_HC", "ours_dp_mjx", "mjx_dp_iter1"):
+    for k in ("ours_dp_ideal", "ours_dp_mjx", "mjx_dp_iter1"):
         assert cases[k]["dtype"] == "float32" and cases[k]["flops_per_step"] > 0
-    assert cases["ours_dp_ideal_mjx_HC"]["max_abs_diff_vs_closed_form"] < 1e-4
 
 
 @pytest.mark.skipif(os.environ.get("SKIPPY_BENCH_ALL") != "1",

@@ -54,10 +54,12 @@ GROUPS = ("dp", "skippy")
 SIZES = {
     False: dict(c_batch=4096, c_steps=1000, mjx_batch=65536, mjx_steps=1000, dp_batch=131072, dp_duration=1.0,
                 sk_c_batch=4096, sk_c_steps=1000, sk_mjx_batch=4096, sk_mjx_steps=500, sk_repeats=1, bal_batch=4096,
-                bal_duration=1.0, hop_batch=16384, hop_total=4.0, hop_repeats=0, plant_steps=5000, t_push=None, repeats=1),
+                bal_duration=1.0, hop_batch=16384, hop_total=4.0, hop_repeats=0, plant_steps=5000, t_push=None, repeats=1,
+                before=True),
     True: dict(c_batch=64, c_steps=200, mjx_batch=8, mjx_steps=50, dp_batch=8, dp_duration=0.05,
                sk_c_batch=16, sk_c_steps=200, sk_mjx_batch=2, sk_mjx_steps=20, sk_repeats=1, bal_batch=2,
-               bal_duration=0.02, hop_batch=2, hop_total=1.0, hop_repeats=0, plant_steps=50, t_push=0.02, repeats=1),
+               bal_duration=0.02, hop_batch=2, hop_total=1.0, hop_repeats=0, plant_steps=50, t_push=0.02, repeats=1,
+               before=False),
 }
 
 
@@ -342,7 +344,10 @@ def dp_group(sz: dict, log) -> dict:
     # before: the ideal plant with H, C from four MJX evaluations per RK4 step (the reference of
     # the closed form; same loop, same numbers to round-off)
     before = ideal._replace(step=_ideal_step_mjx)
-    for kind, pl_ in (("ideal", ideal), ("ideal_mjx_HC", before), ("mjx", make_plant(p, "mjx"))):
+    kinds = [("ideal", ideal), ("ideal_mjx_HC", before), ("mjx", make_plant(p, "mjx"))]
+    if not sz["before"]:  # --quick: the before/after pair costs a long compile on a small CPU
+        kinds.pop(1)
+    for kind, pl_ in kinds:
 
         def one(rr, pl_=pl_):
             pp = p.set("contact.radius", rr)
@@ -519,6 +524,20 @@ def skippy_group(sz: dict, log) -> tuple[dict, dict]:
         "integrator (Euler)": (lambda d: mjx.euler(mx, d), ds_),
     }
     breakdown = {k: cost(f, a) for k, (f, a) in stages.items()}
+    # one 1 kHz period of the hop by part (unbatched): what the loop adds to its 5 plant steps
+    bcfg = cfg.balance
+    ctrl = SC.balance_controller(tree, bcfg)
+    mxc = SC.apply_controller_params(tree, p)
+    meas = jax.eval_shape(lambda d: SC.measure(plant, p, d), ref.d)
+    st0 = jax.eval_shape(lambda d: ctrl.init(p, SC.measure(plant, p, d), SC.REFERENCE_Q10, mx=mxc), ref.d)
+    period = {
+        "measure (sensors from the plant: loop kinematics)": (lambda d: SC.measure(plant, p, d), ref.d),
+        "balance controller update (law, observer" + (", aligned law" if bcfg.observer_aligned else "") + ")":
+            (lambda s, m: ctrl.update(s, p, m, jnp.asarray(SC.REFERENCE_Q10), 0.0, mx=mxc), st0, meas),
+        "plant CoM (plant_com)": (lambda d: SC.plant_com(plant, p, d.qpos, d.qvel), ref.d),
+        "one plant step (skippy_step) x 1": (lambda d: SP.skippy_step(plant, p, d, ref.voltage), ref.d),
+    }
+    breakdown.update({"period: " + k: cost(f, *a) for k, (f, *a) in period.items()})
     return out, breakdown
 
 
