@@ -52,9 +52,9 @@ GROUPS = ("dp", "skippy")
 
 # batch sizes and horizons; --quick: tiny, for a 2-core CPU
 SIZES = {
-    False: dict(c_batch=4096, c_steps=1000, mjx_batch=65536, mjx_steps=1000, dp_batch=131072, dp_duration=1.0,
-                sk_c_batch=4096, sk_c_steps=1000, sk_mjx_batch=4096, sk_mjx_steps=500, sk_repeats=1, bal_batch=4096,
-                bal_duration=1.0, hop_batch=16384, hop_total=4.0, hop_repeats=0, plant_steps=5000, t_push=None, repeats=1,
+    False: dict(c_batch=4096, c_steps=1000, mjx_batch=65536, mjx_steps=500, dp_batch=65536, dp_duration=1.0,
+                sk_c_batch=4096, sk_c_steps=1000, sk_mjx_batch=4096, sk_mjx_steps=250, sk_repeats=1, bal_batch=4096,
+                bal_duration=0.5, hop_batch=16384, hop_total=2.0, hop_repeats=0, plant_steps=2000, t_push=None, repeats=1,
                 before=True),
     True: dict(c_batch=64, c_steps=200, mjx_batch=8, mjx_steps=50, dp_batch=8, dp_duration=0.05,
                sk_c_batch=16, sk_c_steps=200, sk_mjx_batch=2, sk_mjx_steps=20, sk_repeats=1, bal_batch=2,
@@ -94,7 +94,9 @@ def device_info() -> dict:
     peak = next((v for k, v in PEAKS.items() if k in kind), {"float32": None, "float64": None})
     return {"name": slug, "backend": jax.default_backend(), "device_kind": kind, "count": len(d),
             "host_cpu": cpu, "host_threads": n, "jax": jax.__version__, "mujoco": mujoco.__version__,
-            "peak_flops": peak}
+            "peak_flops": peak,
+            # a warm persistent compilation cache turns compile_s into cache-load times
+            "compilation_cache": jax.config.jax_compilation_cache_dir or None}
 
 
 # --------------------------------------------------------------------------------------------
@@ -576,7 +578,10 @@ def markdown(res: dict) -> str:
     pk = dv["peak_flops"]
     lines = [f"# skippy bench: {dv['device_kind']} ({dv['backend']}), host {dv['host_cpu']}, "
              f"{dv['host_threads']} threads{' (--quick)' if res['quick'] else ''}", "",
-             f"jax {dv['jax']}, mujoco {dv['mujoco']}. Peak used for the FLOP share: "
+             f"jax {dv['jax']}, mujoco {dv['mujoco']}."
+             + (f" Persistent compilation cache {dv['compilation_cache']}: compile times are cache loads "
+                "where it was warm." if dv.get("compilation_cache") else "")
+             + " Peak used for the FLOP share: "
              + (f"FP32 {pk['float32'] / 1e12:g} TFLOP/s, FP64 {pk['float64'] / 1e12:g} TFLOP/s (datasheet, "
                 "non-tensor)." if pk.get("float32") else "none known for this device."), "",
              "| case | what | dtype | batch | steps | compile (s) | run (s) | steps/s | x MuJoCo C | "
