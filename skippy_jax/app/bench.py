@@ -151,7 +151,7 @@ class _Compiler:
                 c = lowered.compile()
                 return c, t_lower + time.perf_counter() - t0
 
-            self.futures.append((self.pool.submit(job), jax.eval_shape(fn, *args)))
+            self.futures.append((self.pool.submit(job), lowered.out_info))
             return None, 0.0
         fut, _ = self.futures[self.i]
         self.i += 1
@@ -341,7 +341,10 @@ def dp_group(sz: dict, log) -> dict:
     B = sz["dp_batch"]
     radii = _sharded(jnp.linspace(0.0, 0.08, B, dtype=dtype))
     pc0, contact = controller_params(p, "rolling")
-    Ts = tc_star(tree, pc0, contact)
+    Ts = jax.jit(lambda pc: tc_star(tree, pc, contact))(pc0)  # jitted: eager MJX dispatches op by op
+    y, yd = jnp.asarray([0.01, 0.0], dtype), jnp.zeros(2, dtype)
+    f_law = flops(lambda y, yd: control_law(tree, pc0, y, yd, jnp.asarray(0.0, dtype), Ts, contact=contact,
+                                            mx=apply_params(tree, pc0)).tau, y, yd)
     ideal = make_plant(p, "ideal")
     # before: the ideal plant with H, C from four MJX evaluations per RK4 step (the reference of
     # the closed form; same loop, same numbers to round-off)
@@ -359,11 +362,8 @@ def dp_group(sz: dict, log) -> dict:
 
         res, tc, trun = timed(jax.vmap(one), radii, repeats=R)
         # FLOPs per plant step: one plant step + one controller evaluation / 5 substeps
-        s0 = pl_.init(p, 0.01, 0.0)
+        s0 = jax.eval_shape(lambda pp: pl_.init(pp, 0.01, 0.0), p)  # the cost needs shapes only
         f_step = flops(lambda s: pl_.step(pl_.model, p, s, jnp.asarray(0.1, dtype)), s0)
-        y, yd = jnp.asarray([0.01, 0.0], dtype), jnp.zeros(2, dtype)
-        f_law = flops(lambda y, yd: control_law(tree, pc0, y, yd, jnp.asarray(0.0, dtype), Ts, contact=contact,
-                                                mx=apply_params(tree, pc0)).tau, y, yd)
         fps = None if f_step is None or f_law is None else f_step + f_law / 5
         key = f"ours_dp_{kind}"
         what = {"ideal": "ideal plant (closed-form H, C)", "ideal_mjx_HC": "ideal plant, H and C from MJX "
