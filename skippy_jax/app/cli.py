@@ -274,7 +274,7 @@ def cmd_bench(args) -> int:
     from skippy_jax.app.bench import run_bench
 
     res = run_bench(args.out, quick=args.quick, groups=tuple(args.groups.split(",")))
-    print(open(res["files"][1]).read())
+    print(Path(res["files"][1]).read_text())
     print("wrote " + ", ".join(res["files"]))
     return 0
 
