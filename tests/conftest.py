@@ -40,7 +40,87 @@ class CompileCounter:
         self._on = False
 
 
+import json  # noqa: E402
+import shutil  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+
 import pytest  # noqa: E402
+
+_CACHE_ENV = "SKIPPY_TEST_JAX_CACHE"
+
+
+def pytest_configure(config):
+    """One persistent XLA compilation cache per test run, shared by the xdist workers.
+
+    The same program is compiled once per run, not once per worker or once per ``jax.jit``
+    wrapper: a test that rebuilds a closure compiling to the same XLA program (same HLO, same
+    flags), or the other worker running the same Skippy reference state, reads the cache. The
+    directory is new for every run (made here by the controller, inherited by the workers through
+    the environment, removed at the end), so every program is still compiled once from scratch:
+    nothing is carried between runs. A ``JAX_COMPILATION_CACHE_DIR`` already set is kept.
+    """
+    if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        path = os.environ["JAX_COMPILATION_CACHE_DIR"]
+    else:
+        if not hasattr(config, "workerinput") and _CACHE_ENV not in os.environ:
+            os.environ[_CACHE_ENV] = tempfile.mkdtemp(prefix="skippy-jax-test-xla-")
+            config._skippy_cache_owner = True
+        path = os.environ.get(_CACHE_ENV)
+    if path:
+        jax.config.update("jax_compilation_cache_dir", path)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+        jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+
+def pytest_unconfigure(config):
+    if getattr(config, "_skippy_cache_owner", False):
+        shutil.rmtree(os.environ.pop(_CACHE_ENV), ignore_errors=True)
+
+
+class _Profile:
+    """``SKIPPY_TEST_PROFILE=DIR``: per test, its wall and CPU time, the XLA compile seconds and
+    the compilation-cache hits, a JSON line per test in one file per worker (a diagnostic of
+    where the suite's time goes)."""
+
+    def __init__(self, out):
+        self.out, self.cur = out, None
+        jax.monitoring.register_event_duration_secs_listener(self._dur)
+        jax.monitoring.register_event_listener(self._event)
+
+    def _dur(self, name, secs, **kw):
+        if self.cur is not None:
+            if name == CompileCounter.COMPILE:
+                self.cur["compile_s"] += secs
+                self.cur["compiles"] += 1
+            elif name == CompileCounter.TRACE:
+                self.cur["trace_s"] += secs
+            elif name == "/jax/compilation_cache/compile_time_saved_sec":
+                self.cur["saved_s"] += secs
+
+    def _event(self, name, **kw):
+        if self.cur is not None and name == "/jax/compilation_cache/cache_hits":
+            self.cur["cache_hits"] += 1
+
+    @pytest.hookimpl(hookwrapper=True)
+    def pytest_runtest_protocol(self, item, nextitem):
+        self.cur = {"test": item.nodeid, "compile_s": 0.0, "compiles": 0, "trace_s": 0.0, "cache_hits": 0,
+                    "saved_s": 0.0}
+        t0, c0 = time.perf_counter(), time.process_time()
+        yield
+        self.cur["wall_s"] = time.perf_counter() - t0
+        self.cur["cpu_s"] = time.process_time() - c0
+        os.makedirs(self.out, exist_ok=True)
+        wid = os.environ.get("PYTEST_XDIST_WORKER", "main")
+        with open(os.path.join(self.out, f"profile-{wid}-{os.getpid()}.jsonl"), "a") as f:
+            f.write(json.dumps(self.cur) + "\n")  # one line per test, written as it ends
+        self.cur = None
+
+
+def pytest_sessionstart(session):
+    out = os.environ.get("SKIPPY_TEST_PROFILE")
+    if out and not session.config.pluginmanager.hasplugin("dsession"):  # a worker, or no xdist
+        session.config.pluginmanager.register(_Profile(out), "skippy-profile")
 
 
 @pytest.fixture(scope="session")

@@ -58,26 +58,30 @@ def _rms(plant, tree, p, lam4, r, cmd):
     return ro.metrics(tr).rms_error
 
 
-def test_grad_of_tracking_error_matches_finite_differences():
-    """jax.grad of the RMS tracking error wrt lambda4 and the contact radius vs central FD.
+def test_derivatives_of_tracking_error_match_finite_differences():
+    """The derivatives of the RMS tracking error wrt lambda4 and the contact radius vs central FD.
 
     rolling_dp (r = 0.03 m), ideal plant, float64, a 0.3 rad smooth step (large enough that the
     configuration dependence of Y1, Y2 gives a non-trivial error) over 1.5 s. The radius enters the
     plant, the controller model, Tc* and the acausal filter. FD steps 1e-4 (relative); tolerance 1e-2
-    relative (issue 3). jax.value_and_grad is compiled once; its value output gives the FD.
+    relative (issue 3). Forward mode (``jax.jvp``, one compile for both directions: two
+    parameters, where forward mode compiles in a fraction of reverse mode's time); reverse mode
+    through the DP closed loop is what ``skippy optimise --objective tracking`` runs and
+    tests/test_optimise.py checks; through the plants, test_plants. The jvp's primal output gives
+    the FD values.
     """
     c = commands.smooth_step(1e-3, amplitude=0.3, t_step=0.9, rise=0.3, duration=1.5)
     cmd = tuple(map(jnp.asarray, (c.q, c.dq, c.ddq)))
     p = sj.load("models/rolling_dp.toml")
     plant = pl.make_plant(p, "ideal")
     tree = mjcf.build_tree(p)
-    # one compile: value_and_grad's value serves the central differences
-    vg = jax.jit(jax.value_and_grad(lambda l4, r: _rms(plant, tree, p, l4, r, cmd), argnums=(0, 1)))
-    f = lambda l4, r: vg(l4, r)[0]  # noqa: E731
-    l4, r = jnp.asarray(-20.0), jnp.asarray(0.03)
-    gl, gr = vg(l4, r)[1]
+    fwd = jax.jit(lambda x, dx: jax.jvp(lambda x: _rms(plant, tree, p, x[0], x[1], cmd), (x,), (dx,)))
+    x0 = jnp.asarray([-20.0, 0.03])
+    gl = fwd(x0, jnp.asarray([1.0, 0.0]))[1]
+    gr = fwd(x0, jnp.asarray([0.0, 1.0]))[1]
+    f = lambda x: fwd(x, jnp.zeros(2))[0]  # noqa: E731
     hl, hr = 1e-4 * 20, 1e-4 * 0.03
-    fdl = (f(l4 + hl, r) - f(l4 - hl, r)) / (2 * hl)
-    fdr = (f(l4, r + hr) - f(l4, r - hr)) / (2 * hr)
+    fdl = (f(x0 + jnp.asarray([hl, 0.0])) - f(x0 - jnp.asarray([hl, 0.0]))) / (2 * hl)
+    fdr = (f(x0 + jnp.asarray([0.0, hr])) - f(x0 - jnp.asarray([0.0, hr]))) / (2 * hr)
     assert abs(float(gl) - float(fdl)) <= 1e-2 * abs(float(fdl))
     assert abs(float(gr) - float(fdr)) <= 1e-2 * abs(float(fdr))

@@ -15,8 +15,8 @@ What each test compares against:
   the same law run on the rebuilt tree's own compiled numbers (``mx=`` the rebuilt model, no
   ``apply_tree_params``), for a mass (``dyn.torso_m``), a length (``kine.p2x``) and the toe radius
   (``contact.radius``), which move body positions;
-* ``jax.grad`` of a balance metric wrt ``dyn.torso_m`` through the controller and the MJX plant
-  against central finite differences.
+* the derivative (forward mode) of a balance metric wrt ``dyn.torso_m`` through the controller and
+  the MJX plant against central finite differences.
 
 Numerics: float64 (conftest). Each comparison jits one function (the parameters and the MJX
 models are arguments), so the three design changes share its compilation.
@@ -178,14 +178,15 @@ def _measurement(s, dtype=jnp.float64):
 @jax.jit
 def _controller_steps(tree, p, mx):
     """init at STATES[0], then one 1 kHz update at each of STATES[1:] (the observer, the delay
-    line and the integrator run); ``mx`` None: the controller applies p's values itself."""
+    line and the integrator run; one ``lax.scan``, so the update compiles once); ``mx`` None: the
+    controller applies p's values itself."""
     ctrl = SC.balance_controller(tree, SC.BalanceConfig(imu_latency=0.002))
     s = ctrl.init(p, _measurement(STATES[0]), STATES[0, 6], mx=mx)
-    outs = []
-    for k in range(1, len(STATES)):
-        s, st = ctrl.update(s, p, _measurement(STATES[k]), STATES[k, 6], 0.005, mx=mx)
-        outs.append(st)
-    return s, outs
+
+    def step(s, x):
+        return ctrl.update(s, p, _measurement(x), x[6], 0.005, mx=mx)
+
+    return jax.lax.scan(step, s, jnp.asarray(STATES[1:]))
 
 
 def test_controller_step_of_traced_design_equals_rebuilt_model(p, tree, tmp_path):
@@ -206,25 +207,29 @@ def test_controller_step_of_traced_design_equals_rebuilt_model(p, tree, tmp_path
         a, b = np.asarray(a, float), np.asarray(b, float)
         np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-10 * max(1e-3, float(np.max(np.abs(b)))))
     frozen = _controller_steps(tree, p.set(key, value), tree)  # the nominal numbers: the old behaviour
-    assert abs(float(frozen[1][-1].w_cmd) - float(ref[1][-1].w_cmd)) > 1e-4 * abs(float(ref[1][-1].w_cmd))
-    assert abs(float(got[1][-1].out.m) - (5.472 + 0.53)) < 1e-6  # Table 7.4's total + 0.53 kg
+    assert abs(float(frozen[1].w_cmd[-1]) - float(ref[1].w_cmd[-1])) > 1e-4 * abs(float(ref[1].w_cmd[-1]))
+    assert abs(float(got[1].out.m[-1]) - (5.472 + 0.53)) < 1e-6  # Table 7.4's total + 0.53 kg
 
 
 N_GRAD = 200  # 1 kHz control periods: 0.2 s of balance (1000 plant steps)
 GRAD_CONFIG = SC.BalanceConfig(imu_latency=0.005, observer_aligned=False)
 
 
-def test_grad_of_balance_metric_wrt_torso_mass_matches_central_differences(p, tree):
-    """jax.grad of a smooth balance metric, 1e4 x the mean squared q4 deviation from the start
-    over 0.2 s of balance with a 5 mm CoM-estimate offset, wrt dyn.torso_m (kg) at the nominal
-    3.97 kg, through the controller (its H, C, mass, CoM and the observer from the traced mass)
-    AND the MJX plant (iterations = 1, pyramidal cone: the gradient path), against central
-    differences with h = 1e-3 kg run by the same jitted value_and_grad function (one compile).
-    The start is the nominal design's equilibrium (a constant):
-    differentiating through the plant's Newton equilibrium as well quadruples the compile time;
-    and the observer reads the law's own c_x and L (observer_aligned=False: one law evaluation
-    per period instead of two, the same stages). The toe stays on the ground and the servo below
-    the battery throughout (asserted: no contact switch, no clip, so the metric is smooth).
+def test_derivative_of_balance_metric_wrt_torso_mass_matches_central_differences(p, tree):
+    """The derivative of a smooth balance metric, 1e4 x the mean squared q4 deviation from the
+    start over 0.2 s of balance with a 5 mm CoM-estimate offset, wrt dyn.torso_m (kg) at the
+    nominal 3.97 kg, through the controller (its H, C, mass, CoM and the observer from the traced
+    mass) AND the MJX plant (iterations = 1, pyramidal cone: the gradient path), against central
+    differences with h = 1e-3 kg run by the same jitted function (one compile).
+    Forward mode (``jax.jvp``): one parameter, so the forward derivative is the cheap one to
+    compile (about a third of reverse mode's here); reverse mode is JAX's transpose of this same
+    linearisation (the package defines only ``custom_jvp`` rules, no ``custom_vjp``), and its scan
+    and checkpoint path through the Skippy plant is checked in test_hop (take-off gradient).
+    The start is the nominal design's equilibrium (a constant): differentiating through the
+    plant's Newton equilibrium as well quadruples the compile time; and the observer reads the
+    law's own c_x and L (observer_aligned=False: one law evaluation per period instead of two,
+    the same stages). The toe stays on the ground and the servo below the battery throughout
+    (asserted: no contact switch, no clip, so the metric is smooth).
     Tolerance 1e-5 relative: FD truncation ~ h^2 f'''/(6 f') measured 1.6e-6 at h = 3e-3 kg and
     1.7e-7 at 1e-3 (scaling as h^2), round-off ~1e-12 at this h."""
     plant = SP.build_skippy_plant(p)
@@ -235,19 +240,19 @@ def test_grad_of_balance_metric_wrt_torso_mass_matches_central_differences(p, tr
     def metric(m):
         tr, _ = SC.balance_rollout(plant, tree, p.set("dyn.torso_m", m), u, cx_offset=0.005,
                                    d0=d0, config=GRAD_CONFIG)
-        return 1e4 * jnp.mean((tr.q4 - tr.q4[0]) ** 2), (jnp.max(tr.toe_z), jnp.max(tr.voltage_cmd))
+        return 1e4 * jnp.mean((tr.q4 - tr.q4[0]) ** 2), jnp.max(tr.toe_z), jnp.max(tr.voltage_cmd)
 
-    # one compile: jax.grad's value_and_grad form returns the metric too, so the central
-    # differences run the same compiled function (its value output) at m0 +- h
-    vg = jax.jit(jax.value_and_grad(metric, has_aux=True))
+    # one compile: the jvp's primal output serves the central differences
+    fwd = jax.jit(lambda m, dm: jax.jvp(metric, (m,), (dm,)))
     m0 = jnp.asarray(float(np.asarray(p.dyn.torso_m)))
-    (v, (toe, vcmd)), g = vg(m0)
+    (v, toe, vcmd), (g, _, _) = fwd(m0, jnp.ones_like(m0))
     assert np.isfinite(float(v)) and float(v) > 0.0
     assert float(toe) < 0.0, float(toe)  # in contact at every substep
     assert float(vcmd) < float(np.asarray(p.motor.battery)), float(vcmd)
     g = float(g)
     h = 1e-3
-    fd = (float(vg(m0 + h)[0][0]) - float(vg(m0 - h)[0][0])) / (2 * h)
+    zero = jnp.zeros_like(m0)
+    fd = (float(fwd(m0 + h, zero)[0][0]) - float(fwd(m0 - h, zero)[0][0])) / (2 * h)
     err = abs(g - fd) / abs(fd)
-    print(f"\nd metric / d torso_m: grad {g:.10g}, FD {fd:.10g} (h = {h} kg), rel. error {err:.1e}")
+    print(f"\nd metric / d torso_m: jvp {g:.10g}, FD {fd:.10g} (h = {h} kg), rel. error {err:.1e}")
     assert err < 1e-5, (g, fd)
