@@ -279,6 +279,35 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def cmd_optimise(args) -> int:
+    """``skippy optimise``: every choice checked before anything compiles (skippy_jax.optimise.run)."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)  # the application's choice: gradients through long rollouts
+    from skippy_jax.optimise import run as R
+    for flag, v, lo, hi in (("--steps", args.steps, 1, 100000), ("--starts", args.starts, 1, 4096),
+                            ("--robust", args.robust, 0, 10000)):
+        if not (lo <= v <= hi):
+            raise ParamError(f"{flag} = {v} is out of range: must be >= {lo} and <= {hi}")
+    if args.max_torque is not None and not (0 < args.max_torque <= 50):
+        raise ParamError(f"--max-torque = {args.max_torque:g} N m is out of range: must be > 0 and <= 50")
+    pareto = None
+    if args.pareto:
+        pareto = tuple(x.strip() for x in args.pareto.split(","))
+        if len(pareto) != 2 or not all(pareto):
+            raise ParamError(f"--pareto {args.pareto!r}: expected two objective names A,B")
+    options = {"command": args.command, "plant": args.plant, "robust": args.robust, "pareto": pareto,
+               "max_torque": args.max_torque, "actuation": args.actuation}
+    prep = R.prepare(args.model, args.objective, vary=args.vary or (), targets=args.target or (),
+                     overrides=_overrides(args.set), options=options)
+    from skippy_jax.app import progress
+
+    R.run_optimise(prep, args.out, optimizer=args.optimizer, steps=args.steps, n_starts=args.starts,
+                   seed=args.seed, argv=args.argv,
+                   progress=progress.enabled(args.quiet))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="skippy", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -346,6 +375,30 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--out", required=True)
     sp.set_defaults(func=cmd_simulate)
 
+    sp = sub.add_parser("optimise", help="co-design by gradient (optax): design.toml, metrics.json, history.csv, "
+                        "convergence.png")
+    common(sp)
+    sp.add_argument("--objective", required=True, help="tracking (double pendulums); hop, hop_height (skippy2d)")
+    sp.add_argument("--vary", action="append", metavar="KEY[=LO:HI]",
+                    help="a model key to optimise, with bounds (repeatable; an array key means every element, "
+                         "key[i] one; default: the objective's natural variables and sane bounds)")
+    sp.add_argument("--target", action="append", metavar="METRIC=VALUE", help="a target of the objective (repeatable)")
+    sp.add_argument("--command", default=None, help="tracking: the command to track (ch4, ch5, ch6, smooth_step, "
+                    "... or a CSV file t,q)")
+    sp.add_argument("--plant", choices=("ideal", "mjx"), default=None, help="the plant of the rollouts")
+    sp.add_argument("--actuation", choices=("torque", "motor"), default=None, help="tracking: default torque")
+    sp.add_argument("--max-torque", type=float, default=None, metavar="NM",
+                    help="tracking, torque mode: the joint-torque limit, N m (default: actuator.slip_torque)")
+    sp.add_argument("--optimizer", choices=("adam", "lbfgs"), default="adam")
+    sp.add_argument("--steps", type=int, default=50, help="most optimiser steps (it stops on convergence)")
+    sp.add_argument("--starts", type=int, default=1, help="starts, one vmapped call (start 0: the model's values)")
+    sp.add_argument("--seed", type=int, default=0)
+    sp.add_argument("--robust", type=int, default=0, metavar="N", help="average over N perturbed copies")
+    sp.add_argument("--pareto", default=None, metavar="A,B", help="a Pareto front between two objectives")
+    sp.add_argument("--quiet", action="store_true", help="no progress bar")
+    sp.add_argument("--out", required=True)
+    sp.set_defaults(func=cmd_optimise)
+
     sp = sub.add_parser("reproduce", help="the thesis's tables and figures with summary.md")
     sp.add_argument("parts", nargs="+", help="ch4 ch5 ch6 ch7 tables")
     sp.add_argument("--out", required=True)
@@ -362,6 +415,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)  # provenance (skippy optimise)
     try:
         return args.func(args)
     except ParamError as e:

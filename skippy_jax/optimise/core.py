@@ -97,6 +97,18 @@ class ObjectiveSpec:
     build: Callable[..., Problem]
     doc: str = ""
     needs_command: bool = False  # True: --command is required (DP tracking); False: refused if given
+    # Added for the runner (all optional; the defaults keep an objective written without them valid):
+    # metric -> (lo, hi, unit) a --target may ask for; metrics not here nor in default_targets are refused
+    target_ranges: Mapping[str, tuple[float, float, str]] = dataclasses.field(default_factory=dict)
+    # default_vary(p) -> keys: the natural variables for this model (None: natural_vary)
+    default_vary: Callable[[Params], tuple[str, ...]] | None = None
+    # default_bounds(p, key) -> (lo, hi) | None: sane bounds, intersected with the key's valid range
+    default_bounds: Callable[[Params, str], tuple[float, float] | None] | None = None
+    # check(p, variables, targets, options): raise ParamError for bad options before anything compiles
+    check: Callable[..., None] | None = None
+    # the option names (of ObjectiveSpec.build's options) it takes; a given option outside it is refused
+    # (None: every option is passed through and the objective decides)
+    accepts: tuple[str, ...] | None = None
 
 
 OBJECTIVES: dict[str, ObjectiveSpec] = {}

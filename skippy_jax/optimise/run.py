@@ -1,0 +1,848 @@
+"""The generic runner of ``skippy optimise``: parse the choices, optimise with optax, verify, write.
+
+    skippy optimise MODEL --objective NAME [--vary KEY[=LO:HI]]... [--target METRIC=VALUE]...
+        [--set KEY=VALUE]... [--command CMD] [--plant ideal|mjx] [--optimizer adam|lbfgs]
+        [--steps N] [--starts M] [--seed S] [--robust N] [--pareto A,B] --out DIR
+
+What it owns (the objectives own the physics, :mod:`skippy_jax.optimise.core` the contract):
+
+* **Choices, checked before anything compiles** (:func:`prepare`): the objective and the model
+  kind, ``--vary`` against the model schema (numeric keys only; an array key expands to
+  ``key[i]``; bounds default to the objective's sane bounds intersected with the key's valid
+  range; user bounds outside the valid range, or LO >= HI, are refused naming key, value, unit
+  and range, and each end is also loaded as a model value so geometric limits hold, e.g. a
+  radius above ``body1.joint_height``), ``--target`` metrics, the objective's options.
+* **Bounds by reparameterisation**: ``x = lo + (hi - lo) sigmoid(z)`` for two finite bounds,
+  ``lo + softplus(z)`` / ``hi - softplus(-z)`` for one, ``x = z`` for none; the optimiser works
+  on ``z``.
+* **optax**: ``adam`` with a cosine-decay schedule, or ``lbfgs`` with its zoom line search
+  (:func:`optax.value_and_grad_from_state`). ``--starts M`` is one vmapped call per step: start 0
+  is the model's values, the others spread uniformly inside the bounds (seed ``--seed``).
+  ``Problem.grad_mode = "forward"`` differentiates with :func:`jax.jacfwd` (cheaper for a few
+  variables through a long rollout; for L-BFGS through a ``custom_vjp`` whose rule is the
+  forward-mode gradient).
+* **Stop on convergence**: the best objective's relative change over the last ``PATIENCE``
+  steps below ``rtol``, or the best start's gradient norm (in ``z``) below ``gtol``, or
+  ``--steps``.
+* **Outputs** (a temporary folder moved into place at the end): ``history.csv`` (per step the best
+  start's objective, values and metrics), ``convergence.png``, ``metrics.json``, ``design.toml``
+  (the source model file with the optimised values written in, its comments kept, and a header
+  giving the provenance; re-loaded and checked against the optimised values before it is
+  written). The design is verified by the objective's full-fidelity rerun **of the written
+  file** (``Problem.verify``), so ``verified`` is what ``skippy simulate DIR/design.toml`` gives.
+  A design no better than the start, or one that fails verification, is reported on stderr and in
+  ``metrics.json`` (``improved``, ``verified.ok``).
+
+Compiled functions are module-level ``jax.jit`` with the objective's ``evaluate`` static: an
+objective that returns the same ``evaluate`` object for the same inputs (tracking does) compiles
+each shape once per process.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import datetime as _dt
+import functools
+import importlib
+import json
+import math
+import os
+import re
+import shutil
+import sys
+import tempfile
+import time
+import tomllib
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from skippy_jax.params import SCHEMAS, ParamError, Params, Spec, load, load_dict, parse_value
+from skippy_jax.optimise.core import OBJECTIVES, ObjectiveSpec, Problem, Variable, split_key, values_dict, with_values
+
+PATIENCE = 5  # steps over which the relative change of the best objective is measured
+RTOL = 1e-4
+GTOL = 1e-7
+OBJECTIVE_MODULES = ("tracking", "hop")  # skippy_jax.optimise.<name> register their objectives
+
+
+def load_objectives() -> dict[str, ObjectiveSpec]:
+    """Import the objective modules (each registers itself in :data:`OBJECTIVES`)."""
+    for name in OBJECTIVE_MODULES:
+        mod = f"skippy_jax.optimise.{name}"
+        try:
+            importlib.import_module(mod)
+        except ModuleNotFoundError as e:
+            if e.name != mod:
+                raise
+    return OBJECTIVES
+
+
+# --------------------------------------------------------------------------------------------
+# --vary and --target
+# --------------------------------------------------------------------------------------------
+
+
+def _unit(spec: Spec) -> str:
+    return f" {spec.unit}" if spec.unit and spec.unit != "1" else ""
+
+
+def _in_range(spec: Spec, v: float) -> bool:
+    return not (v < spec.lo or v > spec.hi or (spec.lo_open and v == spec.lo) or (spec.hi_open and v == spec.hi))
+
+
+def _number(text: str, what: str) -> float:
+    v = parse_value(text)
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
+        raise ParamError(f"--vary {what}: {text!r} is not a number")
+    return float(v)
+
+
+def _model_value(p: Params, key: str, i: int | None):
+    sec, name = key.split(".", 1)
+    v = np.asarray(getattr(getattr(p, sec), name))
+    return float(v) if i is None else float(v[i])
+
+
+def parse_vary(p: Params, items: Sequence[str], spec: ObjectiveSpec | None = None,
+               src: Mapping | None = None) -> tuple[Variable, ...]:
+    """``--vary KEY[=LO:HI]`` items -> bounded :class:`Variable` s (ParamError on bad input).
+
+    ``src``: the parsed model file (plus ``--set`` overrides) to load each user bound in, so a bound
+    the model cannot take (a radius beyond ``body1.joint_height``) is refused like a ``--set``.
+    """
+    schema = SCHEMAS[p.kind]
+    out: list[Variable] = []
+    for item in items:
+        key, _, rng = item.partition("=")
+        key = key.strip()
+        base, idx = split_key(key)
+        if base not in schema:
+            near = [k for k in schema if k.split(".")[-1] == base.split(".")[-1]]
+            raise ParamError(f"--vary {key}: unknown key for kind {p.kind!r}"
+                             + (f" (did you mean {', '.join(near)}?)" if near else "")
+                             + f"; numeric keys: {', '.join(k for k, s in schema.items() if s.type in ('float', 'array'))}")
+        ks = schema[base]
+        if ks.type not in ("float", "array") or (idx is not None and ks.type != "array"):
+            raise ParamError(f"--vary {key}: {base} is not a numeric value that can be varied "
+                             f"(type {ks.type}: {ks.range_text()})")
+        if ks.type == "array":
+            n = len(np.asarray(getattr(getattr(p, base.split('.')[0]), base.split('.')[1])))
+            if idx is not None and idx >= n:
+                raise ParamError(f"--vary {key}: index {idx} is out of range: {base} has {n} elements (0-{n - 1})")
+            idxs = [idx] if idx is not None else list(range(n))
+            es = ks.scalar()
+        else:
+            idxs, es = [None], ks
+        for i in idxs:
+            k = base if i is None else f"{base}[{i}]"
+            if rng:
+                if ":" not in rng:
+                    raise ParamError(f"--vary {item!r}: expected KEY=LO:HI, e.g. contact.radius=0:0.05")
+                lo_t, hi_t = rng.split(":", 1)
+                lo, hi = _number(lo_t, item), _number(hi_t, item)
+                for end, v in (("LO", lo), ("HI", hi)):
+                    if not _in_range(es, v):
+                        raise ParamError(f"--vary {k}: {end} = {v:g}{_unit(es)} is out of range: {es.range_text()}")
+                if lo >= hi:
+                    raise ParamError(f"--vary {k}: LO = {lo:g}{_unit(es)} must be < HI = {hi:g}{_unit(es)}")
+                if src is not None:
+                    for v in (lo, hi):
+                        _check_loadable(src, p, base, i, v, k)
+            else:
+                lo, hi = es.lo, es.hi
+                sane = spec.default_bounds(p, base) if (spec is not None and spec.default_bounds) else None
+                if sane is not None:
+                    lo, hi = max(lo, sane[0]), min(hi, sane[1])
+                if not lo < hi:
+                    raise ParamError(f"--vary {k}: the default bounds are empty ({lo:g} to {hi:g}{_unit(es)}); "
+                                     f"give KEY=LO:HI within {es.range_text()}")
+            init = _model_value(p, base, i)
+            out.append(Variable(key=k, lo=float(lo), hi=float(hi), unit=es.unit, init=init))
+    keys = [v.key for v in out]
+    dup = sorted({k for k in keys if keys.count(k) > 1})
+    if dup:
+        raise ParamError(f"--vary: {', '.join(dup)} given twice")
+    if not out:
+        raise ParamError("--vary: no variables")
+    return tuple(out)
+
+
+def _check_loadable(src: Mapping, p: Params, base: str, i: int | None, v: float, label: str):
+    """Load the model with ``base`` (element ``i``) = ``v``: the model's own checks on a bound."""
+    if i is not None:
+        sec, name = base.split(".", 1)
+        arr = [float(a) for a in np.asarray(getattr(getattr(p, sec), name))]
+        arr[i] = v
+        val = arr
+    else:
+        val = v
+    try:
+        validated_values_of(src, {base: val})
+    except ParamError as e:
+        raise ParamError(f"--vary {label}: the bound {v:g} is not a valid model value: {e}") from None
+
+
+def validated_values_of(src: Mapping, overrides: Mapping):
+    from skippy_jax.params import validated_values
+
+    return validated_values(src["raw"], {**src.get("overrides", {}), **overrides}, src.get("path", "<model>"))
+
+
+def parse_targets(items: Sequence[str], spec: ObjectiveSpec) -> dict[str, float]:
+    """``--target METRIC=VALUE`` merged over the objective's defaults (ParamError on bad input)."""
+    out = dict(spec.default_targets)
+    known = set(spec.default_targets) | set(spec.target_ranges)
+    for item in items or []:
+        name, eq, val = item.partition("=")
+        name = name.strip()
+        if not eq:
+            raise ParamError(f"--target {item!r}: expected METRIC=VALUE")
+        if name not in known:
+            raise ParamError(f"--target {name}: unknown metric for objective {spec.name!r}: "
+                             + (f"must be one of {', '.join(sorted(known))}" if known else "it takes no targets"))
+        v = parse_value(val)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
+            raise ParamError(f"--target {name} = {val!r}: not a number")
+        if name in spec.target_ranges:
+            lo, hi, unit = spec.target_ranges[name]
+            if not (lo < float(v) <= hi):
+                raise ParamError(f"--target {name} = {float(v):g} {unit} is outside what objective {spec.name!r} "
+                                 f"can measure: must be > {lo:g} and <= {hi:g} {unit}")
+        out[name] = float(v)
+    return out
+
+
+@dataclasses.dataclass(frozen=True)
+class Prepared:
+    """Everything checked, nothing compiled."""
+
+    spec: ObjectiveSpec
+    p: Params
+    variables: tuple[Variable, ...]
+    targets: dict
+    options: dict
+    source: str  # the model file's path
+    source_text: str
+    overrides: dict
+
+
+def prepare(model: str, objective: str, *, vary: Sequence[str] = (), targets: Sequence[str] = (),
+            overrides: Mapping[str, Any] | None = None, options: Mapping[str, Any] | None = None) -> Prepared:
+    """Check every choice (ParamError naming what is wrong) and load the model; compiles nothing.
+
+    ``options``: ``command``, ``plant``, ``robust``, ``seed``, ``pareto`` and the objective's own
+    (``max_torque``, ``actuation``, ...); None values are "not given".
+    """
+    objs = load_objectives()
+    if objective not in objs:
+        raise ParamError(f"--objective {objective!r} is unknown: must be one of {', '.join(sorted(objs))}")
+    spec = objs[objective]
+    overrides = dict(overrides or {})
+    p = load(model, **overrides)
+    if p.kind not in spec.kinds:
+        raise ParamError(f"--objective {objective} is for {', '.join(spec.kinds)} models; {p.machine!r} "
+                         f"({p.source}) is a {p.kind} model (objectives for it: "
+                         f"{', '.join(sorted(n for n, s in objs.items() if p.kind in s.kinds)) or 'none'})")
+    # given options only: None / False / --robust 0 are "not given"
+    opts = {k: v for k, v in (options or {}).items()
+            if v is not None and v is not False and not (k == "robust" and v == 0)}
+    if spec.needs_command and opts.get("command") is None:
+        raise ParamError(f"--objective {objective} needs --command (a thesis command name or a CSV file t,q)")
+    if not spec.needs_command and opts.get("command") is not None:
+        raise ParamError(f"--command is not an option of objective {objective} on {p.kind} "
+                         f"(model {p.machine!r}): its rollout is the objective's own")
+    if spec.accepts is not None:
+        bad = sorted(k for k in opts if k not in spec.accepts and k not in ("seed",))
+        if bad:
+            raise ParamError(f"objective {objective} does not take {', '.join('--' + b.replace('_', '-') for b in bad)}")
+    path = Path(p.source)
+    text = path.read_text()
+    src = {"raw": tomllib.loads(text), "overrides": overrides, "path": str(path)}
+    if not vary:
+        vary = spec.default_vary(p) if spec.default_vary else spec.natural_vary
+        vary = tuple(k for k in vary if split_key(k)[0] in SCHEMAS[p.kind])
+    variables = parse_vary(p, vary, spec, src)
+    tg = parse_targets(targets, spec)
+    if spec.check is not None:
+        spec.check(p, variables, tg, opts)
+    return Prepared(spec=spec, p=p, variables=variables, targets=tg, options=opts, source=str(path),
+                    source_text=text, overrides=overrides)
+
+
+# --------------------------------------------------------------------------------------------
+# Bounds by reparameterisation
+# --------------------------------------------------------------------------------------------
+
+
+def _bounds(variables) -> tuple[np.ndarray, np.ndarray]:
+    return (np.array([v.lo for v in variables], float), np.array([v.hi for v in variables], float))
+
+
+def to_x(z, lo, hi):
+    """Physical values from the unconstrained ``z`` (sigmoid / softplus / identity per element)."""
+    flo, fhi = jnp.isfinite(lo), jnp.isfinite(hi)
+    lo_s, hi_s = jnp.where(flo, lo, 0.0), jnp.where(fhi, hi, 1.0)  # finite stand-ins: no inf * 0 in a branch
+    both = lo_s + (hi_s - lo_s) * jax.nn.sigmoid(z)
+    low = lo_s + jax.nn.softplus(z)
+    high = hi_s - jax.nn.softplus(-z)
+    return jnp.where(flo & fhi, both, jnp.where(flo, low, jnp.where(fhi, high, z)))
+
+
+def to_z(x, lo, hi, margin: float = 1e-3):
+    """Inverse of :func:`to_x` (numpy), with ``x`` first moved ``margin`` of the span inside."""
+    x, lo, hi = (np.asarray(a, float) for a in (x, lo, hi))
+    z = np.array(x, float)
+    for j in range(x.size):
+        if np.isfinite(lo[j]) and np.isfinite(hi[j]):
+            f = np.clip((x[j] - lo[j]) / (hi[j] - lo[j]), margin, 1 - margin)
+            z[j] = math.log(f / (1 - f))
+        elif np.isfinite(lo[j]):
+            d = max(x[j] - lo[j], margin)
+            z[j] = d + math.log(-math.expm1(-d))  # softplus^-1
+        elif np.isfinite(hi[j]):
+            d = max(hi[j] - x[j], margin)
+            z[j] = -(d + math.log(-math.expm1(-d)))
+    return z
+
+
+def starts(variables, n: int, seed: int) -> np.ndarray:
+    """(n, len(variables)) start values: row 0 the model's (moved inside the bounds), the others
+    uniform within the middle 90 % of each bound (infinite bounds: +-50 % about the model's)."""
+    lo, hi = _bounds(variables)
+    x0 = np.array([v.init for v in variables], float)
+    rng = np.random.default_rng(seed)
+    X = np.empty((n, len(variables)))
+    X[0] = np.asarray(to_x(to_z(x0, lo, hi), lo, hi))
+    for j in range(len(variables)):
+        if np.isfinite(lo[j]) and np.isfinite(hi[j]):
+            span = hi[j] - lo[j]
+            X[1:, j] = rng.uniform(lo[j] + 0.05 * span, hi[j] - 0.05 * span, n - 1)
+        else:
+            s = max(abs(x0[j]), 1.0) * 0.5
+            X[1:, j] = x0[j] + rng.uniform(-s, s, n - 1)
+            if np.isfinite(lo[j]):
+                X[1:, j] = np.maximum(X[1:, j], lo[j] + 1e-3)
+            if np.isfinite(hi[j]):
+                X[1:, j] = np.minimum(X[1:, j], hi[j] - 1e-3)
+    return X
+
+
+# --------------------------------------------------------------------------------------------
+# Compiled pieces (evaluate static: compiled once per objective and shape)
+# --------------------------------------------------------------------------------------------
+
+
+def _vg_one(evaluate, mode: str, x):
+    """(Evaluation, d objective / d x) at one point, reverse or forward mode."""
+    if mode == "forward":
+        def f(x):
+            ev = evaluate(x)
+            return ev.objective, ev
+        g, ev = jax.jacfwd(f, has_aux=True)(x)
+        return ev, g
+    (obj, ev), g = jax.value_and_grad(lambda x: (lambda e: (e.objective, e))(evaluate(x)), has_aux=True)(x)
+    return ev, g
+
+
+@functools.partial(jax.jit, static_argnames=("evaluate", "mode"))
+def value_and_grad(evaluate, mode: str, X):
+    """Evaluations and gradients (physical units) at the rows of ``X`` (M, n): one vmapped call."""
+    return jax.vmap(lambda x: _vg_one(evaluate, mode, x))(X)
+
+
+@functools.partial(jax.jit, static_argnames=("evaluate", "batch_size"))
+def evaluate_batch(evaluate, X, batch_size: int = 256):
+    """Evaluations at the rows of ``X`` (M, n) without gradients (a grid): ``lax.map`` in vmapped
+    chunks of ``batch_size``."""
+    return jax.lax.map(evaluate, X, batch_size=min(batch_size, X.shape[0]))
+
+
+def grid(problem: Problem, n: int | Sequence[int] = 41):
+    """The objective on a full grid over the variables' bounds: (axes, X (N, k), Evaluation of N),
+    one call of :func:`evaluate_batch` (the independent check of an optimum)."""
+    lo, hi = _bounds(problem.variables)
+    ns = [n] * len(lo) if isinstance(n, int) else list(n)
+    axes = [np.linspace(a, b, m) for a, b, m in zip(lo, hi, ns)]
+    X = np.stack([g.ravel() for g in np.meshgrid(*axes, indexing="ij")], axis=1)
+    ev = evaluate_batch(problem.evaluate, jnp.asarray(X))
+    return axes, X, ev
+
+
+@jax.jit
+def _z_to_x_and_jac(Z, lo, hi):
+    X = to_x(Z, lo, hi)
+    J = jax.vmap(jax.vmap(jax.grad(lambda z, a, b: to_x(z, a, b)), in_axes=(0, 0, 0)), in_axes=(0, None, None))(Z, lo, hi)
+    return X, J
+
+
+@functools.lru_cache(maxsize=16)
+def _adam(steps: int, lr: float):
+    sched = optax.cosine_decay_schedule(init_value=lr, decay_steps=max(steps, 1), alpha=0.1)
+    return optax.adam(sched)
+
+
+@functools.partial(jax.jit, static_argnames=("opt",))
+def _adam_update(opt, G, state, Z):
+    upd, state = opt.update(G, state, Z)
+    return optax.apply_updates(Z, upd), state
+
+
+def _objective_fn(evaluate, mode: str):
+    """The scalar objective; forward mode through a ``custom_vjp`` whose rule is ``jacfwd`` (so that
+    optax's ``jax.value_and_grad`` of it runs forward mode)."""
+    if mode != "forward":
+        return lambda x: evaluate(x).objective
+
+    @jax.custom_vjp
+    def f(x):
+        return evaluate(x).objective
+
+    def fwd(x):
+        g, val = jax.jacfwd(lambda x: (lambda o: (o, o))(evaluate(x).objective), has_aux=True)(x)
+        return val, g
+
+    def bwd(g, ct):
+        return (ct * g,)
+
+    f.defvjp(fwd, bwd)
+    return f
+
+
+@functools.lru_cache(maxsize=16)
+def _lbfgs():
+    return optax.lbfgs()
+
+
+@functools.partial(jax.jit, static_argnames=("evaluate", "mode", "opt"))
+def _lbfgs_step(evaluate, mode, opt, Z, state, lo, hi):
+    """One L-BFGS step of every start (vmapped); returns (value before, grad norm, Z, state, evals)."""
+    fx = _objective_fn(evaluate, mode)
+
+    def one(z, st):
+        f = lambda zz: fx(to_x(zz, lo, hi))  # noqa: E731
+        vg = optax.value_and_grad_from_state(f)
+        value, grad = vg(z, state=st)
+        upd, st = opt.update(grad, st, z, value=value, grad=grad, value_fn=f)
+        n_ls = optax.tree_utils.tree_get(st, "num_linesearch_steps")
+        return value, jnp.linalg.norm(grad), optax.apply_updates(z, upd), st, n_ls
+
+    return jax.vmap(one)(Z, state)
+
+
+# --------------------------------------------------------------------------------------------
+# The optimisation
+# --------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class Result:
+    x: np.ndarray  # (n,) the best values found
+    objective: float
+    objective_initial: float
+    metrics: dict  # the best point's metrics (floats)
+    constraints: dict  # the best point's constraint values
+    steps: int
+    evaluations: int  # objective evaluations (rollouts, each with its gradient unless noted)
+    stopped: str
+    history: list  # per step: {"step", "objective", "x", "metrics", "objectives" (per start)}
+    seconds: float
+    best_start: int
+
+
+def _tree_row(tree, i) -> dict:
+    return {k: float(np.asarray(v)[i]) for k, v in tree.items()}
+
+
+def optimise(problem: Problem, *, optimizer: str = "adam", steps: int = 50, n_starts: int = 1, seed: int = 0,
+             lr: float = 0.2, rtol: float = RTOL, gtol: float = GTOL, progress: bool = False,
+             desc: str = "skippy optimise") -> Result:
+    """Minimise ``problem.evaluate`` over its bounded variables (module docstring)."""
+    from tqdm import tqdm
+
+    if optimizer not in ("adam", "lbfgs"):
+        raise ParamError(f"--optimizer {optimizer!r} is unknown: must be 'adam' or 'lbfgs'")
+    t0 = time.perf_counter()
+    lo, hi = _bounds(problem.variables)
+    X0 = starts(problem.variables, n_starts, seed)
+    Z = jnp.asarray(np.stack([to_z(x, lo, hi) for x in X0]))
+    lo_j, hi_j = jnp.asarray(lo), jnp.asarray(hi)
+    history, best_f, best, n_eval = [], [], None, 0
+    stopped = f"--steps {steps} reached"
+    bar = tqdm(total=steps, desc=desc, file=sys.stderr, disable=not progress, unit="step", leave=True)
+    bar.set_postfix_str("step 1 compiles (XLA), later steps reuse it")
+    obj0 = None
+    try:
+        if optimizer == "adam":
+            opt = _adam(int(steps), float(lr))
+            state = opt.init(Z)
+            for k in range(steps):
+                X, J = _z_to_x_and_jac(Z, lo_j, hi_j)
+                ev, gx = value_and_grad(problem.evaluate, problem.grad_mode, X)
+                f = np.asarray(ev.objective, float)
+                gz = gx * J
+                n_eval += f.size
+                if not np.all(np.isfinite(np.asarray(gz))):
+                    gz = jnp.where(jnp.isfinite(gz), gz, 0.0)
+                i = int(np.nanargmin(f))
+                row = {"step": k, "objective": float(f[i]), "x": np.asarray(X)[i].copy(), "start": i,
+                       "metrics": _tree_row(ev.metrics, i), "constraints": _tree_row(ev.constraints, i),
+                       "objectives": f.tolist(), "grad_norm": float(np.linalg.norm(np.asarray(gz)[i]))}
+                history.append(row)
+                if obj0 is None:
+                    obj0 = float(f[0])
+                if best is None or row["objective"] < best["objective"]:
+                    best = row
+                best_f.append(best["objective"])
+                bar.update(1)
+                bar.set_postfix_str(f"objective {row['objective']:.6g} (best {best['objective']:.6g})")
+                if _converged(best_f, rtol) or row["grad_norm"] < gtol:
+                    stopped = ("converged: gradient norm %.2g < %g" % (row["grad_norm"], gtol)
+                               if row["grad_norm"] < gtol else
+                               f"converged: best objective changed < {rtol:g} (relative) over {PATIENCE} steps")
+                    break
+                if k + 1 < steps:
+                    Z, state = _adam_update(opt, gz, state, Z)
+        else:
+            opt = _lbfgs()
+            state = jax.vmap(opt.init)(Z)
+            for k in range(steps):
+                X = np.asarray(to_x(Z, lo_j, hi_j))
+                f, gn, Z, state, n_ls = _lbfgs_step(problem.evaluate, problem.grad_mode, opt, Z, state, lo_j, hi_j)
+                f = np.asarray(f, float)
+                n_eval += int(np.sum(np.asarray(n_ls))) + f.size
+                i = int(np.nanargmin(f))
+                row = {"step": k, "objective": float(f[i]), "x": X[i].copy(), "start": i, "metrics": {},
+                       "constraints": {}, "objectives": f.tolist(), "grad_norm": float(np.asarray(gn)[i])}
+                history.append(row)
+                if obj0 is None:
+                    obj0 = float(f[0])
+                if best is None or row["objective"] < best["objective"]:
+                    best = row
+                best_f.append(best["objective"])
+                bar.update(1)
+                bar.set_postfix_str(f"objective {row['objective']:.6g} (best {best['objective']:.6g})")
+                if _converged(best_f, rtol) or row["grad_norm"] < gtol:
+                    stopped = ("converged: gradient norm %.2g < %g" % (row["grad_norm"], gtol)
+                               if row["grad_norm"] < gtol else
+                               f"converged: best objective changed < {rtol:g} (relative) over {PATIENCE} steps")
+                    break
+            # the metrics of the best point (L-BFGS keeps only values): one more evaluation
+            ev = evaluate_batch(problem.evaluate, jnp.asarray(best["x"][None, :]), batch_size=1)
+            best = {**best, "metrics": _tree_row(ev.metrics, 0), "constraints": _tree_row(ev.constraints, 0)}
+            n_eval += 1
+    finally:
+        bar.close()
+    return Result(x=np.asarray(best["x"]), objective=best["objective"], objective_initial=obj0,
+                  metrics=best["metrics"], constraints=best["constraints"], steps=len(history),
+                  evaluations=n_eval, stopped=stopped, history=history, seconds=time.perf_counter() - t0,
+                  best_start=best["start"])
+
+
+def _converged(best_f, rtol) -> bool:
+    if len(best_f) <= PATIENCE:
+        return False
+    a, b = best_f[-1 - PATIENCE], best_f[-1]
+    return abs(a - b) <= rtol * max(abs(b), 1e-12)
+
+
+# --------------------------------------------------------------------------------------------
+# design.toml
+# --------------------------------------------------------------------------------------------
+
+_SECTION = re.compile(r"^\s*\[([A-Za-z0-9_]+)\]\s*(#.*)?$")
+_KEYLINE = re.compile(r"^(\s*)([A-Za-z0-9_]+)(\s*=\s*)(.*?)(\s*)$")
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, (list, tuple, np.ndarray)):
+        return "[" + ", ".join(_toml_value(x) for x in list(np.asarray(v).tolist())) + "]"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    return repr(float(v))
+
+
+def _split_comment(rest: str) -> tuple[str, str]:
+    """(value text, ' # comment' or '') of a TOML line's value part (numbers, lists, plain strings)."""
+    in_str = False
+    for j, ch in enumerate(rest):
+        if ch == '"':
+            in_str = not in_str
+        elif ch == "#" and not in_str:
+            return rest[:j].rstrip(), rest[j - (len(rest[:j]) - len(rest[:j].rstrip())):]
+    return rest.rstrip(), ""
+
+
+def rewrite_toml(text: str, updates: Mapping[str, Any]) -> str:
+    """``text`` with the dotted ``updates`` written in place (comments kept, the value's alignment
+    kept where the new value fits); keys the file lacks are added at the end of their section."""
+    lines = text.splitlines(keepends=True)
+    todo = dict(updates)
+    out: list[str] = []
+    section, sec_end = None, {}
+    j = 0
+    while j < len(lines):
+        line = lines[j]
+        m = _SECTION.match(line)
+        if m:
+            section = m.group(1)
+            out.append(line)
+            sec_end[section] = len(out)
+            j += 1
+            continue
+        km = _KEYLINE.match(line.rstrip("\n"))
+        if km and section is not None and f"{section}.{km.group(2)}" in todo:
+            key = f"{section}.{km.group(2)}"
+            rest = km.group(4)
+            # a multi-line array: take lines until its brackets close
+            span = rest
+            while span.count("[") > span.count("]") and j + 1 < len(lines):
+                j += 1
+                span += "\n" + lines[j].rstrip("\n")
+            val, comment = _split_comment(rest if span == rest else span.split("\n")[0])
+            if span != rest:
+                comment = ""
+            new = _toml_value(todo.pop(key))
+            pad = max(len(val) - len(new), 0) if comment else 0
+            out.append(f"{km.group(1)}{km.group(2)}{km.group(3)}{new}{' ' * pad}{comment}\n")
+            sec_end[section] = len(out)
+            j += 1
+            continue
+        out.append(line)
+        if section is not None and line.strip() and not line.lstrip().startswith("#"):
+            sec_end[section] = len(out)
+        j += 1
+    # keys the file lacks (defaults of the schema): at the end of their section, or a new section
+    inserts: dict[int, list[str]] = {}
+    tail: list[str] = []
+    for key, v in todo.items():
+        sec, name = key.split(".", 1)
+        line = f"{name} = {_toml_value(v)}  # set by skippy optimise (the model file had the default)\n"
+        if sec in sec_end:
+            inserts.setdefault(sec_end[sec], []).append(line)
+        else:
+            tail.append(f"\n[{sec}]\n{line}")
+    for pos in sorted(inserts, reverse=True):
+        out[pos:pos] = inserts[pos]
+    text = "".join(out)
+    if not text.endswith("\n"):
+        text += "\n"
+    return text + "".join(tail)
+
+
+def fresh_toml(p: Params) -> str:
+    """A complete model file from loaded parameters (every key, arrays as lists)."""
+    from skippy_jax.params import to_numpy_dict
+
+    d = to_numpy_dict(p)
+    top = [f"machine = {_toml_value(p.machine)}", f"kind = {_toml_value(p.kind)}"]
+    if p.description:
+        top.append(f"description = {_toml_value(p.description)}")
+    body = []
+    for sec in sorted(k for k, v in d.items() if isinstance(v, dict)):
+        body.append(f"\n[{sec}]")
+        for k in sorted(d[sec]):
+            body.append(f"{k} = {_toml_value(d[sec][k])}")
+    return "\n".join(top + body) + "\n"
+
+
+def _same_params(a: Params, b: Params) -> bool:
+    la, ta = jax.tree_util.tree_flatten(a)
+    lb, tb = jax.tree_util.tree_flatten(b)
+    if len(la) != len(lb):
+        return False
+    return all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(la, lb))
+
+
+def design_text(prep: Prepared, x, header: str) -> tuple[str, Params]:
+    """(design.toml text, its loaded Params). The source file with the values in place, checked by
+    loading it back against the optimised parameters; a complete fresh file if that check fails."""
+    p_opt = with_values(prep.p, prep.variables, jnp.asarray(x))
+    upd: dict[str, Any] = {}
+    for k, v in prep.overrides.items():
+        upd[k] = v
+    for v in prep.variables:
+        base, _ = split_key(v.key)
+        sec, name = base.split(".", 1)
+        val = np.asarray(getattr(getattr(p_opt, sec), name))
+        upd[base] = val.tolist() if val.ndim else float(val)
+    src = prep.source
+    body = rewrite_toml(prep.source_text, upd)
+    text = header + body
+    try:
+        loaded = load_dict(tomllib.loads(text), src=src)
+        if _same_params(_strip_source(loaded), _strip_source(p_opt)):
+            return text, loaded
+    except (ParamError, tomllib.TOMLDecodeError):
+        pass
+    text = header + "# (written from the loaded parameters: the source file could not be edited in place)\n" + \
+        fresh_toml(p_opt)
+    return text, load_dict(tomllib.loads(text), src=src)
+
+
+def _strip_source(p: Params) -> Params:
+    return Params(p._leaves, {k: v for k, v in p._static.items() if k != "source"})
+
+
+# --------------------------------------------------------------------------------------------
+# Outputs and the command
+# --------------------------------------------------------------------------------------------
+
+
+def _version() -> str:
+    try:
+        from importlib.metadata import version
+
+        return version("skippy-jax")
+    except Exception:  # noqa: BLE001
+        return "unknown"
+
+
+def device_name() -> str:
+    d = jax.devices()[0]
+    return f"{d.platform}: {getattr(d, 'device_kind', '') or d}"
+
+
+def _jsonable(v):
+    if isinstance(v, dict):
+        return {k: _jsonable(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, (np.generic,)):
+        return v.item()
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
+
+
+def write_history(path: Path, problem: Problem, res: Result):
+    keys = [v.key for v in problem.variables]
+    mkeys = sorted({k for r in res.history for k in r["metrics"]})
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["step", "objective", *keys, *mkeys, "start", "grad_norm"])
+        for r in res.history:
+            w.writerow([r["step"], repr(r["objective"]), *[repr(float(a)) for a in r["x"]],
+                        *[repr(r["metrics"].get(k, float("nan"))) for k in mkeys], r["start"], repr(r["grad_norm"])])
+
+
+def plot_convergence(path: Path, problem: Problem, res: Result, title: str):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(11, 4.2), dpi=110)
+    ax, bx = fig.add_subplot(121), fig.add_subplot(122)
+    steps = [r["step"] for r in res.history]
+    F = np.array([r["objectives"] for r in res.history])
+    for s in range(F.shape[1]):
+        ax.plot(steps, F[:, s], lw=0.8, alpha=0.6, label=f"start {s}" if F.shape[1] <= 8 else None)
+    ax.plot(steps, [r["objective"] for r in res.history], "k", lw=1.6, label="best start")
+    ax.set_xlabel("step")
+    ax.set_ylabel(f"objective ({problem.name})")
+    if np.all(F[np.isfinite(F)] > 0):
+        ax.set_yscale("log")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    lo, hi = _bounds(problem.variables)
+    X = np.array([r["x"] for r in res.history])
+    for j, v in enumerate(problem.variables):
+        if np.isfinite(lo[j]) and np.isfinite(hi[j]):
+            bx.plot(steps, (X[:, j] - lo[j]) / (hi[j] - lo[j]), label=f"{v.key} [{lo[j]:g}, {hi[j]:g}] {v.unit}")
+        else:
+            bx.plot(steps, X[:, j], label=f"{v.key} ({v.unit})")
+    bx.set_xlabel("step")
+    bx.set_ylabel("value within its bounds (0 = LO, 1 = HI)")
+    bx.grid(alpha=0.3)
+    bx.legend(fontsize=7)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path)
+
+
+def _move_into_place(tmp: Path, out: Path):
+    if not out.exists():
+        os.replace(tmp, out)
+        return
+    for f in tmp.iterdir():
+        os.replace(f, out / f.name)
+    tmp.rmdir()
+
+
+def run_optimise(prep: Prepared, out: str | Path, *, optimizer: str = "adam", steps: int = 50, n_starts: int = 1,
+                 seed: int = 0, argv: Sequence[str] | None = None, progress: bool = False,
+                 log=print) -> dict:
+    """Build the problem, optimise, write and verify the design, write every output into ``out``
+    (through a temporary folder). Returns metrics.json's dict."""
+    spec = prep.spec
+    options = {**prep.options, "seed": seed}
+    problem = spec.build(prep.p, prep.variables, prep.targets, options)
+    res = optimise(problem, optimizer=optimizer, steps=steps, n_starts=n_starts, seed=seed, progress=progress,
+                   desc=f"skippy optimise {prep.p.machine} --objective {spec.name}")
+    improved = bool(res.objective < res.objective_initial)
+    cmdline = "skippy optimise " + " ".join(argv) if argv is not None else "(python API)"
+    now = _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat()
+    vals = values_dict(problem.variables, res.x)
+    header = "".join([
+        f"# design.toml written by skippy optimise (skippy-jax {_version()}), {now}\n",
+        f"# source model: {prep.source}\n",
+        f"# objective: {spec.name}: {problem.notes}\n",
+        f"# objective {res.objective_initial:.6g} -> {res.objective:.6g} after {res.steps} steps "
+        f"({optimizer}, {n_starts} start(s), {res.stopped})\n",
+        f"# command line: {cmdline}\n",
+        *[f"# optimised: {v.key} = {vals[v.key]!r} {v.unit} (was {v.init!r}; bounds {v.lo:g} to {v.hi:g})\n"
+          for v in problem.variables],
+        *([f"# --set {k} = {v!r}\n" for k, v in prep.overrides.items()]),
+        "\n",
+    ])
+    text, p_design = design_text(prep, res.x, header)
+    verified = problem.verify(p_design) if problem.verify is not None else {"ok": False, "error": "no verify"}
+    cons = {}
+    for c in problem.constraints:
+        val = res.constraints.get(c.name)
+        cons[c.name] = {"value": val, "limit": c.limit, "unit": c.unit, "sense": c.sense,
+                        "ok": None if val is None else c.ok(val)}
+    md = {
+        "objective_name": spec.name, "objective": res.objective, "objective_initial": res.objective_initial,
+        "improved": improved, "steps": res.steps, "stopped": res.stopped, "seconds": res.seconds,
+        "device": device_name(), "optimizer": optimizer, "starts": n_starts, "seed": seed,
+        "best_start": res.best_start, "evaluations": res.evaluations, "grad_mode": problem.grad_mode,
+        "values": vals, "values_initial": {v.key: v.init for v in problem.variables},
+        "bounds": {v.key: [v.lo, v.hi] for v in problem.variables}, "units": {v.key: v.unit for v in problem.variables},
+        "metrics": res.metrics, "constraints": cons, "targets": prep.targets, "verified": verified,
+        "source_model": prep.source, "command_line": cmdline, "notes": problem.notes,
+    }
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        (tmp / "design.toml").write_text(text)
+        write_history(tmp / "history.csv", problem, res)
+        plot_convergence(tmp / "convergence.png", problem, res,
+                         f"{prep.p.machine}: {spec.name}, {optimizer}, {n_starts} start(s)")
+        (tmp / "metrics.json").write_text(json.dumps(_jsonable(md), indent=2))
+        _move_into_place(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    log(json.dumps({"objective_initial": res.objective_initial, "objective": res.objective, "values": vals,
+                    "improved": improved, "verified_ok": verified.get("ok")}))
+    if not improved:
+        print(f"warning: the design is no better than the start (objective {res.objective:.6g} vs "
+              f"{res.objective_initial:.6g}); {out}/design.toml holds the start's values "
+              f"(metrics.json: improved = false)", file=sys.stderr)
+    if not verified.get("ok"):
+        print(f"warning: the design failed its full-fidelity rerun ({verified.get('ok_means', verified.get('error', ''))}"
+              f"); metrics.json: verified.ok = false", file=sys.stderr)
+    log(f"wrote {out}/design.toml, metrics.json, history.csv, convergence.png")
+    return md
