@@ -790,7 +790,7 @@ def run_optimise(prep: Prepared, out: str | Path, *, optimizer: str = "adam", st
     res = optimise(problem, optimizer=optimizer, steps=steps, n_starts=n_starts, seed=seed, progress=progress,
                    desc=f"skippy optimise {prep.p.machine} --objective {spec.name}")
     improved = bool(res.objective < res.objective_initial)
-    cmdline = "skippy optimise " + " ".join(argv) if argv is not None else "(python API)"
+    cmdline = "skippy " + " ".join(argv) if argv is not None else "(python API)"
     now = _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat()
     vals = values_dict(problem.variables, res.x)
     header = "".join([
