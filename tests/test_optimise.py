@@ -1,7 +1,7 @@
 """``skippy optimise`` (skippy_jax.optimise.run) and the double pendulums' ``tracking`` objective.
 
-One problem serves every test: rolling_dp tracking a 0.3 rad minimum-jerk step (0.8 s, read from a
-CSV as ``skippy simulate`` would), torque mode on the ideal plant, a 0.5 N m torque limit,
+One problem serves every test: rolling_dp tracking a 0.3 rad minimum-jerk step (0.8 s, read back
+from the CSV that ``skippy simulate`` reruns), torque mode on the ideal plant, a 0.5 N m torque limit,
 varying ``control.lambda4`` and ``contact.radius`` (the natural variables). Its gradient function
 (forward mode, two starts: shape (2, 2)) is compiled once and serves the central differences, the
 optimiser and the written design's run; the grid is one vmapped forward call.
@@ -23,20 +23,19 @@ import pytest
 from skippy_jax.app import cli
 from skippy_jax.optimise import core
 from skippy_jax.optimise import run as R
-from skippy_jax.signals import commands as cmds
+from skippy_jax.optimise import tracking
 
 T_MAX = 0.5  # N m: binds near lambda4 = -20 (the 9x9 grid of the README section: 0.42-0.66 N m)
 
 
 @pytest.fixture(scope="module")
 def setup(tmp_path_factory):
+    """The problem of ``experiments/tracking_grid.py`` (the README's grid): tracking.DEMO_COMMAND, given as
+    NAME:key=value, sampled and read back through the CSV that the runner writes as command.csv."""
     d = tmp_path_factory.mktemp("opt")
-    c = cmds.smooth_step(1e-3, amplitude=0.3, t_step=0.35, rise=0.2, duration=0.8)
-    csv = d / "step.csv"
-    np.savetxt(csv, np.c_[c.t, c.q], delimiter=",", header="t,q", comments="", fmt="%.12g")
-    prep = R.prepare("rolling_dp", "tracking", options={"command": str(csv), "max_torque": T_MAX})
+    prep = R.prepare("rolling_dp", "tracking", options={"command": tracking.DEMO_COMMAND, "max_torque": T_MAX})
     prob = prep.spec.build(prep.p, prep.variables, prep.targets, {**prep.options, "seed": 0})
-    return prep, prob, str(csv), d
+    return prep, prob, d
 
 
 def _vg(prob, X):
@@ -50,7 +49,7 @@ def test_gradient_matches_central_differences(setup):
     O(h^2 f''') ~ 1e-8 relative and float64 rounding ~1e-12 / h, so 1e-4 relative is generous
     (measured: better than 1e-6). The point is where the torque penalty is active (the smooth
     softplus wall), not the flat tracking-only region."""
-    prep, prob, _, _ = setup
+    prep, prob, _ = setup
     x0 = np.array([v.init for v in prob.variables])
     f, g = _vg(prob, [x0, x0])
     hs = np.array([1e-3, 1e-5])
@@ -71,7 +70,7 @@ def test_two_variable_problem_reaches_the_grid_optimum(setup):
     grid of the same objective over the same bounds: the gradient's best is at least as good as
     the grid's best (a coarse grid cell is 7 1/s by 0.01 m) and lies in a cell next to it, found in
     fewer rollouts than the grid's 81."""
-    prep, prob, _, _ = setup
+    prep, prob, _ = setup
     res = R.optimise(prob, optimizer="adam", steps=30, n_starts=2, seed=0)
     axes, X, ev = R.grid(prob, 9)
     f = np.asarray(ev.objective)
@@ -89,10 +88,10 @@ def test_design_toml_round_trip(setup, tmp_path, capsys):
     rollout of the same file), and the file loads with the optimised values in place."""
     import skippy_jax as sj
 
-    prep, prob, csv, _ = setup
+    prep, prob, _ = setup
     out = tmp_path / "opt"
     md = R.run_optimise(prep, out, steps=2, n_starts=2, seed=0, argv=["optimise", "rolling_dp"])
-    for f in ("design.toml", "metrics.json", "history.csv", "convergence.png"):
+    for f in ("design.toml", "metrics.json", "history.csv", "convergence.png", "command.csv"):
         assert (out / f).exists(), f
     saved = json.loads((out / "metrics.json").read_text())
     for k in ("objective", "objective_initial", "steps", "seconds", "device", "values", "constraints",
@@ -106,7 +105,8 @@ def test_design_toml_round_trip(setup, tmp_path, capsys):
         sec, name = k.split(".")
         assert float(getattr(getattr(p, sec), name)) == v
     sim = tmp_path / "sim"
-    assert cli.main(["simulate", str(out / "design.toml"), "--command", csv, "--quiet", "--out", str(sim)]) == 0
+    assert cli.main(["simulate", str(out / "design.toml"), "--command", str(out / "command.csv"), "--quiet",
+                     "--out", str(sim)]) == 0
     ms = json.loads((sim / "metrics.json").read_text())
     for k in ("rms_error", "max_error", "max_abs_torque", "max_abs_q1", "balanced", "within_limits"):
         assert ms[k] == saved["verified"][k], k

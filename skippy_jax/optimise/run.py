@@ -831,6 +831,8 @@ def run_optimise(prep: Prepared, out: str | Path, *, optimizer: str = "adam", st
         plot_convergence(tmp / "convergence.png", problem, res,
                          f"{prep.p.machine}: {spec.name}, {optimizer}, {n_starts} start(s)")
         (tmp / "metrics.json").write_text(json.dumps(_jsonable(md), indent=2))
+        for name, body in problem.files.items():
+            (tmp / name).write_text(body)
         _move_into_place(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -844,5 +846,8 @@ def run_optimise(prep: Prepared, out: str | Path, *, optimizer: str = "adam", st
     if not verified.get("ok"):
         print(f"warning: the design failed its full-fidelity rerun ({verified.get('ok_means', verified.get('error', ''))}"
               f"); metrics.json: verified.ok = false", file=sys.stderr)
-    log(f"wrote {out}/design.toml, metrics.json, history.csv, convergence.png")
+    log(f"wrote {out}/design.toml, metrics.json, history.csv, convergence.png"
+        + "".join(f", {n}" for n in problem.files))
+    if "simulate" in verified:
+        log(f"rerun it with: {verified['simulate'].replace('DIR', str(out))}")
     return md

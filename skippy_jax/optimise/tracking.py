@@ -42,6 +42,8 @@ import numpy as np
 from skippy_jax.params import ParamError, Params, SCHEMAS
 from skippy_jax.optimise.core import Constraint, Evaluation, ObjectiveSpec, Problem, register, with_values
 
+# a short command for demonstrations and tests: a 0.3 rad minimum-jerk step of q2, 0.8 s
+DEMO_COMMAND = "smooth_step:amplitude=0.3,t_step=0.35,rise=0.2,duration=0.8"
 FALL_SCORE = 10.0  # rad: the objective of a run that fell or diverged
 MARGIN = 0.05  # the penalty starts 5 % below each limit
 SOFT = 0.01  # softplus width, in units of the limit
@@ -78,12 +80,56 @@ def default_vary(p: Params) -> tuple[str, ...]:
 
 
 def _command(p: Params, options):
-    from skippy_jax.app import dp_run
-
+    """The command to track: a Command, a thesis command's name or a CSV file (``dp_run.load_command``),
+    or ``NAME:key=value,...`` (the named command with its arguments, e.g.
+    ``smooth_step:amplitude=0.3,t_step=0.35,rise=0.2,duration=0.8``), which is sampled and read back
+    through its CSV (``command_csv``) so that ``skippy simulate --command DIR/command.csv`` runs
+    exactly the optimised command."""
     c = options.get("command")
     if c is None:
         raise ParamError("objective tracking needs --command (a thesis command name or a CSV file t,q)")
-    return dp_run.load_command(c, float(np.asarray(p.sim.control_dt))) if isinstance(c, str) else c
+    return _command_and_csv(c, float(np.asarray(p.sim.control_dt)))[0]
+
+
+def _command_and_csv(c, dt: float):
+    """(Command, CSV text or None) of a ``--command`` value (see :func:`_command`)."""
+    import os
+    import tempfile
+
+    from skippy_jax.app import dp_run
+    from skippy_jax.signals import commands as cmds
+
+    if not isinstance(c, str):
+        return c, None
+    name, colon, args = c.partition(":")
+    if not colon or os.path.exists(c):
+        return dp_run.load_command(c, dt), None
+    if name not in cmds.COMMANDS:
+        raise ParamError(f"--command {name!r} is unknown: must be one of {', '.join(cmds.COMMANDS)} "
+                         f"(NAME:key=value,... gives its arguments) or a CSV file with a header line 't,q'")
+    kw = {}
+    for item in args.split(","):
+        k, eq, v = item.partition("=")
+        if not eq:
+            raise ParamError(f"--command {c!r}: expected NAME:key=value,... e.g. smooth_step:amplitude=0.3,duration=0.8")
+        try:
+            kw[k.strip()] = float(v)
+        except ValueError:
+            raise ParamError(f"--command {c!r}: {k.strip()} = {v!r} is not a number") from None
+    try:
+        cm = cmds.get_command(name, dt, **kw)
+    except TypeError as e:
+        raise ParamError(f"--command {c!r}: {e}") from None
+    except ValueError as e:
+        raise ParamError(f"--command {c!r}: {e}") from None
+    text = "t,q\n" + "".join(f"{t!r},{q!r}\n" for t, q in zip(cm.t.tolist(), cm.q.tolist()))
+    fd, path = tempfile.mkstemp(suffix=".csv")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        return cmds.load_csv(path, dt), text
+    finally:
+        os.unlink(path)
 
 
 def check(p: Params, variables, targets, options):
@@ -133,7 +179,7 @@ def build(p: Params, variables, targets, options) -> Problem:
     from skippy_jax.dp.plants import make_plant
 
     check(p, variables, targets, options)
-    cmd = _command(p, options)
+    cmd, cmd_csv = _command_and_csv(options.get("command"), float(np.asarray(p.sim.control_dt)))
     plant_kind = options.get("plant") or "ideal"
     actuation = options.get("actuation") or "torque"
     controller = options.get("controller") or dp_run.default_controller(p)
@@ -224,12 +270,15 @@ def build(p: Params, variables, targets, options) -> Problem:
         md["ok"] = bool(md["balanced"] and lim)
         md["ok_means"] = ("balanced and max_abs_torque <= %g N m" % T if actuation == "torque"
                           else "balanced and within_limits")
-        md["simulate"] = f"--command {options.get('command') if isinstance(options.get('command'), str) else '<Command>'}" \
-                         f" --plant {plant_kind} --controller {controller} --actuation {actuation}"
+        given = options.get("command")
+        shown = "DIR/command.csv" if cmd_csv is not None else (given if isinstance(given, str) else "<Command>")
+        md["simulate"] = f"skippy simulate DIR/design.toml --command {shown} --plant {plant_kind} " \
+                         f"--controller {controller} --actuation {actuation}"
         return md
 
     prob = Problem(name="tracking", variables=variables, evaluate=evaluate, constraints=constraints, verify=verify,
                    grad_mode="forward" if len(variables) <= 4 else "reverse",
+                   files={"command.csv": cmd_csv} if cmd_csv is not None else {},
                    notes=f"RMS(q2 - q_c) of a {len(cmd.q) * ctrl_dt:g} s command, {actuation} mode, "
                          f"{plant_kind} plant, {controller} controller, torque limit {T:g} N m"
                          + (f", robust over {robust} copies" if robust else ""))
