@@ -69,7 +69,9 @@ def test_two_variable_problem_reaches_the_grid_optimum(setup):
     """Adam from the model's values and one random start (one vmapped call per step) against a 9x9
     grid of the same objective over the same bounds: the gradient's best is at least as good as
     the grid's best (a coarse grid cell is 7 1/s by 0.01 m) and lies in a cell next to it, found in
-    fewer rollouts than the grid's 81."""
+    fewer gradient evaluations than the grid's 81 rollouts. Measured: lambda4 = -22.1 1/s, r = 0
+    (the lower bound: a smaller foot lets the pole be faster under the torque limit), objective
+    0.0531 rad against the grid's 0.0585 rad at (-18, 0)."""
     prep, prob, _ = setup
     res = R.optimise(prob, optimizer="adam", steps=30, n_starts=2, seed=0)
     axes, X, ev = R.grid(prob, 9)

@@ -12,9 +12,11 @@ What it owns (the objectives own the physics, :mod:`skippy_jax.optimise.core` th
   range; user bounds outside the valid range, or LO >= HI, are refused naming key, value, unit
   and range, and each end is also loaded as a model value so geometric limits hold, e.g. a
   radius above ``body1.joint_height``), ``--target`` metrics, the objective's options.
-* **Bounds by reparameterisation**: ``x = lo + (hi - lo) sigmoid(z)`` for two finite bounds,
-  ``lo + softplus(z)`` / ``hi - softplus(-z)`` for one, ``x = z`` for none; the optimiser works
-  on ``z``.
+* **Bounds by projection or reparameterisation** (:func:`to_x`): two finite bounds, Adam works
+  on ``z = (x - lo) / (hi - lo)`` projected onto [0, 1] after each step (a boundary optimum is
+  reached, not approached along a flattening sigmoid), L-BFGS on ``x = lo + (hi - lo) sigmoid(z)``
+  (its line search needs a smooth unconstrained problem); one finite bound ``lo + softplus(z)`` /
+  ``hi - softplus(-z)``, none ``x = z``.
 * **optax**: ``adam`` with a cosine-decay schedule, or ``lbfgs`` with its zoom line search
   (:func:`optax.value_and_grad_from_state`). ``--starts M`` is one vmapped call per step: start 0
   is the model's values, the others spread uniformly inside the bounds (seed ``--seed``).
@@ -65,7 +67,7 @@ import optax
 from skippy_jax.params import SCHEMAS, ParamError, Params, Spec, load, load_dict, parse_value
 from skippy_jax.optimise.core import OBJECTIVES, ObjectiveSpec, Problem, Variable, split_key, values_dict, with_values
 
-PATIENCE = 5  # steps over which the relative change of the best objective is measured
+PATIENCE = 10  # steps over which the relative change of the best objective is measured
 RTOL = 1e-4
 GTOL = 1e-7
 OBJECTIVE_MODULES = ("tracking", "hop")  # skippy_jax.optimise.<name> register their objectives
@@ -284,24 +286,39 @@ def _bounds(variables) -> tuple[np.ndarray, np.ndarray]:
     return (np.array([v.lo for v in variables], float), np.array([v.hi for v in variables], float))
 
 
-def to_x(z, lo, hi):
-    """Physical values from the unconstrained ``z`` (sigmoid / softplus / identity per element)."""
+def to_x(z, lo, hi, box: bool = False):
+    """Physical values from the optimiser's ``z``. Two finite bounds: ``box=True`` (Adam) the
+    affine ``lo + (hi - lo) z`` with ``z`` projected onto [0, 1] after each step (a boundary optimum
+    is reached in finitely many steps), ``box=False`` (L-BFGS, which needs a smooth unconstrained
+    problem) ``lo + (hi - lo) sigmoid(z)``. One finite bound: ``lo + softplus(z)`` /
+    ``hi - softplus(-z)``; none: ``z``."""
     flo, fhi = jnp.isfinite(lo), jnp.isfinite(hi)
     lo_s, hi_s = jnp.where(flo, lo, 0.0), jnp.where(fhi, hi, 1.0)  # finite stand-ins: no inf * 0 in a branch
-    both = lo_s + (hi_s - lo_s) * jax.nn.sigmoid(z)
+    both = lo_s + (hi_s - lo_s) * (z if box else jax.nn.sigmoid(z))
     low = lo_s + jax.nn.softplus(z)
     high = hi_s - jax.nn.softplus(-z)
     return jnp.where(flo & fhi, both, jnp.where(flo, low, jnp.where(fhi, high, z)))
 
 
-def to_z(x, lo, hi, margin: float = 1e-3):
-    """Inverse of :func:`to_x` (numpy), with ``x`` first moved ``margin`` of the span inside."""
+def project(z, lo, hi):
+    """``z`` of the box-bounded variables (both bounds finite) projected onto [0, 1]
+    (:func:`optax.projections.projection_box`); the others unchanged."""
+    both = jnp.isfinite(lo) & jnp.isfinite(hi)
+    return jnp.where(both, optax.projections.projection_box(z, 0.0, 1.0), z)
+
+
+def to_z(x, lo, hi, margin: float = 1e-3, box: bool = False):
+    """Inverse of :func:`to_x` (numpy); the sigmoid's ``x`` first moved ``margin`` of the span inside."""
     x, lo, hi = (np.asarray(a, float) for a in (x, lo, hi))
     z = np.array(x, float)
     for j in range(x.size):
         if np.isfinite(lo[j]) and np.isfinite(hi[j]):
-            f = np.clip((x[j] - lo[j]) / (hi[j] - lo[j]), margin, 1 - margin)
-            z[j] = math.log(f / (1 - f))
+            f = (x[j] - lo[j]) / (hi[j] - lo[j])
+            if box:
+                z[j] = min(max(f, 0.0), 1.0)
+            else:
+                f = min(max(f, margin), 1 - margin)
+                z[j] = math.log(f / (1 - f))
         elif np.isfinite(lo[j]):
             d = max(x[j] - lo[j], margin)
             z[j] = d + math.log(-math.expm1(-d))  # softplus^-1
@@ -318,7 +335,7 @@ def starts(variables, n: int, seed: int) -> np.ndarray:
     x0 = np.array([v.init for v in variables], float)
     rng = np.random.default_rng(seed)
     X = np.empty((n, len(variables)))
-    X[0] = np.asarray(to_x(to_z(x0, lo, hi), lo, hi))
+    X[0] = np.clip(x0, lo, hi)
     for j in range(len(variables)):
         if np.isfinite(lo[j]) and np.isfinite(hi[j]):
             span = hi[j] - lo[j]
@@ -376,8 +393,9 @@ def grid(problem: Problem, n: int | Sequence[int] = 41):
 
 @jax.jit
 def _z_to_x_and_jac(Z, lo, hi):
-    X = to_x(Z, lo, hi)
-    J = jax.vmap(jax.vmap(jax.grad(lambda z, a, b: to_x(z, a, b)), in_axes=(0, 0, 0)), in_axes=(0, None, None))(Z, lo, hi)
+    X = to_x(Z, lo, hi, box=True)
+    J = jax.vmap(jax.vmap(jax.grad(lambda z, a, b: to_x(z, a, b, box=True)), in_axes=(0, 0, 0)),
+                 in_axes=(0, None, None))(Z, lo, hi)
     return X, J
 
 
@@ -388,9 +406,9 @@ def _adam(steps: int, lr: float):
 
 
 @functools.partial(jax.jit, static_argnames=("opt",))
-def _adam_update(opt, G, state, Z):
+def _adam_update(opt, G, state, Z, lo, hi):
     upd, state = opt.update(G, state, Z)
-    return optax.apply_updates(Z, upd), state
+    return project(optax.apply_updates(Z, upd), lo, hi), state
 
 
 def _objective_fn(evaluate, mode: str):
@@ -460,7 +478,7 @@ def _tree_row(tree, i) -> dict:
 
 
 def optimise(problem: Problem, *, optimizer: str = "adam", steps: int = 50, n_starts: int = 1, seed: int = 0,
-             lr: float = 0.2, rtol: float = RTOL, gtol: float = GTOL, progress: bool = False,
+             lr: float = 0.05, rtol: float = RTOL, gtol: float = GTOL, progress: bool = False,
              desc: str = "skippy optimise") -> Result:
     """Minimise ``problem.evaluate`` over its bounded variables (module docstring)."""
     from tqdm import tqdm
@@ -470,7 +488,7 @@ def optimise(problem: Problem, *, optimizer: str = "adam", steps: int = 50, n_st
     t0 = time.perf_counter()
     lo, hi = _bounds(problem.variables)
     X0 = starts(problem.variables, n_starts, seed)
-    Z = jnp.asarray(np.stack([to_z(x, lo, hi) for x in X0]))
+    Z = jnp.asarray(np.stack([to_z(x, lo, hi, box=optimizer == "adam") for x in X0]))
     lo_j, hi_j = jnp.asarray(lo), jnp.asarray(hi)
     history, best_f, best, n_eval = [], [], None, 0
     stopped = f"--steps {steps} reached"
@@ -507,7 +525,7 @@ def optimise(problem: Problem, *, optimizer: str = "adam", steps: int = 50, n_st
                                f"converged: best objective changed < {rtol:g} (relative) over {PATIENCE} steps")
                     break
                 if k + 1 < steps:
-                    Z, state = _adam_update(opt, gz, state, Z)
+                    Z, state = _adam_update(opt, gz, state, Z, lo_j, hi_j)
         else:
             opt = _lbfgs()
             state = jax.vmap(opt.init)(Z)
