@@ -4,6 +4,7 @@
     skippy model MODEL [--set key=value ...] --xml FILE [--tree]
     skippy simulate MODEL --command NAME|FILE [--plant ideal|mjx] [--controller KIND] [--sweep k=v1,v2] --out DIR
     skippy simulate models/skippy2d.toml --command hop|balance [--reengage touchdown|time] [--cx-offset M] --out DIR
+    skippy optimise MODEL --objective NAME [--vary KEY[=LO:HI]]... [--target METRIC=VALUE]... --out DIR
     skippy reproduce ch4|ch5|ch6|ch7|tables --out DIR
 
 MODEL is a parameter file path or the name of a shipped model (``rolling_dp``). Bad parameters are

@@ -238,6 +238,7 @@ def build(p: Params, variables, targets, options) -> Problem:
             (objs, rmss, pens), (trs, ms, Tss) = jax.vmap(copy)(bias, scale)
             obj, rms_cmd, pen = jnp.mean(objs), jnp.mean(rmss), jnp.mean(pens)
             tr = jax.tree_util.tree_map(lambda a: a[0], trs)
+            # the worst copy's metrics (all balanced, the largest errors and torques)
             m = jax.tree_util.tree_map(lambda a: jnp.min(a) if a.dtype == bool else jnp.max(a), ms)
             Ts = Tss[0]
         metrics = {"rms_command_error": rms_cmd, "rms_error": m.rms_error, "max_error": m.max_error,
