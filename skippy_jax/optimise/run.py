@@ -726,7 +726,10 @@ def _version() -> str:
 
 
 def device_name() -> str:
+    """The device the rollouts ran on, e.g. ``gpu: NVIDIA H100 80GB HBM3`` or ``cpu (2 cores)``."""
     d = jax.devices()[0]
+    if d.platform == "cpu":
+        return f"cpu ({os.cpu_count()} cores)"
     return f"{d.platform}: {getattr(d, 'device_kind', '') or d}"
 
 
