@@ -80,6 +80,8 @@ class Problem:
     verify: Callable[[Params], dict] | None = None
     grad_mode: str = "reverse"
     notes: str = ""
+    # added for the runner: the objective's unit (axis labels, metrics.json "objective_unit")
+    unit: str = ""
     # added for the runner: extra files it writes into --out, {name: text} (e.g. the sampled command)
     files: Mapping[str, str] = dataclasses.field(default_factory=dict)
 

@@ -770,7 +770,7 @@ def plot_convergence(path: Path, problem: Problem, res: Result, title: str):
         ax.plot(steps, F[:, s], lw=0.8, alpha=0.6, label=f"start {s}" if F.shape[1] <= 8 else None)
     ax.plot(steps, [r["objective"] for r in res.history], "k", lw=1.6, label="best start")
     ax.set_xlabel("step")
-    ax.set_ylabel(f"objective ({problem.name})")
+    ax.set_ylabel(f"objective ({problem.name}" + (f", {problem.unit})" if problem.unit else ")"))
     if np.all(F[np.isfinite(F)] > 0):
         ax.set_yscale("log")
     ax.grid(alpha=0.3)
@@ -834,7 +834,7 @@ def run_optimise(prep: Prepared, out: str | Path, *, optimizer: str = "adam", st
         cons[c.name] = {"value": val, "limit": c.limit, "unit": c.unit, "sense": c.sense,
                         "ok": None if val is None else c.ok(val)}
     md = {
-        "objective_name": spec.name, "objective": res.objective, "objective_initial": res.objective_initial,
+        "objective_name": spec.name, "objective_unit": problem.unit, "objective": res.objective, "objective_initial": res.objective_initial,
         "improved": improved, "steps": res.steps, "stopped": res.stopped, "seconds": res.seconds,
         "device": device_name(), "optimizer": optimizer, "starts": n_starts, "seed": seed,
         "best_start": res.best_start, "evaluations": res.evaluations, "grad_mode": problem.grad_mode,

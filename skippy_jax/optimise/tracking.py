@@ -277,7 +277,7 @@ def build(p: Params, variables, targets, options) -> Problem:
                          f"--controller {controller} --actuation {actuation}"
         return md
 
-    prob = Problem(name="tracking", variables=variables, evaluate=evaluate, constraints=constraints, verify=verify,
+    prob = Problem(name="tracking", unit="rad", variables=variables, evaluate=evaluate, constraints=constraints, verify=verify,
                    grad_mode="forward" if len(variables) <= 4 else "reverse",
                    files={"command.csv": cmd_csv} if cmd_csv is not None else {},
                    notes=f"RMS(q2 - q_c) of a {len(cmd.q) * ctrl_dt:g} s command, {actuation} mode, "
