@@ -128,7 +128,8 @@ def parse_vary(p: Params, items: Sequence[str], spec: ObjectiveSpec | None = Non
             near = [k for k in schema if k.split(".")[-1] == base.split(".")[-1]]
             raise ParamError(f"--vary {key}: unknown key for kind {p.kind!r}"
                              + (f" (did you mean {', '.join(near)}?)" if near else "")
-                             + f"; numeric keys: {', '.join(k for k, s in schema.items() if s.type in ('float', 'array'))}")
+                             + "; numeric keys: "
+                             + ", ".join(k for k, s in schema.items() if s.type in ("float", "array")))
         ks = schema[base]
         if ks.type not in ("float", "array") or (idx is not None and ks.type != "array"):
             raise ParamError(f"--vary {key}: {base} is not a numeric value that can be varied "
@@ -262,7 +263,8 @@ def prepare(model: str, objective: str, *, vary: Sequence[str] = (), targets: Se
     if spec.accepts is not None:
         bad = sorted(k for k in opts if k not in spec.accepts and k not in ("seed",))
         if bad:
-            raise ParamError(f"objective {objective} does not take {', '.join('--' + b.replace('_', '-') for b in bad)}")
+            flags = ", ".join("--" + b.replace("_", "-") for b in bad)
+            raise ParamError(f"objective {objective} does not take {flags}")
     path = Path(p.source)
     text = path.read_text()
     src = {"raw": tomllib.loads(text), "overrides": overrides, "path": str(path)}
@@ -834,7 +836,8 @@ def run_optimise(prep: Prepared, out: str | Path, *, optimizer: str = "adam", st
         cons[c.name] = {"value": val, "limit": c.limit, "unit": c.unit, "sense": c.sense,
                         "ok": None if val is None else c.ok(val)}
     md = {
-        "objective_name": spec.name, "objective_unit": problem.unit, "objective": res.objective, "objective_initial": res.objective_initial,
+        "objective_name": spec.name, "objective_unit": problem.unit, "objective": res.objective,
+        "objective_initial": res.objective_initial,
         "improved": improved, "steps": res.steps, "stopped": res.stopped, "seconds": res.seconds,
         "device": device_name(), "optimizer": optimizer, "starts": n_starts, "seed": seed,
         "best_start": res.best_start, "evaluations": res.evaluations, "grad_mode": problem.grad_mode,
@@ -865,7 +868,8 @@ def run_optimise(prep: Prepared, out: str | Path, *, optimizer: str = "adam", st
               f"{res.objective_initial:.6g}); {out}/design.toml holds the start's values "
               f"(metrics.json: improved = false)", file=sys.stderr)
     if not verified.get("ok"):
-        print(f"warning: the design failed its full-fidelity rerun ({verified.get('ok_means', verified.get('error', ''))}"
+        why = verified.get("ok_means", verified.get("error", ""))
+        print(f"warning: the design failed its full-fidelity rerun ({why}"
               f"); metrics.json: verified.ok = false", file=sys.stderr)
     log(f"wrote {out}/design.toml, metrics.json, history.csv, convergence.png"
         + "".join(f", {n}" for n in problem.files))

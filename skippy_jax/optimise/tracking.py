@@ -111,7 +111,8 @@ def _command_and_csv(c, dt: float):
     for item in args.split(","):
         k, eq, v = item.partition("=")
         if not eq:
-            raise ParamError(f"--command {c!r}: expected NAME:key=value,... e.g. smooth_step:amplitude=0.3,duration=0.8")
+            raise ParamError(f"--command {c!r}: expected NAME:key=value,... "
+                             f"e.g. smooth_step:amplitude=0.3,duration=0.8")
         try:
             kw[k.strip()] = float(v)
         except ValueError:
@@ -277,7 +278,8 @@ def build(p: Params, variables, targets, options) -> Problem:
                          f"--controller {controller} --actuation {actuation}"
         return md
 
-    prob = Problem(name="tracking", unit="rad", variables=variables, evaluate=evaluate, constraints=constraints, verify=verify,
+    prob = Problem(name="tracking", unit="rad", variables=variables, evaluate=evaluate, constraints=constraints,
+                   verify=verify,
                    grad_mode="forward" if len(variables) <= 4 else "reverse",
                    files={"command.csv": cmd_csv} if cmd_csv is not None else {},
                    notes=f"RMS(q2 - q_c) of a {len(cmd.q) * ctrl_dt:g} s command, {actuation} mode, "
