@@ -47,8 +47,9 @@ def test_gradient_matches_central_differences(setup):
     """d objective / d (lambda4, radius) through the closed loop (forward mode, jacfwd) against
     central differences of the same objective, h = 1e-3 1/s and 1e-5 m: the truncation error is
     O(h^2 f''') ~ 1e-8 relative and float64 rounding ~1e-12 / h, so 1e-4 relative is generous
-    (measured: better than 1e-6). The point is where the torque penalty is active (the smooth
-    softplus wall), not the flat tracking-only region."""
+    (measured: 1.6e-9 and 1.2e-9; 2e-6 on the penalty's wall at lambda4 = -22.13 1/s, r = 0.01 m).
+    At the model's values the peak torque (0.44 N m) is just below where the smooth penalty starts
+    (0.475 N m); the penalty is a softplus, so there is no kink to exclude."""
     prep, prob, _ = setup
     x0 = np.array([v.init for v in prob.variables])
     f, g = _vg(prob, [x0, x0])
