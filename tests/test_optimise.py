@@ -154,3 +154,36 @@ def test_bad_input_exits_2_writes_nothing_compiles_nothing(argv, says, tmp_path,
     assert err.startswith("skippy: error:") and says in err, err
     assert not out.exists()
     assert c.compiles == 0
+
+
+def _quadratic_problem(mode):
+    """A bounded quadratic with its minimiser inside for x0 and outside the bound for x1 (the
+    constrained optimum is then on the bound): (x0 - 0.3)^2 + 4 (x1 + 0.5)^2 over [-1, 1] x [0, 2]."""
+    import jax.numpy as jnp
+
+    def evaluate(x):
+        f = (x[0] - 0.3) ** 2 + 4.0 * (x[1] + 0.5) ** 2
+        return core.Evaluation(objective=f, metrics={"x0": x[0]}, constraints={})
+
+    vs = (core.Variable("a.x0", -1.0, 1.0, "1", -0.8), core.Variable("a.x1", 0.0, 2.0, "1", 1.5))
+    return core.Problem(name="quadratic", variables=vs, evaluate=evaluate, grad_mode=mode)
+
+
+_QUAD = {m: _quadratic_problem(m) for m in ("reverse", "forward")}
+
+
+@pytest.mark.parametrize("optimizer, mode", [("adam", "reverse"), ("adam", "forward"), ("lbfgs", "reverse"),
+                                             ("lbfgs", "forward")])
+def test_runner_on_a_bounded_quadratic(optimizer, mode):
+    """The generic runner on a problem with a known answer (tiny compiles), stopping on its own
+    convergence test (rtol 1e-9): Adam on the projected box and L-BFGS on the sigmoid
+    reparameterisation reach the constrained minimiser (0.3, 0) to 1e-3 (measured: Adam 2.3e-6 in
+    156 steps, L-BFGS 5.5e-8 in 34; the sigmoid approaches the bound x1 = 0 only asymptotically).
+    Forward mode (jacfwd, and the custom_vjp that L-BFGS's value_and_grad runs through) must give
+    the same result as reverse mode. The progress bar is on (tqdm on stderr)."""
+    prob = _QUAD[mode]
+    res = R.optimise(prob, optimizer=optimizer, steps=300 if optimizer == "adam" else 60, n_starts=3, seed=1,
+                     progress=True, rtol=1e-9)
+    np.testing.assert_allclose(res.x, [0.3, 0.0], atol=1e-3)
+    assert res.objective_initial == pytest.approx((-0.8 - 0.3) ** 2 + 4 * 2.0 ** 2)
+    assert res.objective < 1.0 + 5e-3  # 4 (0 + 0.5)^2 = 1 at the bound

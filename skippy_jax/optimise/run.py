@@ -23,9 +23,9 @@ What it owns (the objectives own the physics, :mod:`skippy_jax.optimise.core` th
   ``Problem.grad_mode = "forward"`` differentiates with :func:`jax.jacfwd` (cheaper for a few
   variables through a long rollout; for L-BFGS through a ``custom_vjp`` whose rule is the
   forward-mode gradient).
-* **Stop on convergence**: the best objective's relative change over the last ``PATIENCE``
-  steps below ``rtol``, or the best start's gradient norm (in ``z``) below ``gtol``, or
-  ``--steps``.
+* **Stop on convergence**: the lowest current objective over the starts stays within ``rtol``
+  (relative) over the last ``PATIENCE`` steps, or the best start's gradient norm (in ``z``) is below
+  ``gtol``, or ``--steps``. The result is the best point seen (never worse than start 0, the model).
 * **Outputs** (a temporary folder moved into place at the end): ``history.csv`` (per step the best
   start's objective, values and metrics), ``convergence.png``, ``metrics.json``, ``design.toml``
   (the source model file with the optimised values written in, its comments kept, and a header
@@ -70,6 +70,7 @@ from skippy_jax.optimise.core import OBJECTIVES, ObjectiveSpec, Problem, Variabl
 PATIENCE = 10  # steps over which the relative change of the best objective is measured
 RTOL = 1e-4
 GTOL = 1e-7
+DECAY_STEPS = 50  # Adam's learning rate falls to 10 % over at most this many steps
 OBJECTIVE_MODULES = ("tracking", "hop")  # skippy_jax.optimise.<name> register their objectives
 
 
@@ -403,7 +404,9 @@ def _z_to_x_and_jac(Z, lo, hi):
 
 @functools.lru_cache(maxsize=16)
 def _adam(steps: int, lr: float):
-    sched = optax.cosine_decay_schedule(init_value=lr, decay_steps=max(steps, 1), alpha=0.1)
+    # cosine decay to 10 % over the run, or over its first DECAY_STEPS (then held): a long run must
+    # not keep a large step (Adam's steps are ~lr in the normalised box) for hundreds of steps
+    sched = optax.cosine_decay_schedule(init_value=lr, decay_steps=max(min(steps, DECAY_STEPS), 1), alpha=0.1)
     return optax.adam(sched)
 
 
@@ -518,13 +521,13 @@ def optimise(problem: Problem, *, optimizer: str = "adam", steps: int = 50, n_st
                     obj0 = float(f[0])
                 if best is None or row["objective"] < best["objective"]:
                     best = row
-                best_f.append(best["objective"])
+                best_f.append(row["objective"])
                 bar.update(1)
                 bar.set_postfix_str(f"objective {row['objective']:.6g} (best {best['objective']:.6g})")
                 if _converged(best_f, rtol) or row["grad_norm"] < gtol:
                     stopped = ("converged: gradient norm %.2g < %g" % (row["grad_norm"], gtol)
                                if row["grad_norm"] < gtol else
-                               f"converged: best objective changed < {rtol:g} (relative) over {PATIENCE} steps")
+                               f"converged: objective within {rtol:g} (relative) over {PATIENCE} steps")
                     break
                 if k + 1 < steps:
                     Z, state = _adam_update(opt, gz, state, Z, lo_j, hi_j)
@@ -544,13 +547,13 @@ def optimise(problem: Problem, *, optimizer: str = "adam", steps: int = 50, n_st
                     obj0 = float(f[0])
                 if best is None or row["objective"] < best["objective"]:
                     best = row
-                best_f.append(best["objective"])
+                best_f.append(row["objective"])
                 bar.update(1)
                 bar.set_postfix_str(f"objective {row['objective']:.6g} (best {best['objective']:.6g})")
                 if _converged(best_f, rtol) or row["grad_norm"] < gtol:
                     stopped = ("converged: gradient norm %.2g < %g" % (row["grad_norm"], gtol)
                                if row["grad_norm"] < gtol else
-                               f"converged: best objective changed < {rtol:g} (relative) over {PATIENCE} steps")
+                               f"converged: objective within {rtol:g} (relative) over {PATIENCE} steps")
                     break
             # the metrics of the best point (L-BFGS keeps only values): one more evaluation
             ev = evaluate_batch(problem.evaluate, jnp.asarray(best["x"][None, :]), batch_size=1)
@@ -564,11 +567,14 @@ def optimise(problem: Problem, *, optimizer: str = "adam", steps: int = 50, n_st
                   best_start=best["start"])
 
 
-def _converged(best_f, rtol) -> bool:
-    if len(best_f) <= PATIENCE:
+def _converged(cur_f, rtol) -> bool:
+    """The lowest current objective over the starts has stayed within ``rtol`` (relative) over the
+    last ``PATIENCE`` steps: neither still falling nor oscillating (an Adam step too large for the
+    valley keeps the spread above rtol until the schedule has shrunk it)."""
+    if len(cur_f) <= PATIENCE:
         return False
-    a, b = best_f[-1 - PATIENCE], best_f[-1]
-    return abs(a - b) <= rtol * max(abs(b), 1e-12)
+    w = cur_f[-1 - PATIENCE:]
+    return max(w) - min(w) <= rtol * max(abs(min(w)), 1e-12)
 
 
 # --------------------------------------------------------------------------------------------
