@@ -286,6 +286,7 @@ def cmd_optimise(args) -> int:
 
     jax.config.update("jax_enable_x64", True)  # the application's choice: gradients through long rollouts
     from skippy_jax.optimise import run as R
+
     for flag, v, lo, hi in (("--steps", args.steps, 1, 100000), ("--starts", args.starts, 1, 4096),
                             ("--robust", args.robust, 0, 10000)):
         if not (lo <= v <= hi):
