@@ -268,6 +268,7 @@ def build(p: Params, variables, targets, options) -> Problem:
         e = np.asarray(tr.y)[:, 1] - np.asarray(tr.qc)
         md["rms_command_error"] = float(np.sqrt(np.mean(e**2)))
         md["Tc_star"] = float(np.asarray(info["Tc_star"][0]))
+        md["dtype"] = str(np.asarray(tr.y).dtype)  # skippy optimise runs float64; skippy simulate (DP) float32
         lim = md["max_abs_torque"] <= T if actuation == "torque" else md["within_limits"]
         md["ok"] = bool(md["balanced"] and lim)
         md["ok_means"] = ("balanced and max_abs_torque <= %g N m" % T if actuation == "torque"
