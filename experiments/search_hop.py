@@ -1,7 +1,7 @@
 """Search a hop profile over whole hops (landing included) with the cross-entropy method.
 
 ``python -m experiments.search_hop [--main-springs] [--samples N] [--iters K] [--start CSV]
-[--std V] [--seed S] [--out DIR]``: runs :func:`skippy_jax.skippy.hop.search_profile` on
+[--std V] [--seed S] [--out DIR]``: runs :func:`skippy_jax.optimise.cem.search_profile` on
 models/skippy2d.toml (float64, the MJX plant, touchdown re-engagement, 5 ms IMU latency) and writes
 ``DIR/profile.csv`` (header ``V``: ``skippy simulate ... --command hop --profile``) and
 ``DIR/search.json`` (the best cost per iteration, the best hop's metrics, the device). Batched:
@@ -50,6 +50,7 @@ def main(argv=None):
     jax.config.update("jax_enable_x64", True)
     import skippy_jax
     from skippy_jax.skippy import hop as H
+    from skippy_jax.optimise import cem
     from skippy_jax.skippy import control as SC
     from skippy_jax.skippy import plant as SP
     from skippy_jax.app import skippy_run as K
@@ -82,9 +83,9 @@ def main(argv=None):
               f"bounce {float(m.max_toe_after_landing) * 1e2:.2f} cm final_cx {float(m.final_cx) * 1e3:.2f} mm cx_touchdown {float(m.cx_touchdown) * 1e3:.1f} mm  "
               f"({time.time() - t0:.0f} s)\n  best {np.round(x, 4).tolist()}", flush=True)
 
-    x, m, hist = H.search_profile(plant, tree, p, mean, std, n_samples=a.samples,
+    x, m, hist = cem.search_profile(plant, tree, p, mean, std, n_samples=a.samples,
                                   n_elite=a.elite, iters=a.iters, seed=a.seed, config=cfg, log=log,
-                                  score=H.landing_score if a.score == "landing" else H.hop_score,
+                                  score=cem.landing_score if a.score == "landing" else cem.hop_score,
                                   landing_gains=bool(a.gains), perturb=a.perturb, perturb_V=a.perturb_v,
                                   perturb_gain=a.perturb_gain)
     gains = x[-2:].tolist() if a.gains else None

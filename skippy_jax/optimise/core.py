@@ -130,3 +130,27 @@ def with_values(p: Params, variables: Sequence[Variable], x) -> Params:
 def values_dict(variables: Sequence[Variable], x) -> dict[str, Any]:
     """``{key: float}`` of the varied values (metrics.json ``values``)."""
     return {v.key: float(xi) for v, xi in zip(variables, list(jnp.asarray(x)))}
+
+
+def reverse_via_forward(fun: Callable) -> Callable:
+    """``fun`` (of one array ``x`` (n,), any pytree out) with its reverse-mode derivative
+    (``jax.grad``, ``jax.vjp``: what optax's line searches call) computed in forward mode: the
+    primal pass runs ``jax.jacfwd`` over the n components of ``x`` and keeps the Jacobian, the
+    backward pass contracts it with the cotangent. For :attr:`Problem.grad_mode` ``"forward"``
+    objectives (few variables through long rollouts, where a checkpointed reverse pass compiles
+    slowly). The result is not itself forward-differentiable (a ``jax.custom_vjp``)."""
+
+    @jax.custom_vjp
+    def f(x):
+        return fun(x)
+
+    def fwd(x):
+        jac, out = jax.jacfwd(lambda x: (lambda o: (o, o))(fun(x)), has_aux=True)(x)
+        return out, jac
+
+    def bwd(jac, ct):
+        parts = jax.tree_util.tree_map(lambda c, j: jnp.tensordot(c, j, axes=jnp.ndim(c)), ct, jac)
+        return (sum(jax.tree_util.tree_leaves(parts)),)
+
+    f.defvjp(fwd, bwd)
+    return f

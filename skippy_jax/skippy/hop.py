@@ -657,96 +657,14 @@ def tune_profile(plant: SP.SkippyPlant, p: Params, x0, *, t_push: float = DEFAUL
     return np.round(x, 2), feats(jnp.asarray(np.round(x, 2)))
 
 
-# --------------------------------------------------------------------------------------------
-# A landing-aware search: the cross-entropy method over whole hops (batched, GPU-friendly)
-# --------------------------------------------------------------------------------------------
+# The cross-entropy search and its scores live in skippy_jax.optimise.cem (the optimiser package);
+# these names stay importable from here (lazily: cem imports this module).
+_MOVED = ("hop_score", "landing_score", "search_profile", "_velocity_miss")
 
 
-def _velocity_miss(m: HopMetrics, v_target):
-    """|vz at lift-off - v_target| + |vz at the push's end - v_target| (m/s; no lift-off: vz 0)."""
-    vlo = jnp.where(jnp.isfinite(m.vz_liftoff), m.vz_liftoff, 0.0)
-    return jnp.abs(vlo - v_target) + jnp.abs(jnp.nan_to_num(m.v_takeoff) - v_target)
+def __getattr__(name):
+    if name in _MOVED:
+        from skippy_jax.optimise import cem
 
-
-def hop_score(m: HopMetrics, v_target: float = 1.0):
-    """A hop's cost for the search (lower is better; shapes follow ``m``): the lift-off and the
-    push's-end vertical CoM velocities' distances from ``v_target`` (m/s), plus 1 for a hop that
-    is not re-balanced, 1 more for a fall, and 2 for no lift-off (nan metrics); plus 0.1 x the
-    final CoM offset from the toe (cm, at most 1) and up to 1 for a bounce after the landing
-    (the toe's highest point after the touchdown, 1 per 5 mm, at most 1). Event-based and
-    discontinuous on purpose: it scores the whole hop, landing included, where the smooth
-    take-off objectives cannot see the landing."""
-    miss = _velocity_miss(m, v_target)
-    cx = jnp.where(jnp.isfinite(m.final_cx), jnp.abs(m.final_cx), 1.0)
-    bounce = jnp.where(jnp.isfinite(m.max_toe_after_landing), m.max_toe_after_landing, 1.0)
-    return (miss + 1.0 * ~m.rebalanced + 1.0 * m.fell + 2.0 * ~jnp.isfinite(m.vz_liftoff)
-            + 10.0 * jnp.minimum(cx, 0.1) + jnp.clip(bounce / 5e-3, 0.0, 1.0))
-
-
-def landing_score(m: HopMetrics, v_target: float = 1.0):
-    """:func:`hop_score` with the take-off held harder (20 x the velocity misses) and a
-    continuous guide for hops that fall: 10 x |c_x at the touchdown| (m; 1 when there is none).
-    For searches where every hop near the target velocity falls (the main springs)."""
-    miss = _velocity_miss(m, v_target)
-    cxt = jnp.where(jnp.isfinite(m.cx_touchdown), jnp.abs(m.cx_touchdown), 0.1)
-    return hop_score(m, v_target) + 19.0 * miss + 10.0 * cxt
-
-
-def search_profile(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, mean, std, *,
-                   n_samples: int = 256, n_elite: int = 16, iters: int = 8, seed: int = 0,
-                   config: HopConfig = HopConfig(), bound: float | None = None,
-                   v_target: float = 1.0, log=None, score=hop_score, landing_gains: bool = False,
-                   perturb: int = 0, perturb_V: float = 0.2, perturb_gain: float = 0.2):
-    """The cross-entropy method over push profiles scored on the whole hop (:func:`hop_score`):
-    each iteration samples ``n_samples`` profiles from N(mean, std) (V, clipped to +-``bound``,
-    default 98 % of the battery), runs them as one vmapped :func:`hop_rollout`, and refits mean
-    and std to the ``n_elite`` best. ``mean`` and ``std`` (K,) V; ``log(i, best_cost, metrics, best_x)``
-    is called after each iteration; ``score(metrics, v_target)`` the cost (:func:`hop_score`,
-    :func:`landing_score`). ``landing_gains``: the last two entries of ``mean`` and ``std`` are
-    the landing phase's ``yield_gain`` ((m/s)/rad) and ``yield_damping`` ((m/s)/(rad/s)), searched
-    with the profile (clipped at >= 0; ``config.landing`` must not be "none"). Returns (best
-    vector, profile samples rounded to 0.01 V, its HopMetrics, the best cost per iteration).
-    ``perturb`` > 0: a robust search; each candidate is also run ``perturb`` times with N(0,
-    ``perturb_V``) V added to every sample and its gains scaled by U(1 -+ ``perturb_gain``), and
-    its cost is the mean over the 1 + ``perturb`` hops (the metrics reported are the unperturbed
-    hop's)."""
-    bound = 0.98 * float(np.asarray(p.motor.battery)) if bound is None else bound
-    mean, std = np.asarray(mean, float), np.asarray(std, float)
-    n_g = 2 if landing_gains else 0
-    if landing_gains and config.landing == "none":
-        raise ValueError("search_profile(landing_gains=True) needs HopConfig.landing = 'yield'")
-    K = mean.size - n_g
-    if landing_gains:
-        run = jax.jit(jax.vmap(lambda x: hop_rollout(plant, mx_tree, p, x[:K], config=config,
-                                                     yield_gain=x[K], yield_damping=x[K + 1])[1]))
-    else:
-        run = jax.jit(jax.vmap(lambda x: hop_rollout(plant, mx_tree, p, x, config=config)[1]))
-    rng = np.random.default_rng(seed)
-    best_x, best_c, best_m, hist = None, np.inf, None, []
-    for i in range(iters):
-        X = mean + std * rng.standard_normal((n_samples, mean.size))
-        X[:, :K] = np.round(np.clip(X[:, :K], -bound, bound), 2)
-        X[:, K:] = np.round(np.maximum(X[:, K:], 0.0), 4)
-        if best_x is not None:
-            X[0] = best_x  # elitism: the best so far stays in the population
-        R = 1 + perturb
-        Xp = np.repeat(X, R, axis=0)
-        if perturb:
-            sel = np.arange(Xp.shape[0]) % R != 0
-            Xp[sel, :K] = np.clip(Xp[sel, :K] + perturb_V * rng.standard_normal((sel.sum(), K)), -bound, bound)
-            Xp[sel, K:] *= 1.0 + perturb_gain * rng.uniform(-1.0, 1.0, (sel.sum(), n_g))
-        mp = run(jnp.asarray(Xp))
-        cp = np.asarray(score(mp, v_target))
-        cp = np.where(np.isfinite(cp), cp, 10.0).reshape(-1, R)
-        c = cp.mean(1)
-        m = jax.tree_util.tree_map(lambda a: np.asarray(a)[::R], mp)
-        order = np.argsort(c)
-        elite = X[order[:n_elite]]
-        mean, std = elite.mean(0), elite.std(0) + np.where(np.arange(mean.size) < K, 0.2, 0.005)
-        if c[order[0]] < best_c:
-            best_c, best_x = float(c[order[0]]), X[order[0]].copy()
-            best_m = jax.tree_util.tree_map(lambda a: np.asarray(a)[order[0]], m)
-        hist.append(best_c)
-        if log is not None:
-            log(i, best_c, best_m, best_x)
-    return best_x, best_m, hist
+        return getattr(cem, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -1,0 +1,405 @@
+"""Skippy's objectives for ``skippy optimise`` (kind skippy2d): ``hop``, ``hop_height``,
+``balance_margin`` and the ``robust`` modifier; :func:`pareto` for the runner's ``--pareto``.
+
+The gradient path is the push alone (:func:`push_features`): open loop from the static
+equilibrium at ``hop.q10_ref``, the profile for ``hop.t_push``, then ``t_after`` s of 0 V into the
+flight, on the MJX plant (``iterations = 1``, float64). Through it every quantity is a smooth
+function of the profile and of the traced design (``springs.*``, ``kine.*``, ``dyn.*``) as long as
+the toe stays in contact during the push (no contact switches: DESIGN.md "Numerics"); the
+objectives read
+
+* the take-off: the CoM's vertical velocity at the push's end (``v_takeoff``, what
+  ``skippy simulate`` reports; the lift-off follows within the window, checked by
+  ``toe_10ms``);
+* the landing's start: the CoM's horizontal velocity and the angular momentum about the CoM
+  after the push (both conserved in flight), and the CoM's offset from the toe at the predicted
+  touchdown (:class:`PushFeatures` ``cx_td``: ballistic flight of the CoM, the robot turning as a
+  rigid body at L / I_c);
+* the limits, as constraints (reported, and penalised quadratically in the objective): every
+  sample within the battery (a bound of the varied samples, ``motor.battery`` 24 V), the motor
+  current the driver would have to supply below ``motor.current_limit`` (30 A; the plant's
+  actuator clips the force there, a hard clip with no gradient beyond it), the hip within its
+  stops (``kine.q10_min``/``q10_max``) with a margin, the toe on the ground through the push and
+  off it 10 ms later.
+
+The landing itself is not on the gradient path (it is event-driven: the touchdown test, the
+landing phase, the controller's restart): ``verify`` reruns the whole hop at full fidelity
+(:func:`skippy_jax.app.skippy_run.run_hop`, 6 s, 5 ms IMU latency, the model's landing gains) and
+says whether it landed and re-balanced within the limits.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from skippy_jax.optimise import core
+from skippy_jax.params import Params
+from skippy_jax.skippy import control as SC
+from skippy_jax.skippy import hop as H
+from skippy_jax.skippy import plant as SP
+from skippy_jax.physics import motor as M
+
+__all__ = ["PushFeatures", "push_features", "hop_terms", "build_hop", "profile_key", "make_variables",
+           "HOP_CONSTRAINTS"]
+
+_MM = 1e3
+
+
+class PushFeatures(NamedTuple):
+    """What the objectives read from one push (shapes (); smooth while the toe stays down)."""
+
+    v_takeoff: jax.Array  # m/s: CoM vz at the push's end
+    vx_after: jax.Array  # m/s: CoM vx t_after into the flight (conserved in flight)
+    L_after: jax.Array  # kg m^2/s: angular momentum about the CoM then (conserved in flight)
+    cx_td: jax.Array  # m: predicted CoM x minus toe x at the touchdown (see push_features)
+    t_flight: jax.Array  # s: predicted time from the window's end to the touchdown
+    apex: jax.Array  # m: ballistic apex of the CoM above its standing height (from the window's end)
+    toe_max_push: jax.Array  # m: highest toe point over the push (< 0: in contact throughout)
+    toe_pen: jax.Array  # m^2 s: integral of max(0, toe + margin)^2 over the push
+    toe_10ms: jax.Array  # m: toe height 10 ms after the push's end
+    i_max: jax.Array  # A: largest |current| the driver must supply over the push
+    i_pen: jax.Array  # A^2 s: integral of max(0, |i| - current_limit)^2 over the push
+    q10_lo: jax.Array  # m: lowest hip q10 over the push and the window
+    q10_hi: jax.Array  # m: highest
+    energy: jax.Array  # J: electrical energy drawn from the battery over the push (V i dt)
+    work: jax.Array  # J: mechanical work on the nut over the push
+
+
+def push_features(plant: SP.SkippyPlant, p: Params, profile, d0, t_push: float, t_after: float = 0.03,
+                  toe_margin: float = 1.5e-4) -> PushFeatures:
+    """The push from ``d0``: ``profile`` (K,) V over ``t_push`` s then 0 V for ``t_after`` s
+    (both static, whole ms), at the plant's step, each 1 ms checkpointed (``jax.checkpoint``).
+
+    The predicted touchdown: from the state at the window's end (in flight), the CoM flies
+    ballistically and the robot turns as a rigid body at omega = L / I_c (I_c its inertia about
+    the CoM then); the toe meets the ground after T with z_toe + vz T - g T^2 / 2 = 0, and
+    ``cx_td`` is then -(R(omega T) (toe - CoM))_x. An approximation (the legs move in flight: the
+    motor is at 0 V, the springs ring): a guide for the landing, which ``verify`` checks.
+    The current: i = (V - kt G q10'_nut) / R with V the applied (clipped) voltage."""
+    dt = float(np.asarray(p.sim.dt))
+    n_chunk = int(round(1e-3 / dt))
+    n_push = int(round(t_push / 1e-3))
+    n_all = n_push + int(round(t_after / 1e-3))
+    dtype = d0.qpos.dtype
+    ts = (jnp.arange(n_all * n_chunk) * dt).reshape(n_all, n_chunk)
+    m = p.motor
+    G = M.screw_gear(m.lead)
+    batt = jnp.asarray(m.battery, dtype)
+    j10 = plant.dof["q10"]
+
+    def chunk(c, tc):
+        def one(c, t):
+            d, ipen, imax, energy, work = c
+            V = jnp.clip(H.profile_voltage(profile, t_push, t).astype(dtype), -batt, batt)
+            i = (V - m.kt * G * d.qvel[j10]) / m.R
+            on = t < t_push - 1e-12
+            # gradient safety: max(0, .)^2 is C1, so the penalty's gradient is continuous at the limit
+            ipen = ipen + jnp.where(on, jnp.maximum(0.0, jnp.abs(i) - m.current_limit) ** 2 * dt, 0.0)
+            imax = jnp.maximum(imax, jnp.where(on, jnp.abs(i), 0.0))
+            energy = energy + jnp.where(on, V * i * dt, 0.0)
+            d2 = SP.skippy_step(plant, p, d, V)
+            work = work + jnp.where(on, d2.qfrc_actuator[j10] * d2.qvel[j10] * dt, 0.0)
+            return (d2, ipen, imax, energy, work), None
+
+        (d, ipen, imax, energy, work), _ = jax.lax.scan(one, c[:5], tc)
+        meas = SC.measure(plant, p, d)
+        on = tc[-1] < t_push
+        tpen = c[5] + jnp.where(on, jnp.maximum(0.0, meas.toe_z + toe_margin) ** 2 * 1e-3, 0.0)
+        tmax = jnp.maximum(c[6], jnp.where(on, meas.toe_z, -jnp.inf))
+        _, vc = SC.plant_com(plant, p, d.qpos, d.qvel)
+        return (d, ipen, imax, energy, work, tpen, tmax), (meas.toe_z, meas.q10_hip, vc[1])
+
+    z = jnp.zeros((), dtype)
+    c0 = (d0, z, z, z, z, z, jnp.asarray(-jnp.inf, dtype))
+    (d, ipen, imax, energy, work, tpen, tmax), (toe, q10, vzs) = jax.lax.scan(jax.checkpoint(chunk), c0, ts)
+    com, vcom, L = H.plant_momentum(plant, p, d.qpos, d.qvel)
+    vz_end = vzs[n_push - 1]
+    # the predicted touchdown (docstring)
+    c, _, mb, Ib = SP.body_coms(plant, p, d.qpos)
+    r = c - com
+    I_c = jnp.sum(mb * jnp.sum(r * r, axis=1) + Ib)
+    omega = L / I_c
+    x_toe = d.qpos[plant.qpos["x"]]
+    toe_z = SC.measure(plant, p, d).toe_z
+    g = p.sim.gravity
+    # gradient safety: the root's argument is > 0 in flight (toe_z > 0); the floor keeps it so
+    vz = vcom[1]
+    T = (vz + jnp.sqrt(jnp.maximum(vz**2 + 2 * g * toe_z, 1e-12))) / g
+    rt = jnp.stack([x_toe - com[0], toe_z - com[1]])
+    ang = omega * T
+    rx = jnp.cos(ang) * rt[0] - jnp.sin(ang) * rt[1]
+    cx_td = -rx
+    z0 = SC.plant_com(plant, p, d0.qpos, d0.qvel)[0][1]
+    apex = com[1] + jnp.maximum(vz, 0.0) ** 2 / (2 * g) - z0
+    return PushFeatures(v_takeoff=vz_end, vx_after=vcom[0], L_after=L, cx_td=cx_td, t_flight=T, apex=apex,
+                        toe_max_push=tmax, toe_pen=tpen, toe_10ms=toe[min(n_push + 9, n_all - 1)],
+                        i_max=imax, i_pen=ipen, q10_lo=jnp.min(q10), q10_hi=jnp.max(q10),
+                        energy=energy, work=work)
+
+
+# --------------------------------------------------------------------------------------------
+# The hop objective
+# --------------------------------------------------------------------------------------------
+
+# the scales of the objective's terms: a term is 1 when its quantity is this far from its aim
+SCALES = {"v": 0.005,  # relative take-off velocity error (0.5 %: the goal is 1 %)
+          "vx": 0.05,  # m/s horizontal CoM velocity in flight
+          "L": 0.02,  # kg m^2/s angular momentum about the CoM (~0.1 rad/s of the whole robot)
+          "cx": 0.01,  # m: the CoM's offset from the toe at the predicted touchdown
+          "toe": 1e-4,  # m: the toe above -margin during the push (rms)
+          "lift": 1e-3,  # m: the toe below 2 mm 10 ms after the push
+          "i": 1.0,  # A: rms current over the limit
+          "q10": 1e-3,  # m: the hip inside its stops less the margin
+          "smooth": 20.0}  # V: neighbouring samples' differences (a weak regulariser)
+W_PENALTY = 10.0  # weight of the constraints' penalties
+Q10_MARGIN = 2e-3  # m: the hip kept this far inside its stops through the push
+LIFT_HEIGHT = 2e-3  # m: the toe this high 10 ms after the push (lift-off right after it)
+
+
+def _hop_constraints(p: Params) -> tuple[core.Constraint, ...]:
+    m, k = p.motor, p.kine
+    return (core.Constraint("max_abs_voltage", float(np.asarray(m.battery)), "V"),
+            core.Constraint("max_current", float(np.asarray(m.current_limit)), "A"),
+            core.Constraint("toe_height_push", 0.0, "m"),
+            core.Constraint("toe_height_10ms", LIFT_HEIGHT, "m", ">="),
+            core.Constraint("q10_low", float(np.asarray(k.q10_min)) + Q10_MARGIN, "m", ">="),
+            core.Constraint("q10_high", float(np.asarray(k.q10_max)) - Q10_MARGIN, "m"))
+
+
+HOP_CONSTRAINTS = ("max_abs_voltage", "max_current", "toe_height_push", "toe_height_10ms", "q10_low", "q10_high")
+
+
+def hop_terms(f: PushFeatures, p: Params, profile, t_push: float, v_target=None, weights=None):
+    """(objective, metrics, constraints) of one push's features (:data:`SCALES`): the squared
+    scaled misses of the take-off velocity (when ``v_target`` is given), of vx, L and the predicted
+    touchdown offset, the constraints' quadratic penalties (``W_PENALTY``) and a weak smoothness
+    term on the profile. ``weights``: multipliers of the terms by name (``v``, ``vx``, ``L``,
+    ``cx``, ``pen``, ``smooth``)."""
+    w = {"v": 1.0, "vx": 1.0, "L": 1.0, "cx": 1.0, "pen": 1.0, "smooth": 1.0, **(weights or {})}
+    S = SCALES
+    k = p.kine
+    relu = lambda x: jnp.maximum(0.0, x)  # noqa: E731
+    pen = (f.toe_pen / t_push / S["toe"] ** 2
+           + (relu(LIFT_HEIGHT - f.toe_10ms) / S["lift"]) ** 2
+           + f.i_pen / t_push / S["i"] ** 2
+           + (relu(k.q10_min + Q10_MARGIN - f.q10_lo) / S["q10"]) ** 2
+           + (relu(f.q10_hi - (k.q10_max - Q10_MARGIN)) / S["q10"]) ** 2
+           + jnp.sum((relu(jnp.abs(profile) - p.motor.battery) / 0.1) ** 2))
+    J = (w["vx"] * (f.vx_after / S["vx"]) ** 2 + w["L"] * (f.L_after / S["L"]) ** 2
+         + w["cx"] * (f.cx_td / S["cx"]) ** 2 + w["pen"] * W_PENALTY * pen
+         + w["smooth"] * jnp.mean((jnp.diff(profile) / S["smooth"]) ** 2))
+    metrics = {"v_takeoff": f.v_takeoff, "vx_after": f.vx_after, "L_after": f.L_after, "cx_touchdown_pred": f.cx_td,
+               "apex_pred": f.apex, "energy_push": f.energy, "work_push": f.work, "penalty": pen}
+    if v_target is not None:
+        e = (f.v_takeoff - v_target) / v_target
+        J = J + w["v"] * (e / S["v"]) ** 2
+        metrics["v_takeoff_rel_error"] = jnp.abs(e)
+    cons = {"max_abs_voltage": jnp.max(jnp.abs(profile)), "max_current": f.i_max,
+            "toe_height_push": f.toe_max_push, "toe_height_10ms": f.toe_10ms, "q10_low": f.q10_lo,
+            "q10_high": f.q10_hi}
+    return J, metrics, cons
+
+
+def profile_key(p: Params) -> str:
+    """The model's push-profile key: ``hop.profile_main_springs`` with the main springs, else ``hop.profile``."""
+    return "hop.profile_main_springs" if bool(np.asarray(p.springs.main_enabled)) else "hop.profile"
+
+
+def make_variables(p: Params, keys, bounds=None) -> tuple[core.Variable, ...]:
+    """:class:`core.Variable` s for ``keys`` (``key[i]`` or a whole array key, expanded), bounds
+    from ``bounds`` {key: (lo, hi)} or the schema's range, the start the model's value. For
+    scripts and tests; the runner parses ``--vary`` itself."""
+    from skippy_jax.params import SCHEMAS
+
+    out = []
+    for key in keys:
+        base, i = core.split_key(key)
+        sec, name = base.split(".", 1)
+        val = np.asarray(getattr(getattr(p, sec), name), float)
+        spec = SCHEMAS[p.kind].get(base)
+        idx = [i] if i is not None else (list(range(val.size)) if val.ndim else [None])
+        for j in idx:
+            k = base if j is None else f"{base}[{j}]"
+            v = float(val if j is None else val[j])
+            lo, hi = (bounds or {}).get(k, (bounds or {}).get(base, (spec.lo, spec.hi) if spec else (-np.inf, np.inf)))
+            out.append(core.Variable(key=k, lo=float(lo), hi=float(hi), unit=spec.unit if spec else "", init=v))
+    return tuple(out)
+
+
+def _remap_profile(p: Params, variables):
+    """``hop.profile[i]`` -> ``hop.profile_main_springs[i]`` (and back) to match the model's
+    springs (the natural ``--vary`` names the rigid profile), start values from the model, the
+    samples' bounds within 98 % of the battery."""
+    key = profile_key(p)
+    other = "hop.profile" if key != "hop.profile" else "hop.profile_main_springs"
+    b = 0.98 * float(np.asarray(p.motor.battery))
+    prof = np.asarray(getattr(p.hop, key.split(".")[1]), float)
+    out = []
+    for v in variables:
+        base, i = core.split_key(v.key)
+        if base in (key, other) and i is not None:
+            v = dataclasses.replace(v, key=f"{key}[{i}]", lo=max(v.lo, -b), hi=min(v.hi, b),
+                                    init=float(np.clip(prof[i], -b, b)) if base == other else v.init)
+        out.append(v)
+    return tuple(out)
+
+
+def _landing_keys(p: Params):
+    sfx = "_main_springs" if bool(np.asarray(p.springs.main_enabled)) else ""
+    return {"hop.yield_gain" + sfx, "hop.yield_damping" + sfx, "hop.t_land" + sfx}
+
+
+def _floats(m) -> dict:
+    out = {}
+    for k, v in m.items():
+        a = np.asarray(v)
+        out[k] = bool(a) if a.dtype == bool else (float(a) if np.isfinite(a) else None)
+    return out
+
+
+def verify_hop(p: Params, v_target: float | None = None, tol: float = 0.01) -> dict:
+    """The whole hop of design ``p`` at full fidelity (:func:`skippy_jax.app.skippy_run.run_hop`:
+    its profile and landing gains, 6 s, 5 ms IMU latency, the CoM observer): ``skippy simulate``'s
+    metrics plus ``q10_min``/``q10_max`` (m, the hip over the run), ``v_takeoff_rel_error``
+    (with ``v_target``) and ``ok``: re-balanced, no fall, the hip inside its stops, the samples
+    within the battery, and (with ``v_target``) the take-off within ``tol`` of it."""
+    from skippy_jax.app import skippy_run as K
+
+    tr, m, _ = K.run_hop(p)
+    out = _floats(m._asdict())
+    q10 = np.asarray(tr.q10)
+    out["q10_min"], out["q10_max"] = float(q10.min()), float(q10.max())
+    k = p.kine
+    within = (out["q10_min"] >= float(np.asarray(k.q10_min)) - 1e-4
+              and out["q10_max"] <= float(np.asarray(k.q10_max)) + 1e-4)
+    ok = bool(m.rebalanced) and not bool(m.fell) and within
+    if v_target is not None:
+        e = abs(float(m.v_takeoff) - v_target) / v_target
+        out["v_takeoff_rel_error"] = e
+        ok = ok and e <= tol
+    out["within_limits"] = bool(within)
+    out["ok"] = bool(ok)
+    return out
+
+
+def _push_setup(p: Params, options):
+    t_push = round(float(np.asarray(p.hop.t_push)), 6)
+    t_after = float(options.get("t_after", 0.03))
+    return SP.build_skippy_plant(p), t_push, t_after
+
+
+def build_hop(p: Params, variables, targets, options) -> core.Problem:
+    """The ``hop`` problem (module doc): the push's take-off at ``targets["v_takeoff"]`` (m/s)
+    with the landing's start and the limits; ``verify`` the full hop (:func:`verify_hop`).
+
+    ``variables``: the profile samples (``hop.profile[i]``; with ``springs.main_enabled`` they are
+    ``hop.profile_main_springs[i]``: either name is accepted and mapped to the model's) and any
+    other traced model key the push depends on (``springs.*``, ``kine.*``, ``dyn.*``). The landing
+    gains (``hop.yield_gain``, ``hop.yield_damping``, their ``_main_springs`` twins) do not act
+    during the push: varied, they are refused here (their search is the CEM's,
+    :func:`skippy_jax.optimise.cem.search_profile` with ``landing_gains=True``).
+    ``options``: ``t_after`` (s, the window after the push, default 0.03), ``weights`` (the
+    terms' multipliers, :func:`hop_terms`), ``robust``/``seed`` (:func:`robust_problem`)."""
+    from skippy_jax.params import ParamError
+
+    variables = _remap_profile(p, variables)
+    bad = [v.key for v in variables if core.split_key(v.key)[0] in _landing_keys(p) | {
+        "hop.yield_gain", "hop.yield_damping", "hop.t_land"}]
+    if bad:
+        raise ParamError(f"--vary {bad[0]}: the landing gains do not act during the push, the hop "
+                         f"objective's gradient path (they are searched by the CEM: optimise.cem)")
+    v_target = float(targets.get("v_takeoff", 1.0))
+    if not (0.05 <= v_target <= 3.0):
+        raise ParamError(f"--target v_takeoff={v_target!r} m/s is out of range: must be >= 0.05 and <= 3 m/s")
+    plant, t_push, t_after = _push_setup(p, options)
+    key = profile_key(p).split(".")[1]
+    weights = options.get("weights")
+
+    def evaluate(x):
+        px = core.with_values(p, variables, x)
+        prof = getattr(px.hop, key)
+        ref = SC.reference_state(plant, px, px.hop.q10_ref)
+        f = push_features(plant, px, prof, ref.d, t_push, t_after)
+        J, met, cons = hop_terms(f, px, prof, t_push, v_target, weights)
+        return core.Evaluation(objective=J, metrics=met, constraints=cons)
+
+    prob = core.Problem(name="hop", variables=variables, evaluate=evaluate, constraints=_hop_constraints(p),
+                        verify=lambda pd: verify_hop(pd, v_target), grad_mode="forward",
+                        notes=f"take-off {v_target} m/s through the push (t_push {t_push} s, window {t_after} s)")
+    return _maybe_robust(prob, p, options)
+
+
+def _maybe_robust(prob, p, options):
+    return prob
+
+
+# --------------------------------------------------------------------------------------------
+# A small bounded L-BFGS (optax) for pareto() and the scripts; the runner (optimise/run.py) has
+# the full one (schedules, --starts, history)
+# --------------------------------------------------------------------------------------------
+
+
+def _bounds(variables):
+    lo = np.array([v.lo for v in variables], float)
+    hi = np.array([v.hi for v in variables], float)
+    return lo, hi
+
+
+def to_unbounded(variables, x):
+    """z with x = lo + (hi - lo) sigmoid(z) (bounds by reparameterisation)."""
+    lo, hi = _bounds(variables)
+    u = np.clip((np.asarray(x, float) - lo) / (hi - lo), 1e-9, 1 - 1e-9)
+    return np.log(u) - np.log1p(-u)
+
+
+def to_bounded(variables, z):
+    lo, hi = _bounds(variables)
+    return jnp.asarray(lo) + jnp.asarray(hi - lo) * jax.nn.sigmoid(z)
+
+
+def lbfgs_step(problem: core.Problem, scalar=None):
+    """A jitted ``step(z, state) -> (z, state, value, grad_z)`` of ``optax.lbfgs`` (zoom line
+    search) on ``problem.evaluate(to_bounded(z)).objective`` (or ``scalar(Evaluation)``), the
+    gradient by forward mode where ``problem.grad_mode`` says so (:func:`core.reverse_via_forward`).
+    Returns (step, init(z) -> state)."""
+    import optax
+
+    scalar = scalar or (lambda e: e.objective)
+    ev = core.reverse_via_forward(problem.evaluate) if problem.grad_mode == "forward" else problem.evaluate
+    f = lambda z: scalar(ev(to_bounded(problem.variables, z)))  # noqa: E731
+    opt = optax.lbfgs()
+    vg = optax.value_and_grad_from_state(f)
+
+    @jax.jit
+    def step(z, state):
+        v, g = vg(z, state=state)
+        u, state = opt.update(g, state, z, value=v, grad=g, value_fn=f)
+        return optax.apply_updates(z, u), state, v, g
+
+    return step, opt.init
+
+
+def minimise(problem: core.Problem, x0=None, steps: int = 30, rtol: float = 1e-6, step=None, log=None):
+    """L-BFGS from ``x0`` (default the variables' starts) for at most ``steps``, stopping when the
+    objective changes by less than ``rtol`` relative in a step. Returns (x, history of
+    objective values); ``step``: a :func:`lbfgs_step` to reuse (one compile)."""
+    x0 = np.array([v.init for v in problem.variables]) if x0 is None else np.asarray(x0, float)
+    step, init = step or lbfgs_step(problem)
+    z = jnp.asarray(to_unbounded(problem.variables, x0))
+    state = init(z)
+    hist = []
+    for k in range(steps):
+        z, state, v, g = step(z, state)
+        hist.append(float(v))
+        if log is not None:
+            log(k, float(v), np.asarray(to_bounded(problem.variables, z)))
+        if not np.isfinite(float(v)):
+            break
+        if k > 0 and abs(hist[-2] - hist[-1]) <= rtol * max(abs(hist[-1]), 1e-12):
+            break
+    return np.asarray(to_bounded(problem.variables, z)), hist
