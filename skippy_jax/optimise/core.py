@@ -133,24 +133,26 @@ def values_dict(variables: Sequence[Variable], x) -> dict[str, Any]:
 
 
 def reverse_via_forward(fun: Callable) -> Callable:
-    """``fun`` (of one array ``x`` (n,), any pytree out) with its reverse-mode derivative
-    (``jax.grad``, ``jax.vjp``: what optax's line searches call) computed in forward mode: the
-    primal pass runs ``jax.jacfwd`` over the n components of ``x`` and keeps the Jacobian, the
-    backward pass contracts it with the cotangent. For :attr:`Problem.grad_mode` ``"forward"``
+    """``fun(x, *args)`` (``x`` one array (n,), ``args`` float arrays not differentiated, any
+    pytree out) with its reverse-mode derivative in ``x`` (``jax.grad``, ``jax.vjp``: what
+    optax's line searches call) computed in forward mode: the primal pass runs ``jax.jacfwd``
+    over the n components of ``x`` and keeps the Jacobian, the backward pass contracts it with
+    the cotangent (``args`` get zero cotangents). For :attr:`Problem.grad_mode` ``"forward"``
     objectives (few variables through long rollouts, where a checkpointed reverse pass compiles
     slowly). The result is not itself forward-differentiable (a ``jax.custom_vjp``)."""
 
     @jax.custom_vjp
-    def f(x):
-        return fun(x)
+    def f(x, *args):
+        return fun(x, *args)
 
-    def fwd(x):
-        jac, out = jax.jacfwd(lambda x: (lambda o: (o, o))(fun(x)), has_aux=True)(x)
-        return out, jac
+    def fwd(x, *args):
+        jac, out = jax.jacfwd(lambda x: (lambda o: (o, o))(fun(x, *args)), has_aux=True)(x)
+        return out, (jac, args)
 
-    def bwd(jac, ct):
+    def bwd(res, ct):
+        jac, args = res
         parts = jax.tree_util.tree_map(lambda c, j: jnp.tensordot(c, j, axes=jnp.ndim(c)), ct, jac)
-        return (sum(jax.tree_util.tree_leaves(parts)),)
+        return (sum(jax.tree_util.tree_leaves(parts)),) + tuple(jax.tree_util.tree_map(jnp.zeros_like, args))
 
     f.defvjp(fwd, bwd)
     return f

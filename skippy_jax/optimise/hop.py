@@ -293,6 +293,25 @@ def _push_setup(p: Params, options):
     return SP.build_skippy_plant(p), t_push, t_after
 
 
+def hop_evaluate(p: Params, variables, options):
+    """``evaluate(x, v_target) -> Evaluation`` of the ``hop`` objective with the target traced
+    (``variables`` already mapped: :func:`build_hop`): one compile serves every target (a sweep
+    of targets, or targets batched by ``jax.vmap``)."""
+    plant, t_push, t_after = _push_setup(p, options)
+    key = profile_key(p).split(".")[1]
+    weights = options.get("weights")
+
+    def evaluate(x, v_target):
+        px = core.with_values(p, variables, x)
+        prof = getattr(px.hop, key)
+        ref = SC.reference_state(plant, px, px.hop.q10_ref)
+        f = push_features(plant, px, prof, ref.d, t_push, t_after)
+        J, met, cons = hop_terms(f, px, prof, t_push, v_target, weights)
+        return core.Evaluation(objective=J, metrics=met, constraints=cons)
+
+    return evaluate
+
+
 def build_hop(p: Params, variables, targets, options) -> core.Problem:
     """The ``hop`` problem (module doc): the push's take-off at ``targets["v_takeoff"]`` (m/s)
     with the landing's start and the limits; ``verify`` the full hop (:func:`verify_hop`).
@@ -316,26 +335,112 @@ def build_hop(p: Params, variables, targets, options) -> core.Problem:
     v_target = float(targets.get("v_takeoff", 1.0))
     if not (0.05 <= v_target <= 3.0):
         raise ParamError(f"--target v_takeoff={v_target!r} m/s is out of range: must be >= 0.05 and <= 3 m/s")
-    plant, t_push, t_after = _push_setup(p, options)
-    key = profile_key(p).split(".")[1]
-    weights = options.get("weights")
-
-    def evaluate(x):
-        px = core.with_values(p, variables, x)
-        prof = getattr(px.hop, key)
-        ref = SC.reference_state(plant, px, px.hop.q10_ref)
-        f = push_features(plant, px, prof, ref.d, t_push, t_after)
-        J, met, cons = hop_terms(f, px, prof, t_push, v_target, weights)
-        return core.Evaluation(objective=J, metrics=met, constraints=cons)
-
-    prob = core.Problem(name="hop", variables=variables, evaluate=evaluate, constraints=_hop_constraints(p),
+    ev = hop_evaluate(p, variables, options)
+    t_push = round(float(np.asarray(p.hop.t_push)), 6)
+    t_after = float(options.get("t_after", 0.03))
+    prob = core.Problem(name="hop", variables=variables, evaluate=lambda x: ev(x, v_target),
+                        constraints=_hop_constraints(p),
                         verify=lambda pd: verify_hop(pd, v_target), grad_mode="forward",
                         notes=f"take-off {v_target} m/s through the push (t_push {t_push} s, window {t_after} s)")
     return _maybe_robust(prob, p, options)
 
 
-def _maybe_robust(prob, p, options):
-    return prob
+# the robust modifier's perturbations (options override: robust_dv, robust_latency, robust_offset, robust_gain)
+ROBUST = {"dv": 0.2,  # V: std of the noise on every profile sample
+          "latency": (4e-3, 5.6e-3),  # s: IMU latency, uniform (Ch. 3's measured range)
+          "offset": 5e-3,  # m: CoM-estimate offset, uniform within +-
+          "gain": 0.2}  # landing gains scaled by U(1 -+ gain)
+
+
+def _maybe_robust(prob: core.Problem, p: Params, options) -> core.Problem:
+    """``options["robust"]`` = N > 0: the objective averaged over N perturbed copies of the design
+    (one vmapped call; common random numbers from ``options["seed"]``: the same N draws at every
+    step, so the averaged objective stays smooth and deterministic), the metrics averaged, the
+    constraints at their worst copy; ``verify`` the re-balance rate of :func:`verify_robust`.
+
+    What the copies perturb: the profile samples (N(0, ``robust_dv`` V)). The IMU latency, the
+    CoM-estimate offset and the landing gains act only on the closed loop, which the push (the
+    gradient path, open loop from the static equilibrium) does not contain: they are drawn in
+    ``verify`` (:func:`verify_robust`), not in the averaged objective."""
+    n = int(options.get("robust", 0) or 0)
+    if n <= 0:
+        return prob
+    seed = int(options.get("seed", 0))
+    dv = float(options.get("robust_dv", ROBUST["dv"]))
+    key = profile_key(p)
+    is_prof = np.array([core.split_key(v.key)[0] == key for v in prob.variables])
+    rng = np.random.default_rng(seed)
+    noise = jnp.asarray(rng.standard_normal((n, len(prob.variables))) * dv * is_prof)
+    sense = {c.name: c.sense for c in prob.constraints}
+    base = prob.evaluate
+
+    def evaluate(x):
+        E = jax.vmap(base)(x[None, :] + noise)
+        cons = {k: (jnp.max(v) if sense.get(k, "<=") == "<=" else jnp.min(v)) for k, v in E.constraints.items()}
+        met = {k: jnp.mean(v) for k, v in E.metrics.items()}
+        return core.Evaluation(objective=jnp.mean(E.objective), metrics=met, constraints=cons)
+
+    n_verify = int(options.get("robust_verify", 200))
+
+    def verify(pd):
+        out = verify_robust(pd, n=n_verify, seed=seed, options=options)
+        if prob.verify is not None:
+            out["nominal"] = prob.verify(pd)
+        return out
+
+    return dataclasses.replace(prob, name=prob.name + "+robust", evaluate=evaluate, verify=verify,
+                               notes=prob.notes + f"; robust: mean over {n} copies (profile noise {dv} V, seed {seed})")
+
+
+def robust_draws(p: Params, n: int, seed: int = 0, options=None) -> dict:
+    """The perturbations of :func:`verify_robust` (numpy, (n,) each; copy 0 unperturbed):
+    ``latency`` (s, rounded to whole controller periods: the latency is a static option),
+    ``offset`` (m), ``dv`` ((n, K) V added to the profile), ``gain`` (n,) the landing gains' factor."""
+    o = {**{"robust_" + k: v for k, v in ROBUST.items()}, **(options or {})}
+    rng = np.random.default_rng(seed + 1000)
+    K = np.asarray(getattr(p.hop, profile_key(p).split(".")[1])).size
+    h = float(np.asarray(p.sim.control_dt))
+    lo, hi = o["robust_latency"]
+    lat = np.round(rng.uniform(lo, hi, n) / h) * h
+    off = rng.uniform(-1.0, 1.0, n) * o["robust_offset"]
+    dv = rng.standard_normal((n, K)) * o["robust_dv"]
+    gain = 1.0 + o["robust_gain"] * rng.uniform(-1.0, 1.0, n)
+    lat[0], off[0], dv[0], gain[0] = 5e-3, 0.0, 0.0, 1.0
+    return {"latency": lat, "offset": off, "dv": dv, "gain": gain}
+
+
+def verify_robust(p: Params, n: int = 200, seed: int = 0, options=None) -> dict:
+    """The re-balance rate of ``n`` perturbed whole hops of design ``p`` (:func:`robust_draws`:
+    IMU latency U(4, 5.6) ms rounded to the 1 ms controller period, the CoM-estimate offset
+    U(-5, 5) mm, N(0, 0.2 V) on every profile sample, the landing gains scaled by U(0.8, 1.2)):
+    one vmapped :func:`skippy.hop.hop_rollout` per distinct latency (the latency is static: one
+    compile each). Returns ``rebalance_rate``, ``n``, ``rebalanced`` (count), ``fell``, the rate per
+    latency, and ``ok`` (rate >= 0.95)."""
+    from skippy_jax.app import skippy_run as K
+
+    dr = robust_draws(p, n, seed, options)
+    prof = np.asarray(K.default_profile(p))
+    ky, kd, _ = K.default_landing(p)
+    plant, tree = K._models(p)
+    b = float(np.asarray(p.motor.battery))
+    q_ref = jnp.asarray(float(np.asarray(p.hop.q10_ref)))
+    reb = np.zeros(n, bool)
+    fell = np.zeros(n, bool)
+    per = {}
+    for lat in np.unique(dr["latency"]):
+        sel = np.flatnonzero(dr["latency"] == lat)
+        bc = SC.BalanceConfig.from_params(p, imu_latency=float(lat), observer_delay=float(np.asarray(p.hop.observer_delay)))
+        cfg = H.HopConfig.from_params(p, balance=bc)
+        run = jax.jit(jax.vmap(lambda pr, off, g: H.hop_rollout(plant, tree.obj, p, pr, q_ref=q_ref, cx_offset=off, config=cfg,
+                                                                 yield_gain=ky * g, yield_damping=kd * g)[1]))
+        m = run(jnp.asarray(np.clip(prof + dr["dv"][sel], -b, b)), jnp.asarray(dr["offset"][sel]),
+                jnp.asarray(dr["gain"][sel]))
+        reb[sel] = np.asarray(m.rebalanced)
+        fell[sel] = np.asarray(m.fell)
+        per[f"{lat * 1e3:.0f}ms"] = {"n": int(sel.size), "rebalanced": int(reb[sel].sum())}
+    rate = float(reb.mean())
+    return {"rebalance_rate": rate, "n": int(n), "rebalanced": int(reb.sum()), "fell": int(fell.sum()),
+            "nominal_rebalanced": bool(reb[0]), "per_latency": per, "ok": bool(rate >= 0.95)}
 
 
 # --------------------------------------------------------------------------------------------
@@ -362,39 +467,43 @@ def to_bounded(variables, z):
     return jnp.asarray(lo) + jnp.asarray(hi - lo) * jax.nn.sigmoid(z)
 
 
-def lbfgs_step(problem: core.Problem, scalar=None):
-    """A jitted ``step(z, state) -> (z, state, value, grad_z)`` of ``optax.lbfgs`` (zoom line
-    search) on ``problem.evaluate(to_bounded(z)).objective`` (or ``scalar(Evaluation)``), the
-    gradient by forward mode where ``problem.grad_mode`` says so (:func:`core.reverse_via_forward`).
-    Returns (step, init(z) -> state)."""
+def lbfgs_step(problem: core.Problem, scalar=None, evaluate=None):
+    """A jitted ``step(z, state, a) -> (z, state, value, grad_z)`` of ``optax.lbfgs`` (zoom line
+    search) on ``scalar(evaluate(to_bounded(z), a))`` (default ``problem.evaluate(x)``, ``a``
+    unused, and the objective), the gradient by forward mode where ``problem.grad_mode`` says so
+    (:func:`core.reverse_via_forward`). ``a``: a traced argument (a target), so that one compile
+    serves many. Returns (step, init(z) -> state)."""
     import optax
 
     scalar = scalar or (lambda e: e.objective)
-    ev = core.reverse_via_forward(problem.evaluate) if problem.grad_mode == "forward" else problem.evaluate
-    f = lambda z: scalar(ev(to_bounded(problem.variables, z)))  # noqa: E731
+    evaluate = evaluate or (lambda x, a: problem.evaluate(x))
+    ev = core.reverse_via_forward(evaluate) if problem.grad_mode == "forward" else evaluate
     opt = optax.lbfgs()
-    vg = optax.value_and_grad_from_state(f)
 
     @jax.jit
-    def step(z, state):
-        v, g = vg(z, state=state)
+    def step(z, state, a):
+        f = lambda z: scalar(ev(to_bounded(problem.variables, z), a))  # noqa: E731
+        v, g = optax.value_and_grad_from_state(f)(z, state=state)
         u, state = opt.update(g, state, z, value=v, grad=g, value_fn=f)
         return optax.apply_updates(z, u), state, v, g
 
     return step, opt.init
 
 
-def minimise(problem: core.Problem, x0=None, steps: int = 30, rtol: float = 1e-6, step=None, log=None):
+def minimise(problem: core.Problem, x0=None, steps: int = 30, rtol: float = 1e-6, step=None, log=None,
+             arg=0.0):
     """L-BFGS from ``x0`` (default the variables' starts) for at most ``steps``, stopping when the
     objective changes by less than ``rtol`` relative in a step. Returns (x, history of
-    objective values); ``step``: a :func:`lbfgs_step` to reuse (one compile)."""
+    objective values); ``step``: a :func:`lbfgs_step` to reuse (one compile), ``arg`` its traced
+    argument."""
     x0 = np.array([v.init for v in problem.variables]) if x0 is None else np.asarray(x0, float)
     step, init = step or lbfgs_step(problem)
     z = jnp.asarray(to_unbounded(problem.variables, x0))
     state = init(z)
+    a = jnp.asarray(arg, float)
     hist = []
     for k in range(steps):
-        z, state, v, g = step(z, state)
+        z, state, v, g = step(z, state, a)
         hist.append(float(v))
         if log is not None:
             log(k, float(v), np.asarray(to_bounded(problem.variables, z)))
@@ -403,3 +512,174 @@ def minimise(problem: core.Problem, x0=None, steps: int = 30, rtol: float = 1e-6
         if k > 0 and abs(hist[-2] - hist[-1]) <= rtol * max(abs(hist[-1]), 1e-12):
             break
     return np.asarray(to_bounded(problem.variables, z)), hist
+
+
+# --------------------------------------------------------------------------------------------
+# hop_height and balance_margin
+# --------------------------------------------------------------------------------------------
+
+# hop_height's natural variables beyond the profile (the model must have springs.main_enabled
+# for the main springs' to act): the main springs, the ankle spring and its mounts
+HEIGHT_KEYS = ("springs.main_L_R", "springs.main_theta", "springs.main_F25", "springs.ankle_F25",
+               "springs.ankle_theta", "kine.p8x", "kine.p8y", "kine.p9x", "kine.p9y")
+# default bounds (relative to the shipped value, or absolute in m for the mounts): a design
+# neighbourhood where the leaf-spring model (Table 7.2) and the loops stay valid
+HEIGHT_REL = {"springs.main_L_R": 0.15, "springs.main_theta": 0.15, "springs.main_F25": 0.4,
+              "springs.ankle_F25": 0.4, "springs.ankle_theta": 0.15}
+MOUNT_RANGE = 0.015  # m: the ankle spring's mounts moved at most this far (adjustable, Table 7.3)
+
+
+def height_bounds(p: Params) -> dict:
+    """Default bounds {key: (lo, hi)} of :data:`HEIGHT_KEYS` around ``p``'s values."""
+    out = {}
+    for k in HEIGHT_KEYS:
+        sec, name = k.split(".")
+        v = float(np.asarray(getattr(getattr(p, sec), name)))
+        d = HEIGHT_REL[k] * abs(v) if k in HEIGHT_REL else MOUNT_RANGE
+        out[k] = (v - d, v + d)
+    return out
+
+
+def balance_margin(plant: SP.SkippyPlant, mx_tree, p: Params):
+    """|Gv| (m/m) at the static equilibrium at ``hop.q10_ref`` (the ankle at its loaded angle):
+    the thesis's measure of the physical ability to balance (Sec. 6.1.5, 6.28: "proportional
+    to |Gv|", impossible at Gv = 0), from the controller's model of the design ``p`` (traced:
+    :func:`skippy.control.apply_controller_params`). Returns (|Gv|, Tc s)."""
+    from skippy_jax.skippy import info as SI
+    from skippy_jax.skippy import model as SM
+
+    ref = SC.reference_state(plant, p, p.hop.q10_ref)
+    q5 = SC.measure(plant, p, ref.d).q5
+    pc = SC.controller_params(p)
+    mx = SC.apply_controller_params(mx_tree, p)
+    q = SM.balanced_q(mx, pc.kine, jnp.asarray(p.hop.q10_ref), q5, pc.contact.radius)
+    cm = SI.skippy_controller_model(mx_tree, pc, q, jnp.zeros(10, q.dtype), mx=mx)
+    return jnp.abs(cm.bal.Gv), cm.bal.Tc
+
+
+def build_hop_height(p: Params, variables, targets, options) -> core.Problem:
+    """``hop_height``: the highest hop (the CoM's ballistic rise above its standing height,
+    predicted from the push's end) with the landing's start held (vx, L, the predicted touchdown
+    offset: the ``hop`` objective's terms) and the same limits; the design's springs and mounts
+    traced through the equilibrium, the push and (``verify``) the controller. ``options``:
+    ``weights`` (terms' multipliers; ``height`` scales the rise term, default 1 per cm),
+    ``t_after``."""
+    hb = height_bounds(p)  # unbounded ranges (the schema's) closed to the default neighbourhood
+    variables = tuple(dataclasses.replace(v, lo=v.lo if np.isfinite(v.lo) else hb[v.key][0],
+                                          hi=v.hi if np.isfinite(v.hi) else hb[v.key][1])
+                      if v.key in hb else v for v in _remap_profile(p, variables))
+    plant, t_push, t_after = _push_setup(p, options)
+    key = profile_key(p).split(".")[1]
+    weights = dict(options.get("weights") or {})
+    w_h = float(weights.pop("height", 1.0))
+
+    def evaluate(x):
+        px = core.with_values(p, variables, x)
+        prof = getattr(px.hop, key)
+        ref = SC.reference_state(plant, px, px.hop.q10_ref)
+        f = push_features(plant, px, prof, ref.d, t_push, t_after)
+        J, met, cons = hop_terms(f, px, prof, t_push, None, weights)
+        met["hop_height"] = f.apex
+        return core.Evaluation(objective=J - w_h * f.apex / 0.01, metrics=met, constraints=cons)
+
+    prob = core.Problem(name="hop_height", variables=variables, evaluate=evaluate,
+                        constraints=_hop_constraints(p), verify=lambda pd: verify_hop(pd, None),
+                        grad_mode="forward", notes="maximise the predicted CoM rise; verify: the whole hop")
+    return _maybe_robust(prob, p, options)
+
+
+def build_balance_margin(p: Params, variables, targets, options) -> core.Problem:
+    """``balance_margin``: maximise |Gv| at the reference (:func:`balance_margin`); no rollout."""
+    plant = SP.build_skippy_plant(p)
+    tree = SC.build_controller_tree(p)
+
+    def evaluate(x):
+        px = core.with_values(p, variables, x)
+        gv, tc = balance_margin(plant, tree, px)
+        return core.Evaluation(objective=-gv / 0.01, metrics={"balance_margin": gv, "Tc": tc}, constraints={})
+
+    return core.Problem(name="balance_margin", variables=tuple(variables), evaluate=evaluate,
+                        verify=None, grad_mode="forward", notes="|Gv| at the static equilibrium at hop.q10_ref")
+
+
+# --------------------------------------------------------------------------------------------
+# A Pareto front from weighted objectives, run batched
+# --------------------------------------------------------------------------------------------
+
+
+def pareto(p: Params, objectives=("hop_height", "balance_margin"), weights=None, options=None,
+           variables=None, steps: int = 15):
+    """Points of the front between ``objectives`` by weighted sums, all weights in one vmapped
+    optax L-BFGS (each weight vector its own start and state): minimise sum_i w_i J_i(x) / |J_i(x0)|
+    (each objective normalised by its value at the start, so that the weights compare like
+    with like). ``weights``: (W, len(objectives)) (default 5 points from (1, 0) to (0, 1));
+    ``variables``: default the profile samples and :data:`HEIGHT_KEYS` within :func:`height_bounds`
+    (the model should have ``springs.main_enabled``). Returns a list of (weights, x, metrics)
+    with metrics every objective's metrics at x (``hop_height``, ``balance_margin``, ...) and
+    ``objective_<name>``. Writing the front (CSV, PNG, one design.toml per point) is the runner's
+    (``--pareto``), with :func:`core.with_values`."""
+    import optax
+
+    options = dict(options or {})
+    if variables is None:
+        variables = make_variables(p, [profile_key(p)] + list(HEIGHT_KEYS), height_bounds(p))
+    probs = [core.OBJECTIVES[o].build(p, variables, dict(core.OBJECTIVES[o].default_targets), options)
+             for o in objectives]
+    variables = probs[0].variables
+
+    def all_eval(x):
+        es = [pr.evaluate(x) for pr in probs]
+        return jnp.stack([e.objective for e in es]), [e.metrics for e in es]
+
+    ev = core.reverse_via_forward(all_eval)
+    x0 = np.array([v.init for v in variables])
+    J0 = np.abs(np.asarray(jax.jit(lambda x: all_eval(x)[0])(jnp.asarray(x0))))
+    scale = jnp.asarray(np.maximum(J0, 1e-6))
+    W = np.asarray(weights if weights is not None else
+                   [(1 - a, a) for a in np.linspace(0.0, 1.0, 5)], float).reshape(-1, len(objectives))
+    opt = optax.lbfgs()
+
+    def f(z, w):
+        J, _ = ev(to_bounded(variables, z))
+        return jnp.sum(w * J / scale)
+
+    def one(z, state, w):
+        fw = lambda z: f(z, w)  # noqa: E731
+        v, g = optax.value_and_grad_from_state(fw)(z, state=state)
+        u, state = opt.update(g, state, z, value=v, grad=g, value_fn=fw)
+        return optax.apply_updates(z, u), state, v
+
+    step = jax.jit(jax.vmap(one))
+    z = jnp.asarray(np.tile(to_unbounded(variables, x0), (W.shape[0], 1)))
+    state = jax.vmap(opt.init)(z)
+    Wj = jnp.asarray(W)
+    for _ in range(steps):
+        z, state, v = step(z, state, Wj)
+    X = np.asarray(jax.vmap(lambda z: to_bounded(variables, z))(z))
+    Js, mets = jax.jit(jax.vmap(all_eval))(jnp.asarray(X))
+    out = []
+    for i in range(W.shape[0]):
+        m = {}
+        for name, mi in zip(objectives, mets):
+            m.update({k: float(np.asarray(v)[i]) for k, v in mi.items()})
+        m.update({f"objective_{o}": float(np.asarray(Js)[i, j]) for j, o in enumerate(objectives)})
+        out.append((W[i].tolist(), X[i], m))
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Registration
+# --------------------------------------------------------------------------------------------
+
+core.register(core.ObjectiveSpec(
+    name="hop", kinds=("skippy2d",), natural_vary=("hop.profile",), default_targets={"v_takeoff": 1.0},
+    build=build_hop, doc="take-off at --target v_takeoff=V (m/s) through the push, landing-ready, within the "
+                         "battery, the 30 A driver limit, the hip stops and toe contact; verify: the whole hop"))
+core.register(core.ObjectiveSpec(
+    name="hop_height", kinds=("skippy2d",), natural_vary=("hop.profile",) + HEIGHT_KEYS, default_targets={},
+    build=build_hop_height, doc="the highest hop within the same limits, with the springs and the ankle mounts "
+                                "(use a model with springs.main_enabled = true for the main springs to act)"))
+core.register(core.ObjectiveSpec(
+    name="balance_margin", kinds=("skippy2d",), natural_vary=("kine.p8x", "kine.p8y", "kine.p9x", "kine.p9y"),
+    default_targets={}, build=build_balance_margin,
+    doc="|Gv| at the reference (the physical ability to balance, Sec. 6.1.5); for pareto()"))

@@ -1,0 +1,95 @@
+"""The ``hop`` objective over a range of take-off targets, and the CEM on the same target.
+
+``python -m experiments.optimise_hop [--main-springs] [--targets 0.6,0.8,1.0,1.2,1.4] [--steps 25]
+[--cem] [--cem-samples 64] [--cem-iters 4] [--out DIR]``: for each target, L-BFGS (optax, forward-mode
+gradients through the push: :mod:`skippy_jax.optimise.hop`) from the model's profile scaled by
+target / 1 m/s, one compile for every target (the target is traced), then the whole hop at full
+fidelity (:func:`skippy_jax.optimise.hop.verify_hop`); ``--cem``: the cross-entropy search
+(:func:`skippy_jax.optimise.cem.search_profile`, whole hops scored by ``hop_score``) from the same
+start on each target. Prints and writes ``DIR/results.json``: per target the steps, objective
+evaluations (each a push and its forward-mode Jacobian), seconds, the take-off, the verified hop,
+and the CEM's hop evaluations and seconds. On a GPU: the same command (the device is recorded).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(prog="optimise_hop")
+    ap.add_argument("--main-springs", action="store_true")
+    ap.add_argument("--targets", default="0.6,0.8,1.0,1.2,1.4")
+    ap.add_argument("--steps", type=int, default=25)
+    ap.add_argument("--no-scale", action="store_true", help="start every target from the model's profile")
+    ap.add_argument("--cem", action="store_true")
+    ap.add_argument("--cem-samples", type=int, default=64)
+    ap.add_argument("--cem-elite", type=int, default=8)
+    ap.add_argument("--cem-iters", type=int, default=4)
+    ap.add_argument("--cem-std", type=float, default=2.0)
+    ap.add_argument("--no-verify", action="store_true")
+    ap.add_argument("--out", default="out/optimise_hop")
+    a = ap.parse_args(argv)
+    import jax
+    import jax.numpy as jnp
+
+    jax.config.update("jax_enable_x64", True)
+    import skippy_jax
+    from skippy_jax.optimise import core, cem
+    from skippy_jax.optimise import hop as OH
+    from skippy_jax.skippy import hop as H
+    from skippy_jax.app import skippy_run as K
+
+    p = skippy_jax.load("models/skippy2d.toml", **({"springs.main_enabled": True} if a.main_springs else {}))
+    prob = OH.build_hop(p, OH.make_variables(p, ["hop.profile"]), {"v_takeoff": 1.0}, {})
+    ev = OH.hop_evaluate(p, prob.variables, {})
+    step = OH.lbfgs_step(prob, evaluate=ev)
+    value = jax.jit(ev)
+    x_model = np.array([v.init for v in prob.variables])
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    device = str(jax.devices()[0].device_kind)
+    results = []
+    for vt in (float(v) for v in a.targets.split(",")):
+        x0 = x_model if a.no_scale else np.clip(x_model * vt, -23.5, 23.5)
+        t0 = time.time()
+        n_eval = [0]
+
+        def log(k, val, x):
+            print(f"  v={vt} step {k}: objective {val:.4g} ({time.time() - t0:.0f} s)", flush=True)
+
+        x, hist = OH.minimise(prob, x0, steps=a.steps, step=step, log=log, arg=vt)
+        t_opt = time.time() - t0
+        x = np.round(x, 3)
+        e = value(jnp.asarray(x), vt)
+        r = {"target": vt, "main_springs": a.main_springs, "steps": len(hist), "seconds": t_opt,
+             "objective": [hist[0], hist[-1]], "x": x.tolist(),
+             "metrics": {k: float(v) for k, v in e.metrics.items()},
+             "constraints": {k: float(v) for k, v in e.constraints.items()}, "device": device}
+        if not a.no_verify:
+            t1 = time.time()
+            r["verified"] = OH.verify_hop(core.with_values(p, prob.variables, x), vt)
+            r["verify_seconds"] = time.time() - t1
+        if a.cem:
+            bc = H.HopConfig.from_params(p).balance
+            cfg = H.HopConfig.from_params(p, balance=bc)
+            plant, tree = K._models(p)
+            t2 = time.time()
+            best, m, chist = cem.search_profile(plant, tree.obj, p, x0, np.full(x0.size, a.cem_std),
+                                                n_samples=a.cem_samples, n_elite=a.cem_elite,
+                                                iters=a.cem_iters, seed=0, config=cfg, v_target=vt)
+            r["cem"] = {"hops": a.cem_samples * a.cem_iters, "seconds": time.time() - t2, "best_cost": chist,
+                        "v_takeoff": float(m.v_takeoff), "vz_liftoff": float(m.vz_liftoff),
+                        "rebalanced": bool(m.rebalanced), "x": np.asarray(best).tolist()}
+        print(json.dumps({k: v for k, v in r.items() if k != "x"}), flush=True)
+        results.append(r)
+        (out / "results.json").write_text(json.dumps(results, indent=1))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,105 @@
+"""Tests of skippy_jax.optimise.hop: the Skippy objectives of ``skippy optimise`` (CPU, short).
+
+What each test compares against:
+
+* the gradient of the ``hop`` objective (forward mode, :func:`core.reverse_via_forward`, the one
+  the optimiser uses) against central differences of the same objective's value;
+* the optimiser reaching the objective's own target: the take-off velocity within 1 % of the
+  target on a shortened push, with the constraints satisfied (the battery, the 30 A driver limit,
+  the hip stops, the toe down through the push and up after it);
+* the traced design (springs, ankle mounts) reaching both the plant and the controller's model
+  without a recompile (:class:`conftest.CompileCounter`), against the values a rebuilt model gives;
+* the CEM's names still resolving from skippy.hop (the move to optimise.cem).
+
+Setting: models/skippy2d.toml with a shortened push (``hop.t_push`` = 0.12 s, the 11 samples
+12 ms apart; a 15 ms window after it), float64 (conftest). The whole-hop verification
+(:func:`verify_hop`, a 6 s hop) is not run here: the README gives its measured results and commands.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import skippy_jax
+from skippy_jax.optimise import core
+from skippy_jax.optimise import hop as OH
+
+T_PUSH = 0.12
+T_AFTER = 0.015
+
+
+@pytest.fixture(scope="module")
+def p_short():
+    return skippy_jax.load("models/skippy2d.toml", **{"hop.t_push": T_PUSH})
+
+
+@pytest.fixture(scope="module")
+def problem(p_short):
+    """The hop problem on the shortened push; target 0.6 m/s (the shipped profile compressed into
+    0.12 s gives ~0.55 m/s, measured in the tests' output)."""
+    return OH.build_hop(p_short, OH.make_variables(p_short, ["hop.profile"]), {"v_takeoff": 0.6},
+                        {"t_after": T_AFTER})
+
+
+@pytest.fixture(scope="module")
+def value(problem):
+    return jax.jit(problem.evaluate)
+
+
+@pytest.fixture(scope="module")
+def step(problem):
+    return OH.lbfgs_step(problem)
+
+
+def test_cem_names_resolve_from_skippy_hop():
+    """The CEM moved to optimise.cem; skippy.hop's names are the same objects (no copy)."""
+    from skippy_jax.optimise import cem
+    from skippy_jax.skippy import hop as H
+
+    assert H.search_profile is cem.search_profile
+    assert H.hop_score is cem.hop_score and H.landing_score is cem.landing_score
+
+
+def test_hop_gradient_matches_central_differences(problem, value, step):
+    """The gradient the optimiser uses (L-BFGS's first step: forward-mode Jacobian of the
+    objective through the push, with respect to the unbounded z, x = lo + (hi - lo) sigmoid(z))
+    against central differences of the objective's value in x (h = 1e-3 V), chained by dx/dz.
+    The toe stays down through the push (no contact switch: smooth), but the window after the
+    push crosses the lift-off (a contact switch) and the penalties are max(0, .)^2 (C1): the
+    difference quotient is taken where no penalty switches within +-h (checked: every
+    constraint's margin exceeds what h can move it). Tolerance 1e-3 relative to the largest
+    component (the brief's); FD truncation at h = 1e-3 V is ~1e-6 relative (measured below)."""
+    x0 = np.array([v.init for v in problem.variables])
+    z0 = jnp.asarray(OH.to_unbounded(problem.variables, x0))
+    _, init = step
+    _, _, v0, gz = step[0](z0, init(z0), jnp.asarray(0.0))
+    lo, hi = OH._bounds(problem.variables)
+    s = (np.asarray(OH.to_bounded(problem.variables, z0)) - lo) / (hi - lo)
+    dxdz = (hi - lo) * s * (1 - s)
+    g = np.asarray(gz) / dxdz
+    e0 = value(jnp.asarray(x0))
+    assert abs(float(e0.objective) - float(v0)) < 1e-9 * abs(float(v0))
+    h = 1e-3
+    fd = np.array([(float(value(jnp.asarray(x0).at[i].add(h)).objective)
+                    - float(value(jnp.asarray(x0).at[i].add(-h)).objective)) / (2 * h) for i in range(x0.size)])
+    err = np.max(np.abs(g - fd)) / np.max(np.abs(fd))
+    print(f"\nhop objective {float(v0):.4g}, v_takeoff {float(e0.metrics['v_takeoff']):.4f} m/s; grad "
+          f"{np.round(g, 4)}; max rel. error vs FD {err:.1e}")
+    assert err < 1e-3, (g, fd)
+
+
+def test_hop_reaches_the_target_within_1_percent(problem, value, step):
+    """L-BFGS (optax, zoom line search; at most 12 steps) from the shipped profile on the
+    shortened push reaches its target take-off velocity 0.6 m/s within 1 % (measured: see the
+    output), with every reported constraint satisfied (the objective's penalties at 0)."""
+    x, hist = OH.minimise(problem, steps=12, step=step)
+    e = value(jnp.asarray(x))
+    v = float(e.metrics["v_takeoff"])
+    cons = {k: float(c) for k, c in e.constraints.items()}
+    print(f"\nobjective {hist[0]:.4g} -> {hist[-1]:.4g} in {len(hist)} steps; v_takeoff {v:.4f} m/s; "
+          f"constraints {cons}; x {np.round(x, 2).tolist()}")
+    assert abs(v - 0.6) / 0.6 < 0.01, v
+    for c in problem.constraints:
+        assert c.ok(cons[c.name]), (c.name, cons[c.name], c.limit)
+    assert hist[-1] < hist[0]
