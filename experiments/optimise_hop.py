@@ -33,6 +33,12 @@ def main(argv=None):
     ap.add_argument("--cem-iters", type=int, default=4)
     ap.add_argument("--cem-std", type=float, default=2.0)
     ap.add_argument("--no-verify", action="store_true")
+    ap.add_argument("--weights", default="", help="the hop terms' multipliers, e.g. capture=4,L=0.5 (traced: no recompile)")
+    ap.add_argument("--start", default="", help="comma-separated start profile (V), default the model's (scaled)")
+    ap.add_argument("--height", action="store_true",
+                    help="the hop_height objective instead (profile + springs + ankle mounts; use --main-springs)")
+    ap.add_argument("--robust", type=int, default=0, help="with --height/--targets: the robust modifier's N")
+    ap.add_argument("--robust-verify", type=int, default=200, help="perturbed whole hops in the robust verify")
     ap.add_argument("--out", default="out/optimise_hop")
     a = ap.parse_args(argv)
     import jax
@@ -46,28 +52,34 @@ def main(argv=None):
     from skippy_jax.app import skippy_run as K
 
     p = skippy_jax.load("models/skippy2d.toml", **({"springs.main_enabled": True} if a.main_springs else {}))
+    if a.height:
+        return height(a, p)
     prob = OH.build_hop(p, OH.make_variables(p, ["hop.profile"]), {"v_takeoff": 1.0}, {})
     ev = OH.hop_evaluate(p, prob.variables, {})
-    step = OH.lbfgs_step(prob, evaluate=ev)
-    value = jax.jit(ev)
+    wnames = ("v", "vx", "L", "cx", "capture", "pen", "smooth")
+    step = OH.lbfgs_step(prob, evaluate=lambda x, a: ev(x, a[0], dict(zip(wnames, a[1:]))))
+    value = jax.jit(lambda x, a: ev(x, a[0], dict(zip(wnames, a[1:]))))
+    wx = dict(kv.split("=") for kv in a.weights.split(",")) if a.weights else {}
+    wvec = [float(wx.get(n, 1.0)) for n in wnames]
     x_model = np.array([v.init for v in prob.variables])
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     device = str(jax.devices()[0].device_kind)
     results = []
     for vt in (float(v) for v in a.targets.split(",")):
-        x0 = x_model if a.no_scale else np.clip(x_model * vt, -23.5, 23.5)
+        xs = np.array([float(v) for v in a.start.split(",")]) if a.start else x_model
+        x0 = xs if a.no_scale else np.clip(xs * vt, -23.5, 23.5)
         t0 = time.time()
-        n_eval = [0]
 
         def log(k, val, x):
             print(f"  v={vt} step {k}: objective {val:.4g} ({time.time() - t0:.0f} s)", flush=True)
 
-        x, hist = OH.minimise(prob, x0, steps=a.steps, step=step, log=log, arg=vt)
+        arg = jnp.asarray([vt] + wvec)
+        x, hist = OH.minimise(prob, x0, steps=a.steps, step=step, log=log, arg=arg)
         t_opt = time.time() - t0
         x = np.round(x, 3)
-        e = value(jnp.asarray(x), vt)
-        r = {"target": vt, "main_springs": a.main_springs, "steps": len(hist), "seconds": t_opt,
+        e = value(jnp.asarray(x), arg)
+        r = {"target": vt, "weights": dict(zip(wnames, wvec)), "main_springs": a.main_springs, "steps": len(hist), "seconds": t_opt,
              "objective": [hist[0], hist[-1]], "x": x.tolist(),
              "metrics": {k: float(v) for k, v in e.metrics.items()},
              "constraints": {k: float(v) for k, v in e.constraints.items()}, "device": device}
@@ -89,6 +101,34 @@ def main(argv=None):
         print(json.dumps({k: v for k, v in r.items() if k != "x"}), flush=True)
         results.append(r)
         (out / "results.json").write_text(json.dumps(results, indent=1))
+
+
+def height(a, p):
+    """The hop_height objective from the model's design; the whole hop verified (and, with
+    --robust, the re-balance rate of --robust-verify perturbed hops)."""
+    import jax
+    import jax.numpy as jnp
+
+    from skippy_jax.optimise import core
+    from skippy_jax.optimise import hop as OH
+
+    keys = [OH.profile_key(p)] + list(OH.HEIGHT_KEYS)
+    opts = {"robust": a.robust, "robust_verify": a.robust_verify}
+    prob = OH.build_hop_height(p, OH.make_variables(p, keys, OH.height_bounds(p)), {}, opts)
+    t0 = time.time()
+    x, hist = OH.minimise(prob, steps=a.steps, log=lambda k, v, x: print(
+        f"  step {k}: objective {v:.4g} ({time.time() - t0:.0f} s)", flush=True))
+    t_opt = time.time() - t0
+    e = jax.jit(prob.evaluate)(jnp.asarray(x))
+    r = {"objective": "hop_height", "steps": len(hist), "seconds": t_opt, "history": hist,
+         "values": core.values_dict(prob.variables, x), "metrics": {k: float(v) for k, v in e.metrics.items()},
+         "constraints": {k: float(v) for k, v in e.constraints.items()}, "device": str(jax.devices()[0].device_kind)}
+    if not a.no_verify:
+        r["verified"] = prob.verify(core.with_values(p, prob.variables, x))
+    print(json.dumps(r, indent=1), flush=True)
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "height.json").write_text(json.dumps(r, indent=1))
 
 
 if __name__ == "__main__":

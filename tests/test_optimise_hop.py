@@ -103,3 +103,38 @@ def test_hop_reaches_the_target_within_1_percent(problem, value, step):
     for c in problem.constraints:
         assert c.ok(cons[c.name]), (c.name, cons[c.name], c.limit)
     assert hist[-1] < hist[0]
+
+
+def test_design_keys_reach_plant_and_controller_without_recompiling(p_short, compile_counter):
+    """hop_height's traced design keys (the ankle spring, its mounts, the main springs) reach the
+    plant (the static equilibrium's ankle angle q5: the springs' forces and the mounts' sites) and
+    the controller's model (|Gv| and Tc at that equilibrium, through apply_controller_params), in
+    one jitted function: a second design compiles nothing (CompileCounter), and its values equal
+    those of the same function on a model loaded from scratch with the edited values (a plant
+    and a controller tree rebuilt from the edited file's MJCF; float64 round-off: 1e-9)."""
+    from skippy_jax.skippy import control as SC
+    from skippy_jax.skippy import plant as SP
+
+    pm = p_short.set("springs.main_enabled", True)
+    plant, tree = SP.build_skippy_plant(pm), SC.build_controller_tree(pm)
+
+    def f(plant, tree, p):
+        gv, tc = OH.balance_margin(plant, tree, p)
+        ref = SC.reference_state(plant, p, p.hop.q10_ref)
+        return jnp.stack([gv, tc, SC.measure(plant, p, ref.d).q5, SC.measure(plant, p, ref.d).q10])
+
+    fj = jax.jit(f, static_argnums=(0, 1))
+    base = np.asarray(fj(plant, tree, pm))
+    edit = {"springs.ankle_F25": 1100.0, "kine.p8x": -0.040, "kine.p9y": -0.170, "springs.main_F25": 600.0}
+    pe = pm
+    for k, v in edit.items():
+        pe = pe.set(k, v)
+    with compile_counter as cc:
+        traced = np.asarray(fj(plant, tree, pe))
+    assert cc.compiles == 0, cc.compiles
+    pr = skippy_jax.load("models/skippy2d.toml", **{"hop.t_push": T_PUSH, "springs.main_enabled": True, **edit})
+    rebuilt = np.asarray(fj(SP.build_skippy_plant(pr), SC.build_controller_tree(pr), pr))
+    print(f"\n|Gv|, Tc, q5, q10: shipped {base}, edited (traced) {traced}, rebuilt {rebuilt}")
+    assert np.all(np.abs(traced[:3] - base[:3]) > 1e-6 * np.abs(base[:3]))  # |Gv|, Tc, q5 moved
+    assert abs(traced[3] - base[3]) > 1e-7  # the nut: the main springs deflect by another amount
+    np.testing.assert_allclose(traced, rebuilt, rtol=1e-9, atol=1e-12)

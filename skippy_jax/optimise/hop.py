@@ -148,15 +148,19 @@ def push_features(plant: SP.SkippyPlant, p: Params, profile, d0, t_push: float, 
 
 # the scales of the objective's terms: a term is 1 when its quantity is this far from its aim
 SCALES = {"v": 0.005,  # relative take-off velocity error (0.5 %: the goal is 1 %)
-          "vx": 0.05,  # m/s horizontal CoM velocity in flight
-          "L": 0.02,  # kg m^2/s angular momentum about the CoM (~0.1 rad/s of the whole robot)
+          "vx": 0.2,  # m/s horizontal CoM velocity in flight
+          "L": 0.1,  # kg m^2/s angular momentum about the CoM (~0.5 rad/s of the whole robot)
           "cx": 0.01,  # m: the CoM's offset from the toe at the predicted touchdown
+          "capture": 0.005,  # m: that offset plus vx T_CAPTURE (where the CoM heads after the touchdown)
           "toe": 1e-4,  # m: the toe above -margin during the push (rms)
           "lift": 1e-3,  # m: the toe below 2 mm 10 ms after the push
           "i": 1.0,  # A: rms current over the limit
           "q10": 1e-3,  # m: the hip inside its stops less the margin
           "smooth": 20.0}  # V: neighbouring samples' differences (a weak regulariser)
 W_PENALTY = 10.0  # weight of the constraints' penalties
+# s: the time scale of the capture offset cx_td + vx T (the CoM's drift after the touchdown over
+# about one toppling time constant: Skippy's Tc is 0.2-0.3 s at the reference, `skippy info`)
+T_CAPTURE = 0.2
 Q10_MARGIN = 2e-3  # m: the hip kept this far inside its stops through the push
 LIFT_HEIGHT = 2e-3  # m: the toe this high 10 ms after the push (lift-off right after it)
 
@@ -179,8 +183,14 @@ def hop_terms(f: PushFeatures, p: Params, profile, t_push: float, v_target=None,
     scaled misses of the take-off velocity (when ``v_target`` is given), of vx, L and the predicted
     touchdown offset, the constraints' quadratic penalties (``W_PENALTY``) and a weak smoothness
     term on the profile. ``weights``: multipliers of the terms by name (``v``, ``vx``, ``L``,
-    ``cx``, ``pen``, ``smooth``)."""
-    w = {"v": 1.0, "vx": 1.0, "L": 1.0, "cx": 1.0, "pen": 1.0, "smooth": 1.0, **(weights or {})}
+    ``cx``, ``capture``, ``pen``, ``smooth``; traced values allowed).
+
+    Measured on the shipped rigid profile (it lands and re-balances): vx 0.165 m/s, L 0.25 kg
+    m^2/s, predicted cx_td -1.9 cm (capture +1.4 cm); an optimum of vx, L and cx_td alone (scales
+    0.05, 0.02, 0.01) took off at 0.997 m/s with L 0.024 but cx_td +3.1 cm (measured at the
+    touchdown +2.6 cm) and fell after the landing: the capture term (where the CoM heads after
+    the touchdown) is what the landing needs most."""
+    w = {"v": 1.0, "vx": 1.0, "L": 1.0, "cx": 1.0, "capture": 1.0, "pen": 1.0, "smooth": 1.0, **(weights or {})}
     S = SCALES
     k = p.kine
     relu = lambda x: jnp.maximum(0.0, x)  # noqa: E731
@@ -192,9 +202,10 @@ def hop_terms(f: PushFeatures, p: Params, profile, t_push: float, v_target=None,
            + jnp.sum((relu(jnp.abs(profile) - p.motor.battery) / 0.1) ** 2))
     J = (w["vx"] * (f.vx_after / S["vx"]) ** 2 + w["L"] * (f.L_after / S["L"]) ** 2
          + w["cx"] * (f.cx_td / S["cx"]) ** 2 + w["pen"] * W_PENALTY * pen
+         + w["capture"] * ((f.cx_td + f.vx_after * T_CAPTURE) / S["capture"]) ** 2
          + w["smooth"] * jnp.mean((jnp.diff(profile) / S["smooth"]) ** 2))
     metrics = {"v_takeoff": f.v_takeoff, "vx_after": f.vx_after, "L_after": f.L_after, "cx_touchdown_pred": f.cx_td,
-               "apex_pred": f.apex, "energy_push": f.energy, "work_push": f.work, "penalty": pen}
+               "capture_pred": f.cx_td + f.vx_after * T_CAPTURE, "apex_pred": f.apex, "energy_push": f.energy, "work_push": f.work, "penalty": pen}
     if v_target is not None:
         e = (f.v_takeoff - v_target) / v_target
         J = J + w["v"] * (e / S["v"]) ** 2
@@ -294,14 +305,14 @@ def _push_setup(p: Params, options):
 
 
 def hop_evaluate(p: Params, variables, options):
-    """``evaluate(x, v_target) -> Evaluation`` of the ``hop`` objective with the target traced
+    """``evaluate(x, v_target, weights=None) -> Evaluation`` of the ``hop`` objective with the
+    target and the terms' weights (:func:`hop_terms`) traced
     (``variables`` already mapped: :func:`build_hop`): one compile serves every target (a sweep
     of targets, or targets batched by ``jax.vmap``)."""
     plant, t_push, t_after = _push_setup(p, options)
     key = profile_key(p).split(".")[1]
-    weights = options.get("weights")
 
-    def evaluate(x, v_target):
+    def evaluate(x, v_target, weights=None):
         px = core.with_values(p, variables, x)
         prof = getattr(px.hop, key)
         ref = SC.reference_state(plant, px, px.hop.q10_ref)
@@ -338,7 +349,8 @@ def build_hop(p: Params, variables, targets, options) -> core.Problem:
     ev = hop_evaluate(p, variables, options)
     t_push = round(float(np.asarray(p.hop.t_push)), 6)
     t_after = float(options.get("t_after", 0.03))
-    prob = core.Problem(name="hop", variables=variables, evaluate=lambda x: ev(x, v_target),
+    weights = options.get("weights")
+    prob = core.Problem(name="hop", variables=variables, evaluate=lambda x: ev(x, v_target, weights),
                         constraints=_hop_constraints(p),
                         verify=lambda pd: verify_hop(pd, v_target), grad_mode="forward",
                         notes=f"take-off {v_target} m/s through the push (t_push {t_push} s, window {t_after} s)")
