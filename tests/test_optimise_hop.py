@@ -62,7 +62,7 @@ def test_cem_names_resolve_from_skippy_hop():
 
 
 def test_hop_gradient_matches_central_differences(problem, value, step):
-    """The gradient the optimiser uses (L-BFGS's first step: forward-mode Jacobian of the
+    """The gradient the optimiser uses (:func:`OH.lbfgs_step`'s: a forward-mode Jacobian of the
     objective through the push, with respect to the unbounded z, x = lo + (hi - lo) sigmoid(z))
     against central differences of the objective's value in x (h = 1e-3 V), chained by dx/dz.
     The toe stays down through the push (no contact switch: smooth), but the window after the
@@ -72,8 +72,7 @@ def test_hop_gradient_matches_central_differences(problem, value, step):
     component (the brief's); FD truncation at h = 1e-3 V is ~1e-6 relative (measured below)."""
     x0 = np.array([v.init for v in problem.variables])
     z0 = jnp.asarray(OH.to_unbounded(problem.variables, x0))
-    _, init = step
-    _, _, v0, gz = step[0](z0, init(z0), jnp.asarray(0.0))
+    v0, gz = step[0](z0, jnp.asarray(0.0))
     lo, hi = OH._bounds(problem.variables)
     s = (np.asarray(OH.to_bounded(problem.variables, z0)) - lo) / (hi - lo)
     dxdz = (hi - lo) * s * (1 - s)
@@ -90,7 +89,7 @@ def test_hop_gradient_matches_central_differences(problem, value, step):
 
 
 def test_hop_reaches_the_target_within_1_percent(problem, value, step):
-    """L-BFGS (optax, zoom line search; at most 12 steps) from the shipped profile on the
+    """L-BFGS (optax, backtracking line search; at most 12 steps) from the shipped profile on the
     shortened push reaches its target take-off velocity 0.6 m/s within 1 % (measured: see the
     output), with every reported constraint satisfied (the objective's penalties at 0)."""
     x, hist = OH.minimise(problem, steps=12, step=step)

@@ -480,49 +480,58 @@ def to_bounded(variables, z):
 
 
 def lbfgs_step(problem: core.Problem, scalar=None, evaluate=None):
-    """A jitted ``step(z, state, a) -> (z, state, value, grad_z)`` of ``optax.lbfgs`` (zoom line
-    search) on ``scalar(evaluate(to_bounded(z), a))`` (default ``problem.evaluate(x)``, ``a``
-    unused, and the objective), the gradient by forward mode where ``problem.grad_mode`` says so
-    (:func:`core.reverse_via_forward`). ``a``: a traced argument (a target), so that one compile
-    serves many. Returns (step, init(z) -> state)."""
+    """``optax.lbfgs`` with a backtracking (Armijo) line search on ``scalar(evaluate(to_bounded(z),
+    a))`` (default ``problem.evaluate(x)``, ``a`` unused, and the objective). Returns
+    (``vg(z, a) -> (value, grad_z)``, ``step(z, state, a, value, grad) -> (z, state)``,
+    ``init(z) -> state``), each jitted: the gradient (forward mode where ``problem.grad_mode``
+    says so: one ``jax.jacfwd`` with the value as its aux) is one compile and the update with its
+    line search (values only) another, so the push is compiled twice, not three times as with
+    the zoom line search (whose value-and-gradient calls put the Jacobian inside the update too;
+    measured on the 2 shared CPU cores: ~400 s to compile). ``a``: a traced argument (a target,
+    weights), so that one compile serves many."""
     import optax
 
     scalar = scalar or (lambda e: e.objective)
     evaluate = evaluate or (lambda x, a: problem.evaluate(x))
-    ev = core.reverse_via_forward(evaluate) if problem.grad_mode == "forward" else evaluate
-    opt = optax.lbfgs()
+    f = lambda z, a: scalar(evaluate(to_bounded(problem.variables, z), a))  # noqa: E731
+    if problem.grad_mode == "forward":
+        def vg(z, a):
+            g, v = jax.jacfwd(lambda z: (lambda o: (o, o))(f(z, a)), has_aux=True)(z)
+            return v, g
+    else:
+        vg = jax.value_and_grad(f)
+    opt = optax.lbfgs(linesearch=optax.scale_by_backtracking_linesearch(max_backtracking_steps=20))
 
     @jax.jit
-    def step(z, state, a):
-        f = lambda z: scalar(ev(to_bounded(problem.variables, z), a))  # noqa: E731
-        v, g = optax.value_and_grad_from_state(f)(z, state=state)
-        u, state = opt.update(g, state, z, value=v, grad=g, value_fn=f)
-        return optax.apply_updates(z, u), state, v, g
+    def step(z, state, a, v, g):
+        u, state = opt.update(g, state, z, value=v, grad=g, value_fn=lambda z: f(z, a))
+        return optax.apply_updates(z, u), state
 
-    return step, opt.init
+    return jax.jit(vg), step, opt.init
 
 
 def minimise(problem: core.Problem, x0=None, steps: int = 30, rtol: float = 1e-6, step=None, log=None,
              arg=0.0):
-    """L-BFGS from ``x0`` (default the variables' starts) for at most ``steps``, stopping when the
-    objective changes by less than ``rtol`` relative in a step. Returns (x, history of
-    objective values); ``step``: a :func:`lbfgs_step` to reuse (one compile), ``arg`` its traced
-    argument."""
+    """L-BFGS (:func:`lbfgs_step`) from ``x0`` (default the variables' starts) for at most
+    ``steps``, stopping when the objective changes by less than ``rtol`` relative in a step.
+    Returns (x, objective values: one per step and the final one); ``step``: a
+    :func:`lbfgs_step` to reuse (compiled once), ``arg`` its traced argument."""
     x0 = np.array([v.init for v in problem.variables]) if x0 is None else np.asarray(x0, float)
-    step, init = step or lbfgs_step(problem)
+    vg, upd, init = step or lbfgs_step(problem)
     z = jnp.asarray(to_unbounded(problem.variables, x0))
     state = init(z)
     a = jnp.asarray(arg, float)
     hist = []
-    for k in range(steps):
-        z, state, v, g = step(z, state, a)
+    for k in range(steps + 1):
+        v, g = vg(z, a)
         hist.append(float(v))
         if log is not None:
             log(k, float(v), np.asarray(to_bounded(problem.variables, z)))
-        if not np.isfinite(float(v)):
+        if not np.isfinite(float(v)) or k == steps:
             break
         if k > 0 and abs(hist[-2] - hist[-1]) <= rtol * max(abs(hist[-1]), 1e-12):
             break
+        z, state = upd(z, state, a, v, g)
     return np.asarray(to_bounded(problem.variables, z)), hist
 
 
@@ -643,30 +652,31 @@ def pareto(p: Params, objectives=("hop_height", "balance_margin"), weights=None,
         es = [pr.evaluate(x) for pr in probs]
         return jnp.stack([e.objective for e in es]), [e.metrics for e in es]
 
-    ev = core.reverse_via_forward(all_eval)
     x0 = np.array([v.init for v in variables])
     J0 = np.abs(np.asarray(jax.jit(lambda x: all_eval(x)[0])(jnp.asarray(x0))))
     scale = jnp.asarray(np.maximum(J0, 1e-6))
     W = np.asarray(weights if weights is not None else
                    [(1 - a, a) for a in np.linspace(0.0, 1.0, 5)], float).reshape(-1, len(objectives))
-    opt = optax.lbfgs()
+    opt = optax.lbfgs(linesearch=optax.scale_by_backtracking_linesearch(max_backtracking_steps=20))
 
     def f(z, w):
-        J, _ = ev(to_bounded(variables, z))
-        return jnp.sum(w * J / scale)
+        return jnp.sum(w * all_eval(to_bounded(variables, z))[0] / scale)
 
-    def one(z, state, w):
-        fw = lambda z: f(z, w)  # noqa: E731
-        v, g = optax.value_and_grad_from_state(fw)(z, state=state)
-        u, state = opt.update(g, state, z, value=v, grad=g, value_fn=fw)
-        return optax.apply_updates(z, u), state, v
+    def vg(z, w):  # forward mode: few variables through the push
+        g, v = jax.jacfwd(lambda z: (lambda o: (o, o))(f(z, w)), has_aux=True)(z)
+        return v, g
 
-    step = jax.jit(jax.vmap(one))
+    def upd(z, state, w, v, g):
+        u, state = opt.update(g, state, z, value=v, grad=g, value_fn=lambda z: f(z, w))
+        return optax.apply_updates(z, u), state
+
+    vg_b, upd_b = jax.jit(jax.vmap(vg)), jax.jit(jax.vmap(upd))
     z = jnp.asarray(np.tile(to_unbounded(variables, x0), (W.shape[0], 1)))
     state = jax.vmap(opt.init)(z)
     Wj = jnp.asarray(W)
     for _ in range(steps):
-        z, state, v = step(z, state, Wj)
+        v, g = vg_b(z, Wj)
+        z, state = upd_b(z, state, Wj, v, g)
     X = np.asarray(jax.vmap(lambda z: to_bounded(variables, z))(z))
     Js, mets = jax.jit(jax.vmap(all_eval))(jnp.asarray(X))
     out = []
