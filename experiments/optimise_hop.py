@@ -39,6 +39,8 @@ def main(argv=None):
                     help="the hop_height objective instead (profile + springs + ankle mounts; use --main-springs)")
     ap.add_argument("--robust", type=int, default=0, help="with --height/--targets: the robust modifier's N")
     ap.add_argument("--robust-verify", type=int, default=200, help="perturbed whole hops in the robust verify")
+    ap.add_argument("--pareto", type=int, default=0,
+                    help="the hop_height / balance_margin front with this many weights (optimise.hop.pareto)")
     ap.add_argument("--out", default="out/optimise_hop")
     a = ap.parse_args(argv)
     import jax
@@ -54,13 +56,20 @@ def main(argv=None):
     p = skippy_jax.load("models/skippy2d.toml", **({"springs.main_enabled": True} if a.main_springs else {}))
     if a.height:
         return height(a, p)
+    if a.pareto:
+        return front(a, p)
     prob = OH.build_hop(p, OH.make_variables(p, ["hop.profile"]), {"v_takeoff": 1.0}, {})
     ev = OH.hop_evaluate(p, prob.variables, {})
-    wnames = ("v", "vx", "L", "cx", "capture", "pen", "smooth")
-    step = OH.lbfgs_step(prob, evaluate=lambda x, a: ev(x, a[0], dict(zip(wnames, a[1:]))))
-    value = jax.jit(lambda x, a: ev(x, a[0], dict(zip(wnames, a[1:]))))
+    wnames = ("v", "vx", "L", "cx", "capture", "pen", "smooth", "prox")
+    nw = len(wnames)
+
+    def ev_a(x, a):  # a = [target, weights..., anchor profile...]: all traced, one compile
+        return ev(x, a[0], dict(zip(wnames, a[1:1 + nw])), a[1 + nw:])
+
+    step = OH.lbfgs_step(prob, evaluate=ev_a)
+    value = jax.jit(ev_a)
     wx = dict(kv.split("=") for kv in a.weights.split(",")) if a.weights else {}
-    wvec = [float(wx.get(n, 1.0)) for n in wnames]
+    wvec = [float(wx.get(n, 0.0 if n == "prox" else 1.0)) for n in wnames]
     x_model = np.array([v.init for v in prob.variables])
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -74,7 +83,7 @@ def main(argv=None):
         def log(k, val, x):
             print(f"  v={vt} step {k}: objective {val:.4g} ({time.time() - t0:.0f} s)", flush=True)
 
-        arg = jnp.asarray([vt] + wvec)
+        arg = jnp.asarray([vt] + wvec + list(x0))  # the proximity term's anchor: the start
         x, hist = OH.minimise(prob, x0, steps=a.steps, step=step, log=log, arg=arg)
         t_opt = time.time() - t0
         x = np.round(x, 3)
@@ -129,6 +138,39 @@ def height(a, p):
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "height.json").write_text(json.dumps(r, indent=1))
+
+
+def front(a, p):
+    """optimise.hop.pareto with --pareto weights from (1, 0) to (0, 1); writes DIR/front.csv and
+    DIR/front.png (one design.toml per point is the runner's --pareto: core.with_values on x)."""
+    import jax
+
+    from skippy_jax.optimise import hop as OH
+
+    W = [(1 - t, t) for t in np.linspace(0.0, 1.0, a.pareto)]
+    t0 = time.time()
+    pts = OH.pareto(p, weights=W, steps=a.steps)
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    keys = sorted(pts[0][2])
+    rows = ["w_hop_height,w_balance_margin," + ",".join(keys)]
+    for w, x, m in pts:
+        rows.append(",".join(f"{v:.6g}" for v in list(w) + [m[k] for k in keys]))
+    (out / "front.csv").write_text("\n".join(rows) + "\n")
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6, 4.5), dpi=110)
+    ax = fig.subplots()
+    ax.plot([m["hop_height"] * 100 for _, _, m in pts], [m["balance_margin"] * 1e3 for _, _, m in pts], "o-")
+    for w, _, m in pts:
+        ax.annotate(f"w={w[0]:.2f}", (m["hop_height"] * 100, m["balance_margin"] * 1e3), fontsize=7)
+    ax.set_xlabel("predicted CoM apex above standing [cm]")
+    ax.set_ylabel("balance margin |Gv| [mm/m]")
+    ax.set_title(f"hop_height vs balance_margin ({time.time() - t0:.0f} s, {jax.devices()[0].device_kind})")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out / "front.png")
+    print("\n".join(rows))
 
 
 if __name__ == "__main__":

@@ -156,7 +156,8 @@ SCALES = {"v": 0.005,  # relative take-off velocity error (0.5 %: the goal is 1 
           "lift": 1e-3,  # m: the toe below 2 mm 10 ms after the push
           "i": 1.0,  # A: rms current over the limit
           "q10": 1e-3,  # m: the hip inside its stops less the margin
-          "smooth": 20.0}  # V: neighbouring samples' differences (a weak regulariser)
+          "smooth": 20.0,  # V: neighbouring samples' differences (a weak regulariser)
+          "prox": 1.0}  # V: rms distance of the profile from its anchor (the start: a profile that lands)
 W_PENALTY = 10.0  # weight of the constraints' penalties
 # s: the time scale of the capture offset cx_td + vx T (the CoM's drift after the touchdown over
 # about one toppling time constant: Skippy's Tc is 0.2-0.3 s at the reference, `skippy info`)
@@ -178,7 +179,7 @@ def _hop_constraints(p: Params) -> tuple[core.Constraint, ...]:
 HOP_CONSTRAINTS = ("max_abs_voltage", "max_current", "toe_height_push", "toe_height_10ms", "q10_low", "q10_high")
 
 
-def hop_terms(f: PushFeatures, p: Params, profile, t_push: float, v_target=None, weights=None):
+def hop_terms(f: PushFeatures, p: Params, profile, t_push: float, v_target=None, weights=None, anchor=None):
     """(objective, metrics, constraints) of one push's features (:data:`SCALES`): the squared
     scaled misses of the take-off velocity (when ``v_target`` is given), of vx, L and the predicted
     touchdown offset, the constraints' quadratic penalties (``W_PENALTY``) and a weak smoothness
@@ -190,7 +191,8 @@ def hop_terms(f: PushFeatures, p: Params, profile, t_push: float, v_target=None,
     0.05, 0.02, 0.01) took off at 0.997 m/s with L 0.024 but cx_td +3.1 cm (measured at the
     touchdown +2.6 cm) and fell after the landing: the capture term (where the CoM heads after
     the touchdown) is what the landing needs most."""
-    w = {"v": 1.0, "vx": 1.0, "L": 1.0, "cx": 1.0, "capture": 1.0, "pen": 1.0, "smooth": 1.0, **(weights or {})}
+    w = {"v": 1.0, "vx": 1.0, "L": 1.0, "cx": 1.0, "capture": 1.0, "pen": 1.0, "smooth": 1.0, "prox": 0.0,
+         **(weights or {})}
     S = SCALES
     k = p.kine
     relu = lambda x: jnp.maximum(0.0, x)  # noqa: E731
@@ -203,6 +205,7 @@ def hop_terms(f: PushFeatures, p: Params, profile, t_push: float, v_target=None,
     J = (w["vx"] * (f.vx_after / S["vx"]) ** 2 + w["L"] * (f.L_after / S["L"]) ** 2
          + w["cx"] * (f.cx_td / S["cx"]) ** 2 + w["pen"] * W_PENALTY * pen
          + w["capture"] * ((f.cx_td + f.vx_after * T_CAPTURE) / S["capture"]) ** 2
+         + (0.0 if anchor is None else w["prox"] * jnp.mean(((profile - anchor) / S["prox"]) ** 2))
          + w["smooth"] * jnp.mean((jnp.diff(profile) / S["smooth"]) ** 2))
     metrics = {"v_takeoff": f.v_takeoff, "vx_after": f.vx_after, "L_after": f.L_after, "cx_touchdown_pred": f.cx_td,
                "capture_pred": f.cx_td + f.vx_after * T_CAPTURE, "apex_pred": f.apex, "energy_push": f.energy, "work_push": f.work, "penalty": pen}
@@ -305,19 +308,22 @@ def _push_setup(p: Params, options):
 
 
 def hop_evaluate(p: Params, variables, options):
-    """``evaluate(x, v_target, weights=None) -> Evaluation`` of the ``hop`` objective with the
-    target and the terms' weights (:func:`hop_terms`) traced
+    """``evaluate(x, v_target, weights=None, anchor=None) -> Evaluation`` of the ``hop`` objective
+    with the target, the terms' weights (:func:`hop_terms`) and the proximity term's anchor
+    profile (V, (K,); default the model's) traced
     (``variables`` already mapped: :func:`build_hop`): one compile serves every target (a sweep
     of targets, or targets batched by ``jax.vmap``)."""
     plant, t_push, t_after = _push_setup(p, options)
     key = profile_key(p).split(".")[1]
 
-    def evaluate(x, v_target, weights=None):
+    def evaluate(x, v_target, weights=None, anchor=None):
         px = core.with_values(p, variables, x)
         prof = getattr(px.hop, key)
+        if anchor is None:  # the model's profile
+            anchor = jnp.asarray(getattr(p.hop, key))
         ref = SC.reference_state(plant, px, px.hop.q10_ref)
         f = push_features(plant, px, prof, ref.d, t_push, t_after)
-        J, met, cons = hop_terms(f, px, prof, t_push, v_target, weights)
+        J, met, cons = hop_terms(f, px, prof, t_push, v_target, weights, anchor)
         return core.Evaluation(objective=J, metrics=met, constraints=cons)
 
     return evaluate
@@ -480,58 +486,53 @@ def to_bounded(variables, z):
 
 
 def lbfgs_step(problem: core.Problem, scalar=None, evaluate=None):
-    """``optax.lbfgs`` with a backtracking (Armijo) line search on ``scalar(evaluate(to_bounded(z),
-    a))`` (default ``problem.evaluate(x)``, ``a`` unused, and the objective). Returns
-    (``vg(z, a) -> (value, grad_z)``, ``step(z, state, a, value, grad) -> (z, state)``,
-    ``init(z) -> state``), each jitted: the gradient (forward mode where ``problem.grad_mode``
-    says so: one ``jax.jacfwd`` with the value as its aux) is one compile and the update with its
-    line search (values only) another, so the push is compiled twice, not three times as with
-    the zoom line search (whose value-and-gradient calls put the Jacobian inside the update too;
-    measured on the 2 shared CPU cores: ~400 s to compile). ``a``: a traced argument (a target,
-    weights), so that one compile serves many."""
+    """A jitted ``step(z, state, a) -> (z, state, value, grad_z)`` of ``optax.lbfgs`` (zoom line
+    search) on ``scalar(evaluate(to_bounded(z), a))`` (default ``problem.evaluate(x)``, ``a``
+    unused, and the objective), the gradient by forward mode where ``problem.grad_mode`` says so
+    (:func:`core.reverse_via_forward`). ``a``: a traced argument (a target, weights), so that one
+    compile serves many. Returns (step, init(z) -> state). Measured on the shared 2-core CPU: the
+    step compiles in ~240-400 s (the push's Jacobian twice: the first value-and-gradient and the
+    line search's); a backtracking (Armijo) line search compiles faster but stalled on the hop
+    objective (an objective that rose and stayed at 66 where zoom reached 15 in 25 steps)."""
     import optax
 
     scalar = scalar or (lambda e: e.objective)
     evaluate = evaluate or (lambda x, a: problem.evaluate(x))
-    f = lambda z, a: scalar(evaluate(to_bounded(problem.variables, z), a))  # noqa: E731
-    if problem.grad_mode == "forward":
-        def vg(z, a):
-            g, v = jax.jacfwd(lambda z: (lambda o: (o, o))(f(z, a)), has_aux=True)(z)
-            return v, g
-    else:
-        vg = jax.value_and_grad(f)
-    opt = optax.lbfgs(linesearch=optax.scale_by_backtracking_linesearch(max_backtracking_steps=20))
+    ev = core.reverse_via_forward(evaluate) if problem.grad_mode == "forward" else evaluate
+    opt = optax.lbfgs()
 
     @jax.jit
-    def step(z, state, a, v, g):
-        u, state = opt.update(g, state, z, value=v, grad=g, value_fn=lambda z: f(z, a))
-        return optax.apply_updates(z, u), state
+    def step(z, state, a):
+        f = lambda z: scalar(ev(to_bounded(problem.variables, z), a))  # noqa: E731
+        v, g = optax.value_and_grad_from_state(f)(z, state=state)
+        u, state = opt.update(g, state, z, value=v, grad=g, value_fn=f)
+        return optax.apply_updates(z, u), state, v, g
 
-    return jax.jit(vg), step, opt.init
+    return step, opt.init
 
 
 def minimise(problem: core.Problem, x0=None, steps: int = 30, rtol: float = 1e-6, step=None, log=None,
              arg=0.0):
-    """L-BFGS (:func:`lbfgs_step`) from ``x0`` (default the variables' starts) for at most
-    ``steps``, stopping when the objective changes by less than ``rtol`` relative in a step.
-    Returns (x, objective values: one per step and the final one); ``step``: a
-    :func:`lbfgs_step` to reuse (compiled once), ``arg`` its traced argument."""
+    """L-BFGS from ``x0`` (default the variables' starts) for at most ``steps``, stopping when the
+    objective changes by less than ``rtol`` relative in a step. Returns (x, history of
+    objective values, each at the step's start); ``step``: a :func:`lbfgs_step` to reuse (one
+    compile), ``arg`` its traced argument."""
     x0 = np.array([v.init for v in problem.variables]) if x0 is None else np.asarray(x0, float)
-    vg, upd, init = step or lbfgs_step(problem)
+    step, init = step or lbfgs_step(problem)
     z = jnp.asarray(to_unbounded(problem.variables, x0))
     state = init(z)
-    a = jnp.asarray(arg, float)
+    a = jax.tree_util.tree_map(lambda v: jnp.asarray(v, float), arg)
     hist = []
-    for k in range(steps + 1):
-        v, g = vg(z, a)
+    for k in range(steps):
+        z_new, state, v, g = step(z, state, a)
         hist.append(float(v))
         if log is not None:
             log(k, float(v), np.asarray(to_bounded(problem.variables, z)))
-        if not np.isfinite(float(v)) or k == steps:
+        if not np.isfinite(float(v)):
             break
+        z = z_new
         if k > 0 and abs(hist[-2] - hist[-1]) <= rtol * max(abs(hist[-1]), 1e-12):
             break
-        z, state = upd(z, state, a, v, g)
     return np.asarray(to_bounded(problem.variables, z)), hist
 
 
