@@ -118,14 +118,14 @@ def test_design_keys_reach_plant_and_controller_without_recompiling(p_short, com
     one jitted function: a second design compiles nothing (CompileCounter), and its values equal
     those of the same function on a model loaded from scratch with the edited values (a plant
     and a controller tree rebuilt from the edited file's MJCF; float64 round-off: 1e-9)."""
+    from skippy_jax.app import skippy_run as K
     from skippy_jax.skippy import control as SC
-    from skippy_jax.skippy import plant as SP
 
     pm = p_short.set("springs.main_enabled", True)
-    plant, tree = SP.build_skippy_plant(pm), SC.build_controller_tree(pm)
+    plant, tree = K._models(pm)  # the controller tree hashed by its MJCF text (a static argument)
 
     def f(plant, tree, p):
-        gv, tc = OH.balance_margin(plant, tree, p)
+        gv, tc = OH.balance_margin(plant, tree.obj, p)
         ref = SC.reference_state(plant, p, p.hop.q10_ref)
         return jnp.stack([gv, tc, SC.measure(plant, p, ref.d).q5, SC.measure(plant, p, ref.d).q10])
 
@@ -139,7 +139,7 @@ def test_design_keys_reach_plant_and_controller_without_recompiling(p_short, com
         traced = np.asarray(fj(plant, tree, pe))
     assert cc.compiles == 0, cc.compiles
     pr = skippy_jax.load("models/skippy2d.toml", **{"hop.t_push": T_PUSH, "springs.main_enabled": True, **edit})
-    rebuilt = np.asarray(fj(SP.build_skippy_plant(pr), SC.build_controller_tree(pr), pr))
+    rebuilt = np.asarray(fj(*K._models(pr), pr))
     print(f"\n|Gv|, Tc, q5, q10: shipped {base}, edited (traced) {traced}, rebuilt {rebuilt}")
     assert np.all(np.abs(traced[:3] - base[:3]) > 1e-6 * np.abs(base[:3]))  # |Gv|, Tc, q5 moved
     assert abs(traced[3] - base[3]) > 1e-7  # the nut: the main springs deflect by another amount
