@@ -22,7 +22,6 @@ import numpy as np
 import pytest
 
 import skippy_jax
-from skippy_jax.optimise import core
 from skippy_jax.optimise import hop as OH
 
 T_PUSH = 0.12
@@ -36,10 +35,11 @@ def p_short():
 
 @pytest.fixture(scope="module")
 def problem(p_short):
-    """The hop problem on the shortened push; target 0.6 m/s (the shipped profile compressed into
-    0.12 s gives ~0.55 m/s, measured in the tests' output)."""
+    """The hop problem on the shortened push with the landing's-start terms on (OH.LANDING_WEIGHTS:
+    vx, L, the predicted touchdown and capture offsets; the proximity term off); target 0.6 m/s
+    (the shipped profile compressed into 0.12 s gives 0.617 m/s, measured in the output)."""
     return OH.build_hop(p_short, OH.make_variables(p_short, ["hop.profile"]), {"v_takeoff": 0.6},
-                        {"t_after": T_AFTER})
+                        {"t_after": T_AFTER, "weights": OH.LANDING_WEIGHTS})
 
 
 @pytest.fixture(scope="module")

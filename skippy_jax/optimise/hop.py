@@ -26,6 +26,13 @@ The landing itself is not on the gradient path (it is event-driven: the touchdow
 landing phase, the controller's restart): ``verify`` reruns the whole hop at full fidelity
 (:func:`skippy_jax.app.skippy_run.run_hop`, 6 s, 5 ms IMU latency, the model's landing gains) and
 says whether it landed and re-balanced within the limits.
+
+Measured (README "Co-design"): the take-off reaches every target from 0.6 to 1.4 m/s within 1 %
+in the full-fidelity rerun, within the battery and the 30 A limit (binding at 1.4 m/s); none of
+those hops re-balanced after the landing, with or without the landing's-start terms (the
+predicted touchdown offset matched the measured one to 0.5 cm, but was no guide to a landing that
+re-balances). The landing needs the whole hop: the CEM (:mod:`skippy_jax.optimise.cem`) or a
+gradient through it (not done).
 """
 
 from __future__ import annotations
@@ -159,6 +166,13 @@ SCALES = {"v": 0.005,  # relative take-off velocity error (0.5 %: the goal is 1 
           "smooth": 20.0,  # V: neighbouring samples' differences (a weak regulariser)
           "prox": 1.0}  # V: rms distance of the profile from its anchor (the start: a profile that lands)
 W_PENALTY = 10.0  # weight of the constraints' penalties
+# the hop objective's default term weights (hop_terms): the take-off, the limits and a proximity
+# to the start (the model's profile, a hop that lands); the landing's-start terms (vx, L, cx,
+# capture) off. Measured (README, rigid links): with these the take-off came within 1 % of every
+# target from 0.6 to 1.4 m/s; with the landing terms on it came within 0.3 % at 1 m/s; neither
+# optimum re-balanced after the landing.
+DEFAULT_WEIGHTS = {"vx": 0.0, "L": 0.0, "cx": 0.0, "capture": 0.0, "prox": 1.0}
+LANDING_WEIGHTS = {"vx": 1.0, "L": 1.0, "cx": 1.0, "capture": 1.0, "prox": 0.0}
 # s: the time scale of the capture offset cx_td + vx T (the CoM's drift after the touchdown over
 # about one toppling time constant: Skippy's Tc is 0.2-0.3 s at the reference, `skippy info`)
 T_CAPTURE = 0.2
@@ -340,7 +354,8 @@ def build_hop(p: Params, variables, targets, options) -> core.Problem:
     during the push: varied, they are refused here (their search is the CEM's,
     :func:`skippy_jax.optimise.cem.search_profile` with ``landing_gains=True``).
     ``options``: ``t_after`` (s, the window after the push, default 0.03), ``weights`` (the
-    terms' multipliers, :func:`hop_terms`), ``robust``/``seed`` (:func:`robust_problem`)."""
+    terms' multipliers over :data:`DEFAULT_WEIGHTS`, :func:`hop_terms`; :data:`LANDING_WEIGHTS`
+    turns the landing's-start terms on), ``robust``/``seed`` (:func:`_maybe_robust`)."""
     from skippy_jax.params import ParamError
 
     variables = _remap_profile(p, variables)
@@ -355,7 +370,7 @@ def build_hop(p: Params, variables, targets, options) -> core.Problem:
     ev = hop_evaluate(p, variables, options)
     t_push = round(float(np.asarray(p.hop.t_push)), 6)
     t_after = float(options.get("t_after", 0.03))
-    weights = options.get("weights")
+    weights = {**DEFAULT_WEIGHTS, **(options.get("weights") or {})}
     prob = core.Problem(name="hop", variables=variables, evaluate=lambda x: ev(x, v_target, weights),
                         constraints=_hop_constraints(p),
                         verify=lambda pd: verify_hop(pd, v_target), grad_mode="forward",
