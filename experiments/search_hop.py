@@ -84,10 +84,10 @@ def main(argv=None):
               f"({time.time() - t0:.0f} s)\n  best {np.round(x, 4).tolist()}", flush=True)
 
     x, m, hist = cem.search_profile(plant, tree, p, mean, std, n_samples=a.samples,
-                                  n_elite=a.elite, iters=a.iters, seed=a.seed, config=cfg, log=log,
-                                  score=cem.landing_score if a.score == "landing" else cem.hop_score,
-                                  landing_gains=bool(a.gains), perturb=a.perturb, perturb_V=a.perturb_v,
-                                  perturb_gain=a.perturb_gain)
+                                    n_elite=a.elite, iters=a.iters, seed=a.seed, config=cfg, log=log,
+                                    score=cem.landing_score if a.score == "landing" else cem.hop_score,
+                                    landing_gains=bool(a.gains), perturb=a.perturb, perturb_V=a.perturb_v,
+                                    perturb_gain=a.perturb_gain)
     gains = x[-2:].tolist() if a.gains else None
     x = x[:-2] if a.gains else x
     np.savetxt(out / "profile.csv", x, header="V", comments="", fmt="%.2f")
