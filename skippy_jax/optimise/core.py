@@ -146,3 +146,29 @@ def with_values(p: Params, variables: Sequence[Variable], x) -> Params:
 def values_dict(variables: Sequence[Variable], x) -> dict[str, Any]:
     """``{key: float}`` of the varied values (metrics.json ``values``)."""
     return {v.key: float(xi) for v, xi in zip(variables, list(jnp.asarray(x)))}
+
+
+def reverse_via_forward(fun: Callable) -> Callable:
+    """``fun(x, *args)`` (``x`` one array (n,), ``args`` float arrays not differentiated, any
+    pytree out) with its reverse-mode derivative in ``x`` (``jax.grad``, ``jax.vjp``: what
+    optax's line searches call) computed in forward mode: the primal pass runs ``jax.jacfwd``
+    over the n components of ``x`` and keeps the Jacobian, the backward pass contracts it with
+    the cotangent (``args`` get zero cotangents). For :attr:`Problem.grad_mode` ``"forward"``
+    objectives (few variables through long rollouts, where a checkpointed reverse pass compiles
+    slowly). The result is not itself forward-differentiable (a ``jax.custom_vjp``)."""
+
+    @jax.custom_vjp
+    def f(x, *args):
+        return fun(x, *args)
+
+    def fwd(x, *args):
+        jac, out = jax.jacfwd(lambda x: (lambda o: (o, o))(fun(x, *args)), has_aux=True)(x)
+        return out, (jac, args)
+
+    def bwd(res, ct):
+        jac, args = res
+        parts = jax.tree_util.tree_map(lambda c, j: jnp.tensordot(c, j, axes=jnp.ndim(c)), ct, jac)
+        return (sum(jax.tree_util.tree_leaves(parts)),) + tuple(jax.tree_util.tree_map(jnp.zeros_like, args))
+
+    f.defvjp(fwd, bwd)
+    return f

@@ -1,0 +1,723 @@
+"""Skippy's objectives for ``skippy optimise`` (kind skippy2d): ``hop``, ``hop_height``,
+``balance_margin`` and the ``robust`` modifier; :func:`pareto` for the runner's ``--pareto``.
+
+The gradient path is the push alone (:func:`push_features`): open loop from the static
+equilibrium at ``hop.q10_ref``, the profile for ``hop.t_push``, then ``t_after`` s of 0 V into the
+flight, on the MJX plant (``iterations = 1``, float64). Through it every quantity is a smooth
+function of the profile and of the traced design (``springs.*``, ``kine.*``, ``dyn.*``) as long as
+the toe stays in contact during the push (no contact switches: DESIGN.md "Numerics"); the
+objectives read
+
+* the take-off: the CoM's vertical velocity at the push's end (``v_takeoff``, what
+  ``skippy simulate`` reports; the lift-off follows within the window, checked by
+  ``toe_10ms``);
+* the landing's start: the CoM's horizontal velocity and the angular momentum about the CoM
+  after the push (both conserved in flight), and the CoM's offset from the toe at the predicted
+  touchdown (:class:`PushFeatures` ``cx_td``: ballistic flight of the CoM, the robot turning as a
+  rigid body at L / I_c);
+* the limits, as constraints (reported, and penalised quadratically in the objective): every
+  sample within the battery (a bound of the varied samples, ``motor.battery`` 24 V), the motor
+  current the driver would have to supply below ``motor.current_limit`` (30 A; the plant's
+  actuator clips the force there, a hard clip with no gradient beyond it), the hip within its
+  stops (``kine.q10_min``/``q10_max``) with a margin, the toe on the ground through the push and
+  off it 10 ms later.
+
+The landing itself is not on the gradient path (it is event-driven: the touchdown test, the
+landing phase, the controller's restart): ``verify`` reruns the whole hop at full fidelity
+(:func:`skippy_jax.app.skippy_run.run_hop`, 6 s, 5 ms IMU latency, the model's landing gains) and
+says whether it landed and re-balanced within the limits.
+
+Measured (README "Co-design"): the take-off reaches every target from 0.6 to 1.4 m/s within 1 %
+in the full-fidelity rerun, within the battery and the 30 A limit (binding at 1.4 m/s); none of
+those hops re-balanced after the landing, with or without the landing's-start terms (the
+predicted touchdown offset matched the measured one to 0.5 cm, but was no guide to a landing that
+re-balances). The landing needs the whole hop: the CEM (:mod:`skippy_jax.optimise.cem`) or a
+gradient through it (not done).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from skippy_jax.optimise import core
+from skippy_jax.params import Params
+from skippy_jax.skippy import control as SC
+from skippy_jax.skippy import hop as H
+from skippy_jax.skippy import plant as SP
+from skippy_jax.physics import motor as M
+
+__all__ = ["PushFeatures", "push_features", "hop_terms", "build_hop", "profile_key", "make_variables",
+           "HOP_CONSTRAINTS"]
+
+_MM = 1e3
+
+
+class PushFeatures(NamedTuple):
+    """What the objectives read from one push (shapes (); smooth while the toe stays down)."""
+
+    v_takeoff: jax.Array  # m/s: CoM vz at the push's end
+    vx_after: jax.Array  # m/s: CoM vx t_after into the flight (conserved in flight)
+    L_after: jax.Array  # kg m^2/s: angular momentum about the CoM then (conserved in flight)
+    cx_td: jax.Array  # m: predicted CoM x minus toe x at the touchdown (see push_features)
+    t_flight: jax.Array  # s: predicted time from the window's end to the touchdown
+    apex: jax.Array  # m: ballistic apex of the CoM above its standing height (from the window's end)
+    toe_max_push: jax.Array  # m: highest toe point over the push (< 0: in contact throughout)
+    toe_pen: jax.Array  # m^2 s: integral of max(0, toe + margin)^2 over the push
+    toe_10ms: jax.Array  # m: toe height 10 ms after the push's end
+    i_max: jax.Array  # A: largest |current| the driver must supply over the push
+    i_pen: jax.Array  # A^2 s: integral of max(0, |i| - current_limit)^2 over the push
+    q10_lo: jax.Array  # m: lowest hip q10 over the push and the window
+    q10_hi: jax.Array  # m: highest
+    energy: jax.Array  # J: electrical energy drawn from the battery over the push (V i dt)
+    work: jax.Array  # J: mechanical work on the nut over the push
+
+
+def push_features(plant: SP.SkippyPlant, p: Params, profile, d0, t_push: float, t_after: float = 0.03,
+                  toe_margin: float = 1.5e-4) -> PushFeatures:
+    """The push from ``d0``: ``profile`` (K,) V over ``t_push`` s then 0 V for ``t_after`` s
+    (both static, whole ms), at the plant's step, each 1 ms checkpointed (``jax.checkpoint``).
+
+    The predicted touchdown: from the state at the window's end (in flight), the CoM flies
+    ballistically and the robot turns as a rigid body at omega = L / I_c (I_c its inertia about
+    the CoM then); the toe meets the ground after T with z_toe + vz T - g T^2 / 2 = 0, and
+    ``cx_td`` is then -(R(omega T) (toe - CoM))_x. An approximation (the legs move in flight: the
+    motor is at 0 V, the springs ring): a guide for the landing, which ``verify`` checks.
+    The current: i = (V - kt G q10'_nut) / R with V the applied (clipped) voltage."""
+    dt = float(np.asarray(p.sim.dt))
+    n_chunk = int(round(1e-3 / dt))
+    n_push = int(round(t_push / 1e-3))
+    n_all = n_push + int(round(t_after / 1e-3))
+    dtype = d0.qpos.dtype
+    ts = (jnp.arange(n_all * n_chunk) * dt).reshape(n_all, n_chunk)
+    m = p.motor
+    G = M.screw_gear(m.lead)
+    batt = jnp.asarray(m.battery, dtype)
+    j10 = plant.dof["q10"]
+
+    def chunk(c, tc):
+        def one(c, t):
+            d, ipen, imax, energy, work = c
+            V = jnp.clip(H.profile_voltage(profile, t_push, t).astype(dtype), -batt, batt)
+            i = (V - m.kt * G * d.qvel[j10]) / m.R
+            on = t < t_push - 1e-12
+            # gradient safety: max(0, .)^2 is C1, so the penalty's gradient is continuous at the limit
+            ipen = ipen + jnp.where(on, jnp.maximum(0.0, jnp.abs(i) - m.current_limit) ** 2 * dt, 0.0)
+            imax = jnp.maximum(imax, jnp.where(on, jnp.abs(i), 0.0))
+            energy = energy + jnp.where(on, V * i * dt, 0.0)
+            d2 = SP.skippy_step(plant, p, d, V)
+            work = work + jnp.where(on, d2.qfrc_actuator[j10] * d2.qvel[j10] * dt, 0.0)
+            return (d2, ipen, imax, energy, work), None
+
+        (d, ipen, imax, energy, work), _ = jax.lax.scan(one, c[:5], tc)
+        meas = SC.measure(plant, p, d)
+        on = tc[-1] < t_push
+        tpen = c[5] + jnp.where(on, jnp.maximum(0.0, meas.toe_z + toe_margin) ** 2 * 1e-3, 0.0)
+        tmax = jnp.maximum(c[6], jnp.where(on, meas.toe_z, -jnp.inf))
+        _, vc = SC.plant_com(plant, p, d.qpos, d.qvel)
+        return (d, ipen, imax, energy, work, tpen, tmax), (meas.toe_z, meas.q10_hip, vc[1])
+
+    z = jnp.zeros((), dtype)
+    c0 = (d0, z, z, z, z, z, jnp.asarray(-jnp.inf, dtype))
+    (d, ipen, imax, energy, work, tpen, tmax), (toe, q10, vzs) = jax.lax.scan(jax.checkpoint(chunk), c0, ts)
+    com, vcom, L = H.plant_momentum(plant, p, d.qpos, d.qvel)
+    vz_end = vzs[n_push - 1]
+    # the predicted touchdown (docstring)
+    c, _, mb, Ib = SP.body_coms(plant, p, d.qpos)
+    r = c - com
+    I_c = jnp.sum(mb * jnp.sum(r * r, axis=1) + Ib)
+    omega = L / I_c
+    x_toe = d.qpos[plant.qpos["x"]]
+    toe_z = SC.measure(plant, p, d).toe_z
+    g = p.sim.gravity
+    # gradient safety: the root's argument is > 0 in flight (toe_z > 0); the floor keeps it so
+    vz = vcom[1]
+    T = (vz + jnp.sqrt(jnp.maximum(vz**2 + 2 * g * toe_z, 1e-12))) / g
+    rt = jnp.stack([x_toe - com[0], toe_z - com[1]])
+    ang = omega * T
+    rx = jnp.cos(ang) * rt[0] - jnp.sin(ang) * rt[1]
+    cx_td = -rx
+    z0 = SC.plant_com(plant, p, d0.qpos, d0.qvel)[0][1]
+    apex = com[1] + jnp.maximum(vz, 0.0) ** 2 / (2 * g) - z0
+    return PushFeatures(v_takeoff=vz_end, vx_after=vcom[0], L_after=L, cx_td=cx_td, t_flight=T, apex=apex,
+                        toe_max_push=tmax, toe_pen=tpen, toe_10ms=toe[min(n_push + 9, n_all - 1)],
+                        i_max=imax, i_pen=ipen, q10_lo=jnp.min(q10), q10_hi=jnp.max(q10),
+                        energy=energy, work=work)
+
+
+# --------------------------------------------------------------------------------------------
+# The hop objective
+# --------------------------------------------------------------------------------------------
+
+# the scales of the objective's terms: a term is 1 when its quantity is this far from its aim
+SCALES = {"v": 0.005,  # relative take-off velocity error (0.5 %: the goal is 1 %)
+          "vx": 0.2,  # m/s horizontal CoM velocity in flight
+          "L": 0.1,  # kg m^2/s angular momentum about the CoM (~0.5 rad/s of the whole robot)
+          "cx": 0.01,  # m: the CoM's offset from the toe at the predicted touchdown
+          "capture": 0.005,  # m: that offset plus vx T_CAPTURE (where the CoM heads after the touchdown)
+          "toe": 1e-4,  # m: the toe above -margin during the push (rms)
+          "lift": 1e-3,  # m: the toe below 2 mm 10 ms after the push
+          "i": 1.0,  # A: rms current over the limit
+          "q10": 1e-3,  # m: the hip inside its stops less the margin
+          "smooth": 20.0,  # V: neighbouring samples' differences (a weak regulariser)
+          "prox": 1.0}  # V: rms distance of the profile from its anchor (the start: a profile that lands)
+W_PENALTY = 10.0  # weight of the constraints' penalties
+# the hop objective's default term weights (hop_terms): the take-off, the limits and a proximity
+# to the start (the model's profile, a hop that lands); the landing's-start terms (vx, L, cx,
+# capture) off. Measured (README, rigid links): with these the take-off came within 1 % of every
+# target from 0.6 to 1.4 m/s; with the landing terms on it came within 0.3 % at 1 m/s; neither
+# optimum re-balanced after the landing.
+DEFAULT_WEIGHTS = {"vx": 0.0, "L": 0.0, "cx": 0.0, "capture": 0.0, "prox": 1.0}
+LANDING_WEIGHTS = {"vx": 1.0, "L": 1.0, "cx": 1.0, "capture": 1.0, "prox": 0.0}
+# s: the time scale of the capture offset cx_td + vx T (the CoM's drift after the touchdown over
+# about one toppling time constant: Skippy's Tc is 0.2-0.3 s at the reference, `skippy info`)
+T_CAPTURE = 0.2
+Q10_MARGIN = 2e-3  # m: the hip kept this far inside its stops through the push
+LIFT_HEIGHT = 2e-3  # m: the toe this high 10 ms after the push (lift-off right after it)
+
+
+def _hop_constraints(p: Params) -> tuple[core.Constraint, ...]:
+    m, k = p.motor, p.kine
+    return (core.Constraint("max_abs_voltage", float(np.asarray(m.battery)), "V"),
+            core.Constraint("max_current", float(np.asarray(m.current_limit)), "A"),
+            core.Constraint("toe_height_push", 0.0, "m"),
+            core.Constraint("toe_height_10ms", LIFT_HEIGHT, "m", ">="),
+            core.Constraint("q10_low", float(np.asarray(k.q10_min)) + Q10_MARGIN, "m", ">="),
+            core.Constraint("q10_high", float(np.asarray(k.q10_max)) - Q10_MARGIN, "m"))
+
+
+HOP_CONSTRAINTS = ("max_abs_voltage", "max_current", "toe_height_push", "toe_height_10ms", "q10_low", "q10_high")
+
+
+def hop_terms(f: PushFeatures, p: Params, profile, t_push: float, v_target=None, weights=None, anchor=None):
+    """(objective, metrics, constraints) of one push's features (:data:`SCALES`): the squared
+    scaled misses of the take-off velocity (when ``v_target`` is given), of vx, L and the predicted
+    touchdown offset, the constraints' quadratic penalties (``W_PENALTY``) and a weak smoothness
+    term on the profile. ``weights``: multipliers of the terms by name (``v``, ``vx``, ``L``,
+    ``cx``, ``capture``, ``pen``, ``smooth``; traced values allowed).
+
+    Measured on the shipped rigid profile (it lands and re-balances): vx 0.165 m/s, L 0.25 kg
+    m^2/s, predicted cx_td -1.9 cm (capture +1.4 cm); an optimum of vx, L and cx_td alone (scales
+    0.05, 0.02, 0.01) took off at 0.997 m/s with L 0.024 but cx_td +3.1 cm (measured at the
+    touchdown +2.6 cm) and fell after the landing: the capture term (where the CoM heads after
+    the touchdown) is what the landing needs most."""
+    w = {"v": 1.0, "vx": 1.0, "L": 1.0, "cx": 1.0, "capture": 1.0, "pen": 1.0, "smooth": 1.0, "prox": 0.0,
+         **(weights or {})}
+    S = SCALES
+    k = p.kine
+    relu = lambda x: jnp.maximum(0.0, x)  # noqa: E731
+    pen = (f.toe_pen / t_push / S["toe"] ** 2
+           + (relu(LIFT_HEIGHT - f.toe_10ms) / S["lift"]) ** 2
+           + f.i_pen / t_push / S["i"] ** 2
+           + (relu(k.q10_min + Q10_MARGIN - f.q10_lo) / S["q10"]) ** 2
+           + (relu(f.q10_hi - (k.q10_max - Q10_MARGIN)) / S["q10"]) ** 2
+           + jnp.sum((relu(jnp.abs(profile) - p.motor.battery) / 0.1) ** 2))
+    J = (w["vx"] * (f.vx_after / S["vx"]) ** 2 + w["L"] * (f.L_after / S["L"]) ** 2
+         + w["cx"] * (f.cx_td / S["cx"]) ** 2 + w["pen"] * W_PENALTY * pen
+         + w["capture"] * ((f.cx_td + f.vx_after * T_CAPTURE) / S["capture"]) ** 2
+         + (0.0 if anchor is None else w["prox"] * jnp.mean(((profile - anchor) / S["prox"]) ** 2))
+         + w["smooth"] * jnp.mean((jnp.diff(profile) / S["smooth"]) ** 2))
+    metrics = {"v_takeoff": f.v_takeoff, "vx_after": f.vx_after, "L_after": f.L_after, "cx_touchdown_pred": f.cx_td,
+               "capture_pred": f.cx_td + f.vx_after * T_CAPTURE, "apex_pred": f.apex, "energy_push": f.energy, "work_push": f.work, "penalty": pen}
+    if v_target is not None:
+        e = (f.v_takeoff - v_target) / v_target
+        J = J + w["v"] * (e / S["v"]) ** 2
+        metrics["v_takeoff_rel_error"] = jnp.abs(e)
+    cons = {"max_abs_voltage": jnp.max(jnp.abs(profile)), "max_current": f.i_max,
+            "toe_height_push": f.toe_max_push, "toe_height_10ms": f.toe_10ms, "q10_low": f.q10_lo,
+            "q10_high": f.q10_hi}
+    return J, metrics, cons
+
+
+def profile_key(p: Params) -> str:
+    """The model's push-profile key: ``hop.profile_main_springs`` with the main springs, else ``hop.profile``."""
+    return "hop.profile_main_springs" if bool(np.asarray(p.springs.main_enabled)) else "hop.profile"
+
+
+def make_variables(p: Params, keys, bounds=None) -> tuple[core.Variable, ...]:
+    """:class:`core.Variable` s for ``keys`` (``key[i]`` or a whole array key, expanded), bounds
+    from ``bounds`` {key: (lo, hi)} or the schema's range, the start the model's value. For
+    scripts and tests; the runner parses ``--vary`` itself."""
+    from skippy_jax.params import SCHEMAS
+
+    out = []
+    for key in keys:
+        base, i = core.split_key(key)
+        sec, name = base.split(".", 1)
+        val = np.asarray(getattr(getattr(p, sec), name), float)
+        spec = SCHEMAS[p.kind].get(base)
+        idx = [i] if i is not None else (list(range(val.size)) if val.ndim else [None])
+        for j in idx:
+            k = base if j is None else f"{base}[{j}]"
+            v = float(val if j is None else val[j])
+            lo, hi = (bounds or {}).get(k, (bounds or {}).get(base, (spec.lo, spec.hi) if spec else (-np.inf, np.inf)))
+            out.append(core.Variable(key=k, lo=float(lo), hi=float(hi), unit=spec.unit if spec else "", init=v))
+    return tuple(out)
+
+
+def _remap_profile(p: Params, variables):
+    """``hop.profile[i]`` -> ``hop.profile_main_springs[i]`` (and back) to match the model's
+    springs (the natural ``--vary`` names the rigid profile), start values from the model, the
+    samples' bounds within 98 % of the battery."""
+    key = profile_key(p)
+    other = "hop.profile" if key != "hop.profile" else "hop.profile_main_springs"
+    b = 0.98 * float(np.asarray(p.motor.battery))
+    prof = np.asarray(getattr(p.hop, key.split(".")[1]), float)
+    out = []
+    for v in variables:
+        base, i = core.split_key(v.key)
+        if base in (key, other) and i is not None:
+            v = dataclasses.replace(v, key=f"{key}[{i}]", lo=max(v.lo, -b), hi=min(v.hi, b),
+                                    init=float(np.clip(prof[i], -b, b)) if base == other else v.init)
+        out.append(v)
+    return tuple(out)
+
+
+def _landing_keys(p: Params):
+    sfx = "_main_springs" if bool(np.asarray(p.springs.main_enabled)) else ""
+    return {"hop.yield_gain" + sfx, "hop.yield_damping" + sfx, "hop.t_land" + sfx}
+
+
+def _floats(m) -> dict:
+    out = {}
+    for k, v in m.items():
+        a = np.asarray(v)
+        out[k] = bool(a) if a.dtype == bool else (float(a) if np.isfinite(a) else None)
+    return out
+
+
+def verify_hop(p: Params, v_target: float | None = None, tol: float = 0.01) -> dict:
+    """The whole hop of design ``p`` at full fidelity (:func:`skippy_jax.app.skippy_run.run_hop`:
+    its profile and landing gains, 6 s, 5 ms IMU latency, the CoM observer): ``skippy simulate``'s
+    metrics plus ``q10_min``/``q10_max`` (m, the hip over the run), ``v_takeoff_rel_error``
+    (with ``v_target``) and ``ok``: re-balanced, no fall, the hip inside its stops, the samples
+    within the battery, and (with ``v_target``) the take-off within ``tol`` of it."""
+    from skippy_jax.app import skippy_run as K
+
+    tr, m, _ = K.run_hop(p)
+    out = _floats(m._asdict())
+    q10 = np.asarray(tr.q10)
+    out["q10_min"], out["q10_max"] = float(q10.min()), float(q10.max())
+    k = p.kine
+    within = (out["q10_min"] >= float(np.asarray(k.q10_min)) - 1e-4
+              and out["q10_max"] <= float(np.asarray(k.q10_max)) + 1e-4)
+    ok = bool(m.rebalanced) and not bool(m.fell) and within
+    if v_target is not None:
+        e = abs(float(m.v_takeoff) - v_target) / v_target
+        out["v_takeoff_rel_error"] = e
+        ok = ok and e <= tol
+    out["within_limits"] = bool(within)
+    out["ok"] = bool(ok)
+    return out
+
+
+def _push_setup(p: Params, options):
+    t_push = round(float(np.asarray(p.hop.t_push)), 6)
+    t_after = float(options.get("t_after", 0.03))
+    return SP.build_skippy_plant(p), t_push, t_after
+
+
+def hop_evaluate(p: Params, variables, options):
+    """``evaluate(x, v_target, weights=None, anchor=None) -> Evaluation`` of the ``hop`` objective
+    with the target, the terms' weights (:func:`hop_terms`) and the proximity term's anchor
+    profile (V, (K,); default the model's) traced
+    (``variables`` already mapped: :func:`build_hop`): one compile serves every target (a sweep
+    of targets, or targets batched by ``jax.vmap``)."""
+    plant, t_push, t_after = _push_setup(p, options)
+    key = profile_key(p).split(".")[1]
+
+    def evaluate(x, v_target, weights=None, anchor=None):
+        px = core.with_values(p, variables, x)
+        prof = getattr(px.hop, key)
+        if anchor is None:  # the model's profile
+            anchor = jnp.asarray(getattr(p.hop, key))
+        ref = SC.reference_state(plant, px, px.hop.q10_ref)
+        f = push_features(plant, px, prof, ref.d, t_push, t_after)
+        J, met, cons = hop_terms(f, px, prof, t_push, v_target, weights, anchor)
+        return core.Evaluation(objective=J, metrics=met, constraints=cons)
+
+    return evaluate
+
+
+def build_hop(p: Params, variables, targets, options) -> core.Problem:
+    """The ``hop`` problem (module doc): the push's take-off at ``targets["v_takeoff"]`` (m/s)
+    with the landing's start and the limits; ``verify`` the full hop (:func:`verify_hop`).
+
+    ``variables``: the profile samples (``hop.profile[i]``; with ``springs.main_enabled`` they are
+    ``hop.profile_main_springs[i]``: either name is accepted and mapped to the model's) and any
+    other traced model key the push depends on (``springs.*``, ``kine.*``, ``dyn.*``). The landing
+    gains (``hop.yield_gain``, ``hop.yield_damping``, their ``_main_springs`` twins) do not act
+    during the push: varied, they are refused here (their search is the CEM's,
+    :func:`skippy_jax.optimise.cem.search_profile` with ``landing_gains=True``).
+    ``options``: ``t_after`` (s, the window after the push, default 0.03), ``weights`` (the
+    terms' multipliers over :data:`DEFAULT_WEIGHTS`, :func:`hop_terms`; :data:`LANDING_WEIGHTS`
+    turns the landing's-start terms on), ``robust``/``seed`` (:func:`_maybe_robust`)."""
+    from skippy_jax.params import ParamError
+
+    variables = _remap_profile(p, variables)
+    bad = [v.key for v in variables if core.split_key(v.key)[0] in _landing_keys(p) | {
+        "hop.yield_gain", "hop.yield_damping", "hop.t_land"}]
+    if bad:
+        raise ParamError(f"--vary {bad[0]}: the landing gains do not act during the push, the hop "
+                         f"objective's gradient path (they are searched by the CEM: optimise.cem)")
+    v_target = float(targets.get("v_takeoff", 1.0))
+    if not (0.05 <= v_target <= 3.0):
+        raise ParamError(f"--target v_takeoff={v_target!r} m/s is out of range: must be >= 0.05 and <= 3 m/s")
+    ev = hop_evaluate(p, variables, options)
+    t_push = round(float(np.asarray(p.hop.t_push)), 6)
+    t_after = float(options.get("t_after", 0.03))
+    weights = {**DEFAULT_WEIGHTS, **(options.get("weights") or {})}
+    prob = core.Problem(name="hop", variables=variables, evaluate=lambda x: ev(x, v_target, weights),
+                        constraints=_hop_constraints(p),
+                        verify=lambda pd: verify_hop(pd, v_target), grad_mode="forward",
+                        notes=f"take-off {v_target} m/s through the push (t_push {t_push} s, window {t_after} s)")
+    return _maybe_robust(prob, p, options)
+
+
+# the robust modifier's perturbations (options override: robust_dv, robust_latency, robust_offset, robust_gain)
+ROBUST = {"dv": 0.2,  # V: std of the noise on every profile sample
+          "latency": (4e-3, 5.6e-3),  # s: IMU latency, uniform (Ch. 3's measured range)
+          "offset": 5e-3,  # m: CoM-estimate offset, uniform within +-
+          "gain": 0.2}  # landing gains scaled by U(1 -+ gain)
+
+
+def _maybe_robust(prob: core.Problem, p: Params, options) -> core.Problem:
+    """``options["robust"]`` = N > 0: the objective averaged over N perturbed copies of the design
+    (one vmapped call; common random numbers from ``options["seed"]``: the same N draws at every
+    step, so the averaged objective stays smooth and deterministic), the metrics averaged, the
+    constraints at their worst copy; ``verify`` the re-balance rate of :func:`verify_robust`.
+
+    What the copies perturb: the profile samples (N(0, ``robust_dv`` V)). The IMU latency, the
+    CoM-estimate offset and the landing gains act only on the closed loop, which the push (the
+    gradient path, open loop from the static equilibrium) does not contain: they are drawn in
+    ``verify`` (:func:`verify_robust`), not in the averaged objective."""
+    n = int(options.get("robust", 0) or 0)
+    if n <= 0:
+        return prob
+    seed = int(options.get("seed", 0))
+    dv = float(options.get("robust_dv", ROBUST["dv"]))
+    key = profile_key(p)
+    is_prof = np.array([core.split_key(v.key)[0] == key for v in prob.variables])
+    rng = np.random.default_rng(seed)
+    noise = jnp.asarray(rng.standard_normal((n, len(prob.variables))) * dv * is_prof)
+    sense = {c.name: c.sense for c in prob.constraints}
+    base = prob.evaluate
+
+    def evaluate(x):
+        E = jax.vmap(base)(x[None, :] + noise)
+        cons = {k: (jnp.max(v) if sense.get(k, "<=") == "<=" else jnp.min(v)) for k, v in E.constraints.items()}
+        met = {k: jnp.mean(v) for k, v in E.metrics.items()}
+        return core.Evaluation(objective=jnp.mean(E.objective), metrics=met, constraints=cons)
+
+    n_verify = int(options.get("robust_verify", 200))
+
+    def verify(pd):
+        out = verify_robust(pd, n=n_verify, seed=seed, options=options)
+        if prob.verify is not None:
+            out["nominal"] = prob.verify(pd)
+        return out
+
+    return dataclasses.replace(prob, name=prob.name + "+robust", evaluate=evaluate, verify=verify,
+                               notes=prob.notes + f"; robust: mean over {n} copies (profile noise {dv} V, seed {seed})")
+
+
+def robust_draws(p: Params, n: int, seed: int = 0, options=None) -> dict:
+    """The perturbations of :func:`verify_robust` (numpy, (n,) each; copy 0 unperturbed):
+    ``latency`` (s, rounded to whole controller periods: the latency is a static option),
+    ``offset`` (m), ``dv`` ((n, K) V added to the profile), ``gain`` (n,) the landing gains' factor."""
+    o = {**{"robust_" + k: v for k, v in ROBUST.items()}, **(options or {})}
+    rng = np.random.default_rng(seed + 1000)
+    K = np.asarray(getattr(p.hop, profile_key(p).split(".")[1])).size
+    h = float(np.asarray(p.sim.control_dt))
+    lo, hi = o["robust_latency"]
+    lat = np.round(rng.uniform(lo, hi, n) / h) * h
+    off = rng.uniform(-1.0, 1.0, n) * o["robust_offset"]
+    dv = rng.standard_normal((n, K)) * o["robust_dv"]
+    gain = 1.0 + o["robust_gain"] * rng.uniform(-1.0, 1.0, n)
+    lat[0], off[0], dv[0], gain[0] = 5e-3, 0.0, 0.0, 1.0
+    return {"latency": lat, "offset": off, "dv": dv, "gain": gain}
+
+
+def verify_robust(p: Params, n: int = 200, seed: int = 0, options=None) -> dict:
+    """The re-balance rate of ``n`` perturbed whole hops of design ``p`` (:func:`robust_draws`:
+    IMU latency U(4, 5.6) ms rounded to the 1 ms controller period, the CoM-estimate offset
+    U(-5, 5) mm, N(0, 0.2 V) on every profile sample, the landing gains scaled by U(0.8, 1.2)):
+    one vmapped :func:`skippy.hop.hop_rollout` per distinct latency (the latency is static: one
+    compile each). Returns ``rebalance_rate``, ``n``, ``rebalanced`` (count), ``fell``, the rate per
+    latency, and ``ok`` (rate >= 0.95)."""
+    from skippy_jax.app import skippy_run as K
+
+    dr = robust_draws(p, n, seed, options)
+    prof = np.asarray(K.default_profile(p))
+    ky, kd, _ = K.default_landing(p)
+    plant, tree = K._models(p)
+    b = float(np.asarray(p.motor.battery))
+    q_ref = jnp.asarray(float(np.asarray(p.hop.q10_ref)))
+    reb = np.zeros(n, bool)
+    fell = np.zeros(n, bool)
+    per = {}
+    for lat in np.unique(dr["latency"]):
+        sel = np.flatnonzero(dr["latency"] == lat)
+        bc = SC.BalanceConfig.from_params(p, imu_latency=float(lat), observer_delay=float(np.asarray(p.hop.observer_delay)))
+        cfg = H.HopConfig.from_params(p, balance=bc)
+        run = jax.jit(jax.vmap(lambda pr, off, g: H.hop_rollout(plant, tree.obj, p, pr, q_ref=q_ref, cx_offset=off, config=cfg,
+                                                                 yield_gain=ky * g, yield_damping=kd * g)[1]))
+        m = run(jnp.asarray(np.clip(prof + dr["dv"][sel], -b, b)), jnp.asarray(dr["offset"][sel]),
+                jnp.asarray(dr["gain"][sel]))
+        reb[sel] = np.asarray(m.rebalanced)
+        fell[sel] = np.asarray(m.fell)
+        per[f"{lat * 1e3:.0f}ms"] = {"n": int(sel.size), "rebalanced": int(reb[sel].sum())}
+    rate = float(reb.mean())
+    return {"rebalance_rate": rate, "n": int(n), "rebalanced": int(reb.sum()), "fell": int(fell.sum()),
+            "nominal_rebalanced": bool(reb[0]), "per_latency": per, "ok": bool(rate >= 0.95)}
+
+
+# --------------------------------------------------------------------------------------------
+# A small bounded L-BFGS (optax) for pareto() and the scripts; the runner (optimise/run.py) has
+# the full one (schedules, --starts, history)
+# --------------------------------------------------------------------------------------------
+
+
+def _bounds(variables):
+    lo = np.array([v.lo for v in variables], float)
+    hi = np.array([v.hi for v in variables], float)
+    return lo, hi
+
+
+def to_unbounded(variables, x):
+    """z with x = lo + (hi - lo) sigmoid(z) (bounds by reparameterisation)."""
+    lo, hi = _bounds(variables)
+    u = np.clip((np.asarray(x, float) - lo) / (hi - lo), 1e-9, 1 - 1e-9)
+    return np.log(u) - np.log1p(-u)
+
+
+def to_bounded(variables, z):
+    lo, hi = _bounds(variables)
+    return jnp.asarray(lo) + jnp.asarray(hi - lo) * jax.nn.sigmoid(z)
+
+
+def lbfgs_step(problem: core.Problem, scalar=None, evaluate=None):
+    """A jitted ``step(z, state, a) -> (z, state, value, grad_z)`` of ``optax.lbfgs`` (zoom line
+    search) on ``scalar(evaluate(to_bounded(z), a))`` (default ``problem.evaluate(x)``, ``a``
+    unused, and the objective), the gradient by forward mode where ``problem.grad_mode`` says so
+    (:func:`core.reverse_via_forward`). ``a``: a traced argument (a target, weights), so that one
+    compile serves many. Returns (step, init(z) -> state). Measured on the shared 2-core CPU: the
+    step compiles in ~240-400 s (the push's Jacobian twice: the first value-and-gradient and the
+    line search's); a backtracking (Armijo) line search compiles faster but stalled on the hop
+    objective (an objective that rose and stayed at 66 where zoom reached 15 in 25 steps)."""
+    import optax
+
+    scalar = scalar or (lambda e: e.objective)
+    evaluate = evaluate or (lambda x, a: problem.evaluate(x))
+    ev = core.reverse_via_forward(evaluate) if problem.grad_mode == "forward" else evaluate
+    opt = optax.lbfgs()
+
+    @jax.jit
+    def step(z, state, a):
+        f = lambda z: scalar(ev(to_bounded(problem.variables, z), a))  # noqa: E731
+        v, g = optax.value_and_grad_from_state(f)(z, state=state)
+        u, state = opt.update(g, state, z, value=v, grad=g, value_fn=f)
+        return optax.apply_updates(z, u), state, v, g
+
+    return step, opt.init
+
+
+def minimise(problem: core.Problem, x0=None, steps: int = 30, rtol: float = 1e-6, step=None, log=None,
+             arg=0.0):
+    """L-BFGS from ``x0`` (default the variables' starts) for at most ``steps``, stopping when the
+    objective changes by less than ``rtol`` relative in a step. Returns (x, history of
+    objective values, each at the step's start); ``step``: a :func:`lbfgs_step` to reuse (one
+    compile), ``arg`` its traced argument."""
+    x0 = np.array([v.init for v in problem.variables]) if x0 is None else np.asarray(x0, float)
+    step, init = step or lbfgs_step(problem)
+    z = jnp.asarray(to_unbounded(problem.variables, x0))
+    state = init(z)
+    a = jax.tree_util.tree_map(lambda v: jnp.asarray(v, float), arg)
+    hist = []
+    for k in range(steps):
+        z_new, state, v, g = step(z, state, a)
+        hist.append(float(v))
+        if log is not None:
+            log(k, float(v), np.asarray(to_bounded(problem.variables, z)))
+        if not np.isfinite(float(v)):
+            break
+        z = z_new
+        if k > 0 and abs(hist[-2] - hist[-1]) <= rtol * max(abs(hist[-1]), 1e-12):
+            break
+    return np.asarray(to_bounded(problem.variables, z)), hist
+
+
+# --------------------------------------------------------------------------------------------
+# hop_height and balance_margin
+# --------------------------------------------------------------------------------------------
+
+# hop_height's natural variables beyond the profile (the model must have springs.main_enabled
+# for the main springs' to act): the main springs, the ankle spring and its mounts
+HEIGHT_KEYS = ("springs.main_L_R", "springs.main_theta", "springs.main_F25", "springs.ankle_F25",
+               "springs.ankle_theta", "kine.p8x", "kine.p8y", "kine.p9x", "kine.p9y")
+# default bounds (relative to the shipped value, or absolute in m for the mounts): a design
+# neighbourhood where the leaf-spring model (Table 7.2) and the loops stay valid
+HEIGHT_REL = {"springs.main_L_R": 0.15, "springs.main_theta": 0.15, "springs.main_F25": 0.4,
+              "springs.ankle_F25": 0.4, "springs.ankle_theta": 0.15}
+MOUNT_RANGE = 0.015  # m: the ankle spring's mounts moved at most this far (adjustable, Table 7.3)
+
+
+def height_bounds(p: Params) -> dict:
+    """Default bounds {key: (lo, hi)} of :data:`HEIGHT_KEYS` around ``p``'s values."""
+    out = {}
+    for k in HEIGHT_KEYS:
+        sec, name = k.split(".")
+        v = float(np.asarray(getattr(getattr(p, sec), name)))
+        d = HEIGHT_REL[k] * abs(v) if k in HEIGHT_REL else MOUNT_RANGE
+        out[k] = (v - d, v + d)
+    return out
+
+
+def balance_margin(plant: SP.SkippyPlant, mx_tree, p: Params):
+    """|Gv| (m/m) at the static equilibrium at ``hop.q10_ref`` (the ankle at its loaded angle):
+    the thesis's measure of the physical ability to balance (Sec. 6.1.5, 6.28: "proportional
+    to |Gv|", impossible at Gv = 0), from the controller's model of the design ``p`` (traced:
+    :func:`skippy.control.apply_controller_params`). Returns (|Gv|, Tc s)."""
+    from skippy_jax.skippy import info as SI
+    from skippy_jax.skippy import model as SM
+
+    ref = SC.reference_state(plant, p, p.hop.q10_ref)
+    q5 = SC.measure(plant, p, ref.d).q5
+    pc = SC.controller_params(p)
+    mx = SC.apply_controller_params(mx_tree, p)
+    q = SM.balanced_q(mx, pc.kine, jnp.asarray(p.hop.q10_ref), q5, pc.contact.radius)
+    cm = SI.skippy_controller_model(mx_tree, pc, q, jnp.zeros(10, q.dtype), mx=mx)
+    return jnp.abs(cm.bal.Gv), cm.bal.Tc
+
+
+def build_hop_height(p: Params, variables, targets, options) -> core.Problem:
+    """``hop_height``: the highest hop (the CoM's ballistic rise above its standing height,
+    predicted from the push's end) with the landing's start held (vx, L, the predicted touchdown
+    offset: the ``hop`` objective's terms) and the same limits; the design's springs and mounts
+    traced through the equilibrium, the push and (``verify``) the controller. ``options``:
+    ``weights`` (terms' multipliers; ``height`` scales the rise term, default 1 per cm),
+    ``t_after``."""
+    hb = height_bounds(p)  # unbounded ranges (the schema's) closed to the default neighbourhood
+    variables = tuple(dataclasses.replace(v, lo=v.lo if np.isfinite(v.lo) else hb[v.key][0],
+                                          hi=v.hi if np.isfinite(v.hi) else hb[v.key][1])
+                      if v.key in hb else v for v in _remap_profile(p, variables))
+    plant, t_push, t_after = _push_setup(p, options)
+    key = profile_key(p).split(".")[1]
+    weights = dict(options.get("weights") or {})
+    w_h = float(weights.pop("height", 1.0))
+
+    def evaluate(x):
+        px = core.with_values(p, variables, x)
+        prof = getattr(px.hop, key)
+        ref = SC.reference_state(plant, px, px.hop.q10_ref)
+        f = push_features(plant, px, prof, ref.d, t_push, t_after)
+        J, met, cons = hop_terms(f, px, prof, t_push, None, weights)
+        met["hop_height"] = f.apex
+        return core.Evaluation(objective=J - w_h * f.apex / 0.01, metrics=met, constraints=cons)
+
+    prob = core.Problem(name="hop_height", variables=variables, evaluate=evaluate,
+                        constraints=_hop_constraints(p), verify=lambda pd: verify_hop(pd, None),
+                        grad_mode="forward", notes="maximise the predicted CoM rise; verify: the whole hop")
+    return _maybe_robust(prob, p, options)
+
+
+def build_balance_margin(p: Params, variables, targets, options) -> core.Problem:
+    """``balance_margin``: maximise |Gv| at the reference (:func:`balance_margin`); no rollout."""
+    plant = SP.build_skippy_plant(p)
+    tree = SC.build_controller_tree(p)
+
+    def evaluate(x):
+        px = core.with_values(p, variables, x)
+        gv, tc = balance_margin(plant, tree, px)
+        return core.Evaluation(objective=-gv / 0.01, metrics={"balance_margin": gv, "Tc": tc}, constraints={})
+
+    return core.Problem(name="balance_margin", variables=tuple(variables), evaluate=evaluate,
+                        verify=None, grad_mode="forward", notes="|Gv| at the static equilibrium at hop.q10_ref")
+
+
+# --------------------------------------------------------------------------------------------
+# A Pareto front from weighted objectives, run batched
+# --------------------------------------------------------------------------------------------
+
+
+def pareto(p: Params, objectives=("hop_height", "balance_margin"), weights=None, options=None,
+           variables=None, steps: int = 15):
+    """Points of the front between ``objectives`` by weighted sums, all weights in one vmapped
+    optax L-BFGS (each weight vector its own start and state): minimise sum_i w_i J_i(x) / |J_i(x0)|
+    (each objective normalised by its value at the start, so that the weights compare like
+    with like). ``weights``: (W, len(objectives)) (default 5 points from (1, 0) to (0, 1));
+    ``variables``: default the profile samples and :data:`HEIGHT_KEYS` within :func:`height_bounds`
+    (the model should have ``springs.main_enabled``). Returns a list of (weights, x, metrics)
+    with metrics every objective's metrics at x (``hop_height``, ``balance_margin``, ...) and
+    ``objective_<name>``. Writing the front (CSV, PNG, one design.toml per point) is the runner's
+    (``--pareto``), with :func:`core.with_values`."""
+    import optax
+
+    options = dict(options or {})
+    if variables is None:
+        variables = make_variables(p, [profile_key(p)] + list(HEIGHT_KEYS), height_bounds(p))
+    probs = [core.OBJECTIVES[o].build(p, variables, dict(core.OBJECTIVES[o].default_targets), options)
+             for o in objectives]
+    variables = probs[0].variables
+
+    def all_eval(x):
+        es = [pr.evaluate(x) for pr in probs]
+        return jnp.stack([e.objective for e in es]), [e.metrics for e in es]
+
+    x0 = np.array([v.init for v in variables])
+    J0 = np.abs(np.asarray(jax.jit(lambda x: all_eval(x)[0])(jnp.asarray(x0))))
+    scale = jnp.asarray(np.maximum(J0, 1e-6))
+    W = np.asarray(weights if weights is not None else
+                   [(1 - a, a) for a in np.linspace(0.0, 1.0, 5)], float).reshape(-1, len(objectives))
+    opt = optax.lbfgs(linesearch=optax.scale_by_backtracking_linesearch(max_backtracking_steps=20))
+
+    def f(z, w):
+        return jnp.sum(w * all_eval(to_bounded(variables, z))[0] / scale)
+
+    def vg(z, w):  # forward mode: few variables through the push
+        g, v = jax.jacfwd(lambda z: (lambda o: (o, o))(f(z, w)), has_aux=True)(z)
+        return v, g
+
+    def upd(z, state, w, v, g):
+        u, state = opt.update(g, state, z, value=v, grad=g, value_fn=lambda z: f(z, w))
+        return optax.apply_updates(z, u), state
+
+    vg_b, upd_b = jax.jit(jax.vmap(vg)), jax.jit(jax.vmap(upd))
+    z = jnp.asarray(np.tile(to_unbounded(variables, x0), (W.shape[0], 1)))
+    state = jax.vmap(opt.init)(z)
+    Wj = jnp.asarray(W)
+    for _ in range(steps):
+        v, g = vg_b(z, Wj)
+        z, state = upd_b(z, state, Wj, v, g)
+    X = np.asarray(jax.vmap(lambda z: to_bounded(variables, z))(z))
+    Js, mets = jax.jit(jax.vmap(all_eval))(jnp.asarray(X))
+    out = []
+    for i in range(W.shape[0]):
+        m = {}
+        for name, mi in zip(objectives, mets):
+            m.update({k: float(np.asarray(v)[i]) for k, v in mi.items()})
+        m.update({f"objective_{o}": float(np.asarray(Js)[i, j]) for j, o in enumerate(objectives)})
+        out.append((W[i].tolist(), X[i], m))
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Registration
+# --------------------------------------------------------------------------------------------
+
+core.register(core.ObjectiveSpec(
+    name="hop", kinds=("skippy2d",), natural_vary=("hop.profile",), default_targets={"v_takeoff": 1.0},
+    build=build_hop, doc="take-off at --target v_takeoff=V (m/s) through the push, landing-ready, within the "
+                         "battery, the 30 A driver limit, the hip stops and toe contact; verify: the whole hop"))
+core.register(core.ObjectiveSpec(
+    name="hop_height", kinds=("skippy2d",), natural_vary=("hop.profile",) + HEIGHT_KEYS, default_targets={},
+    build=build_hop_height, doc="the highest hop within the same limits, with the springs and the ankle mounts "
+                                "(use a model with springs.main_enabled = true for the main springs to act)"))
+core.register(core.ObjectiveSpec(
+    name="balance_margin", kinds=("skippy2d",), natural_vary=("kine.p8x", "kine.p8y", "kine.p9x", "kine.p9y"),
+    default_targets={}, build=build_balance_margin,
+    doc="|Gv| at the reference (the physical ability to balance, Sec. 6.1.5); for pareto()"))
