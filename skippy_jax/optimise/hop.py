@@ -312,6 +312,9 @@ def verify_hop(p: Params, v_target: float | None = None, tol: float = 0.01) -> d
         ok = ok and e <= tol
     out["within_limits"] = bool(within)
     out["ok"] = bool(ok)
+    out["ok_means"] = ("re-balanced, did not fall, q10 within the hip stops"
+                       + (f", v_takeoff within {tol:.0%} of {v_target:g} m/s" if v_target is not None else "")
+                       + (f" (v_takeoff {float(m.v_takeoff):.4g} m/s)" if v_target is not None else ""))
     return out
 
 
