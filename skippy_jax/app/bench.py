@@ -292,17 +292,7 @@ def _ideal_step_mjx(tree, p, s, tau2):
     from skippy_jax.dp.model import apply_params
 
     mx = apply_params(tree, p)
-    dt = p.sim.dt
-
-    def f(y, yd):
-        return yd, pl.dp_ideal_accel_mjx(tree, p, y, yd, tau2, mx=mx)
-
-    k1y, k1v = f(s.y, s.yd)
-    k2y, k2v = f(s.y + 0.5 * dt * k1y, s.yd + 0.5 * dt * k1v)
-    k3y, k3v = f(s.y + 0.5 * dt * k2y, s.yd + 0.5 * dt * k2v)
-    k4y, k4v = f(s.y + dt * k3y, s.yd + dt * k3v)
-    return pl.IdealState(y=s.y + dt / 6 * (k1y + 2 * k2y + 2 * k3y + k4y),
-                         yd=s.yd + dt / 6 * (k1v + 2 * k2v + 2 * k3v + k4v), t=s.t + dt)
+    return pl.rk4_step(lambda y, yd: pl.dp_ideal_accel_mjx(tree, p, y, yd, tau2, mx=mx), s, p.sim.dt)
 
 
 def dp_group(sz: dict, log) -> dict:

@@ -223,17 +223,7 @@ def plant_step(plant: pl.Plant, p: Params, s, tau2, arm=None):
     if plant.kind == "ideal":
         tree = plant.model
         mx = with_armature(tree, p, arm)
-        dt = p.sim.dt
-
-        def f(y, yd):
-            return yd, pl.dp_ideal_accel(tree, p, y, yd, tau2, mx=mx)
-
-        k1y, k1v = f(s.y, s.yd)
-        k2y, k2v = f(s.y + 0.5 * dt * k1y, s.yd + 0.5 * dt * k1v)
-        k3y, k3v = f(s.y + 0.5 * dt * k2y, s.yd + 0.5 * dt * k2v)
-        k4y, k4v = f(s.y + dt * k3y, s.yd + dt * k3v)
-        return pl.IdealState(y=s.y + dt / 6 * (k1y + 2 * k2y + 2 * k3y + k4y),
-                             yd=s.yd + dt / 6 * (k1v + 2 * k2v + 2 * k3v + k4v), t=s.t + dt)
+        return pl.rk4_step(lambda y, yd: pl.dp_ideal_accel(tree, p, y, yd, tau2, mx=mx), s, p.sim.dt)
     if plant.kind == "mjx":
         mx = with_armature(plant.model, p, arm)
         d = s.replace(ctrl=jnp.reshape(tau2, (1,)).astype(s.ctrl.dtype))

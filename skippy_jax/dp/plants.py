@@ -108,12 +108,11 @@ def dp_ideal_accel_mjx(tree: DPModel, p: Params, y, yd, tau2, mx=None):
     return jnp.linalg.solve(HG, rhs)
 
 
-def ideal_step(tree: DPModel, p: Params, s: IdealState, tau2) -> IdealState:
-    """One classical RK4 step of ``p.sim.dt`` with the torque held constant (zero-order hold)."""
-    dt = p.sim.dt
+def rk4_step(accel, s: IdealState, dt) -> IdealState:
+    """One classical RK4 step of ``dt`` of y'' = ``accel(y, yd)`` (the input held constant)."""
 
     def f(y, yd):
-        return yd, dp_ideal_accel(tree, p, y, yd, tau2)
+        return yd, accel(y, yd)
 
     k1y, k1v = f(s.y, s.yd)
     k2y, k2v = f(s.y + 0.5 * dt * k1y, s.yd + 0.5 * dt * k1v)
@@ -122,6 +121,11 @@ def ideal_step(tree: DPModel, p: Params, s: IdealState, tau2) -> IdealState:
     y = s.y + dt / 6 * (k1y + 2 * k2y + 2 * k3y + k4y)
     yd = s.yd + dt / 6 * (k1v + 2 * k2v + 2 * k3v + k4v)
     return IdealState(y=y, yd=yd, t=s.t + dt)
+
+
+def ideal_step(tree: DPModel, p: Params, s: IdealState, tau2) -> IdealState:
+    """One classical RK4 step of ``p.sim.dt`` with the torque held constant (zero-order hold)."""
+    return rk4_step(lambda y, yd: dp_ideal_accel(tree, p, y, yd, tau2), s, p.sim.dt)
 
 
 def ideal_init(p: Params, q1=0.0, q2=0.0, q1d=0.0, q2d=0.0, dtype=None) -> IdealState:

@@ -500,6 +500,29 @@ def optimise(problem: Problem, *, optimizer: str = "adam", steps: int = 50, n_st
     bar = tqdm(total=steps, desc=desc, file=sys.stderr, disable=not progress, unit="step", leave=True)
     bar.set_postfix_str("step 1 compiles (XLA), later steps reuse it")
     obj0 = None
+
+    def record(k, f, x, metrics, constraints, grad_norm):
+        """Append step k's row (the best start of the batch ``f``), update the best point and the
+        bar; returns the convergence reason, or None to go on."""
+        nonlocal obj0, best
+        i = int(np.nanargmin(f))
+        row = {"step": k, "objective": float(f[i]), "x": np.asarray(x)[i].copy(), "start": i,
+               "metrics": metrics(i), "constraints": constraints(i), "objectives": f.tolist(),
+               "grad_norm": float(grad_norm(i))}
+        history.append(row)
+        if obj0 is None:
+            obj0 = float(f[0])
+        if best is None or row["objective"] < best["objective"]:
+            best = row
+        best_f.append(row["objective"])
+        bar.update(1)
+        bar.set_postfix_str(f"objective {row['objective']:.6g} (best {best['objective']:.6g})")
+        if row["grad_norm"] < gtol:
+            return "converged: gradient norm %.2g < %g" % (row["grad_norm"], gtol)
+        if _converged(best_f, rtol):
+            return f"converged: objective within {rtol:g} (relative) over {PATIENCE} steps"
+        return None
+
     try:
         if optimizer == "adam":
             opt = _adam(int(steps), float(lr))
@@ -512,22 +535,10 @@ def optimise(problem: Problem, *, optimizer: str = "adam", steps: int = 50, n_st
                 n_eval += f.size
                 if not np.all(np.isfinite(np.asarray(gz))):
                     gz = jnp.where(jnp.isfinite(gz), gz, 0.0)
-                i = int(np.nanargmin(f))
-                row = {"step": k, "objective": float(f[i]), "x": np.asarray(X)[i].copy(), "start": i,
-                       "metrics": _tree_row(ev.metrics, i), "constraints": _tree_row(ev.constraints, i),
-                       "objectives": f.tolist(), "grad_norm": float(np.linalg.norm(np.asarray(gz)[i]))}
-                history.append(row)
-                if obj0 is None:
-                    obj0 = float(f[0])
-                if best is None or row["objective"] < best["objective"]:
-                    best = row
-                best_f.append(row["objective"])
-                bar.update(1)
-                bar.set_postfix_str(f"objective {row['objective']:.6g} (best {best['objective']:.6g})")
-                if _converged(best_f, rtol) or row["grad_norm"] < gtol:
-                    stopped = ("converged: gradient norm %.2g < %g" % (row["grad_norm"], gtol)
-                               if row["grad_norm"] < gtol else
-                               f"converged: objective within {rtol:g} (relative) over {PATIENCE} steps")
+                why = record(k, f, X, lambda i: _tree_row(ev.metrics, i), lambda i: _tree_row(ev.constraints, i),
+                             lambda i: np.linalg.norm(np.asarray(gz)[i]))
+                if why:
+                    stopped = why
                     break
                 if k + 1 < steps:
                     Z, state = _adam_update(opt, gz, state, Z, lo_j, hi_j)
@@ -539,21 +550,9 @@ def optimise(problem: Problem, *, optimizer: str = "adam", steps: int = 50, n_st
                 f, gn, Z, state, n_ls = _lbfgs_step(problem.evaluate, problem.grad_mode, opt, Z, state, lo_j, hi_j)
                 f = np.asarray(f, float)
                 n_eval += int(np.sum(np.asarray(n_ls))) + f.size
-                i = int(np.nanargmin(f))
-                row = {"step": k, "objective": float(f[i]), "x": X[i].copy(), "start": i, "metrics": {},
-                       "constraints": {}, "objectives": f.tolist(), "grad_norm": float(np.asarray(gn)[i])}
-                history.append(row)
-                if obj0 is None:
-                    obj0 = float(f[0])
-                if best is None or row["objective"] < best["objective"]:
-                    best = row
-                best_f.append(row["objective"])
-                bar.update(1)
-                bar.set_postfix_str(f"objective {row['objective']:.6g} (best {best['objective']:.6g})")
-                if _converged(best_f, rtol) or row["grad_norm"] < gtol:
-                    stopped = ("converged: gradient norm %.2g < %g" % (row["grad_norm"], gtol)
-                               if row["grad_norm"] < gtol else
-                               f"converged: objective within {rtol:g} (relative) over {PATIENCE} steps")
+                why = record(k, f, X, lambda i: {}, lambda i: {}, lambda i: np.asarray(gn)[i])
+                if why:
+                    stopped = why
                     break
             # the metrics of the best point (L-BFGS keeps only values): one more evaluation
             ev = evaluate_batch(problem.evaluate, jnp.asarray(best["x"][None, :]), batch_size=1)
