@@ -19,6 +19,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from skippy_jax.physics import springs as sp
 from skippy_jax._compat import mjx
@@ -29,7 +30,7 @@ from skippy_jax.skippy.model import loop_points, skippy_H_C, skippy_tree_model
 from skippy_jax.skippy.plant import ankle_spring  # noqa: F401 (ideal.ankle_spring: the one construction)
 
 IDX = jnp.array([3, 4, 9])  # thesis q4, q5, q10 (0-based)
-GCOLS = jnp.array([2, 3, 4])  # their columns in hopper_gq's G (independents 1, 2, 4, 5, 10)
+GCOLS = np.array([2, 3, 4])  # their columns in hopper_gq's G (independents 1, 2, 4, 5, 10)
 FOOT, LEG = 4, 5  # tree body ids (world 0, b1..b3 1..3)
 
 

@@ -25,7 +25,6 @@ from skippy_jax._compat import mjx
 
 # m, the leg-angle command of the Sec. 7.4 experiment: models/skippy2d.toml hop.q10_ref as shipped
 REFERENCE_Q10 = shipped_section("skippy2d", "hop")["q10_ref"]
-COLS = jnp.array([0, 3, 9])  # thesis joints 1, 4, 10 (0-based)
 
 
 class SkippyControllerModel(NamedTuple):
