@@ -65,10 +65,10 @@ def test_derivatives_of_tracking_error_match_finite_differences():
     configuration dependence of Y1, Y2 gives a non-trivial error) over 1.5 s. The radius enters the
     plant, the controller model, Tc* and the acausal filter. FD steps 1e-4 (relative); tolerance 1e-2
     relative (issue 3). Forward mode (``jax.jvp``, one compile for both directions: two
-    parameters, where forward mode compiles in a fraction of reverse mode's time); reverse mode
-    through the DP closed loop is what ``skippy optimise --objective tracking`` runs and
-    tests/test_optimise.py checks; through the plants, test_plants. The jvp's primal output gives
-    the FD values.
+    parameters, where forward mode compiles in a fraction of reverse mode's time; ``skippy optimise
+    --objective tracking`` also differentiates the loop in forward mode). Reverse mode is JAX's
+    transpose of the same linearisation; its scan path through the DP plants is checked in
+    test_plants. The jvp's primal output gives the FD values.
     """
     c = commands.smooth_step(1e-3, amplitude=0.3, t_step=0.9, rise=0.3, duration=1.5)
     cmd = tuple(map(jnp.asarray, (c.q, c.dq, c.ddq)))
