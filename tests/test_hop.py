@@ -50,9 +50,12 @@ def hop_runs(plant, tree, p):
     in the same vmapped call (one compile), the same hop with the landing gains at 0: the servo
     then holds the nut still through the 0.2 s landing phase instead of yielding."""
     cfg = H.HopConfig()  # touchdown re-engagement, the default profile's t_push, 6 s
-    f = jax.jit(jax.vmap(lambda ky, kd: H.hop_rollout(plant, tree, p, jnp.asarray(H.DEFAULT_PROFILE), config=cfg,
-                                                      yield_gain=ky, yield_damping=kd)))
-    tr, m = f(jnp.array([H.DEFAULT_YIELD_GAIN, 0.0]), jnp.array([H.DEFAULT_YIELD_DAMPING, 0.0]))
+    # the start (the static equilibrium) in its own compiled function: nothing here differentiates
+    ref = SC.reference_state(plant, p, SC.REFERENCE_Q10)
+    f = jax.jit(jax.vmap(lambda ky, kd, ref: H.hop_rollout(plant, tree, p, jnp.asarray(H.DEFAULT_PROFILE), config=cfg,
+                                                           yield_gain=ky, yield_damping=kd, ref=ref),
+                         in_axes=(0, 0, None)))
+    tr, m = f(jnp.array([H.DEFAULT_YIELD_GAIN, 0.0]), jnp.array([H.DEFAULT_YIELD_DAMPING, 0.0]), ref)
     return jax.tree_util.tree_map(lambda a: np.asarray(a), (tr, m))
 
 
@@ -223,8 +226,9 @@ def test_with_the_main_springs_balance_takeoff_and_landing(p):
     tree = SC.build_controller_tree(pm)
     ky, kd, t_land = H.DEFAULT_YIELD_MAIN_SPRINGS
     cfg = H.HopConfig(t_land=t_land, yield_gain=ky, yield_damping=kd)
-    tr, m = jax.jit(lambda p, prof: H.hop_rollout(plant, tree, p, prof, config=cfg))(
-        pm, jnp.asarray(H.DEFAULT_PROFILE_MAIN_SPRINGS))
+    ref = SC.reference_state(plant, pm, SC.REFERENCE_Q10)  # its own compiled function
+    tr, m = jax.jit(lambda p, prof, ref: H.hop_rollout(plant, tree, p, prof, config=cfg, ref=ref))(
+        pm, jnp.asarray(H.DEFAULT_PROFILE_MAIN_SPRINGS), ref)
     ph = np.asarray(tr.phase)
     pre = ph == 0
     print(f"\nmain springs: v_takeoff {float(m.v_takeoff):.4f}, lift-off vz {float(m.vz_liftoff):.4f} "

@@ -69,9 +69,12 @@ CONFIG = SC.BalanceConfig(imu_latency=0.005, observer=True)
 
 @pytest.fixture(scope="module")
 def rollout(plant, tree):
-    f = jax.jit(lambda p, u, off: SC.balance_rollout(plant, tree, p, u, cx_offset=off, config=CONFIG))
+    """The 10 s balance, jitted once; its start (the static equilibrium at q10 = 0.048 m) comes
+    from :func:`SC.reference_state`'s own compiled function (nothing here differentiates)."""
+    f = jax.jit(lambda p, u, off, ref: SC.balance_rollout(plant, tree, p, u, cx_offset=off, config=CONFIG, ref=ref))
     n = int(round(T_BALANCE / CONFIG.control_dt))
-    return lambda p, off, u=None: f(p, jnp.full(n, Q10) if u is None else u, jnp.asarray(off))
+    return lambda p, off, u=None: f(p, jnp.full(n, Q10) if u is None else u, jnp.asarray(off),
+                                    SC.reference_state(plant, p, Q10))
 
 
 @pytest.fixture(scope="module")
@@ -81,15 +84,17 @@ def balanced_run(rollout, p):
 
 @pytest.fixture(scope="module")
 def ref(plant, p):
-    """The reference state at q10 = 0.048 m (equilibrium, its q4 and holding voltage), jitted once."""
-    return jax.jit(lambda p: SC.reference_state(plant, p, Q10))(p)
+    """The reference state at q10 = 0.048 m (equilibrium, its q4 and holding voltage):
+    :func:`SC.reference_state`'s own compiled function, the one the rollout fixture uses."""
+    return SC.reference_state(plant, p, Q10)
 
 
 @pytest.fixture(scope="module")
-def eq(plant, p):
-    """The plant's static equilibrium at q10 = 0.048 m, jitted once (an eager call would dispatch
-    the Newton solve op by op)."""
-    return jax.jit(lambda p: SP.static_equilibrium(plant, p, Q10))(p)
+def eq(ref):
+    """The plant's static equilibrium at q10 = 0.048 m: the reference state's qpos
+    (:func:`SP.skippy_init` sets it from :func:`SP.static_equilibrium`; ``mjx.forward`` leaves
+    qpos as it is)."""
+    return ref.d
 
 
 def _value_and_jacobian(f):
@@ -212,12 +217,12 @@ def test_bumpless_start_holds_the_nut(balanced_run, ref):
 # --------------------------------------------------------------------------------------------
 
 
-def _reference_balance(plant, tree, p, u, cx_offset, config):
+def _reference_balance(plant, tree, p, u, cx_offset, config, ref):
     """The balance loop written out on its own (the period body of the former, separate
     ``balance_rollout``): measure, the controller always active and never restarted, the servo
-    always on with no feed-forward voltage, no landing; one ``lax.scan`` over the periods."""
+    always on with no feed-forward voltage, no landing; one ``lax.scan`` over the periods, from
+    ``ref`` (:func:`SC.reference_state` at u[0])."""
     n_sub, h = config.substeps, config.control_dt
-    ref = SC.reference_state(plant, p, u[0])
     d0 = ref.d
     ctrl = SC.balance_controller(tree, config)
     mxc = SC.apply_controller_params(tree, p)
@@ -256,8 +261,8 @@ def test_balance_rollout_is_the_hop_loop_without_a_push(rollout, plant, tree, p)
     cfg = CONFIG
     n = int(round(T_BALANCE / cfg.control_dt))
     u = Q10 + 2e-3 * jnp.sin(2 * jnp.pi * jnp.arange(n) / n)
-    old = jax.jit(lambda p, u, off: _reference_balance(plant, tree, p, u, off, cfg))
-    (tr, m), (tr0, m0) = rollout(p, OFFSET, u), old(p, u, OFFSET)
+    old = jax.jit(lambda p, u, off, ref: _reference_balance(plant, tree, p, u, off, cfg, ref))
+    (tr, m), (tr0, m0) = rollout(p, OFFSET, u), old(p, u, OFFSET, SC.reference_state(plant, p, Q10))
     assert bool(m0.balanced) and np.ptp(np.asarray(tr0.cxo)) > 1e-4  # the reference run is a real balance
     worst = {}
     for name in SC.BalanceTrajectory._fields + SC.BalanceMetrics._fields:

@@ -114,17 +114,20 @@ def _tree_cached(text: str, x64: bool, p: Params) -> _ByText:
 
 @functools.cache
 def _jitted() -> dict:
-    """The hop and balance rollouts, each one ``jax.jit`` with (plant, tree, config) static."""
+    """The hop and balance rollouts, each one ``jax.jit`` with (plant, tree, config) static. The
+    reference state (the static equilibrium the run starts from) is an argument, computed by
+    :func:`skippy_jax.skippy.control.reference_state`'s own compiled function: nothing here
+    differentiates, and the Newton solve stays out of the rollouts' programs."""
     import jax
 
     from skippy_jax.skippy import control as SC
     from skippy_jax.skippy import hop as H
 
-    def hop(plant, tree, config, p, prof, off, q_ref):
-        return H.hop_rollout(plant, tree.obj, p, prof, q_ref=q_ref, cx_offset=off, config=config)
+    def hop(plant, tree, config, p, prof, off, q_ref, ref):
+        return H.hop_rollout(plant, tree.obj, p, prof, q_ref=q_ref, cx_offset=off, config=config, ref=ref)
 
-    def balance(plant, tree, config, p, u, off):
-        return SC.balance_rollout(plant, tree.obj, p, u, cx_offset=off, config=config)
+    def balance(plant, tree, config, p, u, off, ref):
+        return SC.balance_rollout(plant, tree.obj, p, u, cx_offset=off, config=config, ref=ref)
 
     static = ("plant", "tree", "config")
     return {"hop": jax.jit(hop, static_argnames=static), "balance": jax.jit(balance, static_argnames=static)}
@@ -169,7 +172,8 @@ def run_hop(p: Params, *, profile=None, t_push: float | None = None, reengage: s
     landing = cfg.landing
     q_ref = jnp.asarray(float(np.asarray(p.hop.q10_ref)))
     plant, tree = _models(p)
-    tr, m = _jitted()["hop"](plant, tree, cfg, p, jnp.asarray(prof), jnp.asarray(cx_offset), q_ref)
+    ref = SC.reference_state(plant, p, q_ref)
+    tr, m = _jitted()["hop"](plant, tree, cfg, p, jnp.asarray(prof), jnp.asarray(cx_offset), q_ref, ref)
     info = {"command": "hop", "plant": "mjx", "actuation": "motor", "reengage": reengage,
             "t_balance": cfg.t_balance, "t_push": cfg.t_push, "t_off": cfg.t_off, "t_total": cfg.t_total,
             "profile_V": prof.tolist(), "imu_latency_ms": imu_latency_ms, "cx_offset": cx_offset,
@@ -202,7 +206,8 @@ def run_balance(p: Params, *, q10: float | None = None, duration: float = 10.0, 
         raise ParamError(str(e)) from None
     plant, tree = _models(p)
     n = int(round(duration / cfg.control_dt))
-    tr, m = _jitted()["balance"](plant, tree, cfg, p, jnp.full(n, q10), jnp.asarray(cx_offset))
+    ref = SC.reference_state(plant, p, jnp.asarray(q10))
+    tr, m = _jitted()["balance"](plant, tree, cfg, p, jnp.full(n, q10), jnp.asarray(cx_offset), ref)
     info = {"command": "balance", "plant": "mjx", "actuation": "motor", "q10": q10, "duration": duration,
             "imu_latency_ms": imu_latency_ms, "cx_offset": cx_offset,
             "main_springs": bool(p.springs.main_enabled),

@@ -29,6 +29,7 @@ from skippy_jax.dp.model import DPModel, apply_params, build_tree, dp_geometry
 from skippy_jax.physics.balance import (  # noqa: F401  (the DP controller model's vocabulary)
     Balance, balance_quantities, com, contact_matrix, reduce, total_mass, tree_data, tree_H_C)
 from skippy_jax.params import Params
+from skippy_jax.physics import planar
 
 
 # --------------------------------------------------------------------------------------------
@@ -73,18 +74,18 @@ def dp_controller_model(tree: DPModel, p: Params, qbar, qbard, *, contact: str =
         mx = apply_params(tree, p)
     geo = dp_geometry(p)
     q, qd = dp_full_q(geo.r, qbar, qbard)
-    H, C, d = tree_H_C(mx, q, qd)
+    H, C = planar.tree_H_C(mx, q, qd)  # MJX's qM and qfrc_bias in closed form (physics.planar)
     G = dp_G(geo.r)
     HG, CG = reduce(H, C, G, jnp.zeros_like(q))
     m = total_mass(mx)
     alpha = geo.alpha if contact == "slope" else jnp.zeros_like(geo.alpha)
     r = geo.r if contact in ("rolling", "slope") else jnp.zeros_like(geo.r)
     HX = contact_matrix(HG, m, r, alpha)
-    c = com(mx, d)
+    c = planar.tree_com(mx, q)
     # CoM velocity from momentum: p0 = m cx_dot = H_G0 . yd (4.9 / 6.14)
     yd = jnp.stack([jnp.zeros_like(qbard[0]), qbard[0], qbard[1]])
     vx = (HG[0] @ yd) / m
-    cz_dot = jax.jvp(lambda qq: com(mx, tree_data(mx, qq, qd))[1], (q,), (qd,))[1]
+    cz_dot = jax.jvp(lambda qq: planar.tree_com(mx, qq)[1], (q,), (qd,))[1]
     return DPControllerModel(HG=HG, CG=CG, m=m, com=c, com_vel=jnp.stack([vx, cz_dot]),
                              bal=balance_quantities(HX, m, p.sim.gravity))
 
@@ -95,8 +96,7 @@ def dp_com_x_contact(tree: DPModel, p: Params, q1, q2, mx=None):
         mx = apply_params(tree, p)
     geo = dp_geometry(p)
     q, qd = dp_full_q(geo.r, jnp.stack([q1, q2]), jnp.zeros(2, dtype=jnp.result_type(q1, float)))
-    d = tree_data(mx, q, qd)
-    return com(mx, d)[0] + geo.r * q1 * jnp.cos(geo.alpha)
+    return planar.tree_com(mx, q)[0] + geo.r * q1 * jnp.cos(geo.alpha)
 
 
 def dp_balanced_lean(tree: DPModel, p: Params, q2=0.0, iters: int = 12, mx=None):

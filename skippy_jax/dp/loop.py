@@ -85,7 +85,6 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco.mjx._src import smooth
 
 from skippy_jax.dp import dynamics as dyn
 from skippy_jax.signals import filters
@@ -96,6 +95,7 @@ from skippy_jax.dp.control import control_law as general_control_law
 from skippy_jax._compat import mjx
 from skippy_jax.dp.model import DPModel, apply_params, dp_geometry
 from skippy_jax.params import Params
+from skippy_jax.physics import planar
 from skippy_jax.dp.control import controller_params, tc_star
 
 __all__ = ["LoopOptions", "TORQUE", "SensorParams", "Trajectory", "Metrics", "LoopSpec", "closed_loop", "run",
@@ -389,9 +389,7 @@ def true_lean(tree: DPModel, p: Params, y) -> jax.Array:
     mx = apply_params(tree, p)
     geo = dp_geometry(p)
     q, _ = dyn.dp_full_q(geo.r, y, jnp.zeros_like(y))
-    d = mjx.make_data(mx)
-    d = smooth.kinematics(mx, d.replace(qpos=q.astype(d.qpos.dtype)))
-    c = dyn.com(mx, d)
+    c = planar.tree_com(mx, q)  # mjx.kinematics' CoM in closed form (physics.planar)
     r = geo.r * y[0]
     return jnp.arctan2(c[0] + r * jnp.cos(geo.alpha), c[1] + r * jnp.sin(geo.alpha))
 

@@ -17,8 +17,6 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-from mujoco.mjx._src import smooth
-
 from skippy_jax._compat import mjx
 
 
@@ -35,11 +33,11 @@ def tree_data(mx: mjx.Model, q: jax.Array, qd: jax.Array) -> mjx.Data:
     """
     d = mjx.make_data(mx)
     d = d.replace(qpos=q.astype(d.qpos.dtype), qvel=qd.astype(d.qvel.dtype))
-    d = smooth.kinematics(mx, d)
-    d = smooth.com_pos(mx, d)
-    d = smooth.crb(mx, d)
-    d = smooth.com_vel(mx, d)
-    d = smooth.rne(mx, d)
+    d = mjx.kinematics(mx, d)
+    d = mjx.com_pos(mx, d)
+    d = mjx.crb(mx, d)
+    d = mjx.com_vel(mx, d)
+    d = mjx.rne(mx, d)
     return d
 
 

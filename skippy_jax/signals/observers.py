@@ -67,13 +67,12 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from mujoco.mjx._src import smooth
 
 from skippy_jax.dp import dynamics as dyn
-from skippy_jax._compat import mjx
 from skippy_jax.signals.filters import Filter, LowPassState, low_pass
 from skippy_jax.dp.model import DPModel, apply_params, dp_geometry
 from skippy_jax.params import Params
+from skippy_jax.physics import planar
 
 Array = jax.Array
 ArrayLike = Any
@@ -215,9 +214,7 @@ def ld_q1_sensitivity(tree: DPModel, ctrl_params: Params, y, *, contact: str = "
 
     def Ld(q1):
         q, _ = dyn.dp_full_q(geo.r, jnp.stack([q1, y[1]]), jnp.zeros_like(y))
-        d = mjx.make_data(mx)
-        d = smooth.kinematics(mx, d.replace(qpos=q.astype(d.qpos.dtype)))  # CoMs need no more
-        c = dyn.com(mx, d)
+        c = planar.tree_com(mx, q)  # mjx.kinematics' CoM in closed form (physics.planar)
         return -m * g * (c[0] + r * q1 * jnp.cos(alpha))
 
     return jax.jvp(Ld, (y[0],), (jnp.ones_like(y[0]),))[1]

@@ -383,7 +383,7 @@ def phase_after_period(config: HopConfig, ps: PhaseState, out: PhaseOut, toe_z_m
 
 def skippy_loop(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *, u=None,
                 q_ref=SC.REFERENCE_Q10, cx_offset=0.0, d0: mjx.Data | None = None,
-                config: HopConfig = HopConfig(), yield_gain=None, yield_damping=None):
+                config: HopConfig = HopConfig(), yield_gain=None, yield_damping=None, ref=None):
     """The Skippy closed loop: one ``lax.scan`` over 1 kHz control periods, each ``config.balance.
     substeps`` plant steps, on the phase schedule of ``config`` (the hop of the module doc, or with
     ``config.push = False`` balance throughout: :meth:`HopConfig.balance_schedule`).
@@ -399,15 +399,19 @@ def skippy_loop(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
     from a landing (default: the constant ``q_ref``); ``q_ref`` (m) the command the return goes to
     and whose static equilibrium is the default start ``d0`` and the controller's initial input;
     ``cx_offset`` (m) the CoM-estimate offset; ``yield_gain``, ``yield_damping`` (traced; default
-    ``config``'s). Returns (:class:`HopTrajectory`, the reference state at ``q_ref``,
-    :func:`skippy.control.reference_state`). Jit with ``plant`` and ``config`` static.
+    ``config``'s); ``ref``: the reference state at ``q_ref`` if the caller computed it already
+    (:func:`skippy.control.reference_state`; a caller that does not differentiate with respect to
+    the design can compute it once in its own compiled function, which keeps the static
+    equilibrium's Newton solve out of this program: about half of its code). Returns
+    (:class:`HopTrajectory`, the reference state at ``q_ref``). Jit with ``plant`` and ``config``
+    static.
     """
     bc = config.balance
     h, n_sub = bc.control_dt, bc.substeps
     dt = h / n_sub
     N = int(round(config.t_total / h))
     t_b, t_p = config.t_balance, config.t_push
-    ref = SC.reference_state(plant, p, q_ref)
+    ref = SC.reference_state(plant, p, q_ref) if ref is None else ref
     d0 = ref.d if d0 is None else d0
     dtype = d0.qpos.dtype
     q_ref = jnp.asarray(q_ref, dtype)
@@ -456,13 +460,14 @@ def skippy_loop(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
 
 def hop_rollout(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *, u=None,
                 q_ref=SC.REFERENCE_Q10, cx_offset=0.0, d0: mjx.Data | None = None,
-                config: HopConfig = HopConfig(), yield_gain=None, yield_damping=None):
+                config: HopConfig = HopConfig(), yield_gain=None, yield_damping=None, ref=None):
     """The whole hop (balance, push, flight, landing, balance): :func:`skippy_loop` on the
     schedule of ``config`` and :func:`hop_metrics`.
 
     ``profile`` (K,) V (traced, the design variable); ``u`` (N,) m the q10 command per control
     period until the re-engagement (default: the constant ``q_ref``); ``q_ref`` (m) the leg-angle
-    command; ``cx_offset`` (m) the CoM-estimate offset. Returns (:class:`HopTrajectory`,
+    command; ``cx_offset`` (m) the CoM-estimate offset; ``ref`` as :func:`skippy_loop`'s.
+    Returns (:class:`HopTrajectory`,
     :class:`HopMetrics`). Jit with ``plant`` and ``config`` static (``config.push`` True: the
     metrics read the push; the balance schedule is :func:`skippy.control.balance_rollout`'s).
     """
@@ -470,7 +475,7 @@ def hop_rollout(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
         raise ValueError("hop_rollout needs a hop schedule (HopConfig.push = True); balance with "
                          "skippy.control.balance_rollout")
     tr, _ = skippy_loop(plant, mx_tree, p, profile, u=u, q_ref=q_ref, cx_offset=cx_offset, d0=d0,
-                        config=config, yield_gain=yield_gain, yield_damping=yield_damping)
+                        config=config, yield_gain=yield_gain, yield_damping=yield_damping, ref=ref)
     dtype = tr.q4.dtype
     return tr, hop_metrics(tr, p, jnp.asarray(q_ref, dtype), config)
 

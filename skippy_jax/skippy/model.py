@@ -217,22 +217,26 @@ def skippy_tree_model(params: Params) -> mujoco.MjModel:
 
 
 def skippy_H_C(mx: mjx.Model, q: jax.Array, qd: jax.Array):
-    """H (10, 10) and C (10,) of the tree (eq. 7.2: H_u qdd + C_u = tau_u) from MJX.
+    """H (10, 10) and C (10,) of the tree (eq. 7.2: H_u qdd + C_u = tau_u).
 
-    H is MJX's ``qM`` as a dense matrix, C its ``qfrc_bias`` (Coriolis, centrifugal, gravity);
-    a thin wrapper of the generic :func:`skippy_jax.dp.dynamics.tree_H_C` (smooth stages only).
+    MJX's ``qM`` and ``qfrc_bias`` (Coriolis, centrifugal, gravity) in closed form: the tree is
+    planar, and :func:`skippy_jax.physics.planar.tree_H_C` computes them in planar spatial
+    vectors from the MJX model's (traced) arrays, equal to MJX's smooth pipeline
+    (:func:`skippy_jax.dp.dynamics.tree_H_C`) to round-off (tests/test_planar.py) and ~5x less
+    code to compile.
     """
-    from skippy_jax.dp.dynamics import tree_H_C  # shared helper; imported here to keep this module light
+    from skippy_jax.physics import planar  # imported here to keep this module light
 
-    H, C, _ = tree_H_C(mx, q, qd)
-    return H, C
+    return planar.tree_H_C(mx, q, qd)
 
 
 def tree_com(mx: mjx.Model, q: jax.Array) -> jax.Array:
-    """Whole-robot CoM (x, y) in the thesis's 2D world frame (m) at configuration ``q`` (10,)."""
-    d = mjx.make_data(mx)
-    d = mjx.kinematics(mx, d.replace(qpos=jnp.asarray(q, d.qpos.dtype)))
-    return mass_center(mx.body_mass, d.xipos)[jnp.array([0, 2])]
+    """Whole-robot CoM (x, y) in the thesis's 2D world frame (m) at configuration ``q`` (10,)
+    (MJX's x-z plane; the planar kinematics of :mod:`skippy_jax.physics.planar`, equal to
+    ``mjx.kinematics``' mass-weighted ``xipos`` to round-off)."""
+    from skippy_jax.physics import planar
+
+    return planar.tree_com(mx, q)
 
 
 def balanced_q(mx: mjx.Model, kine, q10, q5=0.0, rtoe=0.0) -> jax.Array:

@@ -1,0 +1,211 @@
+"""Planar rigid-body-tree dynamics read from an MJX model: H, C and the CoM in closed form.
+
+The controller models of both families are planar trees in MuJoCo's x-z plane (hinges about
+-y or +y, slides along body-frame x or z). MJX's general smooth pipeline (kinematics, com_pos,
+crb, rne, as :func:`skippy_jax.physics.balance.tree_data` runs it) computes their H and C in 3D
+spatial algebra, one tree level at a time, which is correct but compiles to ~5,600 HLO lines
+for Skippy's 10-body tree (6 s of XLA compile per use on 2 cores, and Skippy's controller uses
+it in every control period). Here the same quantities in Featherstone's planar spatial vectors
+(3-vectors (w, v_x, v_z) about the world origin, *Rigid Body Dynamics Algorithms* Sec. 2.16),
+vectorised over the bodies: H = sum_i J_i^T M_i J_i, C by the recursive Newton-Euler
+algorithm with qdd = 0 (gravity as an upward acceleration of the base).
+
+Everything is read from the MJX model's arrays, traced (``body_pos``, ``body_quat``,
+``body_ipos``, ``body_mass``, ``body_inertia``, ``jnt_axis``, ``jnt_pos``, ``dof_armature``,
+``opt.gravity``), so a model whose numbers were set from traced parameters (``apply_tree_params``)
+differentiates as before; the tree's structure (``body_parentid``, ``jnt_type``, ``jnt_bodyid``,
+``body_jntadr``: integer arrays, static in MJX) must be hinges and slides, one dof each, and
+:func:`structure` checks it. What the closed form leaves out is what the planar model cannot
+see: out-of-plane inertia and motion (the MJX tree has none: every axis lies in or normal to
+the x-z plane, which :func:`check_planar` verifies on a concrete model).
+
+Tested against MJX's own ``qM`` and ``qfrc_bias`` (:func:`skippy_jax.dp.dynamics.tree_H_C`) at
+random states of Skippy's tree and of the double pendulums' trees (tests/test_planar.py), and
+through them against Pinocchio (tests/test_skippy_tree.py).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from mujoco import mjx
+
+_SLIDE, _HINGE = 2, 3  # mujoco.mjtJoint
+
+
+class Structure(NamedTuple):
+    """Static (numpy) structure of a planar tree, bodies without the world: ``anc[b, j]`` is 1
+    where joint j moves body b + 1 (its own joints and its ancestors'), ``janc[j, k]`` 1 where
+    joint k moves joint j's frame or is j (the joints before it on its path, in MuJoCo's order
+    within a body), ``hinge[j]`` whether joint j is a hinge, ``parent[b]`` body b + 1's parent
+    body (0 = world) and ``joints[b]`` body b + 1's joints in order."""
+
+    anc: np.ndarray
+    janc: np.ndarray
+    hinge: np.ndarray
+    parent: tuple
+    joints: tuple
+
+
+def structure(mx: mjx.Model) -> Structure:
+    """The static structure of ``mx`` (its integer arrays, numpy in MJX: usable under jit)."""
+    nb = int(np.asarray(mx.body_parentid).shape[0])
+    jt = np.asarray(mx.jnt_type)
+    jb = np.asarray(mx.jnt_bodyid)
+    nj = jt.shape[0]
+    if not np.all((jt == _SLIDE) | (jt == _HINGE)):
+        raise ValueError(f"planar tree: joints must be hinges or slides, got types {jt.tolist()}")
+    if np.asarray(mx.dof_jntid).shape[0] != nj or not np.all(np.diff(jb) >= 0):
+        raise ValueError("planar tree: one dof per joint, joints in body order")
+    parent = tuple(int(x) for x in np.asarray(mx.body_parentid)[1:])
+    joints = tuple(tuple(int(j) for j in np.flatnonzero(jb == b)) for b in range(1, nb))
+    anc = np.zeros((nb - 1, nj))
+    janc = np.zeros((nj, nj))
+    for i in range(nb - 1):
+        b = i + 1
+        while b != 0:
+            anc[i, list(joints[b - 1])] = 1.0
+            b = parent[b - 1]
+    for i in range(nb - 1):
+        before = anc[parent[i] - 1] if parent[i] else np.zeros(nj)
+        for k, j in enumerate(joints[i]):
+            janc[j] = before
+            janc[j, list(joints[i][:k + 1])] = 1.0
+    return Structure(anc=anc, janc=janc, hinge=jt == _HINGE, parent=parent, joints=joints)
+
+
+def check_planar(mx: mjx.Model, atol: float = 1e-12) -> None:
+    """Raise unless a concrete ``mx`` is planar in x-z: hinge axes along +-y, slide axes in x-z,
+    body frames rotated about y only, every body's y offset 0."""
+    ax, jt = np.asarray(mx.jnt_axis), np.asarray(mx.jnt_type)
+    hinge = jt == _HINGE
+    ok = (np.all(np.abs(ax[hinge][:, [0, 2]]) < atol) and np.all(np.abs(ax[~hinge][:, 1]) < atol)
+          and np.all(np.abs(np.asarray(mx.body_quat)[:, [1, 3]]) < atol)
+          and np.all(np.abs(np.asarray(mx.body_iquat)[:, [1, 3]]) < atol)
+          and np.all(np.abs(np.asarray(mx.body_pos)[:, 1]) < atol)
+          and np.all(np.abs(np.asarray(mx.body_ipos)[:, 1]) < atol)
+          and np.all(np.abs(np.asarray(mx.jnt_pos)[:, 1]) < atol))
+    if not ok:
+        raise ValueError("planar tree: the model is not planar in the x-z plane")
+
+
+def _rot(th):
+    c, s = jnp.cos(th), jnp.sin(th)
+    return jnp.stack([jnp.stack([c, -s], -1), jnp.stack([s, c], -1)], -2)
+
+
+def _perp(v):
+    """e x v for the plane's normal e = -y: (x, z) -> (-z, x) (a CCW quarter turn)."""
+    return jnp.stack([-v[..., 1], v[..., 0]], -1)
+
+
+def _cross2(a, b):
+    """e . (a x b) for in-plane vectors (x, z)."""
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
+def _crm(m, s):
+    """Planar motion cross product m x s (3-vectors (w, v_x, v_z))."""
+    return jnp.concatenate([jnp.zeros_like(m[..., :1]),
+                            m[..., :1] * _perp(s[..., 1:]) - s[..., :1] * _perp(m[..., 1:])], -1)
+
+
+def _crf(m, f):
+    """Planar force cross product m x* f (f = (n, f_x, f_z))."""
+    return jnp.concatenate([_cross2(m[..., 1:], f[..., 1:])[..., None], m[..., :1] * _perp(f[..., 1:])], -1)
+
+
+class Frames(NamedTuple):
+    """World frames of the bodies (without the world): origin (nb-1, 2) (x, z), angle (nb-1,)
+    about -y (CCW in x-z), CoM (nb-1, 2), and each joint's twist about the world origin S
+    (nb-1, 3)."""
+
+    origin: jax.Array
+    angle: jax.Array
+    com: jax.Array
+    S: jax.Array
+
+
+def frames(mx: mjx.Model, q: jax.Array, st: Structure | None = None) -> Frames:
+    """Forward kinematics of the planar tree at ``q`` (one Python step per joint: small code),
+    as MuJoCo composes it: the body's offset in its parent, then its joints in order (a slide
+    along its axis in the current frame, a hinge about its anchor)."""
+    st = structure(mx) if st is None else st
+    dt = jnp.result_type(q, mx.body_pos)
+    q = jnp.asarray(q, dt)
+    pos = mx.body_pos[:, jnp.array([0, 2])].astype(dt)
+    ipos = mx.body_ipos[:, jnp.array([0, 2])].astype(dt)
+    # a rotation about +y by phi is (cos phi/2, 0, sin phi/2, 0); about -y (CCW in x-z) by -phi
+    quat = mx.body_quat.astype(dt)
+    rot = -2.0 * jnp.arctan2(quat[:, 2], quat[:, 0])
+    jpos = mx.jnt_pos[:, jnp.array([0, 2])].astype(dt)
+    jax_ = mx.jnt_axis.astype(dt)
+    o = [jnp.zeros(2, dt)]
+    th = [jnp.zeros((), dt)]
+    S = [None] * len(st.hinge)
+    com = []
+    for i, par in enumerate(st.parent):
+        b = i + 1
+        on = o[par] + _rot(th[par]) @ pos[b]
+        tn = th[par] + rot[b]
+        for j in st.joints[i]:
+            if st.hinge[j]:
+                s = -jax_[j, 1]  # the rotation's sense about -y
+                c = on + _rot(tn) @ jpos[j]
+                S[j] = jnp.stack([s, s * c[1], -s * c[0]])
+                tn = tn + s * q[j]
+                on = c - _rot(tn) @ jpos[j]
+            else:
+                a = _rot(tn) @ jax_[j, jnp.array([0, 2])]
+                S[j] = jnp.concatenate([jnp.zeros(1, dt), a])
+                on = on + a * q[j]
+        o.append(on)
+        th.append(tn)
+        com.append(on + _rot(tn) @ ipos[b])
+    return Frames(origin=jnp.stack(o[1:]), angle=jnp.stack(th[1:]), com=jnp.stack(com), S=jnp.stack(S))
+
+
+def _inertias(mx: mjx.Model, com, dt):
+    """Planar spatial inertias about the world origin (nb-1, 3, 3)."""
+    m = mx.body_mass[1:].astype(dt)
+    inn = mx.body_inertia[1:, 1].astype(dt)  # about y: unchanged by any rotation about y
+    pc = _perp(com)
+    top = jnp.concatenate([(inn + m * jnp.sum(com * com, -1))[:, None], (m[:, None] * pc)], -1)
+    eye = jnp.eye(2, dtype=dt)
+    bot = jnp.concatenate([m[:, None, None] * pc[:, :, None], m[:, None, None] * eye], -1)
+    return jnp.concatenate([top[:, None, :], bot], -2)
+
+
+def tree_H_C(mx: mjx.Model, q: jax.Array, qd: jax.Array, st: Structure | None = None):
+    """(H (n, n), C (n,)) of the planar tree at (q, qd): MJX's ``qM`` (with ``dof_armature``)
+    and ``qfrc_bias`` (Coriolis, centrifugal and gravity) in closed form."""
+    st = structure(mx) if st is None else st
+    f = frames(mx, q, st)
+    dt = f.S.dtype
+    qd = jnp.asarray(qd, dt)
+    A = jnp.asarray(st.anc, dt)
+    Mi = _inertias(mx, f.com, dt)
+    J = A[:, :, None] * f.S[None, :, :]  # (body, joint, 3)
+    H = jnp.einsum("bjk,bkl,bml->jm", J, Mi, J)
+    H = 0.5 * (H + H.T) + jnp.diag(mx.dof_armature.astype(dt))  # exactly symmetric, as MJX's qM
+    V = jnp.einsum("bjk,j->bk", J, qd)  # body twists
+    Sq = f.S * qd[:, None]
+    Vj = jnp.asarray(st.janc, dt) @ Sq  # the twist of the frame right after joint j
+    xi = _crm(Vj, Sq)  # S_j' qd_j: S_j moves with the frame before joint j (V x S = V_before x S)
+    g = mx.opt.gravity.astype(dt)
+    a0 = jnp.stack([jnp.zeros((), dt), -g[0], -g[2]])
+    a = A @ xi + a0
+    MV = jnp.einsum("bkl,bl->bk", Mi, V)
+    fb = jnp.einsum("bkl,bl->bk", Mi, a) + _crf(V, MV)
+    C = jnp.sum(f.S * (A.T @ fb), -1)
+    return H, C
+
+
+def tree_com(mx: mjx.Model, q: jax.Array, st: Structure | None = None) -> jax.Array:
+    """The tree's CoM (x, z) in the world frame (m) at ``q``."""
+    f = frames(mx, q, st)
+    m = mx.body_mass[1:].astype(f.com.dtype)
+    return jnp.sum(m[:, None] * f.com, 0) / jnp.sum(m)
