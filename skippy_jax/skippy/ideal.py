@@ -21,6 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from skippy_jax.physics import planar
 from skippy_jax.physics import springs as sp
 from skippy_jax._compat import mjx
 from skippy_jax.skippy.kinematics import hopper_gq
@@ -56,17 +57,17 @@ def full_state(p: Params, y, yd):
     return q, qd, G[:, GCOLS], g
 
 
-def _point(mx, d, body, xy):
-    local = jnp.stack([xy[0], jnp.zeros_like(xy[0]), xy[1]])
-    return d.xpos[body] + d.xmat[body] @ local
+def _point(f: planar.Frames, body, xy):
+    """The world (x, z) of the point ``xy`` (body frame x, z) of tree body id ``body``."""
+    return f.origin[body - 1] + planar._rot(f.angle[body - 1]) @ jnp.stack([xy[0], xy[1]])
 
 
 def ankle_length(mx, p: Params, q):
-    """|P8 - P9| (m) at configuration q (tree kinematics)."""
+    """|P8 - P9| (m) at configuration q (the tree's planar kinematics, physics.planar: MJX's
+    ``mjx.kinematics`` in closed form)."""
     pts = loop_points(p)
-    d = mjx.make_data(mx)
-    d = mjx.kinematics(mx, d.replace(qpos=q.astype(d.qpos.dtype)))
-    delta = _point(mx, d, LEG, pts["P8"][1]) - _point(mx, d, FOOT, pts["P9"][1])
+    f = planar.frames(mx, q)
+    delta = _point(f, LEG, pts["P8"][1]) - _point(f, FOOT, pts["P9"][1])
     return jnp.sqrt(jnp.maximum(delta @ delta, 1e-12))  # |P8-P9| ~ 0.2 m: floor only guards sqrt
 
 
@@ -106,6 +107,6 @@ def energy(mx0, p: Params, s: SkippyIdealState):
     mx = apply_tree_params(mx0, p)
     q, qd, G, _ = full_state(p, s.y, s.yd)
     H, _ = skippy_H_C(mx, q, qd)
-    d = mjx.kinematics(mx, mjx.make_data(mx).replace(qpos=q))
-    pot = jnp.sum(mx.body_mass * d.xipos[:, 2]) * p.sim.gravity
+    com = planar.frames(mx, q).com
+    pot = jnp.sum(mx.body_mass[1:] * com[:, 1]) * p.sim.gravity
     return 0.5 * qd @ H @ qd + pot + sp.energy(ankle_spring(p), ankle_length(mx, p, q))
