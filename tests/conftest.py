@@ -5,7 +5,12 @@ closed forms need it. Rollout tests that check the float32 product path say so e
 """
 import os
 
-os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=1")
+# XLA's CPU fusion emitters (the MLIR ones, on by default) spend ~30 % more CPU time compiling
+# these programs than the classic emitters (measured: 165 -> 116 s user on four MJX tests); the
+# suite is compile-bound on 2 cores, the results agree to round-off. Appended unless set.
+_FLAGS = ("--xla_force_host_platform_device_count=1", "--xla_cpu_use_fusion_emitters=false")
+os.environ["XLA_FLAGS"] = " ".join([os.environ.get("XLA_FLAGS", "")] + [
+    f for f in _FLAGS if f.split("=")[0] not in os.environ.get("XLA_FLAGS", "")]).strip()
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
 import jax  # noqa: E402

@@ -235,11 +235,11 @@ def test_derivative_of_balance_metric_wrt_torso_mass_matches_central_differences
     plant = SP.build_skippy_plant(p)
     assert plant.mj.opt.iterations == 1
     u = jnp.full(N_GRAD, SC.REFERENCE_Q10)
-    d0 = jax.device_get(SC.reference_state(plant, p, SC.REFERENCE_Q10).d)
+    ref = jax.device_get(SC.reference_state(plant, p, SC.REFERENCE_Q10))  # a constant start
 
     def metric(m):
         tr, _ = SC.balance_rollout(plant, tree, p.set("dyn.torso_m", m), u, cx_offset=0.005,
-                                   d0=d0, config=GRAD_CONFIG)
+                                   d0=ref.d, config=GRAD_CONFIG, ref=ref)
         return 1e4 * jnp.mean((tr.q4 - tr.q4[0]) ** 2), jnp.max(tr.toe_z), jnp.max(tr.voltage_cmd)
 
     # one compile: the jvp's primal output serves the central differences

@@ -414,7 +414,8 @@ def skippy_group(sz: dict, log) -> tuple[dict, dict]:
     B = sz["hop_batch"]
     prof = jnp.asarray(H.DEFAULT_PROFILE)
     scales = _sharded(1.0 + 0.01 * jnp.linspace(-1.0, 1.0, B))
-    res, tc, trun = timed(jax.vmap(lambda s: H.hop_rollout(plant, tree, p, s * prof, config=cfg)[1]), scales,
+    ref = SC.reference_state(plant, p, SC.REFERENCE_Q10)  # the start, as skippy simulate computes it
+    res, tc, trun = timed(jax.vmap(lambda s: H.hop_rollout(plant, tree, p, s * prof, config=cfg, ref=ref)[1]), scales,
                           repeats=sz["hop_repeats"])
     out["ours_skippy_hop"] = case("skippy", f"ours: whole hop (hop_rollout, {cfg.t_total:g} s)", batch=B,
                                   steps=n_hop * cfg.balance.substeps, dtype="float64", compile_s=tc, run_s=trun,
@@ -483,7 +484,9 @@ def skippy_group(sz: dict, log) -> tuple[dict, dict]:
     B = sz["bal_batch"]
     offs = _sharded(jnp.linspace(-5e-3, 5e-3, B))
     u_bal = jnp.full(n_bal, SC.REFERENCE_Q10)
-    res, tc, trun = timed(jax.vmap(lambda o: SC.balance_rollout(plant, tree, p, u_bal, cx_offset=o, config=bc)[1]),
+    ref = SC.reference_state(plant, p, SC.REFERENCE_Q10)
+    res, tc, trun = timed(jax.vmap(lambda o: SC.balance_rollout(plant, tree, p, u_bal, cx_offset=o, config=bc,
+                                                                ref=ref)[1]),
                           offs, repeats=R)
     out["ours_skippy_balance"] = case("skippy", "ours: balance (balance_rollout), motor mode, 5 ms IMU latency",
                                       batch=B, steps=n_bal * bc.substeps, dtype="float64", compile_s=tc,

@@ -74,11 +74,19 @@ def search_profile(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, mean, s
     if landing_gains and config.landing == "none":
         raise ValueError("search_profile(landing_gains=True) needs HopConfig.landing = 'yield'")
     K = mean.size - n_g
+    from skippy_jax.skippy import control as SC
+
+    ref = SC.reference_state(plant, p, SC.REFERENCE_Q10)  # the start, compiled on its own (no derivative)
     if landing_gains:
-        run = jax.jit(jax.vmap(lambda x: hop_rollout(plant, mx_tree, p, x[:K], config=config,
-                                                     yield_gain=x[K], yield_damping=x[K + 1])[1]))
+        run_ = jax.jit(jax.vmap(lambda x, ref: hop_rollout(plant, mx_tree, p, x[:K], config=config, ref=ref,
+                                                           yield_gain=x[K], yield_damping=x[K + 1])[1],
+                                in_axes=(0, None)))
     else:
-        run = jax.jit(jax.vmap(lambda x: hop_rollout(plant, mx_tree, p, x, config=config)[1]))
+        run_ = jax.jit(jax.vmap(lambda x, ref: hop_rollout(plant, mx_tree, p, x, config=config, ref=ref)[1],
+                                in_axes=(0, None)))
+
+    def run(x):
+        return run_(x, ref)
     rng = np.random.default_rng(seed)
     best_x, best_c, best_m, hist = None, np.inf, None, []
     for i in range(iters):

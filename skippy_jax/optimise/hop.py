@@ -463,14 +463,16 @@ def verify_robust(p: Params, n: int = 200, seed: int = 0, options=None) -> dict:
     reb = np.zeros(n, bool)
     fell = np.zeros(n, bool)
     per = {}
+    ref = SC.reference_state(plant, p, q_ref)  # the start, compiled on its own (no derivative)
     for lat in np.unique(dr["latency"]):
         sel = np.flatnonzero(dr["latency"] == lat)
         bc = SC.BalanceConfig.from_params(p, imu_latency=float(lat), observer_delay=float(np.asarray(p.hop.observer_delay)))
         cfg = H.HopConfig.from_params(p, balance=bc)
-        run = jax.jit(jax.vmap(lambda pr, off, g: H.hop_rollout(plant, tree.obj, p, pr, q_ref=q_ref, cx_offset=off, config=cfg,
-                                                                 yield_gain=ky * g, yield_damping=kd * g)[1]))
+        run = jax.jit(jax.vmap(lambda pr, off, g, ref: H.hop_rollout(
+            plant, tree.obj, p, pr, q_ref=q_ref, cx_offset=off, config=cfg, yield_gain=ky * g,
+            yield_damping=kd * g, ref=ref)[1], in_axes=(0, 0, 0, None)))
         m = run(jnp.asarray(np.clip(prof + dr["dv"][sel], -b, b)), jnp.asarray(dr["offset"][sel]),
-                jnp.asarray(dr["gain"][sel]))
+                jnp.asarray(dr["gain"][sel]), ref)
         reb[sel] = np.asarray(m.rebalanced)
         fell[sel] = np.asarray(m.fell)
         per[f"{lat * 1e3:.0f}ms"] = {"n": int(sel.size), "rebalanced": int(reb[sel].sum())}
