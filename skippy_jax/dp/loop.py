@@ -89,6 +89,7 @@ from mujoco.mjx._src import smooth
 
 from skippy_jax.dp import dynamics as dyn
 from skippy_jax.signals import filters
+from skippy_jax.signals import faults as flt
 from skippy_jax.physics import motor as mot
 from skippy_jax.signals import observers as obs
 from skippy_jax.dp import plants as pl
@@ -241,13 +242,14 @@ class _Carry(NamedTuple):
     com_obs: obs.ObserverState
     q_o: jax.Array  # rad, offset estimate applied
     cx_o: jax.Array  # m, CoM-offset estimate applied
+    flt: flt.FaultState | None = None  # the faults' memory (None: no faults)
 
 
 def closed_loop(plant: pl.Plant, tree: DPModel, p: Params, ctrl_params: Params, contact: str,
                 qc, dqc, ddqc, y0=None, *, sensors: SensorParams = SensorParams(),
                 motor: mot.DCMotor | None = None, options: LoopOptions = LoopOptions(),
                 law: Callable = general_control_law, substeps: int = 5,
-                control_dt: float = 1e-3) -> Trajectory:
+                control_dt: float = 1e-3, faults: flt.Faults | None = None) -> Trajectory:
     """Closed loop with sensors, observers and (``options.actuation``) motor or torque actuation.
 
     Args:
@@ -261,6 +263,12 @@ def closed_loop(plant: pl.Plant, tree: DPModel, p: Params, ctrl_params: Params, 
       law: ``dp.control.control_law`` or ``rwp.control_law`` (same signature).
       substeps: plant (and servo) steps per control period (static; 5 = 5 kHz at 1 kHz).
       control_dt: controller period, s (static).
+      faults: sensor faults of thesis Ch. 3 (:class:`skippy_jax.signals.faults.Faults`, traced
+        sizes): the IMU's offset, pitch drift (between ``drift_t0`` and ``drift_t1``) and extra
+        latency on q1 and q1d; band-limited position error and the CRC-error hold (Table 3.2,
+        from a knock of ``knock_g`` at ``knock_t``) on the absolute encoder's q2; missed counts on
+        the motor encoder. ``None`` (default): the loop without them (all sizes 0 gives the same
+        numbers bit for bit).
     Returns:
       :class:`Trajectory` at the control rate.
     """
@@ -305,20 +313,60 @@ def closed_loop(plant: pl.Plant, tree: DPModel, p: Params, ctrl_params: Params, 
 
     y_init, yd_init = plant.observe(plant.model, s0)
     zero = jnp.zeros((), dtype)
+    fz = faults
+    imu_off0 = sensors.imu_offset if fz is None else sensors.imu_offset + fz.imu_offset
+    imu_x0 = jnp.stack([y_init[0] + imu_off0, yd_init[0]]).astype(dtype)
+    n_steps = qc.shape[0]
+    if fz is not None:
+        xd_init, xd_update = flt.traced_delay(int(np.ceil(flt.MAX_EXTRA_LATENCY / control_dt - 1e-9)))
+        key = flt._key(fz)
+        f_xs = (flt.band_noise(jax.random.fold_in(key, 1), n_steps, control_dt, fz.encoder_noise,
+                               fz.noise_hz).astype(dtype),
+                flt.uniform_draws(fz, n_steps, 2).astype(dtype), jnp.arange(n_steps))
+        fstate0 = flt.FaultState(held=jnp.asarray(q2_meas(y_init[1]), dtype), hold_until=jnp.asarray(-1.0, dtype),
+                                 imu=xd_init(imu_x0), drift=zero, count_err=zero,
+                                 prev=jnp.asarray(y_init[1], dtype))
+    else:
+        f_xs, fstate0 = None, None
     carry0 = _Carry(
         s=s0,
-        imu=imu_f.init(jnp.stack([y_init[0] + sensors.imu_offset, yd_init[0]]).astype(dtype)),
+        imu=imu_f.init(imu_x0),
         vel=vel_f.init(qm_meas(y_init[1]).astype(dtype)),
         w_est=zero,
         integ=integ_f.init(jnp.asarray(yd_init[1], dtype)),
-        off_obs=off_f.init(zero), com_obs=com_f.init(zero), q_o=zero, cx_o=zero)
+        off_obs=off_f.init(zero), com_obs=com_f.init(zero), q_o=zero, cx_o=zero, flt=fstate0)
 
-    def period(c: _Carry, uk):
+    def sensor_faults(fs: flt.FaultState, y, q1x, q2m, fx):
+        """Ch. 3's faults on the measurements (module doc of skippy_jax.signals.faults): the
+        IMU's drift and extra latency on [q1, q1d] (its offset is in ``q1x`` already), the
+        position error and the CRC-error hold on q2, the missed counts' update."""
+        noise_k, u_k, k = fx
+        t = k * control_dt
+        q1x = q1x.at[0].add(fs.drift)
+        imu_b, q1m = xd_update(fs.imu, q1x, fz.imu_latency / control_dt)
+        shock = jnp.where((t >= fz.knock_t - 1e-9) & (t < fz.knock_t + control_dt - 1e-9), fz.knock_g, 0.0)
+        q2s, held, until = flt.hold_step(fs.held, fs.hold_until, q2_meas(y[1] + noise_k), t,
+                                         flt.crc_error_duration(shock, fz.crc_scale))
+        growing = (t >= fz.drift_t0) & (t < fz.drift_t1)
+        drift = flt.drift_step(fs.drift, growing, fz.imu_drift, control_dt)
+        turns = gear * (y[1] - fs.prev) / (2.0 * np.pi)
+        cerr = flt.missed_counts_step(fs.count_err, turns, u_k, fz.missed_counts,
+                                      opt.motor_counts or filters.ENX16_COUNTS)
+        return flt.FaultState(held=held, hold_until=until, imu=imu_b, drift=drift, count_err=cerr,
+                              prev=jnp.asarray(y[1], fs.prev.dtype)), q1m, q2s
+
+    def period(c: _Carry, xs):
+        uk, fx = xs if fz is not None else (xs, None)
         y, yd = plant.observe(plant.model, c.s)
         # 1. sensors
-        imu, q1m = imu_f.update(c.imu, jnp.stack([y[0] + sensors.imu_offset, yd[0]]))
+        if fz is None:
+            imu, q1m = imu_f.update(c.imu, jnp.stack([y[0] + sensors.imu_offset, yd[0]]))
+            q2s, fstate = q2_meas(y[1]), None
+        else:
+            imu, q1x = imu_f.update(c.imu, jnp.stack([y[0] + imu_off0, yd[0]]))
+            fstate, q1m, q2s = sensor_faults(c.flt, y, q1x, None, fx)
         q2d_m = c.w_est / gear if opt.q2d_source == "motor" else yd[1]
-        y_c = jnp.stack([q1m[0] - c.q_o, q2_meas(y[1])])
+        y_c = jnp.stack([q1m[0] - c.q_o, q2s])
         yd_c = jnp.stack([q1m[1], q2d_m])
         # 2-3. controller (the CoM error enters as a wrong model CoM: cx_hat = cx + com_bias)
         out = law(tree, ctrl_params, y_c, yd_c, uk, Ts, contact=contact, mx=mxc, lam23=lam23,
@@ -353,7 +401,8 @@ def closed_loop(plant: pl.Plant, tree: DPModel, p: Params, ctrl_params: Params, 
             s, vel, w_est = sc
             ys, yds = plant.observe(plant.model, s)
             if needs_estimate:
-                vel, w_est = vel_f.update(vel, qm_meas(ys[1]))
+                qm = qm_meas(ys[1]) if fz is None else qm_meas(ys[1]) + fstate.count_err
+                vel, w_est = vel_f.update(vel, qm)
             if opt.actuation == "torque":
                 tau, V, cur = tau_c, zero, zero
                 # what the model's motor would have to give for this ideal torque (quasi-static)
@@ -371,9 +420,9 @@ def closed_loop(plant: pl.Plant, tree: DPModel, p: Params, ctrl_params: Params, 
         rec = (y, yd, y_c, yd_c, jnp.mean(taus), qdd_c, vs[-1], jnp.max(jnp.abs(vs)), cur[-1],
                jnp.max(idem), jnp.max(vdem), w_cmd, c.q_o, c.cx_o, out.cx, out.D)
         return _Carry(s=s, imu=imu, vel=vel, w_est=w_est, integ=integ, off_obs=off_obs,
-                      com_obs=com_obs, q_o=q_o, cx_o=cx_o), rec
+                      com_obs=com_obs, q_o=q_o, cx_o=cx_o, flt=fstate), rec
 
-    _, rec = jax.lax.scan(jax.checkpoint(period), carry0, u)
+    _, rec = jax.lax.scan(jax.checkpoint(period), carry0, u if fz is None else (u, f_xs))
     (y, yd, y_c, yd_c, tau, qdd, V, Vmax, cur, idem, vdem, w_cmd, q_o, cx_o, cx, D) = rec
     t = jnp.arange(qc.shape[0]) * control_dt
     lean = jax.vmap(lambda yk: true_lean(tree, p, yk))(y)
