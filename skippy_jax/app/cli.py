@@ -7,6 +7,7 @@
     skippy optimise MODEL --objective NAME [--vary KEY[=LO:HI]]... [--target METRIC=VALUE]... --out DIR
     skippy reproduce ch4|ch5|ch6|ch7|tables --out DIR
     skippy export MODEL [--set key=value ...] --out DIR
+    skippy robustness MODEL --command CMD --trials N [--fault NAME=VALUE]... [--seed S] --out DIR
 
 MODEL is a parameter file path or the name of a shipped model (``rolling_dp``). Bad parameters are
 reported (key, value, unit, valid range) before anything is compiled, with exit status 2.
@@ -278,6 +279,37 @@ def cmd_export(args) -> int:
     return 0
 
 
+def cmd_robustness(args) -> int:
+    """``skippy robustness``: Monte Carlo under thesis Ch. 3's faults (skippy_jax.app.robustness);
+    the faults, trials and seed are checked before anything compiles."""
+    import jax
+
+    from skippy_jax.app import progress
+    from skippy_jax.app import robustness as R
+
+    p = _load(args)
+    faults = R.parse_faults(args.fault, p.kind)
+    R.check_trials(args.trials)
+    if p.kind == "skippy2d":
+        jax.config.update("jax_enable_x64", True)  # the application's choice (the hop is tuned in float64)
+        p = _load(args)
+    prog = progress.RunProgress(f"skippy robustness {p.machine}", progress.enabled(args.quiet))
+    try:
+        doc = R.run_robustness(p, args.command, args.trials, faults, args.out, seed=args.seed, plant=args.plant,
+                               duration=args.duration, observer=args.offset_observer, progress=prog)
+        prog.finish()
+    finally:
+        prog.close()
+    for name, g in doc["groups"].items():
+        lo, hi = g["ci95"]
+        fails = ", ".join(f"{k} {v}" for k, v in g["failures"].items() if v)
+        print(f"{name:16s} {g['successes']:6d}/{g['n']:<6d} success {g['success_rate']:6.1%} "
+              f"[{lo:.1%}, {hi:.1%}]" + (f"  ({fails})" if fails else ""))
+    print(f"wrote {args.out}/metrics.json, trials.csv, outcomes.png ({doc['elements']} rollouts in "
+          f"{doc['seconds']:.1f} s on {doc['devices']} {doc['device']} device(s))")
+    return 0
+
+
 def cmd_reproduce(args) -> int:
     from skippy_jax.experiments.reproduce import reproduce
 
@@ -420,6 +452,27 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--quiet", action="store_true", help="no progress bar")
     sp.add_argument("--out", required=True)
     sp.set_defaults(func=cmd_optimise)
+
+    sp = sub.add_parser("robustness", help="Monte Carlo under the thesis's sensor faults and model errors: "
+                        "metrics.json, trials.csv, outcomes.png")
+    common(sp)
+    sp.add_argument("--command", required=True, help="double pendulums: a command (smooth_step, hold, ch5, ... or a "
+                    "CSV t,q); skippy2d: hop or balance")
+    sp.add_argument("--trials", type=int, required=True, help="trials per fault group (one vmapped call)")
+    sp.add_argument("--fault", action="append", metavar="NAME=VALUE",
+                    help="a fault and its size (repeatable; default: the thesis's set): " + ", ".join(
+                        "encoder_dropout (x Table 3.2), knock (g), encoder_noise (rad RMS), missed_counts "
+                        "(1/turn), imu_latency (ms extra), imu_offset (rad), imu_drift (rad/s), mass (1), "
+                        "com (m), spring_f25 (1)".split(", ")))
+    sp.add_argument("--seed", type=int, default=0)
+    sp.add_argument("--plant", choices=("ideal", "mjx"), default=None, help="double pendulums: default ideal")
+    sp.add_argument("--duration", type=float, default=None, metavar="S",
+                    help="the run's duration, s (default: the command's; skippy2d hop: hop.t_total, balance 3)")
+    sp.add_argument("--offset-observer", choices=("auto", "on", "off"), default="auto",
+                    help="double pendulums: the balance-offset observer (auto: on with imu_offset or imu_drift)")
+    sp.add_argument("--quiet", action="store_true", help="no progress bar")
+    sp.add_argument("--out", required=True, help="output directory (written to a temporary folder, then renamed)")
+    sp.set_defaults(func=cmd_robustness)
 
     sp = sub.add_parser("reproduce", help="the thesis's tables and figures with summary.md")
     sp.add_argument("parts", nargs="+", help="ch4 ch5 ch6 ch7 tables")

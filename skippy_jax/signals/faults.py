@@ -62,7 +62,7 @@ __all__ = ["Faults", "TABLE_3_2_G", "TABLE_3_2_MS", "TABLE_3_3_RMSE", "TABLE_3_3
            "NOISE_BW_HZ", "MISSED_COUNTS", "MISSED_PER_EVENT", "IMU_LATENCY_S", "MAX_EXTRA_LATENCY",
            "DRIFT_RATE_8G", "DRIFT_RECOVERY_RATIO", "crc_error_duration", "hold_step", "band_noise",
            "missed_counts_step", "traced_delay", "drift_step", "perturb_params", "model_error_keys",
-           "FaultState", "uniform_draws"]
+           "FaultState", "uniform_draws", "skippy_sensor_faults", "skippy_fault_state"]
 
 # Table 3.2 (Sec. 3.1.3): peak acceleration (g) -> CRC error duration (ms), average of 3 slams.
 TABLE_3_2_G = (30.0, 45.0, 65.0, 93.0, 128.0)
@@ -195,8 +195,58 @@ class FaultState(NamedTuple):
     hold_until: jax.Array  # s
     imu: DelayBuffer  # the extra IMU latency
     drift: jax.Array  # rad
-    count_err: jax.Array  # rad (motor shaft) or m (Skippy's nut): the motor encoder's missed travel
+    count_err: jax.Array  # rad (motor shaft): the motor encoder's missed travel
     prev: jax.Array  # the motor encoder's previous reading (turn count for missed counts)
+    v_prev: object = None  # Skippy: the CoM velocity (2,) m/s at the previous period (the shock's acceleration)
+
+
+def skippy_sensor_faults(f: Faults, fs: FaultState, meas, fx, t, vcom, growing, dt: float, lead,
+                         counts: int = 4096):
+    """Ch. 3's faults on Skippy's measurement (:class:`skippy_jax.skippy.control.Measurement`, the
+    true one from ``measure``) for the controller period at ``t`` (s):
+
+    * the IMU (the torso's absolute angle q4 + q5 + q67 and its rate) delayed by the extra latency,
+      plus the offset and the drift (``growing``: the hop is under way);
+    * the AksIM-2 absolute encoders (ankle q5, hip q67; q10_hip through the 4-bar) with the
+      band-limited position error on q5 and q67, all held (with their rates) for Table 3.2's
+      duration at the peak acceleration: the CoM's over the last period, |v(t) - v(t - dt)| / dt,
+      or a knock (``knock_g`` at ``knock_t``), whichever is larger;
+    * the motor encoder's nut travel (q10, nut) behind by the missed counts (``lead`` m per turn).
+
+    The foot angle q4 the controller sees is the IMU's torso angle minus the encoders' q5 and q67
+    (Sec. 7.1.9). ``fx`` = (noise q5, noise q67, U(0,1)) for this period. Returns (measurement
+    seen, new state)."""
+    n5, n67, u_k = fx
+    torso = meas.q4 + meas.q5 + meas.q67
+    torso_d = meas.q4d + meas.q5d + meas.q67d
+    imu_b, imu = traced_delay(int(np.ceil(MAX_EXTRA_LATENCY / dt - 1e-9)))[1](
+        fs.imu, jnp.stack([torso, torso_d]), f.imu_latency / dt)
+    th = imu[0] + f.imu_offset + fs.drift
+    accel = jnp.sqrt(jnp.sum((vcom - fs.v_prev) ** 2)) / dt / G0
+    knock = jnp.where((t >= f.knock_t - 1e-9) & (t < f.knock_t + dt - 1e-9), f.knock_g, 0.0)
+    dur = crc_error_duration(jnp.maximum(accel, knock), f.crc_scale)
+    fresh = (meas.q5 + n5, meas.q67 + n67, meas.q10_hip, meas.q5d, meas.q67d, meas.q10d_hip)
+    enc, held, until = hold_step(fs.held, fs.hold_until, fresh, t, dur)
+    q5, q67, q10h, q5d, q67d, q10dh = enc
+    turns = (meas.nut - fs.prev) / lead
+    cerr = missed_counts_step(fs.count_err, turns, u_k, f.missed_counts, counts)
+    dn = cerr * lead / (2.0 * math.pi)
+    seen = meas._replace(q4=th - q5 - q67, q4d=imu[1] - q5d - q67d, q5=q5, q67=q67, q5d=q5d, q67d=q67d,
+                         q10_hip=q10h, q10d_hip=q10dh, q10=meas.q10 + dn, nut=meas.nut + dn)
+    drift = drift_step(fs.drift, growing, f.imu_drift, dt)
+    return seen, FaultState(held=held, hold_until=until, imu=imu_b, drift=drift, count_err=cerr,
+                            prev=meas.nut, v_prev=vcom)
+
+
+def skippy_fault_state(f: Faults, meas, vcom, dt: float) -> FaultState:
+    """The faults' memory at the start of a Skippy run (at the measurement ``meas``, CoM velocity
+    ``vcom``): nothing held, the IMU's buffer at the current torso angle and rate, no drift."""
+    z = jnp.zeros((), meas.q4.dtype)
+    x0 = jnp.stack([meas.q4 + meas.q5 + meas.q67, meas.q4d + meas.q5d + meas.q67d])
+    held = (meas.q5, meas.q67, meas.q10_hip, meas.q5d, meas.q67d, meas.q10d_hip)
+    return FaultState(held=held, hold_until=jnp.asarray(-1.0, z.dtype),
+                      imu=traced_delay(int(np.ceil(MAX_EXTRA_LATENCY / dt - 1e-9)))[0](x0), drift=z,
+                      count_err=z, prev=meas.nut, v_prev=jnp.asarray(vcom, z.dtype))
 
 
 def uniform_draws(f: Faults, n: int, salt: int):

@@ -623,7 +623,8 @@ def _reference_state_jit(plant: SP.SkippyPlant, p: Params, q10):
 
 
 def balance_rollout(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, u, *, cx_offset=0.0,
-                    d0: mjx.Data | None = None, config: BalanceConfig = BalanceConfig()):
+                    d0: mjx.Data | None = None, config: BalanceConfig = BalanceConfig(),
+                    faults=None, p_ctrl: Params | None = None):
     """Closed-loop balance of Skippy on the MJX plant in motor mode: the family's one closed loop
     (:func:`skippy_jax.skippy.hop.skippy_loop`) on its no-push schedule
     (:meth:`~skippy_jax.skippy.hop.HopConfig.balance_schedule`).
@@ -636,7 +637,9 @@ def balance_rollout(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, u, *, 
     controller update (:func:`balance_controller`, always active, never restarted), ``config.
     substeps`` plant substeps with the velocity servo always on (:func:`motor_substeps`, no
     feed-forward voltage). Returns (:class:`BalanceTrajectory`, :class:`BalanceMetrics`); jit
-    with ``plant`` and ``config`` static.
+    with ``plant`` and ``config`` static. ``faults`` (thesis Ch. 3's sensor faults,
+    :class:`skippy_jax.signals.faults.Faults`) and ``p_ctrl`` (the controller's model, when it
+    differs from the plant's): as :func:`skippy_jax.skippy.hop.skippy_loop`'s (default: none).
     """
     from skippy_jax.skippy import hop as H  # hop builds on this module; the loop lives there
 
@@ -644,7 +647,7 @@ def balance_rollout(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, u, *, 
     h = config.control_dt
     sched = H.HopConfig.balance_schedule(config, u.shape[0] * h)
     tr, ref = H.skippy_loop(plant, mx_tree, p, jnp.zeros(2, u.dtype), u=u, q_ref=u[0],
-                            cx_offset=cx_offset, d0=d0, config=sched)
+                            cx_offset=cx_offset, d0=d0, config=sched, faults=faults, p_ctrl=p_ctrl)
     bt = BalanceTrajectory(t=tr.t, q4=tr.q4, q5=tr.q5, q10=tr.q10, u=tr.u,
                            cx_true=tr.com[:, 0] - tr.x_toe, cx_ctrl=tr.cx_ctrl, cxo=tr.cxo, qdd=tr.qdd,
                            force=tr.force, voltage=tr.voltage, voltage_cmd=tr.voltage_cmd,

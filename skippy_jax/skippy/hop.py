@@ -89,6 +89,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from skippy_jax.signals import filters
+from skippy_jax.signals import faults as FL
 from skippy_jax.physics import motor as M
 from skippy_jax.skippy import control as SC
 from skippy_jax.skippy import plant as SP
@@ -289,6 +290,7 @@ class _Carry(NamedTuple):
     d: mjx.Data
     ctrl: SC.ControllerState
     phase: "PhaseState"
+    fstate: object = None  # signals.faults.FaultState (None: no faults)
 
 
 def _u_return(q_ref, q_on, s, T, a1, a2):
@@ -383,7 +385,8 @@ def phase_after_period(config: HopConfig, ps: PhaseState, out: PhaseOut, toe_z_m
 
 def skippy_loop(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *, u=None,
                 q_ref=SC.REFERENCE_Q10, cx_offset=0.0, d0: mjx.Data | None = None,
-                config: HopConfig = HopConfig(), yield_gain=None, yield_damping=None):
+                config: HopConfig = HopConfig(), yield_gain=None, yield_damping=None,
+                faults: FL.Faults | None = None, p_ctrl: Params | None = None):
     """The Skippy closed loop: one ``lax.scan`` over 1 kHz control periods, each ``config.balance.
     substeps`` plant steps, on the phase schedule of ``config`` (the hop of the module doc, or with
     ``config.push = False`` balance throughout: :meth:`HopConfig.balance_schedule`).
@@ -401,7 +404,15 @@ def skippy_loop(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
     ``cx_offset`` (m) the CoM-estimate offset; ``yield_gain``, ``yield_damping`` (traced; default
     ``config``'s). Returns (:class:`HopTrajectory`, the reference state at ``q_ref``,
     :func:`skippy.control.reference_state`). Jit with ``plant`` and ``config`` static.
+
+    ``faults`` (:class:`skippy_jax.signals.faults.Faults`, traced; default None: none): the
+    sensor faults of thesis Ch. 3 on what the controller and the phase machine see
+    (:func:`skippy_jax.signals.faults.skippy_sensor_faults`; the IMU drifts from the push until
+    the controller re-engages, or between ``drift_t0`` and ``drift_t1`` on the balance schedule);
+    the trajectory records the true state. ``p_ctrl``: the controller's model when it differs
+    from the plant's ``p`` (model errors; default ``p``).
     """
+    pc_ = p if p_ctrl is None else p_ctrl
     bc = config.balance
     h, n_sub = bc.control_dt, bc.substeps
     dt = h / n_sub
@@ -416,9 +427,9 @@ def skippy_loop(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
         raise ValueError(f"u has shape {u.shape}: one q10 command (m) per control period, shape ({N},) "
                          f"for t_total = {config.t_total} s at control_dt = {h} s")
     ctrl = SC.balance_controller(mx_tree, bc)
-    mxc = SC.apply_controller_params(mx_tree, p)  # the controller's model of this design, once
-    s0 = ctrl.init(p, SC.measure(plant, p, d0), q_ref, mx=mxc)
-    l23 = p.control.lambda23
+    mxc = SC.apply_controller_params(mx_tree, pc_)  # the controller's model of this design, once
+    s0 = ctrl.init(pc_, SC.measure(plant, p, d0), q_ref, mx=mxc)
+    l23 = pc_.control.lambda23
     a1, a2 = filters.feedforward_gains(l23, l23)
     f = jnp.zeros((), bool)
     z = jnp.zeros((), dtype)
@@ -428,19 +439,37 @@ def skippy_loop(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
     c0 = _Carry(d=d0, ctrl=s0, phase=PhaseState(flying=f, on=f, t_on=z, q_on=q_ref, landed=f, t_td=z,
                                                  q5_s=SC.measure(plant, p, d0).q5))
     sub_t = jnp.arange(n_sub) * dt
+    xs = (jnp.arange(N), u)
+    if faults is not None:
+        fkey = FL._key(faults)
+        xs = xs + ((FL.band_noise(jax.random.fold_in(fkey, 1), N, h, faults.encoder_noise,
+                                  faults.noise_hz).astype(dtype),
+                    FL.band_noise(jax.random.fold_in(fkey, 3), N, h, faults.encoder_noise,
+                                  faults.noise_hz).astype(dtype),
+                    FL.uniform_draws(faults, N, 2).astype(dtype)),)
+        c0 = c0._replace(fstate=FL.skippy_fault_state(faults, SC.measure(plant, p, d0),
+                                                      SC.plant_com(plant, p, d0.qpos, d0.qvel)[1], h))
 
     def period(c: _Carry, xs):
-        k, u_k = xs
+        k, u_k = xs[0], xs[1]
         t = k * h
         meas = SC.measure(plant, p, c.d)
-        ps, ph = phase_step(config, c.phase, t, meas.toe_z, meas.q5, meas.q5d, meas.q10_hip, u_k, q_ref,
+        fstate, seen = c.fstate, meas
+        if faults is not None:
+            cm, vc = SC.plant_com(plant, p, c.d.qpos, c.d.qvel)
+            growing = ((t >= t_b - 1e-9) & ~c.phase.on) if config.push else \
+                ((t >= faults.drift_t0) & (t < faults.drift_t1))
+            seen, fstate = FL.skippy_sensor_faults(faults, c.fstate, meas, xs[2], t, vc, growing, h,
+                                                   pc_.motor.lead)
+        ps, ph = phase_step(config, c.phase, t, meas.toe_z, seen.q5, seen.q5d, seen.q10_hip, u_k, q_ref,
                             a1, a2, ky, kd)
-        s, st = ctrl.update(c.ctrl, p, meas, ph.u, cx_offset, active=ph.active, restart=ph.start, mx=mxc)
+        s, st = ctrl.update(c.ctrl, pc_, seen, ph.u, cx_offset, active=ph.active, restart=ph.start, mx=mxc)
         if config.push:
             v_ff = profile_voltage(profile, t_p, t + sub_t - t_b).astype(dtype)
         else:
             v_ff = jnp.zeros((n_sub,), dtype)
-        cm, vc = SC.plant_com(plant, p, c.d.qpos, c.d.qvel)
+        if faults is None:
+            cm, vc = SC.plant_com(plant, p, c.d.qpos, c.d.qvel)
         w_cmd = jnp.where(ph.land, G * ph.nut_speed, st.w_cmd) if config.landing == "yield" else st.w_cmd
         d, (vmean, vmax, rmax, zmax) = SC.motor_substeps(plant, p, c.d, w_cmd, ph.servo_on, v_ff, n_sub)
         ps = phase_after_period(config, ps, ph, zmax)
@@ -448,21 +477,23 @@ def skippy_loop(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
                             toe_z=zmax, q4=meas.q4, q5=meas.q5, q10=meas.q10_hip, u=ph.u, voltage=vmean,
                             voltage_cmd=vmax, residual=rmax, cxo=st.cxo, cx_ctrl=st.out.cx, qdd=st.out.qdd,
                             force=st.out.force, D=st.out.D, Tc=st.out.Tc)
-        return _Carry(d=d, ctrl=s, phase=ps), row
+        return _Carry(d=d, ctrl=s, phase=ps, fstate=fstate), row
 
-    _, tr = jax.lax.scan(period, c0, (jnp.arange(N), u))
+    _, tr = jax.lax.scan(period, c0, xs)
     return tr, ref
 
 
 def hop_rollout(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *, u=None,
                 q_ref=SC.REFERENCE_Q10, cx_offset=0.0, d0: mjx.Data | None = None,
-                config: HopConfig = HopConfig(), yield_gain=None, yield_damping=None):
+                config: HopConfig = HopConfig(), yield_gain=None, yield_damping=None,
+                faults: FL.Faults | None = None, p_ctrl: Params | None = None):
     """The whole hop (balance, push, flight, landing, balance): :func:`skippy_loop` on the
     schedule of ``config`` and :func:`hop_metrics`.
 
     ``profile`` (K,) V (traced, the design variable); ``u`` (N,) m the q10 command per control
     period until the re-engagement (default: the constant ``q_ref``); ``q_ref`` (m) the leg-angle
-    command; ``cx_offset`` (m) the CoM-estimate offset. Returns (:class:`HopTrajectory`,
+    command; ``cx_offset`` (m) the CoM-estimate offset; ``faults``, ``p_ctrl``: as
+    :func:`skippy_loop`'s. Returns (:class:`HopTrajectory`,
     :class:`HopMetrics`). Jit with ``plant`` and ``config`` static (``config.push`` True: the
     metrics read the push; the balance schedule is :func:`skippy.control.balance_rollout`'s).
     """
@@ -470,7 +501,8 @@ def hop_rollout(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
         raise ValueError("hop_rollout needs a hop schedule (HopConfig.push = True); balance with "
                          "skippy.control.balance_rollout")
     tr, _ = skippy_loop(plant, mx_tree, p, profile, u=u, q_ref=q_ref, cx_offset=cx_offset, d0=d0,
-                        config=config, yield_gain=yield_gain, yield_damping=yield_damping)
+                        config=config, yield_gain=yield_gain, yield_damping=yield_damping,
+                        faults=faults, p_ctrl=p_ctrl)
     dtype = tr.q4.dtype
     return tr, hop_metrics(tr, p, jnp.asarray(q_ref, dtype), config)
 
