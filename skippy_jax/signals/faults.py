@@ -23,8 +23,8 @@ The faults, what they act on, and where their numbers come from (read from the t
 * **Encoder position error** (Sec. 3.1.3, Table 3.3): absolute minus incremental encoder, RMSE
   0.0073 rad (0.0072 after the shock), peak to peak 0.033 rad, dominated by a ~128 Hz vibration.
   :func:`band_noise`: Gaussian noise band-limited to ``noise_hz`` +- ``NOISE_BW_HZ / 2`` with
-  the expected RMS ``encoder_noise`` (rad); the 20 Hz band gives peak-to-peak / RMS over 0.5 s of
-  about 4.5, Table 3.3's 0.033 / 0.0073 (checked in the tests). Added to the absolute encoders'
+  the expected RMS ``encoder_noise`` (rad); the 10 Hz band gives a mean peak to peak over 0.5 s of
+  0.034 rad at 0.0073 rad RMS, Table 3.3's 0.033 (checked in the tests; 5 Hz: 0.030, 20 Hz: 0.038). Added to the absolute encoders'
   positions (the rates in these loops are not differentiated from them).
 * **Missed counts** (Sec. 3.1.3): the incremental encoder's index latch read 4091 instead of 4095
   on 12 of 7700 turns (0.16 %): 4 counts lost on a turn with probability ``missed_counts`` per
@@ -70,7 +70,7 @@ TABLE_3_2_MS = (0.0, 4.8, 7.5, 9.7, 45.6)
 TABLE_3_3_RMSE = 0.0073  # rad, Table 3.3 before the impact (0.0072 after)
 TABLE_3_3_PTPE = 0.033  # rad, Table 3.3 before the impact (0.035 after)
 NOISE_HZ = 128.0  # Hz, the error's main component (Sec. 3.1.3: shaft misalignment vibration)
-NOISE_BW_HZ = 20.0  # Hz, band width (chosen: PTP/RMS over 0.5 s ~ 4.5 as Table 3.3)
+NOISE_BW_HZ = 10.0  # Hz, band width (chosen: mean PTP over 0.5 s 0.034 rad at Table 3.3's RMS; Table: 0.033)
 MISSED_COUNTS = 12.0 / 7700.0  # per turn (Sec. 3.1.3: 12 of 7700 turns, "0.16 %")
 MISSED_PER_EVENT = 4  # counts lost per miss (latch 4091 instead of 4095)
 IMU_LATENCY_S = (0.004, 0.0056)  # s, the VN-100's latency (Sec. 4.4.3)
