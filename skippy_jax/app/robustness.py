@@ -297,8 +297,20 @@ def _skippy_element(p: Params, command: str, duration: float | None):
     return element, info
 
 
-def _batched(element, keys, values):
-    """One jitted, vmapped call over the batch, the batch axis sharded over the local devices."""
+_JITTED: dict = {}  # (the run's structure and model values) -> the jitted, vmapped element
+
+
+def _structure_key(p: Params, *parts) -> tuple:
+    """A run's identity for :data:`_JITTED`: the model's every value (bytes) and the options."""
+    import jax
+
+    leaves = [np.asarray(x) for x in jax.tree_util.tree_leaves(p)]
+    return (p.kind, p.machine, tuple((a.dtype.str, a.shape, a.tobytes()) for a in leaves)) + tuple(parts)
+
+
+def _batched(element, keys, values, cache_key=None):
+    """One jitted, vmapped call over the batch, the batch axis sharded over the local devices. A
+    second run of the same structure in this process (``cache_key``) reuses the compiled call."""
     import jax
     from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
@@ -312,7 +324,12 @@ def _batched(element, keys, values):
         sh = NamedSharding(Mesh(np.array(jax.local_devices()), ("b",)), PartitionSpec("b"))
         keys = jax.device_put(keys, sh)
         values = {k: jax.device_put(v, sh) for k, v in values.items()}
-    out = jax.jit(jax.vmap(element))(keys, values)
+    fn = _JITTED.get(cache_key) if cache_key is not None else None
+    if fn is None:
+        fn = jax.jit(jax.vmap(element))
+        if cache_key is not None:
+            _JITTED[cache_key] = fn
+    out = fn(keys, values)
     out = jax.tree_util.tree_map(lambda a: np.asarray(a)[:B], out)
     return out, n_dev
 
@@ -348,6 +365,7 @@ def run_robustness(p: Params, command: str, trials: int, faults: dict[str, float
         if duration is not None and not (0.1 <= duration <= 30.0):
             raise ParamError(f"--duration {duration!r} s is out of range: must be >= 0.1 and <= 30")
         element, info = _skippy_element(p, command, duration)
+        ckey = _structure_key(p, command, duration, bool(jax.config.jax_enable_x64))
     else:
         from skippy_jax.app import dp_run as S
 
@@ -362,6 +380,9 @@ def run_robustness(p: Params, command: str, trials: int, faults: dict[str, float
             raise ParamError(f"--duration does not apply to --command {command!r}") from None
         obs_on = observer == "on" or (observer == "auto" and ("imu_offset" in faults or "imu_drift" in faults))
         element, info = _dp_element(p, cmd, plant or "ideal", obs_on)
+        ckey = _structure_key(p, np.asarray(cmd.q).tobytes(), np.asarray(cmd.dq).tobytes(),
+                              np.asarray(cmd.ddq).tobytes(), plant or "ideal", obs_on,
+                              bool(jax.config.jax_enable_x64))
 
     groups = [("none", {})] + _groups(faults)
     names = list(FAULTS)
@@ -375,7 +396,7 @@ def run_robustness(p: Params, command: str, trials: int, faults: dict[str, float
     t0 = time.perf_counter()
     if progress is not None:
         progress.begin_rollout()
-    (flags, sizes, metr), n_dev = _batched(element, keys, values)
+    (flags, sizes, metr), n_dev = _batched(element, keys, values, ckey)
     if progress is not None:
         progress.end_rollout()
     seconds = time.perf_counter() - t0
