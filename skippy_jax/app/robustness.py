@@ -289,6 +289,9 @@ def _skippy_element(p: Params, command: str, duration: float | None):
             flags = {"success": ok, "fell": (fell | ~on_ground) & ~diverged, "limit_broken": ~within,
                      "diverged": diverged}
             vals = {"max_abs_voltage_cmd": jnp.max(jnp.where(jnp.isfinite(tr.voltage_cmd), tr.voltage_cmd, jnp.inf))}
+        # the touchdowns' shock as the encoder-hold model sees it: the CoM's acceleration per period
+        acc = jnp.sqrt(jnp.sum(jnp.diff(tr.vcom, axis=0) ** 2, axis=1)) / h / F.G0
+        vals["peak_accel_g"] = jnp.max(jnp.where(jnp.isfinite(acc), acc, -1.0))
         sizes.update(_model_error_sizes(jnp, F, p, pp))
         return flags, sizes, vals
 
