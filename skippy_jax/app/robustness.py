@@ -420,7 +420,7 @@ def run_robustness(p: Params, command: str, trials: int, faults: dict[str, float
            "success_rate": overall["success_rate"], "ci95": overall["ci95"], "overall_group": groups[-1][0],
            "groups": doc_groups, "success": ("lands, re-balances, within limits, not diverged" if
                                             command == "hop" else "balanced, within limits, not diverged"),
-           "elements": B, "devices": n_dev, "device": str(jax.devices()[0].platform), "seconds": seconds,
+           "elements": B, "dtype": str(np.dtype(dtype)), "devices": n_dev, "device": str(jax.devices()[0].platform), "seconds": seconds,
            **info}
     rows = []
     for b in range(B):

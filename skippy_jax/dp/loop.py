@@ -336,7 +336,7 @@ def closed_loop(plant: pl.Plant, tree: DPModel, p: Params, ctrl_params: Params, 
         integ=integ_f.init(jnp.asarray(yd_init[1], dtype)),
         off_obs=off_f.init(zero), com_obs=com_f.init(zero), q_o=zero, cx_o=zero, flt=fstate0)
 
-    def sensor_faults(fs: flt.FaultState, y, q1x, q2m, fx):
+    def sensor_faults(fs: flt.FaultState, y, q1x, fx):
         """Ch. 3's faults on the measurements (module doc of skippy_jax.signals.faults): the
         IMU's drift and extra latency on [q1, q1d] (its offset is in ``q1x`` already), the
         position error and the CRC-error hold on q2, the missed counts' update."""
@@ -344,7 +344,7 @@ def closed_loop(plant: pl.Plant, tree: DPModel, p: Params, ctrl_params: Params, 
         t = k * control_dt
         q1x = q1x.at[0].add(fs.drift)
         imu_b, q1m = xd_update(fs.imu, q1x, fz.imu_latency / control_dt)
-        shock = jnp.where((t >= fz.knock_t - 1e-9) & (t < fz.knock_t + control_dt - 1e-9), fz.knock_g, 0.0)
+        shock = jnp.where(jnp.abs(t - fz.knock_t) < 0.5 * control_dt, fz.knock_g, 0.0)  # the period nearest knock_t
         q2s, held, until = flt.hold_step(fs.held, fs.hold_until, q2_meas(y[1] + noise_k), t,
                                          flt.crc_error_duration(shock, fz.crc_scale))
         growing = (t >= fz.drift_t0) & (t < fz.drift_t1)
@@ -364,7 +364,7 @@ def closed_loop(plant: pl.Plant, tree: DPModel, p: Params, ctrl_params: Params, 
             q2s, fstate = q2_meas(y[1]), None
         else:
             imu, q1x = imu_f.update(c.imu, jnp.stack([y[0] + imu_off0, yd[0]]))
-            fstate, q1m, q2s = sensor_faults(c.flt, y, q1x, None, fx)
+            fstate, q1m, q2s = sensor_faults(c.flt, y, q1x, fx)
         q2d_m = c.w_est / gear if opt.q2d_source == "motor" else yd[1]
         y_c = jnp.stack([q1m[0] - c.q_o, q2s])
         yd_c = jnp.stack([q1m[1], q2d_m])

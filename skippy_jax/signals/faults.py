@@ -223,7 +223,7 @@ def skippy_sensor_faults(f: Faults, fs: FaultState, meas, fx, t, vcom, growing, 
         fs.imu, jnp.stack([torso, torso_d]), f.imu_latency / dt)
     th = imu[0] + f.imu_offset + fs.drift
     accel = jnp.sqrt(jnp.sum((vcom - fs.v_prev) ** 2)) / dt / G0
-    knock = jnp.where((t >= f.knock_t - 1e-9) & (t < f.knock_t + dt - 1e-9), f.knock_g, 0.0)
+    knock = jnp.where(jnp.abs(t - f.knock_t) < 0.5 * dt, f.knock_g, 0.0)  # the period nearest knock_t
     dur = crc_error_duration(jnp.maximum(accel, knock), f.crc_scale)
     fresh = (meas.q5 + n5, meas.q67 + n67, meas.q10_hip, meas.q5d, meas.q67d, meas.q10d_hip)
     enc, held, until = hold_step(fs.held, fs.hold_until, fresh, t, dur)
