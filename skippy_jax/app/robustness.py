@@ -133,7 +133,9 @@ def wilson(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
     den = 1.0 + z * z / n
     centre = (ph + z * z / (2 * n)) / den
     half = z * math.sqrt(ph * (1 - ph) / n + z * z / (4 * n * n)) / den
-    return (max(0.0, centre - half), min(1.0, centre + half))
+    lo = 0.0 if k == 0 else max(0.0, centre - half)  # exact ends (rounding leaves 1e-17 otherwise)
+    hi = 1.0 if k == n else min(1.0, centre + half)
+    return (lo, hi)
 
 
 # ------------------------------------------------------------------------------------------
@@ -493,8 +495,8 @@ def _plot(path, doc, groups, sizes, flags, group_of):
     ax = fig.add_subplot(rows, cols, n)
     labels = [name for name, _ in groups]
     r = [doc["groups"][k]["success_rate"] for k in labels]
-    lo = [r[i] - doc["groups"][k]["ci95"][0] for i, k in enumerate(labels)]
-    hi = [doc["groups"][k]["ci95"][1] - r[i] for i, k in enumerate(labels)]
+    lo = [max(0.0, r[i] - doc["groups"][k]["ci95"][0]) for i, k in enumerate(labels)]
+    hi = [max(0.0, doc["groups"][k]["ci95"][1] - r[i]) for i, k in enumerate(labels)]
     ax.errorbar(range(len(labels)), r, yerr=[lo, hi], fmt="o", capsize=3)
     ax.set_xticks(range(len(labels)), labels, rotation=60, fontsize=7)
     ax.set_ylabel("success rate [1] (95 % Wilson)")
