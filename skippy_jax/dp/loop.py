@@ -10,6 +10,10 @@ periods; each period reads as a list of stages:
    the absolute encoder's ``q2`` quantised to 19 bits (AksIM-2, :func:`filters.quantise`); ``q2d``
    from the motor-velocity estimate divided by the gear ratio (``q2d_source="motor"``) or the
    true rate (``"true"``);
+   With ``faults`` (:class:`skippy_jax.signals.faults.Faults`, traced; thesis Ch. 3) the IMU's
+   signals also get the fault offset, the pitch drift and an extra traced latency, ``q2`` the
+   band-limited position error of Table 3.3 and the CRC-error hold of Table 3.2, and the motor
+   encoder the missed counts; ``faults=None`` (default) is the loop without them, unchanged;
 2. **observers** (optional): the balance-offset observer's ``q_o_hat`` is subtracted from ``q1``
    and the CoM observer's ``c_xo_hat`` is passed as ``cx_offset`` (:mod:`skippy_jax.signals.observers`);
 3. **balance controller** (``law``: :func:`skippy_jax.dp.control.control_law` or
