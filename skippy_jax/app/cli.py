@@ -133,7 +133,7 @@ def cmd_info(args) -> int:
         path = Path(args.out, "metrics.json")
         path.write_text(json.dumps(out, indent=2))
         # stdout is the JSON document under --json: say it on stderr then
-        print(f"wrote {path} (all keys, full precision)", file=sys.stderr if args.json else sys.stdout)
+        print(f"wrote {Path(_shown(args), 'metrics.json')} (all keys, full precision)", file=sys.stderr if args.json else sys.stdout)
     return 0
 
 
@@ -217,7 +217,7 @@ def _simulate_dp(args, p, sweep, prog) -> int:
     prog.finish()
     keys = ("rms_error", "max_error", "max_abs_torque", "max_abs_voltage", "max_abs_q1", "balanced")
     print(json.dumps({k: md[k] for k in keys if k in md}))
-    print(f"wrote {args.out}/trajectory.npz, metrics.json, tracking.png")
+    print(f"wrote {_shown(args)}/trajectory.npz, metrics.json, tracking.png")
     return 0
 
 
@@ -260,7 +260,7 @@ def _simulate_skippy(args, p, prog) -> int:
     md = K.write_outputs(args.out, p, tr, m, info)
     prog.finish()
     print(json.dumps({k: md[k] for k in keys}))
-    print(f"wrote {args.out}/trajectory.npz, metrics.json, {png}")
+    print(f"wrote {_shown(args)}/trajectory.npz, metrics.json, {png}")
     return 0
 
 
@@ -282,7 +282,7 @@ def cmd_reproduce(args) -> int:
     from skippy_jax.experiments.reproduce import reproduce
 
     reproduce(args.parts, args.out)
-    print(f"wrote {args.out}/summary.md")
+    print(f"wrote {_shown(args)}/summary.md")
     return 0
 
 
@@ -291,7 +291,7 @@ def cmd_bench(args) -> int:
 
     res = run_bench(args.out, quick=args.quick, groups=tuple(args.groups.split(",")))
     print(Path(res["files"][1]).read_text())
-    print("wrote " + ", ".join(res["files"]))
+    print("wrote " + ", ".join(str(f).replace(str(args.out), str(_shown(args))) for f in res["files"]))
     return 0
 
 
@@ -326,7 +326,7 @@ def cmd_optimise(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="skippy", description=__doc__,
+    ap = _Parser(prog="skippy", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="cmd", required=True)
 
@@ -435,14 +435,47 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse's usage errors as one ``skippy: error: ...`` line (exit status 2), as every bad input."""
+
+    def error(self, message):
+        self.print_usage(sys.stderr)
+        where = self.prog.removeprefix("skippy").strip()
+        self.exit(2, f"skippy: error: {where + ': ' if where else ''}{message}\n")
+
+
+_SELF_STAGED = ("export", "optimise")  # app/export.py and optimise/run.py stage their own --out
+
+
+def _shown(args) -> str:
+    """The --out DIR to name in messages (``args.out`` is its temporary folder while a command runs)."""
+    return getattr(args, "out_final", args.out)
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    args.argv = list(sys.argv[1:] if argv is None else argv)  # provenance (skippy optimise)
     try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as e:  # a usage error (printed by _Parser.error) or --help
+        return e.code if isinstance(e.code, int) else 2
+    args.argv = list(sys.argv[1:] if argv is None else argv)  # provenance (skippy optimise)
+    from skippy_jax.app import outdir
+
+    try:
+        out = getattr(args, "out", None)
+        if out is not None and args.cmd not in _SELF_STAGED:  # written into a temporary sibling, moved at the end
+            args.out_final = out
+            with outdir.staged(out) as tmp:
+                args.out = str(tmp)
+                return args.func(args)
+        if out is not None:
+            outdir.check_out(out)  # refused before anything compiles
         return args.func(args)
     except ParamError as e:
         print(f"skippy: error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("skippy: interrupted: nothing written to --out", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

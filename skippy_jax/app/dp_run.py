@@ -141,18 +141,19 @@ def write_outputs(out: str | Path, p: Params, tr: Trajectory, m: Metrics, info: 
     else:
         arrays["qf"] = np.asarray(_acausal(jnp.asarray(qc), info["control_dt"], Ts[0]))
     np.savez(out / "trajectory.npz", **arrays)
-    md = {k: (np.asarray(v).tolist() if np.asarray(v).ndim else np.asarray(v).item()) for k, v in m._asdict().items()}
-    md.update({"machine": p.machine, **info, "Tc_star": Ts})
+    md = loop.metrics_dict(m)  # NaN/inf -> null (never a number in metrics.json)
+    md.update({"machine": p.machine, **info, "Tc_star": loop.json_value(np.asarray(Ts, float))})
     md.update(limits_report(m))
+    md["diverged_elements"] = loop.diverged_elements(m)  # batch indices (one run: [0] or [])
     if info["actuation"] == "torque":  # motor-mode keys (DESIGN.md); torque mode runs no servo
         for k in ("max_abs_voltage", "max_abs_current"):
             md.pop(k, None)
     sw = info.get("sweep") or {}
     md["units"] = {k: u for k, u in {**_METRIC_UNITS, **{k: _unit(p, k) for k in sw}}.items() if k in md or k in sw}
     md["doc"] = {k: d for k, (_, d) in _METRIC_DOC.items() if k in md}
-    (out / "metrics.json").write_text(json.dumps(md, indent=2))
+    (out / "metrics.json").write_text(json.dumps(md, indent=2, allow_nan=False))
     plot_tracking(out / "tracking.png", arrays, title or f"{p.machine}: {info['controller']} controller, "
-                  f"{info['plant']} plant", labels=_labels(info, p))
+                  f"{info['plant']} plant", labels=_labels(info, p), diverged=md["diverged_elements"])
     return md
 
 
@@ -184,6 +185,9 @@ _METRIC_DOC = {
     "torque_within_slip": ("bool", "max |joint torque| stayed below actuator.slip_torque (capstan slip)"),
     "voltage_within_battery": ("bool", "the voltage asked never reached actuator.battery"),
     "current_within_limit": ("bool", "the current asked never reached actuator.current_limit"),
+    "diverged": ("bool", "the state went non-finite or a joint rate passed dp.loop.DIVERGED_RATE (1e3 rad/s); "
+                         "the run's non-finite metrics are null"),
+    "diverged_elements": ("", "the batch elements (0-based indices) whose run diverged (one run: [0] or [])"),
     "Tc_star": ("s", "Tc* of the leaning filters (control.Tc_star, or Tc at the balanced reference), "
                      "one per batch element"),
     "control_dt": ("s", "controller period"), "dt": ("s", "plant step"),
@@ -218,9 +222,17 @@ def _labels(info, p: Params | None = None):
     return out
 
 
-def plot_tracking(path, a: dict, title: str, labels=None, q1_scale: float = 2.0):
-    """Thesis-style tracking plot: cmd, q_f, q_t, q2 and q1 scaled (Figs. 5.2, 6.3, 6.4)."""
+def plot_tracking(path, a: dict, title: str, labels=None, q1_scale: float = 2.0, diverged=()):
+    """Thesis-style tracking plot: cmd, q_f, q_t, q2 and q1 scaled (Figs. 5.2, 6.3, 6.4).
+
+    ``diverged``: the batch elements (or ``[0]`` for one run) whose run diverged: their curves are
+    not drawn (a legend entry says so), and non-finite samples are masked, so neither a NaN nor a
+    run that blew up sets the axes."""
     from matplotlib.figure import Figure
+
+    a = {k: (np.where(np.isfinite(v), v, np.nan) if np.issubdtype(np.asarray(v).dtype, np.floating) else v)
+         for k, v in a.items()}
+    diverged = set(diverged)
 
     fig = Figure(figsize=(10, 4.5), dpi=110)
     ax = fig.add_subplot(111)
@@ -231,12 +243,19 @@ def plot_tracking(path, a: dict, title: str, labels=None, q1_scale: float = 2.0)
     if not batched:
         ax.plot(t, a["qf"], color="0.6", lw=1, label="$q_f$")
         ax.plot(t, a["qt"], "g", lw=1.2, label="$q_t$")
-        ax.plot(t, a["y"][:, 1], "b", lw=1, label="$q_2$")
-        ax.plot(t, q1_scale * a["y"][:, 0], "r", lw=0.8, label=f"{q1_scale:g} $q_1$")
+        if diverged:
+            ax.plot([], [], " ", label="diverged: $q_1$, $q_2$ not drawn")
+        else:
+            ax.plot(t, a["y"][:, 1], "b", lw=1, label="$q_2$")
+            ax.plot(t, q1_scale * a["y"][:, 0], "r", lw=0.8, label=f"{q1_scale:g} $q_1$")
     else:
         ax.plot(t, a["qt"][0], "g", lw=1.2, label="$q_t$")
         for i in range(a["y"].shape[0]):
-            ax.plot(t, a["y"][i, :, 1], lw=1, label=(labels[i] if labels else f"$q_2$, #{i}"))
+            name = labels[i] if labels else f"$q_2$, #{i}"
+            if i in diverged:
+                ax.plot([], [], " ", label=f"{name}: diverged, not drawn")
+            else:
+                ax.plot(t, a["y"][i, :, 1], lw=1, label=name)
     ax.set_xlabel("time [s]")
     ax.set_ylabel("angle [rad]")
     ax.set_title(title)

@@ -100,7 +100,8 @@ from skippy_jax.dp.control import controller_params, tc_star
 
 __all__ = ["LoopOptions", "TORQUE", "SensorParams", "Trajectory", "Metrics", "LoopSpec", "closed_loop", "run",
            "metrics", "metrics_dict", "motor_from_params", "armature_dof", "with_armature", "plant_step",
-           "true_lean", "LIMITS"]
+           "true_lean", "LIMITS",
+           "DIVERGED_RATE", "json_value", "diverged_elements"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -188,6 +189,7 @@ class Metrics(NamedTuple):
     torque_within_slip: jax.Array  # bool: |joint torque| < actuator.slip_torque (capstan slip)
     voltage_within_battery: jax.Array  # bool: the voltage asked never exceeded actuator.battery
     current_within_limit: jax.Array  # bool: the current asked never exceeded the driver's limit
+    diverged: jax.Array  # bool: the state went non-finite or past DIVERGED_RATE (then balanced, within_limits False)
 
 
 def motor_from_params(p: Params) -> mot.DCMotor:
@@ -411,6 +413,12 @@ LIMITS = {
 """Each limit flag of :class:`Metrics`: (the model value it checks, its unit)."""
 
 
+DIVERGED_RATE = 1e3
+"""rad/s: a joint rate beyond this counts as divergence (:func:`metrics`): ten times the fastest the
+crossbar motor can drive the joint (DCX22L, 10,800 rpm = 1131 rad/s through 12.5:1 = 90 rad/s);
+a run past it has left the physics it models, so it is reported as diverged, never as a number."""
+
+
 def metrics(tr: Trajectory, motor: mot.DCMotor | None = None, fall_angle: float = 1.0,
             t_from: float = 0.0) -> Metrics:
     """Run metrics (DESIGN.md ``skippy simulate`` keys). ``t_from`` (s, static) skips an initial
@@ -425,8 +433,9 @@ def metrics(tr: Trajectory, motor: mot.DCMotor | None = None, fall_angle: float 
     """
     sel = tr.t >= t_from
     e = jnp.where(sel, tr.y[:, 1] - tr.qt, 0.0)
-    finite = (jnp.all(jnp.isfinite(tr.y)) & jnp.all(jnp.isfinite(tr.tau))
+    finite = (jnp.all(jnp.isfinite(tr.y)) & jnp.all(jnp.isfinite(tr.yd)) & jnp.all(jnp.isfinite(tr.tau))
               & jnp.all(jnp.isfinite(tr.max_abs_voltage)))
+    diverged = ~finite | ~(jnp.max(jnp.abs(jnp.where(jnp.isfinite(tr.yd), tr.yd, 0.0))) < DIVERGED_RATE)
     e = jnp.where(jnp.isfinite(e), e, 0.0)
     n = jnp.maximum(jnp.sum(sel), 1)
     max_q1 = jnp.max(jnp.abs(jnp.where(jnp.isfinite(tr.y[:, 0]), tr.y[:, 0], jnp.inf)))
@@ -445,18 +454,31 @@ def metrics(tr: Trajectory, motor: mot.DCMotor | None = None, fall_angle: float 
                    max_abs_torque=max_tau,
                    max_abs_voltage=jnp.max(tr.max_abs_voltage),
                    max_abs_current=jnp.max(jnp.abs(tr.current)), max_abs_q1=max_q1,
-                   balanced=finite & (max_lean < fall_angle),
-                   within_limits=slip_ok & volt_ok & cur_ok, torque_within_slip=slip_ok,
-                   voltage_within_battery=volt_ok, current_within_limit=cur_ok)
+                   balanced=~diverged & (max_lean < fall_angle),
+                   within_limits=~diverged & slip_ok & volt_ok & cur_ok, torque_within_slip=slip_ok,
+                   voltage_within_battery=volt_ok, current_within_limit=cur_ok, diverged=diverged)
+
+
+def json_value(v):
+    """One metric as JSON: a number, a bool, or a list per batch element; NaN and infinities become
+    None (JSON null): a non-finite value never reaches a metrics file as a number."""
+    a = np.asarray(v)
+    if not np.issubdtype(a.dtype, np.floating):  # bools, integers, strings: as they are
+        return a.tolist()
+    f = a.astype(float).tolist()
+    if a.ndim == 0:
+        return f if np.isfinite(f) else None
+    return np.where(np.isfinite(a), np.asarray(f, dtype=object), None).tolist()
+
+
+def diverged_elements(m) -> list[int]:
+    """The batch elements (indices) whose run diverged (``m.diverged``); ``[0]`` or ``[]`` for one run."""
+    return np.flatnonzero(np.atleast_1d(np.asarray(m.diverged))).tolist()
 
 
 def metrics_dict(m) -> dict:
-    """Any metrics NamedTuple as JSON numbers (lists per batch element)."""
-    out = {}
-    for k, v in m._asdict().items():
-        a = np.asarray(v)
-        out[k] = a.tolist() if a.ndim else a.item()
-    return out
+    """Any metrics NamedTuple as JSON numbers (lists per batch element; non-finite: None)."""
+    return {k: json_value(v) for k, v in m._asdict().items()}
 
 
 # --------------------------------------------------------------------------------------------

@@ -1,0 +1,92 @@
+"""Atomic ``--out DIR``: check it before anything runs, write into a temporary sibling, move into place.
+
+Every command that writes results (DESIGN.md: "every ``--out`` is written to a temporary folder
+and renamed at the end") goes through :func:`staged`: the results are written into a hidden
+temporary folder beside ``DIR`` (``.DIR.tmp-XXXX``) and moved into place only when the command
+has finished; an error or an interrupt (SIGINT: ``KeyboardInterrupt``) removes the temporary
+folder and any parent folders it created, so ``DIR`` is either absent (or as it was) or complete.
+
+A new ``DIR`` is the temporary folder renamed (one atomic ``rename``). An existing ``DIR`` keeps
+today's semantics of the commands that write into it (``skippy simulate``, ``info``,
+``reproduce``, ``bench``): each written file replaces the file of the same name (``os.replace``,
+atomic per file) and files the run did not write stay. ``skippy export`` and ``skippy optimise``
+stage their own folders (app/export.py, optimise/run.py) with their own semantics for an existing
+``DIR``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+from skippy_jax.params import ParamError
+
+__all__ = ["check_out", "staged", "TMP_TAG"]
+
+TMP_TAG = ".tmp-"  # the temporary folder of DIR is DIR's parent / f".{DIR.name}{TMP_TAG}XXXXXXXX"
+
+
+def check_out(out, flag: str = "--out") -> Path:
+    """``out`` as an absolute path, or ParamError when it cannot be written: it exists and is not a
+    directory, or its nearest existing ancestor is not a writable directory (a file in the way)."""
+    if out is None or str(out).strip() == "":
+        raise ParamError(f"{flag} {out!r} is not valid: must be a directory path")
+    p = Path(out).expanduser().absolute()
+    if p.exists() and not p.is_dir():
+        raise ParamError(f"{flag} {str(out)!r} exists and is not a directory: must be a new or existing directory")
+    anc = p.parent
+    while not anc.exists():
+        anc = anc.parent
+    if not anc.is_dir() or not os.access(anc, os.W_OK | os.X_OK):
+        raise ParamError(f"{flag} {str(out)!r} is not writable: {str(anc)!r} is not a writable directory")
+    if p.exists() and not os.access(p, os.W_OK | os.X_OK):
+        raise ParamError(f"{flag} {str(out)!r} is not writable (a directory without write permission)")
+    return p
+
+
+def _merge(src: Path, dst: Path):
+    """Move every entry of ``src`` into the existing directory ``dst`` (files replace files of the same
+    name; folders merge), then remove ``src``."""
+    for f in src.iterdir():
+        t = dst / f.name
+        if f.is_dir() and t.is_dir():
+            _merge(f, t)
+        else:
+            if t.is_dir():
+                shutil.rmtree(t)
+            os.replace(f, t)
+    src.rmdir()
+
+
+@contextlib.contextmanager
+def staged(out, flag: str = "--out"):
+    """``with staged(out) as tmp:`` write into ``tmp``; on a normal exit it becomes ``out`` (see the
+    module doc); on any exception (KeyboardInterrupt included) nothing is left behind."""
+    final = check_out(out, flag)
+    created = []
+    anc = final.parent
+    while not anc.exists():
+        created.append(anc)
+        anc = anc.parent
+    tmp = None
+    try:
+        final.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}{TMP_TAG}", dir=final.parent))
+        os.chmod(tmp, 0o755)
+        yield tmp
+        if final.exists():
+            _merge(tmp, final)
+        else:
+            os.rename(tmp, final)
+        tmp = None
+    finally:
+        if tmp is not None:
+            shutil.rmtree(tmp, ignore_errors=True)
+            for d in created:  # innermost first
+                try:
+                    d.rmdir()
+                except OSError:
+                    break
