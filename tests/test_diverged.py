@@ -55,3 +55,67 @@ def test_sweep_names_the_diverged_element(tmp_path, monkeypatch):
     assert md["diverged_elements"] == [2]
     assert saved["max_abs_q1"][2] is None  # inf in the library's metric: null, never a number
     assert (tmp_path / "run" / "tracking.png").stat().st_size > 1000
+
+
+def _hop_rows(p, cfg, **edit):
+    """A hand-made hop trajectory of cfg.t_total (one row per control period): balanced at
+    q10 = 48 mm, 10 V, residual 1e-6 m, the toe on the ground; ``edit`` maps a field to
+    (row index, value) to spoil one sample."""
+    from skippy_jax.skippy import hop as H
+
+    n = int(round(cfg.t_total / cfg.balance.control_dt))
+    z = np.zeros(n)
+    rows = dict(t=np.arange(n) * cfg.balance.control_dt, phase=np.full(n, 3), com=np.tile([0.0, 0.4], (n, 1)),
+                vcom=np.zeros((n, 2)), x_toe=z, toe_z=z - 1e-5, q4=z, q5=z, q10=z + 0.048, u=z + 0.048,
+                voltage=z + 10.0, voltage_cmd=z + 10.0, residual=z + 1e-6, cxo=z, cx_ctrl=z, qdd=z, force=z,
+                D=z + 1.0, Tc=z + 0.3)
+    for k, (i, v) in edit.items():
+        rows[k] = rows[k].copy()
+        rows[k][i] = v
+    return H.HopTrajectory(**rows)
+
+
+def test_skippy_hop_and_balance_flags():
+    """skippy.hop.hop_metrics and skippy.control.balance_metrics (the metrics of every Skippy
+    rollout) on hand-made trajectories, against the definitions of skippy.control.limit_flags:
+    a clean one is not diverged and within limits; one NaN sample of q4 makes it diverged (and
+    not re-balanced / balanced, not within limits); a loop residual of 2 mm (past the config's
+    1 mm residual_limit) is a constraint violation: diverged; 30 V commanded on a 24 V battery
+    and q10 = 0.2 m (past kine.q10_max = 0.12 m) break a limit without diverging. In the metrics
+    JSON (app.skippy_run.write_outputs' conversion) the NaN-carrying metrics are null. No
+    tolerance: flags."""
+    import jax
+
+    import skippy_jax as sj
+    from skippy_jax.skippy import control as SC
+    from skippy_jax.skippy import hop as H
+
+    p = sj.load("models/skippy2d.toml")
+    cfg = H.HopConfig.from_params(p)
+    hm = jax.jit(lambda tr: H.hop_metrics(tr, p, 0.048, cfg))
+    bm = jax.jit(lambda tr: SC.balance_metrics(
+        SC.BalanceTrajectory(t=tr.t, q4=tr.q4, q5=tr.q5, q10=tr.q10, u=tr.u, cx_true=tr.cx_ctrl, cx_ctrl=tr.cx_ctrl,
+                             cxo=tr.cxo, qdd=tr.qdd, force=tr.force, voltage=tr.voltage, voltage_cmd=tr.voltage_cmd,
+                             residual=tr.residual, toe_z=tr.toe_z, D=tr.D, Tc=tr.Tc),
+        0.0, cfg.balance, cfg.balance.control_dt, p.motor.battery, (p.kine.q10_min, p.kine.q10_max)))
+    cases = {  # edit: (diverged, within_limits, voltage ok, stops ok)
+        "clean": ({}, (False, True, True, True)),
+        "nan q4": ({"q4": (3000, np.nan)}, (True, False, True, True)),
+        "residual 2 mm": ({"residual": (100, 2e-3)}, (True, False, True, True)),
+        "30 V on 24 V": ({"voltage_cmd": (100, 30.0)}, (False, False, False, True)),
+        "q10 past its stop": ({"q10": (100, 0.2)}, (False, False, True, False)),
+    }
+    for name, (edit, want) in cases.items():
+        tr = _hop_rows(p, cfg, **edit)
+        for m in (hm(tr), bm(tr)):
+            got = tuple(bool(getattr(m, k)) for k in ("diverged", "within_limits", "voltage_within_battery",
+                                                       "q10_within_stops"))
+            assert got == want, (name, type(m).__name__, got)
+        if want[0]:
+            assert not bool(hm(tr).rebalanced) and not bool(bm(tr).balanced), name
+    from skippy_jax.app.skippy_run import _py
+
+    m = bm(_hop_rows(p, cfg, q4=(3000, np.nan)))
+    md = {k: _py(v) for k, v in m._asdict().items()}
+    assert md["max_q4_error"] is None and md["diverged"] is True
+    json.dumps(md, allow_nan=False)

@@ -215,7 +215,8 @@ def _simulate_dp(args, p, sweep, prog) -> int:
     prog.end_rollout()
     md = S.write_outputs(args.out, p, tr, m, info)
     prog.finish()
-    keys = ("rms_error", "max_error", "max_abs_torque", "max_abs_voltage", "max_abs_q1", "balanced")
+    keys = ("rms_error", "max_error", "max_abs_torque", "max_abs_voltage", "max_abs_q1", "balanced", "diverged",
+            "within_limits")
     print(json.dumps({k: md[k] for k in keys if k in md}))
     print(f"wrote {_shown(args)}/trajectory.npz, metrics.json, tracking.png")
     return 0
@@ -244,12 +245,14 @@ def _simulate_skippy(args, p, prog) -> int:
                                 yield_damping=args.yield_damping,
                                 imu_latency_ms=lat, cx_offset=args.cx_offset, ankle_rate=ankle_rate)
         keys = ("v_takeoff", "vz_liftoff", "apex_ballistic", "apex_measured", "t_touchdown", "flight_time",
-                "rebalanced", "fell", "max_toe_after_landing", "max_abs_voltage", "max_abs_voltage_cmd", "max_residual")
+                "rebalanced", "fell", "max_toe_after_landing", "max_abs_voltage", "max_abs_voltage_cmd", "max_residual",
+                "diverged", "within_limits")
         png = "hop.png"
     elif args.command == "balance":
         tr, m, info = K.run_balance(p, duration=10.0 if args.duration is None else args.duration,
                                     imu_latency_ms=lat, cx_offset=args.cx_offset, ankle_rate=ankle_rate)
-        keys = ("balanced", "max_q4_error", "max_residual", "max_abs_voltage", "max_abs_voltage_cmd", "final_cxo",
+        keys = ("balanced", "diverged", "within_limits", "max_q4_error", "max_residual", "max_abs_voltage",
+                "max_abs_voltage_cmd", "final_cxo",
                 "final_cx_error",
                 "final_q10_error")
         png = "balance.png"

@@ -236,6 +236,12 @@ _COMMON_DOC = {
     "max_residual": ("m", "max loop-closure residual of the two closed loops over the run"),
     "max_abs_voltage": ("V", "max |applied voltage| (after the clip at motor.battery)"),
     "max_abs_voltage_cmd": ("V", "max |commanded voltage| (above motor.battery: the servo saturated)"),
+    "diverged": ("bool", "a non-finite state, or a loop-closure residual past the balance config's residual_limit "
+                         "(1e-3 m): the run's non-finite metrics are null (skippy.control.limit_flags)"),
+    "within_limits": ("bool", "not diverged, the voltage commanded below motor.battery, q10 within kine.q10_min/max "
+                              "(+-0.1 mm); the motor current is clipped by the plant and not checked"),
+    "voltage_within_battery": ("bool", "the voltage commanded never reached motor.battery (the servo never saturated)"),
+    "q10_within_stops": ("bool", "q10 stayed within kine.q10_min and kine.q10_max (+-0.1 mm)"),
 }
 HOP_DOC = {
     **_COMMON_DOC,
@@ -302,7 +308,7 @@ def write_outputs(out, p: Params, tr, m, info: dict, title: str = "") -> dict:
     docs = HOP_DOC if info["command"] == "hop" else BALANCE_DOC
     md["units"] = {k: docs[k][0] for k in md if k in docs}
     md["doc"] = {k: docs[k][1] for k in md if k in docs}
-    (out / "metrics.json").write_text(json.dumps(md, indent=2))
+    (out / "metrics.json").write_text(json.dumps(md, indent=2, allow_nan=False))
     if info["command"] == "hop":
         plot_hop(out / "hop.png", arrays, title or f"{p.machine}: hop (Sec. 7.4), MJX plant, motor mode")
     else:

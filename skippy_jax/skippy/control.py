@@ -92,7 +92,7 @@ __all__ = [
     "build_controller_tree", "apply_controller_params", "skippy_motor", "servo_stiffness",
     "bumpless_velocity_command",
     "measure", "controller_q", "control_law", "com_observer", "balance_controller",
-    "motor_substeps", "reference_state", "balance_rollout", "balance_metrics", "plant_com",
+    "motor_substeps", "reference_state", "balance_rollout", "balance_metrics", "limit_flags", "STOP_TOL", "plant_com",
 ]
 
 LATENCY_ON = ("torso", "q4")
@@ -601,6 +601,10 @@ class BalanceMetrics(NamedTuple):
     final_cx_error: jax.Array  # m: mean over the last second of (c_x used by the law - true c_x)
     final_q10_error: jax.Array  # m: mean over the last second of (q10 - u)
     max_toe_z: jax.Array  # m: highest the toe got above the ground (lift-off check)
+    diverged: jax.Array = False  # bool: a non-finite state, or a loop residual past config.residual_limit
+    within_limits: jax.Array = True  # bool: not diverged, voltage_within_battery and q10_within_stops
+    voltage_within_battery: jax.Array = True  # bool: the voltage commanded never reached motor.battery
+    q10_within_stops: jax.Array = True  # bool: q10 stayed within kine.q10_min/max (+-STOP_TOL)
 
 
 class _Ref(NamedTuple):
@@ -649,12 +653,42 @@ def balance_rollout(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, u, *, 
                            cx_true=tr.com[:, 0] - tr.x_toe, cx_ctrl=tr.cx_ctrl, cxo=tr.cxo, qdd=tr.qdd,
                            force=tr.force, voltage=tr.voltage, voltage_cmd=tr.voltage_cmd,
                            residual=tr.residual, toe_z=tr.toe_z, D=tr.D, Tc=tr.Tc)
-    return bt, balance_metrics(bt, ref.q4, config, h, p.motor.battery)
+    return bt, balance_metrics(bt, ref.q4, config, h, p.motor.battery, (p.kine.q10_min, p.kine.q10_max))
+
+
+STOP_TOL = 1e-4
+"""m: q10 counts as past a stop (kine.q10_min, kine.q10_max) beyond this (optimise.hop.verify_hop's)."""
+
+
+def limit_flags(p: Params | None, config: BalanceConfig, states, residual, voltage_cmd, q10, battery=None,
+                q10_range=None) -> dict:
+    """Skippy's no-silent-divergence flags of a rollout (issue 11): ``diverged`` (any of ``states``
+    non-finite, or the loop residual (m) non-finite or past ``config.residual_limit``),
+    ``voltage_within_battery`` (the commanded |V| stayed below motor.battery: the servo never
+    saturated), ``q10_within_stops`` (q10 within kine.q10_min/max +- :data:`STOP_TOL`) and
+    ``within_limits`` (all three). The motor current is not in the trajectories (the plant clips it
+    at the driver's limit, skippy.plant's forcerange) and is not checked here. ``p`` gives the
+    battery and the stops (or ``battery``, ``q10_range``; None: unchecked)."""
+    finite = jnp.ones((), bool)
+    for x in states:
+        finite = finite & jnp.all(jnp.isfinite(x))
+    res = jnp.max(jnp.where(jnp.isfinite(residual), residual, jnp.inf))
+    diverged = ~finite | ~(res < config.residual_limit)
+    if battery is None:
+        battery = jnp.inf if p is None else p.motor.battery
+    if q10_range is None:
+        q10_range = (-jnp.inf, jnp.inf) if p is None else (p.kine.q10_min, p.kine.q10_max)
+    volt_ok = jnp.max(jnp.where(jnp.isfinite(voltage_cmd), voltage_cmd, jnp.inf)) < (1.0 - 1e-6) * battery
+    qf = jnp.where(jnp.isfinite(q10), q10, jnp.nan)
+    stops_ok = (jnp.min(qf) >= q10_range[0] - STOP_TOL) & (jnp.max(qf) <= q10_range[1] + STOP_TOL)
+    return {"diverged": diverged, "within_limits": ~diverged & volt_ok & stops_ok,
+            "voltage_within_battery": volt_ok, "q10_within_stops": stops_ok}
 
 
 def balance_metrics(tr: BalanceTrajectory, q4_ref, config: BalanceConfig, control_dt,
-                    battery=jnp.inf) -> BalanceMetrics:
-    """Metrics of a balance rollout; NaNs become a False ``balanced`` flag, never NaN metrics."""
+                    battery=jnp.inf, q10_range=(-jnp.inf, jnp.inf)) -> BalanceMetrics:
+    """Metrics of a balance rollout; NaNs become a False ``balanced`` flag, never NaN metrics;
+    ``diverged`` and ``within_limits`` by :func:`limit_flags` (``q10_range``: the stops, m)."""
     def clean(x, fill):
         return jnp.where(jnp.isfinite(x), x, fill)
 
@@ -671,4 +705,6 @@ def balance_metrics(tr: BalanceTrajectory, q4_ref, config: BalanceConfig, contro
                           max_abs_voltage=jnp.minimum(jnp.max(clean(tr.voltage_cmd, jnp.inf)), battery),
                           max_abs_voltage_cmd=jnp.max(clean(tr.voltage_cmd, jnp.inf)),
                           final_cxo=clean(tr.cxo[-1], jnp.nan), final_cx_error=cx_err,
-                          final_q10_error=q10_err, max_toe_z=max_toe)
+                          final_q10_error=q10_err, max_toe_z=max_toe,
+                          **limit_flags(None, config, (tr.q4, tr.q10, tr.voltage, tr.cx_true), tr.residual,
+                                        tr.voltage_cmd, tr.q10, battery=battery, q10_range=q10_range))

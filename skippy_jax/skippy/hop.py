@@ -283,6 +283,11 @@ class HopMetrics(NamedTuple):
     final_q10: jax.Array  # m: mean q10 over the last 0.5 s
     max_toe_after_landing: jax.Array  # m: highest toe point after the first touchdown (a bounce: > 0; nan: no touchdown)
     cx_touchdown: jax.Array  # m: CoM x relative to the toe at the touchdown (nan: no touchdown)
+    # no silent divergence (skippy.control.limit_flags; defaults only for hand-made metrics)
+    diverged: jax.Array = False  # bool: a non-finite state, or a loop residual past balance.residual_limit
+    within_limits: jax.Array = True  # bool: not diverged, voltage_within_battery and q10_within_stops
+    voltage_within_battery: jax.Array = True  # bool: the voltage commanded never reached motor.battery
+    q10_within_stops: jax.Array = True  # bool: q10 stayed within kine.q10_min/max (+-STOP_TOL)
 
 
 class _Carry(NamedTuple):
@@ -524,7 +529,9 @@ def hop_metrics(tr: HopTrajectory, p: Params, q_ref, config: HopConfig) -> HopMe
     final_cx = jnp.mean(cx[-n_last:])
     final_q10 = jnp.mean(tr.q10[-n_last:])
     on_ground = jnp.all(tr.toe_z[-n_last:] < config.touch_height)
-    rebalanced = (~fell & jnp.any(on) & on_ground & (jnp.abs(final_cx) < config.settle_cx)
+    lim = SC.limit_flags(p, config.balance, (tr.com, tr.vcom, tr.q4, tr.q10, tr.voltage), tr.residual,
+                         tr.voltage_cmd, tr.q10)
+    rebalanced = (~fell & ~lim["diverged"] & jnp.any(on) & on_ground & (jnp.abs(final_cx) < config.settle_cx)
                   & (jnp.abs(final_q10 - q_ref) < config.settle_q10)
                   & jnp.all(jnp.isfinite(tr.q4)))
     return HopMetrics(v_takeoff=v_to, apex_ballistic=v_to**2 / (2 * g),
@@ -534,7 +541,7 @@ def hop_metrics(tr: HopTrajectory, p: Params, q_ref, config: HopConfig) -> HopMe
                       max_residual=jnp.max(jnp.where(jnp.isfinite(tr.residual), tr.residual, jnp.inf)),
                       max_abs_voltage=jnp.minimum(jnp.max(tr.voltage_cmd), p.motor.battery),
                       max_abs_voltage_cmd=jnp.max(tr.voltage_cmd), final_cx=final_cx, final_q10=final_q10,
-                      max_toe_after_landing=bounce, cx_touchdown=cx_td)
+                      max_toe_after_landing=bounce, cx_touchdown=cx_td, **lim)
 
 
 class PushResult(NamedTuple):
