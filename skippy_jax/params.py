@@ -129,8 +129,22 @@ class Params(Section):
         return Params(s._leaves, s._static)
 
     def set(self, dotted: str, value) -> "Params":
-        """Out-of-place update of one dotted key with a (possibly traced) number."""
+        """Out-of-place update of one dotted key with a (possibly traced) number.
+
+        A concrete value (a Python number, bool, string or list, or a NumPy array) is checked against
+        the key's schema like a model file's (ParamError naming key, value, unit and range); a JAX
+        array or tracer (vmap, grad, a sweep's values) is not (its values are not known here)."""
+        if not isinstance(dotted, str) or "." not in dotted:
+            raise ParamError(f"Params.set({dotted!r}, ...): expected a dotted key section.key, e.g. contact.radius")
         sec, key = dotted.split(".", 1)
+        schema = SCHEMAS.get(self._static.get("kind"), {})
+        if schema and dotted not in schema:
+            raise ParamError(f"Params.set: {dotted} = {value!r} is an unknown key for kind "
+                             f"{self._static.get('kind')!r}; known keys: {', '.join(sorted(schema))}")
+        if schema and not isinstance(value, jax.Array) and not isinstance(value, jax.core.Tracer):
+            v = value.tolist() if isinstance(value, np.ndarray) else value
+            if schema[dotted].type == "array" or np.ndim(v) == 0:
+                _check(f"Params.set({self._static.get('source', '')})", dotted, v, schema[dotted])
         old = getattr(getattr(self, sec), key)
         if isinstance(old, jax.Array) and not isinstance(value, jax.core.Tracer):
             value = jnp.asarray(value, dtype=old.dtype)
@@ -492,7 +506,8 @@ def _build(raw, src, kind, machine, schema, values) -> Params:
         if isinstance(v, (bool, str, int)) and schema[k].type not in ("float", "array"):
             statics.setdefault(sec, {})[key] = v
         else:
-            sections.setdefault(sec, {})[key] = jnp.asarray(v, dtype=float)
+            # through NumPy: jnp.asarray of a Python list compiles a conversion; of a NumPy array, nothing
+            sections.setdefault(sec, {})[key] = jnp.asarray(np.asarray(v, dtype=float), dtype=float)
     names = set(sections) | set(statics)
     leaves = {s: Section(s, sections.get(s, {}), statics.get(s, {})) for s in names}
     static = {"machine": machine, "kind": kind, "description": str(raw.get("description", "")),
@@ -586,6 +601,8 @@ def load(path: str | Path, **overrides) -> Params:
         raw = tomllib.loads(p.read_text())
     except tomllib.TOMLDecodeError as e:
         raise ParamError(f"{p}: not valid TOML: {e}") from None
+    except (OSError, UnicodeDecodeError) as e:  # a folder, a binary file, no permission
+        raise ParamError(f"{p}: not a model file (a TOML text file): {e}") from None
     return load_dict(raw, overrides, src=str(p))
 
 

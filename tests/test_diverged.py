@@ -38,6 +38,7 @@ def test_sweep_names_the_diverged_element(tmp_path, monkeypatch):
     p = sj.load("models/rolling_dp.toml")
     cmd = cmds.load_csv(csv, float(p.sim.control_dt))
     monkeypatch.setattr(S, "check_can_balance", lambda *a: None)  # let the absurd design through
+    monkeypatch.setattr(S, "_designs", lambda p, sweep: [p])  # (Params.set would refuse r = 1e8 m)
     tr, m, info = S.run(p, cmd, plant="ideal", controller="rolling",
                         sweep={"contact.radius": [0.0, 0.02, 1e8]})
     div = np.asarray(m.diverged)

@@ -138,6 +138,11 @@ def cmd_info(args) -> int:
 
 
 def cmd_model(args) -> int:
+    from skippy_jax.app import outdir
+
+    xml_dir = outdir.check_out(Path(args.xml).expanduser().absolute().parent, "--xml")  # refused before building
+    if Path(args.xml).is_dir():
+        raise ParamError(f"--xml {args.xml!r} is a directory: must be a file path")
     p = _load(args)
     if p.kind == "double_pendulum":
         from skippy_jax.dp.model import plant_xml, tree_xml
@@ -155,8 +160,13 @@ def cmd_model(args) -> int:
     import mujoco
 
     mujoco.MjModel.from_xml_string(xml)  # refuse to write an MJCF MuJoCo cannot load
-    Path(args.xml).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.xml).write_text(xml)
+    xml_dir.mkdir(parents=True, exist_ok=True)
+    tmp = xml_dir / f".{Path(args.xml).name}{outdir.TMP_TAG}{os.getpid()}"
+    try:
+        tmp.write_text(xml)
+        os.replace(tmp, args.xml)  # atomic: never a half-written MJCF
+    finally:
+        tmp.unlink(missing_ok=True)
     print(f"wrote {args.xml} ({'tree' if args.tree else 'plant'} model of {p.machine}); "
           f"view it with: python -m mujoco.viewer --mjcf={args.xml}")
     return 0
@@ -228,6 +238,9 @@ def _simulate_skippy(args, p, prog) -> int:
     jax.config.update("jax_enable_x64", True)  # the application's choice (the hop is tuned in float64)
     from skippy_jax.app import skippy_run as K
 
+    if args.command not in K.COMMANDS:  # before reloading in float64 (a design file of another kind)
+        raise ParamError(f"--command {args.command!r} is unknown for skippy2d: must be one of "
+                         f"{', '.join(K.COMMANDS)}")
     if args.sweep:
         raise ParamError("--sweep is not supported for skippy2d yet (the hop is one rollout)")
     if args.plant not in (None, "mjx") or args.actuation not in (None, "motor") or args.controller:

@@ -51,6 +51,8 @@ def load_profile(path: str) -> np.ndarray:
         a = np.genfromtxt(path, delimiter=",", names=True)
     except OSError as e:
         raise ParamError(f"--profile {path!r}: {e}") from None
+    except (ValueError, IndexError, UnicodeDecodeError) as e:  # an empty or unreadable file
+        raise ParamError(f"--profile {path!r}: expected a header line 'V' and one voltage per line ({e})") from None
     if a.dtype.names is None or a.dtype.names[0] != "V":
         raise ParamError(f"--profile {path!r}: expected a header line 'V' and one voltage per line")
     v = np.atleast_1d(np.asarray(a["V"], float))
@@ -190,12 +192,12 @@ def run_balance(p: Params, *, q10: float | None = None, duration: float = 10.0, 
     from skippy_jax.skippy import control as SC
 
     _check_common(imu_latency_ms, cx_offset)
+    if not (0.1 <= duration <= 60.0):  # before q10_valid_range, which evaluates (compiles) the kinematics
+        raise ParamError(f"--duration {duration!r} s is out of range: must be >= 0.1 and <= 60")
     q10 = float(np.asarray(p.hop.q10_ref)) if q10 is None else q10
     lo, hi = (float(x) for x in K.q10_valid_range(p.kine))
     if not (lo < q10 < hi):
         raise ParamError(f"--q10 {q10!r} m is out of range: must be > {lo:.4f} and < {hi:.4f} m")
-    if not (0.1 <= duration <= 60.0):
-        raise ParamError(f"--duration {duration!r} s is out of range: must be >= 0.1 and <= 60")
     try:
         cfg = SC.BalanceConfig.from_params(p, imu_latency=imu_latency_ms * 1e-3, ankle_rate=bool(ankle_rate))
     except ValueError as e:

@@ -105,9 +105,9 @@ class Segment(NamedTuple):
 
 def _sample_times(duration: float, dt: float) -> np.ndarray:
     if not (dt > 0 and math.isfinite(dt)):
-        raise ValueError(f"dt = {dt!r} s is not valid: must be finite and > 0")
+        raise ParamError(f"dt = {dt!r} s is not valid: must be finite and > 0")
     if not (duration >= 0 and math.isfinite(duration)):
-        raise ValueError(f"duration = {duration!r} s is not valid: must be finite and >= 0")
+        raise ParamError(f"duration = {duration!r} s is not valid: must be finite and >= 0")
     n = int(math.floor(duration / dt + 1e-9)) + 1
     return np.arange(n, dtype=np.float64) * dt
 
@@ -132,14 +132,14 @@ def piecewise(segments: Sequence[Segment], dt: float, q0: float = 0.0,
     t0, value = 0.0, float(q0)
     for p in pieces:
         if p.duration < 0:
-            raise ValueError(f"segment {p} has a negative duration: must be >= 0 s")
+            raise ParamError(f"segment {p} has a negative duration: must be >= 0 s")
         t1 = t0 + p.duration
         after = t >= t1
         if p.kind == "hold":
             pass
         elif p.kind == "ramp":
             if p.duration <= 0:
-                raise ValueError(f"ramp segment {p}: duration must be > 0 s")
+                raise ParamError(f"ramp segment {p}: duration must be > 0 s")
             tau = (t - t0) / p.duration
             s, ds, dds = minimum_jerk(tau)
             m = (t >= t0) & (t < t1)
@@ -150,9 +150,9 @@ def piecewise(segments: Sequence[Segment], dt: float, q0: float = 0.0,
             value = float(p.target)
         elif p.kind == "sine":
             if p.duration <= 0 or p.frequency <= 0:
-                raise ValueError(f"sine segment {p}: duration and frequency must be > 0")
+                raise ParamError(f"sine segment {p}: duration and frequency must be > 0")
             if not 0 < p.fade <= 0.5 * p.duration:
-                raise ValueError(f"sine segment {p}: fade must be in (0, duration/2] s")
+                raise ParamError(f"sine segment {p}: fade must be in (0, duration/2] s")
             m = (t >= t0) & (t < t1)
             tl = t[m] - t0
             w = 2.0 * math.pi * p.frequency
@@ -168,7 +168,7 @@ def piecewise(segments: Sequence[Segment], dt: float, q0: float = 0.0,
             dq[m] = a * (de * sn + e * w * cs)
             ddq[m] = a * (dde * sn + 2.0 * de * w * cs - e * w**2 * sn)
         else:
-            raise ValueError(f"segment kind {p.kind!r} is not valid: must be hold, ramp or sine")
+            raise ParamError(f"segment kind {p.kind!r} is not valid: must be hold, ramp or sine")
         q[after] = value
         dq[after] = 0.0
         ddq[after] = 0.0
@@ -202,7 +202,7 @@ def smooth_step(dt: float, amplitude: float = 1.0, t_step: float = 1.0, rise: fl
     Args: dt (s), amplitude (rad or m), t_step (s), rise (s, > 0), duration (s, total), q0 (rad or m).
     """
     if rise <= 0:
-        raise ValueError(f"smooth_step: rise = {rise} s is out of range: must be > 0")
+        raise ParamError(f"smooth_step: rise = {rise} s is out of range: must be > 0")
     t = _sample_times(duration, dt)
     s, ds, dds = minimum_jerk((t - t_step) / rise)
     return Command(t, q0 + amplitude * s, amplitude * ds / rise, amplitude * dds / rise**2)
@@ -225,9 +225,9 @@ def constant_velocity(dt: float, v: float = 0.5, r: float = 0.2, t_ramp: float =
     Returns: q in rad, dq in rad/s, ddq in rad/s^2.
     """
     if r <= 0:
-        raise ValueError(f"constant_velocity: r = {r} m is out of range: must be > 0")
+        raise ParamError(f"constant_velocity: r = {r} m is out of range: must be > 0")
     if t_ramp <= 0:
-        raise ValueError(f"constant_velocity: t_ramp = {t_ramp} s is out of range: must be > 0")
+        raise ParamError(f"constant_velocity: t_ramp = {t_ramp} s is out of range: must be > 0")
     t = _sample_times(duration, dt)
     w = v / r  # rad/s
     s, ds, _ = minimum_jerk((t - t_start) / t_ramp)
@@ -236,7 +236,7 @@ def constant_velocity(dt: float, v: float = 0.5, r: float = 0.2, t_ramp: float =
     ddq = w * ds / t_ramp
     if t_stop is not None:
         if t_stop < t_start + t_ramp:
-            raise ValueError(f"constant_velocity: t_stop = {t_stop} s must be >= t_start + t_ramp")
+            raise ParamError(f"constant_velocity: t_stop = {t_stop} s must be >= t_start + t_ramp")
         s2, ds2, _ = minimum_jerk((t - t_stop) / t_ramp)
         q -= w * t_ramp * _mj_integral((t - t_stop) / t_ramp)
         dq -= w * s2
@@ -477,7 +477,7 @@ def get_command(name: str, dt: float, **kw) -> Command:
     try:
         fn = COMMANDS[name]
     except KeyError:
-        raise ValueError(
+        raise ParamError(
             f"command {name!r} is not known: must be one of {sorted(COMMANDS)} or a .csv file"
         ) from None
     return fn(dt, **kw)
