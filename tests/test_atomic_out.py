@@ -1,0 +1,87 @@
+"""Atomic ``--out`` (issue 11, deliverable 5; app/outdir.py): an interrupted run leaves nothing
+half-written; a finished run into an existing folder keeps today's semantics.
+
+What is compared: the file system after the run against what the contract says must be there
+(DESIGN.md: "every ``--out`` is written to a temporary folder and renamed at the end"): no
+``DIR`` and no temporary sibling ``.DIR.tmp-*`` after SIGINT; the files of a run into an existing
+``DIR`` replacing their namesakes while a file the run did not write stays. No tolerances.
+"""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from skippy_jax.app import outdir
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _leftovers(parent: Path, name: str):
+    return sorted(p.name for p in parent.iterdir() if p.name.startswith(f".{name}"))
+
+
+def test_sigint_leaves_nothing(tmp_path):
+    """One subprocess: ``skippy simulate rolling_dp --command hold`` (the 5 s hold, ideal plant:
+    a short DP run) into --out; once its temporary folder exists (it is made before the model is
+    loaded and the rollout compiled, and the compile takes seconds here: the subprocess gets no
+    compilation cache) it gets SIGINT. It must exit non-zero (130: interrupted), with neither
+    DIR nor the temporary folder left."""
+    out = tmp_path / "run"
+    env = {k: v for k, v in os.environ.items() if "CACHE" not in k}
+    env.update(PYTHONPATH=str(ROOT), JAX_PLATFORMS="cpu")
+    proc = subprocess.Popen([sys.executable, "-m", "skippy_jax.app.cli", "simulate", "rolling_dp", "--command", "hold",
+                             "--quiet", "--out", str(out)], cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        t0 = time.monotonic()
+        while not _leftovers(tmp_path, "run"):
+            assert proc.poll() is None, f"the run ended before its temporary folder was seen: {proc.communicate()}"
+            assert time.monotonic() - t0 < 120, "no temporary folder after 120 s"
+            time.sleep(0.05)
+        time.sleep(0.5)  # into the model build / compile
+        assert proc.poll() is None, "the run finished before it could be interrupted"
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode != 0, err
+    assert proc.returncode == 130 and "skippy: error" not in err and "interrupted" in err, (proc.returncode, err)
+    assert "Traceback" not in err, err
+    assert not out.exists()
+    assert _leftovers(tmp_path, "run") == []
+
+
+def test_staged_keeps_existing_folder_semantics(tmp_path):
+    """outdir.staged into an existing DIR (what ``skippy simulate/info/reproduce/bench`` do): the
+    run's files replace their namesakes, a file it did not write stays (as before staging); an
+    interrupt inside leaves DIR as it was and no temporary folder; a new nested DIR is made by one
+    rename and an interrupted one leaves none of its new parent folders."""
+    d = tmp_path / "res"
+    d.mkdir()
+    (d / "metrics.json").write_text("old")
+    (d / "notes.txt").write_text("mine")
+    with outdir.staged(d) as tmp:
+        assert tmp.parent == tmp_path and tmp.name.startswith(".res.tmp-")
+        (tmp / "metrics.json").write_text("new")
+        (tmp / "sub").mkdir()
+        (tmp / "sub" / "a.csv").write_text("1")
+    assert (d / "metrics.json").read_text() == "new" and (d / "notes.txt").read_text() == "mine"
+    assert (d / "sub" / "a.csv").read_text() == "1" and _leftovers(tmp_path, "res") == []
+    with pytest.raises(KeyboardInterrupt):
+        with outdir.staged(d) as tmp:
+            (tmp / "metrics.json").write_text("half")
+            raise KeyboardInterrupt
+    assert (d / "metrics.json").read_text() == "new" and _leftovers(tmp_path, "res") == []
+    with pytest.raises(KeyboardInterrupt):
+        with outdir.staged(tmp_path / "a" / "b" / "c") as tmp:
+            raise KeyboardInterrupt
+    assert not (tmp_path / "a").exists()
+    with outdir.staged(tmp_path / "a" / "b" / "c") as tmp:
+        (tmp / "x").write_text("1")
+    assert (tmp_path / "a" / "b" / "c" / "x").read_text() == "1"
