@@ -69,7 +69,7 @@ def _hop_rows(p, cfg, **edit):
     rows = dict(t=np.arange(n) * cfg.balance.control_dt, phase=np.full(n, 3), com=np.tile([0.0, 0.4], (n, 1)),
                 vcom=np.zeros((n, 2)), x_toe=z, toe_z=z - 1e-5, q4=z, q5=z, q10=z + 0.048, u=z + 0.048,
                 voltage=z + 10.0, voltage_cmd=z + 10.0, residual=z + 1e-6, cxo=z, cx_ctrl=z, qdd=z, force=z,
-                D=z + 1.0, Tc=z + 0.3)
+                D=z + 1.0, Tc=z + 0.3, current=z + 2.0)
     for k, (i, v) in edit.items():
         rows[k] = rows[k].copy()
         rows[k][i] = v
@@ -81,8 +81,9 @@ def test_skippy_hop_and_balance_flags():
     rollout) on hand-made trajectories, against the definitions of skippy.control.limit_flags:
     a clean one is not diverged and within limits; one NaN sample of q4 makes it diverged (and
     not re-balanced / balanced, not within limits); a loop residual of 2 mm (past the config's
-    1 mm residual_limit) is a constraint violation: diverged; 30 V commanded on a 24 V battery
-    and q10 = 0.2 m (past kine.q10_max = 0.12 m) break a limit without diverging. In the metrics
+    1 mm residual_limit) is a constraint violation: diverged; 30 V commanded on a 24 V battery,
+    q10 = 0.2 m (past kine.q10_max = 0.12 m) and a motor current at the driver's 30 A
+    (motor.current_limit) break a limit without diverging. In the metrics
     JSON (app.skippy_run.write_outputs' conversion) the NaN-carrying metrics are null. No
     tolerance: flags."""
     import jax
@@ -97,20 +98,22 @@ def test_skippy_hop_and_balance_flags():
     bm = jax.jit(lambda tr: SC.balance_metrics(
         SC.BalanceTrajectory(t=tr.t, q4=tr.q4, q5=tr.q5, q10=tr.q10, u=tr.u, cx_true=tr.cx_ctrl, cx_ctrl=tr.cx_ctrl,
                              cxo=tr.cxo, qdd=tr.qdd, force=tr.force, voltage=tr.voltage, voltage_cmd=tr.voltage_cmd,
-                             residual=tr.residual, toe_z=tr.toe_z, D=tr.D, Tc=tr.Tc),
-        0.0, cfg.balance, cfg.balance.control_dt, p.motor.battery, (p.kine.q10_min, p.kine.q10_max)))
-    cases = {  # edit: (diverged, within_limits, voltage ok, stops ok)
-        "clean": ({}, (False, True, True, True)),
-        "nan q4": ({"q4": (3000, np.nan)}, (True, False, True, True)),
-        "residual 2 mm": ({"residual": (100, 2e-3)}, (True, False, True, True)),
-        "30 V on 24 V": ({"voltage_cmd": (100, 30.0)}, (False, False, False, True)),
-        "q10 past its stop": ({"q10": (100, 0.2)}, (False, False, True, False)),
+                             residual=tr.residual, toe_z=tr.toe_z, D=tr.D, Tc=tr.Tc, current=tr.current),
+        0.0, cfg.balance, cfg.balance.control_dt, p.motor.battery, (p.kine.q10_min, p.kine.q10_max),
+        p.motor.current_limit))
+    cases = {  # edit: (diverged, within_limits, voltage ok, stops ok, current ok)
+        "clean": ({}, (False, True, True, True, True)),
+        "nan q4": ({"q4": (3000, np.nan)}, (True, False, True, True, True)),
+        "residual 2 mm": ({"residual": (100, 2e-3)}, (True, False, True, True, True)),
+        "30 V on 24 V": ({"voltage_cmd": (100, 30.0)}, (False, False, False, True, True)),
+        "q10 past its stop": ({"q10": (100, 0.2)}, (False, False, True, False, True)),
+        "current at the driver's 30 A": ({"current": (100, 30.0)}, (False, False, True, True, False)),
     }
     for name, (edit, want) in cases.items():
         tr = _hop_rows(p, cfg, **edit)
         for m in (hm(tr), bm(tr)):
             got = tuple(bool(getattr(m, k)) for k in ("diverged", "within_limits", "voltage_within_battery",
-                                                       "q10_within_stops"))
+                                                       "q10_within_stops", "current_within_limit"))
             assert got == want, (name, type(m).__name__, got)
         if want[0]:
             assert not bool(hm(tr).rebalanced) and not bool(bm(tr).balanced), name

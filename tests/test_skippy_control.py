@@ -230,15 +230,16 @@ def _reference_balance(plant, tree, p, u, cx_offset, config):
         s, st = ctrl.update(s, p, meas, uk, cx_offset, mx=mxc)
         cm, _ = SC.plant_com(plant, p, d.qpos, d.qvel)
         x_toe = d.qpos[plant.qpos["x"]]
-        d, (vmean, vmax, rmax, zmax) = SC.motor_substeps(plant, p, d, st.w_cmd, True, 0.0, n_sub)
+        d, (vmean, vmax, rmax, zmax, imax) = SC.motor_substeps(plant, p, d, st.w_cmd, True, 0.0, n_sub)
         row = SC.BalanceTrajectory(t=k * h, q4=meas.q4, q5=meas.q5, q10=meas.q10_hip, u=uk,
                                    cx_true=cm[0] - x_toe, cx_ctrl=st.out.cx, cxo=st.cxo,
                                    qdd=st.out.qdd, force=st.out.force, voltage=vmean, voltage_cmd=vmax,
-                                   residual=rmax, toe_z=zmax, D=st.out.D, Tc=st.out.Tc)
+                                   residual=rmax, toe_z=zmax, D=st.out.D, Tc=st.out.Tc, current=imax)
         return (d, s), row
 
     _, tr = jax.lax.scan(period, (d0, s0), (jnp.arange(u.shape[0]), u))
-    return tr, SC.balance_metrics(tr, ref.q4, config, h, p.motor.battery)
+    return tr, SC.balance_metrics(tr, ref.q4, config, h, p.motor.battery, (p.kine.q10_min, p.kine.q10_max),
+                                  p.motor.current_limit)
 
 
 def test_balance_rollout_is_the_hop_loop_without_a_push(rollout, plant, tree, p):

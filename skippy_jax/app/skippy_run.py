@@ -47,8 +47,14 @@ def _check_common(imu_latency_ms: float, cx_offset: float):
 
 def load_profile(path: str) -> np.ndarray:
     """Voltage samples (V) from a CSV file with a header line ``V`` (one sample per line)."""
+    import warnings
+
     try:
-        a = np.genfromtxt(path, delimiter=",", names=True)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # numpy warns (and returns nothing) on an empty file: refuse it
+            a = np.genfromtxt(path, delimiter=",", names=True)
+    except UserWarning as e:
+        raise ParamError(f"--profile {path!r}: expected a header line 'V' and one voltage per line ({e})") from None
     except OSError as e:
         raise ParamError(f"--profile {path!r}: {e}") from None
     except (ValueError, IndexError, UnicodeDecodeError) as e:  # an empty or unreadable file
@@ -241,7 +247,9 @@ _COMMON_DOC = {
     "diverged": ("bool", "a non-finite state, or a loop-closure residual past the balance config's residual_limit "
                          "(1e-3 m): the run's non-finite metrics are null (skippy.control.limit_flags)"),
     "within_limits": ("bool", "not diverged, the voltage commanded below motor.battery, q10 within kine.q10_min/max "
-                              "(+-0.1 mm); the motor current is clipped by the plant and not checked"),
+                              "(+-0.1 mm), the motor current below motor.current_limit"),
+    "current_within_limit": ("bool", "the motor current never reached motor.current_limit (the plant's clip)"),
+    "max_abs_current": ("A", "max |motor current| (actuator force / (efficiency kt); clipped at motor.current_limit)"),
     "voltage_within_battery": ("bool", "the voltage commanded never reached motor.battery (the servo never saturated)"),
     "q10_within_stops": ("bool", "q10 stayed within kine.q10_min and kine.q10_max (+-0.1 mm)"),
 }

@@ -519,7 +519,8 @@ def motor_substeps(plant: SP.SkippyPlant, p: Params, d: mjx.Data, w_cmd, servo_o
     where ``servo_on``, else ``v_ff`` (V, () or (n,): one value per step); the plant clips V to
     +-battery (its ctrlrange).
     Returns (d, (mean applied V over the steps (signed, clipped at +-motor.battery), max |V|
-    commanded (V), max loop residual (m), max toe height (m))).
+    commanded (V), max loop residual (m), max toe height (m), max |motor current| (A: the
+    actuator's force, clipped at the driver's limit by the plant's forcerange, over eta kt))).
     """
     servo = M.velocity_servo()  # Kp passed traced (p.actuator.Kp)
     mot = skippy_motor(p)
@@ -527,21 +528,24 @@ def motor_substeps(plant: SP.SkippyPlant, p: Params, d: mjx.Data, w_cmd, servo_o
     dt = d.qpos.dtype
     batt = jnp.asarray(p.motor.battery, dt)
 
+    i_per_force = 1.0 / (p.motor.efficiency * p.motor.kt)  # A per N m of the actuator (motor torque)
+
     def sub(c, vff):
-        d, vsum, vmax, rmax, zmax = c
+        d, vsum, vmax, rmax, zmax, imax = c
         w = G * d.qvel[plant.dof["q10"]]
         _, v_servo = servo.update(servo.init((), dt), w_cmd, w, mot, Kp=M.servo_gain(p.actuator))
         V = jnp.where(servo_on, v_servo, vff)
         d = SP.skippy_step(plant, p, d, V)
         res = jnp.max(SP.loop_residual(plant, d))
         toe = measure(plant, p, d).toe_z
+        cur = jnp.abs(d.actuator_force[0]) * i_per_force
         return (d, vsum + jnp.clip(V, -batt, batt), jnp.maximum(vmax, jnp.abs(V)), jnp.maximum(rmax, res),
-                jnp.maximum(zmax, toe)), None
+                jnp.maximum(zmax, toe), jnp.maximum(imax, cur)), None
 
     z = jnp.zeros((), dt)
     v_ff = jnp.broadcast_to(jnp.asarray(v_ff, dt), (n,))
-    (d, vsum, vmax, rmax, zmax), _ = jax.lax.scan(sub, (d, z, z, z, jnp.asarray(-jnp.inf, dt)), v_ff)
-    return d, (vsum / n, vmax, rmax, zmax)
+    (d, vsum, vmax, rmax, zmax, imax), _ = jax.lax.scan(sub, (d, z, z, z, jnp.asarray(-jnp.inf, dt), z), v_ff)
+    return d, (vsum / n, vmax, rmax, zmax, imax)
 
 
 def _n_substeps(p: Params) -> int:
@@ -589,6 +593,7 @@ class BalanceTrajectory(NamedTuple):
     toe_z: jax.Array  # m: max toe height over the period (> 0: the toe left the ground)
     D: jax.Array  # D of 6.23
     Tc: jax.Array  # s
+    current: jax.Array = 0.0  # A: max |motor current| over the period (motor_substeps)
 
 
 class BalanceMetrics(NamedTuple):
@@ -605,6 +610,8 @@ class BalanceMetrics(NamedTuple):
     within_limits: jax.Array = True  # bool: not diverged, voltage_within_battery and q10_within_stops
     voltage_within_battery: jax.Array = True  # bool: the voltage commanded never reached motor.battery
     q10_within_stops: jax.Array = True  # bool: q10 stayed within kine.q10_min/max (+-STOP_TOL)
+    current_within_limit: jax.Array = True  # bool: the motor current never reached motor.current_limit
+    max_abs_current: jax.Array = 0.0  # A: max |motor current| (the plant clips it at motor.current_limit)
 
 
 class _Ref(NamedTuple):
@@ -652,23 +659,25 @@ def balance_rollout(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, u, *, 
     bt = BalanceTrajectory(t=tr.t, q4=tr.q4, q5=tr.q5, q10=tr.q10, u=tr.u,
                            cx_true=tr.com[:, 0] - tr.x_toe, cx_ctrl=tr.cx_ctrl, cxo=tr.cxo, qdd=tr.qdd,
                            force=tr.force, voltage=tr.voltage, voltage_cmd=tr.voltage_cmd,
-                           residual=tr.residual, toe_z=tr.toe_z, D=tr.D, Tc=tr.Tc)
-    return bt, balance_metrics(bt, ref.q4, config, h, p.motor.battery, (p.kine.q10_min, p.kine.q10_max))
+                           residual=tr.residual, toe_z=tr.toe_z, D=tr.D, Tc=tr.Tc, current=tr.current)
+    return bt, balance_metrics(bt, ref.q4, config, h, p.motor.battery, (p.kine.q10_min, p.kine.q10_max),
+                               p.motor.current_limit)
 
 
 STOP_TOL = 1e-4
 """m: q10 counts as past a stop (kine.q10_min, kine.q10_max) beyond this (optimise.hop.verify_hop's)."""
 
 
-def limit_flags(p: Params | None, config: BalanceConfig, states, residual, voltage_cmd, q10, battery=None,
-                q10_range=None) -> dict:
+def limit_flags(p: Params | None, config: BalanceConfig, states, residual, voltage_cmd, q10, current,
+                battery=None, q10_range=None, current_limit=None) -> dict:
     """Skippy's no-silent-divergence flags of a rollout (issue 11): ``diverged`` (any of ``states``
     non-finite, or the loop residual (m) non-finite or past ``config.residual_limit``),
     ``voltage_within_battery`` (the commanded |V| stayed below motor.battery: the servo never
-    saturated), ``q10_within_stops`` (q10 within kine.q10_min/max +- :data:`STOP_TOL`) and
-    ``within_limits`` (all three). The motor current is not in the trajectories (the plant clips it
-    at the driver's limit, skippy.plant's forcerange) and is not checked here. ``p`` gives the
-    battery and the stops (or ``battery``, ``q10_range``; None: unchecked)."""
+    saturated), ``q10_within_stops`` (q10 within kine.q10_min/max +- :data:`STOP_TOL`),
+    ``current_within_limit`` (the motor current (A, per period: :func:`motor_substeps`) stayed below
+    motor.current_limit: the plant's forcerange clip never acted), ``max_abs_current`` (A) and
+    ``within_limits`` (not diverged and every limit held). ``p`` gives the battery, the stops and the
+    current limit (or ``battery``, ``q10_range``, ``current_limit``; None: unchecked)."""
     finite = jnp.ones((), bool)
     for x in states:
         finite = finite & jnp.all(jnp.isfinite(x))
@@ -679,14 +688,19 @@ def limit_flags(p: Params | None, config: BalanceConfig, states, residual, volta
     if q10_range is None:
         q10_range = (-jnp.inf, jnp.inf) if p is None else (p.kine.q10_min, p.kine.q10_max)
     volt_ok = jnp.max(jnp.where(jnp.isfinite(voltage_cmd), voltage_cmd, jnp.inf)) < (1.0 - 1e-6) * battery
+    if current_limit is None:
+        current_limit = jnp.inf if p is None else p.motor.current_limit
     qf = jnp.where(jnp.isfinite(q10), q10, jnp.nan)
     stops_ok = (jnp.min(qf) >= q10_range[0] - STOP_TOL) & (jnp.max(qf) <= q10_range[1] + STOP_TOL)
-    return {"diverged": diverged, "within_limits": ~diverged & volt_ok & stops_ok,
-            "voltage_within_battery": volt_ok, "q10_within_stops": stops_ok}
+    imax = jnp.max(jnp.where(jnp.isfinite(current), current, jnp.inf))
+    cur_ok = imax < (1.0 - 1e-6) * current_limit
+    return {"diverged": diverged, "within_limits": ~diverged & volt_ok & stops_ok & cur_ok,
+            "voltage_within_battery": volt_ok, "q10_within_stops": stops_ok, "current_within_limit": cur_ok,
+            "max_abs_current": imax}
 
 
 def balance_metrics(tr: BalanceTrajectory, q4_ref, config: BalanceConfig, control_dt,
-                    battery=jnp.inf, q10_range=(-jnp.inf, jnp.inf)) -> BalanceMetrics:
+                    battery=jnp.inf, q10_range=(-jnp.inf, jnp.inf), current_limit=jnp.inf) -> BalanceMetrics:
     """Metrics of a balance rollout; NaNs become a False ``balanced`` flag, never NaN metrics;
     ``diverged`` and ``within_limits`` by :func:`limit_flags` (``q10_range``: the stops, m)."""
     def clean(x, fill):
@@ -707,4 +721,5 @@ def balance_metrics(tr: BalanceTrajectory, q4_ref, config: BalanceConfig, contro
                           final_cxo=clean(tr.cxo[-1], jnp.nan), final_cx_error=cx_err,
                           final_q10_error=q10_err, max_toe_z=max_toe,
                           **limit_flags(None, config, (tr.q4, tr.q10, tr.voltage, tr.cx_true), tr.residual,
-                                        tr.voltage_cmd, tr.q10, battery=battery, q10_range=q10_range))
+                                        tr.voltage_cmd, tr.q10, jnp.asarray(tr.current), battery=battery,
+                                        q10_range=q10_range, current_limit=current_limit))

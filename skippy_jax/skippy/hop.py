@@ -261,6 +261,7 @@ class HopTrajectory(NamedTuple):
     force: jax.Array  # N: the law's nut force
     D: jax.Array  # D of 6.23 (0: unable to balance)
     Tc: jax.Array  # s: the toppling time constant in the current configuration
+    current: jax.Array = 0.0  # A: max |motor current| over the period (SC.motor_substeps)
 
 
 class HopMetrics(NamedTuple):
@@ -288,6 +289,8 @@ class HopMetrics(NamedTuple):
     within_limits: jax.Array = True  # bool: not diverged, voltage_within_battery and q10_within_stops
     voltage_within_battery: jax.Array = True  # bool: the voltage commanded never reached motor.battery
     q10_within_stops: jax.Array = True  # bool: q10 stayed within kine.q10_min/max (+-STOP_TOL)
+    current_within_limit: jax.Array = True  # bool: the motor current never reached motor.current_limit
+    max_abs_current: jax.Array = 0.0  # A: max |motor current| (the plant clips it at motor.current_limit)
 
 
 class _Carry(NamedTuple):
@@ -447,12 +450,12 @@ def skippy_loop(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
             v_ff = jnp.zeros((n_sub,), dtype)
         cm, vc = SC.plant_com(plant, p, c.d.qpos, c.d.qvel)
         w_cmd = jnp.where(ph.land, G * ph.nut_speed, st.w_cmd) if config.landing == "yield" else st.w_cmd
-        d, (vmean, vmax, rmax, zmax) = SC.motor_substeps(plant, p, c.d, w_cmd, ph.servo_on, v_ff, n_sub)
+        d, (vmean, vmax, rmax, zmax, imax) = SC.motor_substeps(plant, p, c.d, w_cmd, ph.servo_on, v_ff, n_sub)
         ps = phase_after_period(config, ps, ph, zmax)
         row = HopTrajectory(t=t, phase=ph.phase, com=cm, vcom=vc, x_toe=c.d.qpos[plant.qpos["x"]],
                             toe_z=zmax, q4=meas.q4, q5=meas.q5, q10=meas.q10_hip, u=ph.u, voltage=vmean,
                             voltage_cmd=vmax, residual=rmax, cxo=st.cxo, cx_ctrl=st.out.cx, qdd=st.out.qdd,
-                            force=st.out.force, D=st.out.D, Tc=st.out.Tc)
+                            force=st.out.force, D=st.out.D, Tc=st.out.Tc, current=imax)
         return _Carry(d=d, ctrl=s, phase=ps), row
 
     _, tr = jax.lax.scan(period, c0, (jnp.arange(N), u))
@@ -530,7 +533,7 @@ def hop_metrics(tr: HopTrajectory, p: Params, q_ref, config: HopConfig) -> HopMe
     final_q10 = jnp.mean(tr.q10[-n_last:])
     on_ground = jnp.all(tr.toe_z[-n_last:] < config.touch_height)
     lim = SC.limit_flags(p, config.balance, (tr.com, tr.vcom, tr.q4, tr.q10, tr.voltage), tr.residual,
-                         tr.voltage_cmd, tr.q10)
+                         tr.voltage_cmd, tr.q10, jnp.asarray(tr.current))
     rebalanced = (~fell & ~lim["diverged"] & jnp.any(on) & on_ground & (jnp.abs(final_cx) < config.settle_cx)
                   & (jnp.abs(final_q10 - q_ref) < config.settle_q10)
                   & jnp.all(jnp.isfinite(tr.q4)))
