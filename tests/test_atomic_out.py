@@ -60,26 +60,29 @@ def test_sigint_leaves_nothing(tmp_path):
 def test_staged_keeps_existing_folder_semantics(tmp_path):
     """outdir.staged into an existing DIR (what ``skippy simulate/info/reproduce/bench`` do): the
     run's files replace their namesakes, a file it did not write stays (as before staging); an
-    interrupt inside leaves DIR as it was and no temporary folder; a new nested DIR is made by one
+    interrupt inside leaves DIR as it was and no temporary folder (staged inside DIR); a new nested DIR is made by one
     rename and an interrupted one leaves none of its new parent folders."""
     d = tmp_path / "res"
     d.mkdir()
     (d / "metrics.json").write_text("old")
     (d / "notes.txt").write_text("mine")
     with outdir.staged(d) as tmp:
-        assert tmp.parent == tmp_path and tmp.name.startswith(".res.tmp-")
+        assert tmp.parent == d and tmp.name.startswith(".skippy.tmp-")  # inside an existing DIR
         (tmp / "metrics.json").write_text("new")
         (tmp / "sub").mkdir()
         (tmp / "sub" / "a.csv").write_text("1")
     assert (d / "metrics.json").read_text() == "new" and (d / "notes.txt").read_text() == "mine"
     assert (d / "sub" / "a.csv").read_text() == "1" and _leftovers(tmp_path, "res") == []
+    assert sorted(x.name for x in d.iterdir()) == ["metrics.json", "notes.txt", "sub"]
     with pytest.raises(KeyboardInterrupt):
         with outdir.staged(d) as tmp:
             (tmp / "metrics.json").write_text("half")
             raise KeyboardInterrupt
     assert (d / "metrics.json").read_text() == "new" and _leftovers(tmp_path, "res") == []
+    assert sorted(x.name for x in d.iterdir()) == ["metrics.json", "notes.txt", "sub"]
     with pytest.raises(KeyboardInterrupt):
         with outdir.staged(tmp_path / "a" / "b" / "c") as tmp:
+            assert tmp.parent == tmp_path / "a" / "b" and tmp.name.startswith(".c.tmp-")
             raise KeyboardInterrupt
     assert not (tmp_path / "a").exists()
     with outdir.staged(tmp_path / "a" / "b" / "c") as tmp:

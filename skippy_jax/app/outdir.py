@@ -2,8 +2,8 @@
 
 Every command that writes results (DESIGN.md: "every ``--out`` is written to a temporary folder
 and renamed at the end") goes through :func:`staged`: the results are written into a hidden
-temporary folder beside ``DIR`` (``.DIR.tmp-XXXX``) and moved into place only when the command
-has finished; an error or an interrupt (SIGINT: ``KeyboardInterrupt``) removes the temporary
+temporary folder beside a new ``DIR`` (``.DIR.tmp-XXXX``; inside an existing one,
+``DIR/.skippy.tmp-XXXX``) and moved into place only when the command has finished; an error or an interrupt (SIGINT: ``KeyboardInterrupt``) removes the temporary
 folder and any parent folders it created, so ``DIR`` is either absent (or as it was) or complete.
 
 A new ``DIR`` is the temporary folder renamed (one atomic ``rename``). An existing ``DIR`` keeps
@@ -37,13 +37,15 @@ def check_out(out, flag: str = "--out") -> Path:
     p = Path(out).expanduser().absolute()
     if p.exists() and not p.is_dir():
         raise ParamError(f"{flag} {str(out)!r} exists and is not a directory: must be a new or existing directory")
+    if p.exists():
+        if not os.access(p, os.W_OK | os.X_OK):
+            raise ParamError(f"{flag} {str(out)!r} is not writable (a directory without write permission)")
+        return p
     anc = p.parent
     while not anc.exists():
         anc = anc.parent
     if not anc.is_dir() or not os.access(anc, os.W_OK | os.X_OK):
         raise ParamError(f"{flag} {str(out)!r} is not writable: {str(anc)!r} is not a writable directory")
-    if p.exists() and not os.access(p, os.W_OK | os.X_OK):
-        raise ParamError(f"{flag} {str(out)!r} is not writable (a directory without write permission)")
     return p
 
 
@@ -73,8 +75,11 @@ def staged(out, flag: str = "--out"):
         anc = anc.parent
     tmp = None
     try:
-        final.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}{TMP_TAG}", dir=final.parent))
+        if final.exists():  # staged inside it (its parent need not be writable: ``--out .``), merged at the end
+            tmp = Path(tempfile.mkdtemp(prefix=f".skippy{TMP_TAG}", dir=final))
+        else:
+            final.parent.mkdir(parents=True, exist_ok=True)
+            tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}{TMP_TAG}", dir=final.parent))
         os.chmod(tmp, 0o755)
         yield tmp
         if final.exists():
