@@ -3,11 +3,13 @@ non-finite metrics are JSON null, and the plot does not draw it.
 
 What is compared: a 3-element radius sweep of rolling_dp (the shape of test_simulate_cli's sweep:
 the same 1.5 s CSV command, ideal plant, rolling controller, so the rollout's compilation is
-shared) whose third radius is absurd, r = 1e8 m: params.py refuses it (contact.radius <= 0.28 m),
-but a sweep's values enter the library's rollout traced and unchecked, and that element's state
-overflows to inf/NaN within the run (measured: max |q'| 1.5e164 rad/s, then non-finite). (The
-Gv = 0 design of Sec. 6.1.5, r = 0.10553 m, and lambda4 down to -1800 1/s were tried first: the
-ideal plant stays finite with them, and lambda4 = -3000 1/s diverges every element alike.)
+shared) whose third radius is NaN: params.py refuses it (contact.radius "is not finite"), but a
+sweep's values enter the library's rollout traced and unchecked, so the NaN reaches that element's
+state and nothing else (vmap keeps the elements apart). (Physical ways to diverge were tried
+first and are not robust: the Gv = 0 design of Sec. 6.1.5, r = 0.10553 m, and lambda4 down to
+-1800 1/s stay finite on the ideal plant, lambda4 = -3000 1/s diverges every element alike, and
+an absurd r = 1e8 m overflowed with the MJX controller model but gives a finite, motionless run
+with the closed-form one of physics.planar.)
 That element must be ``diverged`` (non-finite state or a joint rate past dp.loop.DIVERGED_RATE)
 with its non-finite metrics null in metrics.json (strict JSON: no NaN/Infinity tokens), the
 other two (r = 0, 0.02 m: balancing designs, test_simulate_cli) must not be. No tolerance: flags
@@ -37,10 +39,10 @@ def test_sweep_names_the_diverged_element(tmp_path, monkeypatch):
     csv.write_text("t,q\n" + "\n".join(f"{a:.6f},{b:.6f}" for a, b in zip(t, q)) + "\n")
     p = sj.load("models/rolling_dp.toml")
     cmd = cmds.load_csv(csv, float(p.sim.control_dt))
-    monkeypatch.setattr(S, "check_can_balance", lambda *a: None)  # let the absurd design through
-    monkeypatch.setattr(S, "_designs", lambda p, sweep: [p])  # (Params.set would refuse r = 1e8 m)
+    monkeypatch.setattr(S, "check_can_balance", lambda *a: None)  # let the NaN design through
+    monkeypatch.setattr(S, "_designs", lambda p, sweep: [p])  # (Params.set would refuse r = NaN)
     tr, m, info = S.run(p, cmd, plant="ideal", controller="rolling",
-                        sweep={"contact.radius": [0.0, 0.02, 1e8]})
+                        sweep={"contact.radius": [0.0, 0.02, float("nan")]})
     div = np.asarray(m.diverged)
     assert div.tolist() == [False, False, True], div
     assert loop.diverged_elements(m) == [2]
@@ -54,7 +56,9 @@ def test_sweep_names_the_diverged_element(tmp_path, monkeypatch):
             for x in v[:2]:
                 assert x is None or isinstance(x, (bool, int, float, str)), (k, v)
     assert md["diverged_elements"] == [2]
-    assert saved["max_abs_q1"][2] is None  # inf in the library's metric: null, never a number
+    for k in ("rms_error", "max_error", "max_abs_torque", "max_abs_q1"):  # NaN in the library: null, never a number
+        assert saved[k][2] is None and isinstance(saved[k][0], float), (k, saved[k])
+        assert np.isnan(np.asarray(getattr(m, k))[2])
     assert (tmp_path / "run" / "tracking.png").stat().st_size > 1000
 
 

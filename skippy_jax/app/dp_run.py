@@ -151,6 +151,7 @@ def write_outputs(out: str | Path, p: Params, tr: Trajectory, m: Metrics, info: 
     sw = info.get("sweep") or {}
     md["units"] = {k: u for k, u in {**_METRIC_UNITS, **{k: _unit(p, k) for k in sw}}.items() if k in md or k in sw}
     md["doc"] = {k: d for k, (_, d) in _METRIC_DOC.items() if k in md}
+    md = loop.json_clean(md)  # settings too (a swept value): strict JSON, no NaN/Infinity tokens
     (out / "metrics.json").write_text(json.dumps(md, indent=2, allow_nan=False))
     plot_tracking(out / "tracking.png", arrays, title or f"{p.machine}: {info['controller']} controller, "
                   f"{info['plant']} plant", labels=_labels(info, p), diverged=md["diverged_elements"])

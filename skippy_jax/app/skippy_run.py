@@ -323,6 +323,9 @@ def write_outputs(out, p: Params, tr, m, info: dict, title: str = "") -> dict:
     docs = HOP_DOC if info["command"] == "hop" else BALANCE_DOC
     md["units"] = {k: docs[k][0] for k in md if k in docs}
     md["doc"] = {k: docs[k][1] for k in md if k in docs}
+    from skippy_jax.dp.loop import json_clean
+
+    md = json_clean(md)  # strict JSON, no NaN/Infinity tokens
     (out / "metrics.json").write_text(json.dumps(md, indent=2, allow_nan=False))
     if info["command"] == "hop":
         plot_hop(out / "hop.png", arrays, title or f"{p.machine}: hop (Sec. 7.4), MJX plant, motor mode")

@@ -101,7 +101,7 @@ from skippy_jax.dp.control import controller_params, tc_star
 __all__ = ["LoopOptions", "TORQUE", "SensorParams", "Trajectory", "Metrics", "LoopSpec", "closed_loop", "run",
            "metrics", "metrics_dict", "motor_from_params", "armature_dof", "with_armature", "plant_step",
            "true_lean", "LIMITS",
-           "DIVERGED_RATE", "json_value", "diverged_elements"]
+           "DIVERGED_RATE", "json_value", "json_clean", "diverged_elements"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -448,10 +448,15 @@ def metrics(tr: Trajectory, motor: mot.DCMotor | None = None, fall_angle: float 
         slip_ok = yes if slip is None else ~(max_tau >= tol * slip)
         volt_ok = ~(jnp.max(tr.demand_voltage) >= tol * motor.battery_voltage)
         cur_ok = ~(jnp.max(tr.demand_current) >= tol * motor.current_limit)
-    return Metrics(rms_error=jnp.sqrt(jnp.sum(e**2) / n), max_error=jnp.max(jnp.abs(e)),
-                   max_abs_torque=max_tau,
-                   max_abs_voltage=jnp.max(tr.max_abs_voltage),
-                   max_abs_current=jnp.max(jnp.abs(tr.current)), max_abs_q1=max_q1,
+    nan = jnp.asarray(jnp.nan, tr.y.dtype)
+
+    def number(x):  # a diverged run's numbers are NaN (JSON null), never a finite-looking value
+        return jnp.where(diverged, nan, x)
+
+    return Metrics(rms_error=number(jnp.sqrt(jnp.sum(e**2) / n)), max_error=number(jnp.max(jnp.abs(e))),
+                   max_abs_torque=number(max_tau),
+                   max_abs_voltage=number(jnp.max(tr.max_abs_voltage)),
+                   max_abs_current=number(jnp.max(jnp.abs(tr.current))), max_abs_q1=number(max_q1),
                    balanced=~diverged & (max_lean < fall_angle),
                    within_limits=~diverged & slip_ok & volt_ok & cur_ok, torque_within_slip=slip_ok,
                    voltage_within_battery=volt_ok, current_within_limit=cur_ok, diverged=diverged)
@@ -467,6 +472,19 @@ def json_value(v):
     if a.ndim == 0:
         return f if np.isfinite(f) else None
     return np.where(np.isfinite(a), np.asarray(f, dtype=object), None).tolist()
+
+
+def json_clean(v):
+    """A JSON document with every non-finite float (Python or NumPy) replaced by None, recursively."""
+    if isinstance(v, dict):
+        return {k: json_clean(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [json_clean(x) for x in v]
+    if isinstance(v, np.generic):
+        v = v.item()
+    if isinstance(v, float) and not np.isfinite(v):
+        return None
+    return v
 
 
 def diverged_elements(m) -> list[int]:

@@ -746,7 +746,7 @@ def _jsonable(v):
     if isinstance(v, (list, tuple)):
         return [_jsonable(x) for x in v]
     if isinstance(v, (np.generic,)):
-        return v.item()
+        v = v.item()  # then as a Python number (a NumPy NaN is null too)
     if isinstance(v, float) and not math.isfinite(v):
         return None
     return v
