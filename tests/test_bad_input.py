@@ -27,7 +27,6 @@ import math
 import tomllib
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 import skippy_jax as sj
