@@ -27,7 +27,7 @@ from skippy_jax.signals import commands, filters
 from skippy_jax.signals import faults as F
 
 N_LAT = 5  # static IMU latency, samples (5 ms)
-BASE = "6b5c7cb"  # main before the fault models: "today's loop"
+BASE = "cd0982d"  # main just before the fault models were merged: "today's loop" (planar controller model)
 
 
 @pytest.fixture(scope="module")
@@ -53,7 +53,7 @@ def _same(a, b):
 
 
 def test_default_path_is_todays_loop(idp, tmp_path, monkeypatch):
-    """``faults=None`` (the default) against the loop of commit 6b5c7cb (main before this change,
+    """``faults=None`` (the default) against the loop of commit cd0982d (main before this change,
     read with ``git show`` and imported as its own module): every Trajectory field bit-identical
     (the same program). Skipped where the repository's history is not at hand."""
     try:

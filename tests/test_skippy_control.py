@@ -235,15 +235,16 @@ def _reference_balance(plant, tree, p, u, cx_offset, config, ref):
         s, st = ctrl.update(s, p, meas, uk, cx_offset, mx=mxc)
         cm, _ = SC.plant_com(plant, p, d.qpos, d.qvel)
         x_toe = d.qpos[plant.qpos["x"]]
-        d, (vmean, vmax, rmax, zmax) = SC.motor_substeps(plant, p, d, st.w_cmd, True, 0.0, n_sub)
+        d, (vmean, vmax, rmax, zmax, imax) = SC.motor_substeps(plant, p, d, st.w_cmd, True, 0.0, n_sub)
         row = SC.BalanceTrajectory(t=k * h, q4=meas.q4, q5=meas.q5, q10=meas.q10_hip, u=uk,
                                    cx_true=cm[0] - x_toe, cx_ctrl=st.out.cx, cxo=st.cxo,
                                    qdd=st.out.qdd, force=st.out.force, voltage=vmean, voltage_cmd=vmax,
-                                   residual=rmax, toe_z=zmax, D=st.out.D, Tc=st.out.Tc)
+                                   residual=rmax, toe_z=zmax, D=st.out.D, Tc=st.out.Tc, current=imax)
         return (d, s), row
 
     _, tr = jax.lax.scan(period, (d0, s0), (jnp.arange(u.shape[0]), u))
-    return tr, SC.balance_metrics(tr, ref.q4, config, h, p.motor.battery)
+    return tr, SC.balance_metrics(tr, ref.q4, config, h, p.motor.battery, (p.kine.q10_min, p.kine.q10_max),
+                                  p.motor.current_limit)
 
 
 def test_balance_rollout_is_the_hop_loop_without_a_push(rollout, plant, tree, p):
@@ -253,11 +254,13 @@ def test_balance_rollout_is_the_hop_loop_without_a_push(rollout, plant, tree, p)
     with the servo on and v_ff = 0): the 10 s run of the tests above (its compiled function,
     CONFIG: 5 ms latency, the CoM observer, a 5 mm CoM offset), float64, with a varying command u
     (+-2 mm about 0.048 m over the run, so the per-period input is exercised). Every trajectory
-    row and every metric to 1e-12 (abs and rel): the same operations on the same numbers, so
-    only a different XLA fusion's round-off (~1e-16 relative) could separate them (measured on a
-    0.3 s run: max |diff| ~1e-18). A wrong schedule flag is far above that: one bumpless restart
-    at period 150 in the reference moved q4 by 6e-4 rad and the force by 55 N (checked by hand
-    once)."""
+    row and every metric to 1e-9 (abs and rel): the same operations on the same numbers, so
+    only a different XLA fusion's round-off (~1e-16 relative per operation) separates them; the
+    closed loop carries it through 10,000 periods, where it grows: with XLA's classic CPU emitters
+    (the suite's, conftest) the two programs fuse differently and differ by at most 1.6e-10
+    (qdd, measured), with the default emitters by nothing at 1e-12. A wrong schedule flag is far
+    above 1e-9: one bumpless restart at period 150 in the reference moved q4 by 6e-4 rad and the
+    force by 55 N (checked by hand once)."""
     cfg = CONFIG
     n = int(round(T_BALANCE / cfg.control_dt))
     u = Q10 + 2e-3 * jnp.sin(2 * jnp.pi * jnp.arange(n) / n)
@@ -268,7 +271,7 @@ def test_balance_rollout_is_the_hop_loop_without_a_push(rollout, plant, tree, p)
     for name in SC.BalanceTrajectory._fields + SC.BalanceMetrics._fields:
         a = np.asarray(getattr(tr if name in tr._fields else m, name))
         b = np.asarray(getattr(tr0 if name in tr0._fields else m0, name))
-        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12, err_msg=name)
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9, err_msg=name)
         if a.dtype != bool:
             worst[name] = float(np.max(np.abs(a.astype(float) - b.astype(float))))
     print(f"\nbalance_rollout vs the written-out loop: max |diff| {max(worst.values()):.1e} "

@@ -134,11 +134,16 @@ def cmd_info(args) -> int:
         path = Path(args.out, "metrics.json")
         path.write_text(json.dumps(out, indent=2))
         # stdout is the JSON document under --json: say it on stderr then
-        print(f"wrote {path} (all keys, full precision)", file=sys.stderr if args.json else sys.stdout)
+        print(f"wrote {Path(_shown(args), 'metrics.json')} (all keys, full precision)", file=sys.stderr if args.json else sys.stdout)
     return 0
 
 
 def cmd_model(args) -> int:
+    from skippy_jax.app import outdir
+
+    xml_dir = outdir.check_out(Path(args.xml).expanduser().absolute().parent, "--xml")  # refused before building
+    if Path(args.xml).is_dir():
+        raise ParamError(f"--xml {args.xml!r} is a directory: must be a file path")
     p = _load(args)
     if p.kind == "double_pendulum":
         from skippy_jax.dp.model import plant_xml, tree_xml
@@ -156,8 +161,13 @@ def cmd_model(args) -> int:
     import mujoco
 
     mujoco.MjModel.from_xml_string(xml)  # refuse to write an MJCF MuJoCo cannot load
-    Path(args.xml).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.xml).write_text(xml)
+    xml_dir.mkdir(parents=True, exist_ok=True)
+    tmp = xml_dir / f".{Path(args.xml).name}{outdir.TMP_TAG}{os.getpid()}"
+    try:
+        tmp.write_text(xml)
+        os.replace(tmp, args.xml)  # atomic: never a half-written MJCF
+    finally:
+        tmp.unlink(missing_ok=True)
     print(f"wrote {args.xml} ({'tree' if args.tree else 'plant'} model of {p.machine}); "
           f"view it with: python -m mujoco.viewer --mjcf={args.xml}")
     return 0
@@ -216,9 +226,10 @@ def _simulate_dp(args, p, sweep, prog) -> int:
     prog.end_rollout()
     md = S.write_outputs(args.out, p, tr, m, info)
     prog.finish()
-    keys = ("rms_error", "max_error", "max_abs_torque", "max_abs_voltage", "max_abs_q1", "balanced")
+    keys = ("rms_error", "max_error", "max_abs_torque", "max_abs_voltage", "max_abs_q1", "balanced", "diverged",
+            "within_limits")
     print(json.dumps({k: md[k] for k in keys if k in md}))
-    print(f"wrote {args.out}/trajectory.npz, metrics.json, tracking.png")
+    print(f"wrote {_shown(args)}/trajectory.npz, metrics.json, tracking.png")
     return 0
 
 
@@ -228,6 +239,9 @@ def _simulate_skippy(args, p, prog) -> int:
     jax.config.update("jax_enable_x64", True)  # the application's choice (the hop is tuned in float64)
     from skippy_jax.app import skippy_run as K
 
+    if args.command not in K.COMMANDS:  # before reloading in float64 (a design file of another kind)
+        raise ParamError(f"--command {args.command!r} is unknown for skippy2d: must be one of "
+                         f"{', '.join(K.COMMANDS)}")
     if args.sweep:
         raise ParamError("--sweep is not supported for skippy2d yet (the hop is one rollout)")
     if args.plant not in (None, "mjx") or args.actuation not in (None, "motor") or args.controller:
@@ -245,12 +259,14 @@ def _simulate_skippy(args, p, prog) -> int:
                                 yield_damping=args.yield_damping,
                                 imu_latency_ms=lat, cx_offset=args.cx_offset, ankle_rate=ankle_rate)
         keys = ("v_takeoff", "vz_liftoff", "apex_ballistic", "apex_measured", "t_touchdown", "flight_time",
-                "rebalanced", "fell", "max_toe_after_landing", "max_abs_voltage", "max_abs_voltage_cmd", "max_residual")
+                "rebalanced", "fell", "max_toe_after_landing", "max_abs_voltage", "max_abs_voltage_cmd", "max_residual",
+                "diverged", "within_limits")
         png = "hop.png"
     elif args.command == "balance":
         tr, m, info = K.run_balance(p, duration=10.0 if args.duration is None else args.duration,
                                     imu_latency_ms=lat, cx_offset=args.cx_offset, ankle_rate=ankle_rate)
-        keys = ("balanced", "max_q4_error", "max_residual", "max_abs_voltage", "max_abs_voltage_cmd", "final_cxo",
+        keys = ("balanced", "diverged", "within_limits", "max_q4_error", "max_residual", "max_abs_voltage",
+                "max_abs_voltage_cmd", "final_cxo",
                 "final_cx_error",
                 "final_q10_error")
         png = "balance.png"
@@ -261,7 +277,7 @@ def _simulate_skippy(args, p, prog) -> int:
     md = K.write_outputs(args.out, p, tr, m, info)
     prog.finish()
     print(json.dumps({k: md[k] for k in keys}))
-    print(f"wrote {args.out}/trajectory.npz, metrics.json, {png}")
+    print(f"wrote {_shown(args)}/trajectory.npz, metrics.json, {png}")
     return 0
 
 
@@ -314,7 +330,7 @@ def cmd_reproduce(args) -> int:
     from skippy_jax.experiments.reproduce import reproduce
 
     reproduce(args.parts, args.out)
-    print(f"wrote {args.out}/summary.md")
+    print(f"wrote {_shown(args)}/summary.md")
     return 0
 
 
@@ -323,7 +339,7 @@ def cmd_bench(args) -> int:
 
     res = run_bench(args.out, quick=args.quick, groups=tuple(args.groups.split(",")))
     print(Path(res["files"][1]).read_text())
-    print("wrote " + ", ".join(res["files"]))
+    print("wrote " + ", ".join(str(f).replace(str(args.out), str(_shown(args))) for f in res["files"]))
     return 0
 
 
@@ -358,7 +374,7 @@ def cmd_optimise(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="skippy", description=__doc__,
+    ap = _Parser(prog="skippy", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="cmd", required=True)
 
@@ -488,14 +504,47 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse's usage errors as one ``skippy: error: ...`` line (exit status 2), as every bad input."""
+
+    def error(self, message):
+        self.print_usage(sys.stderr)
+        where = self.prog.removeprefix("skippy").strip()
+        self.exit(2, f"skippy: error: {where + ': ' if where else ''}{message}\n")
+
+
+_SELF_STAGED = ("export", "optimise")  # app/export.py and optimise/run.py stage their own --out
+
+
+def _shown(args) -> str:
+    """The --out DIR to name in messages (``args.out`` is its temporary folder while a command runs)."""
+    return getattr(args, "out_final", args.out)
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    args.argv = list(sys.argv[1:] if argv is None else argv)  # provenance (skippy optimise)
     try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as e:  # a usage error (printed by _Parser.error) or --help
+        return e.code if isinstance(e.code, int) else 2
+    args.argv = list(sys.argv[1:] if argv is None else argv)  # provenance (skippy optimise)
+    from skippy_jax.app import outdir
+
+    try:
+        out = getattr(args, "out", None)
+        if out is not None and args.cmd not in _SELF_STAGED:  # written into a temporary sibling, moved at the end
+            args.out_final = out
+            with outdir.staged(out) as tmp:
+                args.out = str(tmp)
+                return args.func(args)
+        if out is not None:
+            outdir.check_out(out)  # refused before anything compiles
         return args.func(args)
     except ParamError as e:
         print(f"skippy: error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("skippy: interrupted: nothing written to --out", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

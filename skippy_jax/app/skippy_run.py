@@ -47,10 +47,18 @@ def _check_common(imu_latency_ms: float, cx_offset: float):
 
 def load_profile(path: str) -> np.ndarray:
     """Voltage samples (V) from a CSV file with a header line ``V`` (one sample per line)."""
+    import warnings
+
     try:
-        a = np.genfromtxt(path, delimiter=",", names=True)
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # numpy warns (and returns nothing) on an empty file: refuse it
+            a = np.genfromtxt(path, delimiter=",", names=True)
+    except UserWarning as e:
+        raise ParamError(f"--profile {path!r}: expected a header line 'V' and one voltage per line ({e})") from None
     except OSError as e:
         raise ParamError(f"--profile {path!r}: {e}") from None
+    except (ValueError, IndexError, UnicodeDecodeError) as e:  # an empty or unreadable file
+        raise ParamError(f"--profile {path!r}: expected a header line 'V' and one voltage per line ({e})") from None
     if a.dtype.names is None or a.dtype.names[0] != "V":
         raise ParamError(f"--profile {path!r}: expected a header line 'V' and one voltage per line")
     v = np.atleast_1d(np.asarray(a["V"], float))
@@ -194,12 +202,12 @@ def run_balance(p: Params, *, q10: float | None = None, duration: float = 10.0, 
     from skippy_jax.skippy import control as SC
 
     _check_common(imu_latency_ms, cx_offset)
+    if not (0.1 <= duration <= 60.0):  # before q10_valid_range, which evaluates (compiles) the kinematics
+        raise ParamError(f"--duration {duration!r} s is out of range: must be >= 0.1 and <= 60")
     q10 = float(np.asarray(p.hop.q10_ref)) if q10 is None else q10
     lo, hi = (float(x) for x in K.q10_valid_range(p.kine))
     if not (lo < q10 < hi):
         raise ParamError(f"--q10 {q10!r} m is out of range: must be > {lo:.4f} and < {hi:.4f} m")
-    if not (0.1 <= duration <= 60.0):
-        raise ParamError(f"--duration {duration!r} s is out of range: must be >= 0.1 and <= 60")
     try:
         cfg = SC.BalanceConfig.from_params(p, imu_latency=imu_latency_ms * 1e-3, ankle_rate=bool(ankle_rate))
     except ValueError as e:
@@ -241,6 +249,14 @@ _COMMON_DOC = {
     "max_residual": ("m", "max loop-closure residual of the two closed loops over the run"),
     "max_abs_voltage": ("V", "max |applied voltage| (after the clip at motor.battery)"),
     "max_abs_voltage_cmd": ("V", "max |commanded voltage| (above motor.battery: the servo saturated)"),
+    "diverged": ("bool", "a non-finite state, or a loop-closure residual past the balance config's residual_limit "
+                         "(1e-3 m): the run's non-finite metrics are null (skippy.control.limit_flags)"),
+    "within_limits": ("bool", "not diverged, the voltage commanded below motor.battery, q10 within kine.q10_min/max "
+                              "(+-0.1 mm), the motor current below motor.current_limit"),
+    "current_within_limit": ("bool", "the motor current never reached motor.current_limit (the plant's clip)"),
+    "max_abs_current": ("A", "max |motor current| (actuator force / (efficiency kt); clipped at motor.current_limit)"),
+    "voltage_within_battery": ("bool", "the voltage commanded never reached motor.battery (the servo never saturated)"),
+    "q10_within_stops": ("bool", "q10 stayed within kine.q10_min and kine.q10_max (+-0.1 mm)"),
 }
 HOP_DOC = {
     **_COMMON_DOC,
@@ -307,7 +323,10 @@ def write_outputs(out, p: Params, tr, m, info: dict, title: str = "") -> dict:
     docs = HOP_DOC if info["command"] == "hop" else BALANCE_DOC
     md["units"] = {k: docs[k][0] for k in md if k in docs}
     md["doc"] = {k: docs[k][1] for k in md if k in docs}
-    (out / "metrics.json").write_text(json.dumps(md, indent=2))
+    from skippy_jax.dp.loop import json_clean
+
+    md = json_clean(md)  # strict JSON, no NaN/Infinity tokens
+    (out / "metrics.json").write_text(json.dumps(md, indent=2, allow_nan=False))
     if info["command"] == "hop":
         plot_hop(out / "hop.png", arrays, title or f"{p.machine}: hop (Sec. 7.4), MJX plant, motor mode")
     else:

@@ -262,6 +262,7 @@ class HopTrajectory(NamedTuple):
     force: jax.Array  # N: the law's nut force
     D: jax.Array  # D of 6.23 (0: unable to balance)
     Tc: jax.Array  # s: the toppling time constant in the current configuration
+    current: jax.Array = 0.0  # A: max |motor current| over the period (SC.motor_substeps)
 
 
 class HopMetrics(NamedTuple):
@@ -284,6 +285,13 @@ class HopMetrics(NamedTuple):
     final_q10: jax.Array  # m: mean q10 over the last 0.5 s
     max_toe_after_landing: jax.Array  # m: highest toe point after the first touchdown (a bounce: > 0; nan: no touchdown)
     cx_touchdown: jax.Array  # m: CoM x relative to the toe at the touchdown (nan: no touchdown)
+    # no silent divergence (skippy.control.limit_flags; defaults only for hand-made metrics)
+    diverged: jax.Array = False  # bool: a non-finite state, or a loop residual past balance.residual_limit
+    within_limits: jax.Array = True  # bool: not diverged, voltage_within_battery and q10_within_stops
+    voltage_within_battery: jax.Array = True  # bool: the voltage commanded never reached motor.battery
+    q10_within_stops: jax.Array = True  # bool: q10 stayed within kine.q10_min/max (+-STOP_TOL)
+    current_within_limit: jax.Array = True  # bool: the motor current never reached motor.current_limit
+    max_abs_current: jax.Array = 0.0  # A: max |motor current| (the plant clips it at motor.current_limit)
 
 
 class _Carry(NamedTuple):
@@ -475,12 +483,12 @@ def skippy_loop(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
         if faults is None:
             cm, vc = SC.plant_com(plant, p, c.d.qpos, c.d.qvel)
         w_cmd = jnp.where(ph.land, G * ph.nut_speed, st.w_cmd) if config.landing == "yield" else st.w_cmd
-        d, (vmean, vmax, rmax, zmax) = SC.motor_substeps(plant, p, c.d, w_cmd, ph.servo_on, v_ff, n_sub)
+        d, (vmean, vmax, rmax, zmax, imax) = SC.motor_substeps(plant, p, c.d, w_cmd, ph.servo_on, v_ff, n_sub)
         ps = phase_after_period(config, ps, ph, zmax)
         row = HopTrajectory(t=t, phase=ph.phase, com=cm, vcom=vc, x_toe=c.d.qpos[plant.qpos["x"]],
                             toe_z=zmax, q4=meas.q4, q5=meas.q5, q10=meas.q10_hip, u=ph.u, voltage=vmean,
                             voltage_cmd=vmax, residual=rmax, cxo=st.cxo, cx_ctrl=st.out.cx, qdd=st.out.qdd,
-                            force=st.out.force, D=st.out.D, Tc=st.out.Tc)
+                            force=st.out.force, D=st.out.D, Tc=st.out.Tc, current=imax)
         return _Carry(d=d, ctrl=s, phase=ps, fstate=fstate), row
 
     _, tr = jax.lax.scan(period, c0, xs)
@@ -560,7 +568,9 @@ def hop_metrics(tr: HopTrajectory, p: Params, q_ref, config: HopConfig) -> HopMe
     final_cx = jnp.mean(cx[-n_last:])
     final_q10 = jnp.mean(tr.q10[-n_last:])
     on_ground = jnp.all(tr.toe_z[-n_last:] < config.touch_height)
-    rebalanced = (~fell & jnp.any(on) & on_ground & (jnp.abs(final_cx) < config.settle_cx)
+    lim = SC.limit_flags(p, config.balance, (tr.com, tr.vcom, tr.q4, tr.q10, tr.voltage), tr.residual,
+                         tr.voltage_cmd, tr.q10, jnp.asarray(tr.current))
+    rebalanced = (~fell & ~lim["diverged"] & jnp.any(on) & on_ground & (jnp.abs(final_cx) < config.settle_cx)
                   & (jnp.abs(final_q10 - q_ref) < config.settle_q10)
                   & jnp.all(jnp.isfinite(tr.q4)))
     return HopMetrics(v_takeoff=v_to, apex_ballistic=v_to**2 / (2 * g),
@@ -570,7 +580,7 @@ def hop_metrics(tr: HopTrajectory, p: Params, q_ref, config: HopConfig) -> HopMe
                       max_residual=jnp.max(jnp.where(jnp.isfinite(tr.residual), tr.residual, jnp.inf)),
                       max_abs_voltage=jnp.minimum(jnp.max(tr.voltage_cmd), p.motor.battery),
                       max_abs_voltage_cmd=jnp.max(tr.voltage_cmd), final_cx=final_cx, final_q10=final_q10,
-                      max_toe_after_landing=bounce, cx_touchdown=cx_td)
+                      max_toe_after_landing=bounce, cx_touchdown=cx_td, **lim)
 
 
 class PushResult(NamedTuple):
