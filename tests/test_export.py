@@ -244,3 +244,25 @@ def test_bad_out_exits_2_and_writes_nothing(tmp_path, capsys):
     assert "not an earlier export" in capsys.readouterr().err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["file.txt", "keep"]
     assert [p.name for p in keep.iterdir()] == ["notes.md"] and blocker.read_text() == "x"
+
+
+def test_reexport_into_an_earlier_export_replaces_it(trees, tmp_path):
+    """Exporting into the folder of an earlier export (it holds skippy_design.json) replaces it
+    whole: a file the earlier export had and the new one does not write is gone, every file the
+    new export writes is there with the same bytes as the earlier export's (the same model: the
+    export is deterministic), and nothing is left beside the folder (no temporary folder).
+    Compared against: a copy of the fixture's export of rolling_dp_hw, byte for byte."""
+    src = trees["rolling_dp_hw"]
+    d = tmp_path / "earlier"
+    shutil.copytree(src, d)
+    (d / "stale_from_an_older_version.txt").write_text("old")
+    assert main(["export", "rolling_dp_hw", "--out", str(d)]) == 0
+    files = sorted(p.relative_to(d).as_posix() for p in d.rglob("*") if p.is_file())
+    # the export's files: the fixture's folder less what `make test` built there (test_golden)
+    ref = sorted(p.relative_to(src).as_posix() for p in src.rglob("*") if p.is_file()
+                 and p.relative_to(src).as_posix() != "test_golden")
+    assert "stale_from_an_older_version.txt" not in files and "test_golden" not in files
+    assert files == ref
+    for f in ref:
+        assert (d / f).read_bytes() == (src / f).read_bytes(), f
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["earlier"]
