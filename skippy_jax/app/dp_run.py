@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from skippy_jax.app.sharding import shard_batch, unpad
 from skippy_jax.signals import commands as cmds
 from skippy_jax.signals import filters
 from skippy_jax.dp.control import check_can_balance, controller_params
@@ -88,7 +89,11 @@ def run(p: Params, command: cmds.Command, *, plant: str = "ideal", controller: s
                          substeps=n_sub, control_dt=ctrl_dt, sweep=keys)
     sensors = loop.SensorParams(imu_offset=jnp.asarray(imu_offset, qc.dtype))
     vals = jnp.asarray(np.array([sweep[k] for k in keys], dtype=float).T) if keys else None  # (B, K)
-    tr, m, Ts = loop.run(spec, p, qc, dqc, ddqc, sensors, vals)
+    if keys:  # the batch over the local devices (app.sharding; one device: unchanged)
+        vals, B = shard_batch(vals)
+        tr, m, Ts = unpad(loop.run(spec, p, qc, dqc, ddqc, sensors, vals), B)
+    else:
+        tr, m, Ts = loop.run(spec, p, qc, dqc, ddqc, sensors, vals)
     info = {"plant": plant, "controller": controller, "actuation": actuation, "substeps": n_sub,
             "imu_latency_ms": imu_latency_ms, "imu_offset": imu_offset,
             "control_dt": ctrl_dt, "dt": ctrl_dt / n_sub, "Tc_star": np.ravel(np.asarray(Ts)).tolist(),

@@ -1,0 +1,99 @@
+"""Batches sharded over several devices give one device's results (app/sharding.py, issue 13).
+
+CI has one CPU; XLA can split it into N host "devices" (``--xla_force_host_platform_device_count``),
+which must be set before JAX starts, so the 4-device runs are subprocesses. What they compare:
+
+* a ``--sweep`` of three radii (dp_run.run: the batch padded to 4 and sharded over a 4-device
+  mesh by XLA's SPMD partitioner) against the same sweep on this process's single device: every
+  element's RMS error and final state to 1e-12 relative (the same per-element arithmetic; only a
+  different fusion of the partitioned program could add round-off);
+* ``skippy robustness`` (its own sharded vmapped call, 25 rollouts padded to 28) on 4 devices
+  against 1 device, both in subprocesses with the same seed (the command's own dtype, float32):
+  the same outcome of every trial and the same group rates, its drawn sizes exactly (the same
+  PRNG draws), its metrics to 1e-3 relative (measured worst: 2e-4 on a small RMS error, 6e-5 on
+  the largest lean: float32 round-off of a differently fused partitioned program, carried through
+  300 closed-loop periods with encoder noise; a mixed-up element differs at 1e-2 or more).
+"""
+
+import csv
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+
+SWEEP = '''
+import json, jax, numpy as np
+jax.config.update("jax_enable_x64", True)
+import skippy_jax
+from skippy_jax.app import dp_run, sharding
+from skippy_jax.signals import commands
+p = skippy_jax.load("models/rolling_dp.toml")
+c = commands.get_command("smooth_step", 1e-3, amplitude=0.2, t_step=0.1, rise=0.1, duration=0.3)
+tr, m, info = dp_run.run(p, c, controller="rolling", sweep={"contact.radius": [0.0, 0.02, 0.04]})
+x, B = sharding.shard_batch(jax.numpy.zeros((3, 2)))
+print(json.dumps({"n_dev": jax.local_device_count(), "sharded_over": len(x.sharding.device_set), "B": B,
+                  "rms": np.asarray(m.rms_error).tolist(), "y_end": np.asarray(tr.y)[:, -1].tolist()}))
+'''
+
+
+def _env(n):
+    env = dict(os.environ, JAX_PLATFORMS="cpu", XLA_FLAGS=f"--xla_force_host_platform_device_count={n}",
+               PYTHONPATH=str(ROOT))
+    env.pop("SKIPPY_TEST_JAX_CACHE", None)
+    return env
+
+
+def _python(code_or_args, n):
+    args = ["-c", code_or_args] if isinstance(code_or_args, str) else code_or_args
+    r = subprocess.run([sys.executable, *args], capture_output=True, text=True, env=_env(n), cwd=ROOT, timeout=600)
+    assert r.returncode == 0, r.stdout + r.stderr
+    return r.stdout
+
+
+def test_sweep_on_4_devices_equals_one_device():
+    import jax
+
+    from skippy_jax import load
+    from skippy_jax.app import dp_run
+    from skippy_jax.signals import commands
+
+    out = json.loads(_python(SWEEP, 4).strip().splitlines()[-1])
+    assert out["n_dev"] == 4 and out["sharded_over"] == 4 and out["B"] == 3
+    assert jax.local_device_count() == 1
+    p = load("models/rolling_dp.toml")
+    c = commands.get_command("smooth_step", 1e-3, amplitude=0.2, t_step=0.1, rise=0.1, duration=0.3)
+    tr, m, _ = dp_run.run(p, c, controller="rolling", sweep={"contact.radius": [0.0, 0.02, 0.04]})
+    np.testing.assert_allclose(out["rms"], np.asarray(m.rms_error), rtol=1e-12)
+    np.testing.assert_allclose(out["y_end"], np.asarray(tr.y)[:, -1], rtol=1e-12, atol=1e-15)
+
+
+def _rows(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def test_robustness_on_4_devices_equals_one_device(tmp_path):
+    args = ["-m", "skippy_jax.app.cli", "robustness", "idp", "--command", "hold", "--duration", "0.3",
+            "--trials", "8", "--fault", "imu_offset=0.01", "--fault", "encoder_noise=0.0073", "--seed", "0",
+            "--quiet"]
+    for n in (1, 4):
+        _python(args + ["--out", str(tmp_path / f"d{n}")], n)
+    a, b = _rows(tmp_path / "d1" / "trials.csv"), _rows(tmp_path / "d4" / "trials.csv")
+    assert len(a) == len(b) == 1 + 3 * 8 and a[0].keys() == b[0].keys()
+    for ra, rb in zip(a, b):
+        for k in ra:
+            try:
+                x, y = float(ra[k]), float(rb[k])
+            except ValueError:
+                assert ra[k] == rb[k], k  # outcomes, group names
+                continue
+            tol = 0.0 if k.startswith("size_") or k == "element" else 1e-3
+            assert (np.isnan(x) and np.isnan(y)) or abs(x - y) <= tol * max(abs(x), abs(y), 1e-30), (k, x, y)
+    ma = json.loads((tmp_path / "d1" / "metrics.json").read_text())
+    mb = json.loads((tmp_path / "d4" / "metrics.json").read_text())
+    assert ma["groups"] == mb["groups"]
