@@ -367,6 +367,9 @@ def cmd_optimise(args) -> int:
                      overrides=_overrides(args.set), options=options)
     from skippy_jax.app import progress
 
+    if pareto is not None:
+        R.run_pareto(prep, args.out, steps=args.steps, argv=args.argv)
+        return 0
     R.run_optimise(prep, args.out, optimizer=args.optimizer, steps=args.steps, n_starts=args.starts,
                    seed=args.seed, argv=args.argv,
                    progress=progress.enabled(args.quiet))

@@ -881,3 +881,87 @@ def run_optimise(prep: Prepared, out: str | Path, *, optimizer: str = "adam", st
     if "simulate" in verified:
         log(f"rerun it with: {verified['simulate'].replace('DIR', str(out))}")
     return md
+
+
+def run_pareto(prep: Prepared, out: str | Path, *, steps: int = 15, weights=None,
+               argv: Sequence[str] | None = None, log=print) -> dict:
+    """``skippy optimise MODEL --pareto A,B``: the front between objectives A and B
+    (:func:`skippy_jax.optimise.hop.pareto`: weighted sums, every weight one start of one
+    vmapped L-BFGS) over ``prep.variables`` (``--vary``, default the objective's natural ones).
+    Writes, through a temporary folder: ``front.csv`` (per point: the weights, both objectives,
+    every metric, every varied value), ``front.png`` (B against A), ``point_<k>/design.toml``
+    (complete model files, header with provenance) and ``metrics.json``. The points' designs are
+    not rerun at full fidelity here (``verified``: "not run"; ``skippy simulate
+    DIR/point_<k>/design.toml --command hop`` does it)."""
+    import time
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from skippy_jax.optimise import hop as OH
+
+    objs = tuple(prep.options["pareto"])
+    known = load_objectives()
+    for o in objs:
+        if o not in known or prep.p.kind not in known[o].kinds:
+            raise ParamError(f"--pareto {','.join(objs)}: {o!r} is not an objective for {prep.p.kind} models "
+                             f"(for it: {', '.join(sorted(n for n, s in known.items() if prep.p.kind in s.kinds))})")
+    t0 = time.time()
+    pts = OH.pareto(prep.p, objs, weights=weights, options={k: v for k, v in prep.options.items() if k != "pareto"},
+                    variables=list(prep.variables), steps=steps)
+    seconds = time.time() - t0
+    cmdline = "skippy " + " ".join(argv) if argv is not None else "(python API)"
+    now = _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat()
+    keys = [v.key for v in prep.variables]
+    rows, designs = [], []
+    for k, (w, x, m) in enumerate(pts):
+        vals = values_dict(prep.variables, x)
+        header = "".join([
+            f"# design.toml written by skippy optimise --pareto (skippy-jax {_version()}), {now}\n",
+            f"# source model: {prep.source}\n",
+            f"# point {k} of the front {objs[0]} / {objs[1]}: weights {w}; objectives "
+            + ", ".join(f"{o} {m[f'objective_{o}']:.6g}" for o in objs) + "\n",
+            f"# command line: {cmdline}\n",
+            "# not rerun at full fidelity: skippy simulate <this file> --command hop checks it\n\n",
+        ])
+        text, _ = design_text(prep, x, header)
+        designs.append(text)
+        rows.append({"point": k, **{f"weight_{o}": wi for o, wi in zip(objs, w)}, **m, **vals})
+    md = {"pareto": list(objs), "points": _jsonable(rows), "steps": steps, "seconds": seconds,
+          "device": device_name(), "varied": keys, "source_model": prep.source, "command_line": cmdline,
+          "verified": "not run"}
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        cols = list(rows[0])
+        with open(tmp / "front.csv", "w") as f:
+            f.write(",".join(cols) + "\n")
+            for r in rows:
+                f.write(",".join(repr(float(r[c])) if isinstance(r[c], (int, float, np.floating)) else str(r[c])
+                                 for c in cols) + "\n")
+        for k, text in enumerate(designs):
+            (tmp / f"point_{k}").mkdir()
+            (tmp / f"point_{k}" / "design.toml").write_text(text)
+        fig, ax = plt.subplots(figsize=(5, 4))
+        a = [r[f"objective_{objs[0]}"] for r in rows]
+        b = [r[f"objective_{objs[1]}"] for r in rows]
+        ax.plot(a, b, "o-")
+        for r, ai, bi in zip(rows, a, b):
+            ax.annotate(str(r["point"]), (ai, bi), textcoords="offset points", xytext=(4, 4), fontsize=8)
+        ax.set_xlabel(f"objective {objs[0]} (minimised)")
+        ax.set_ylabel(f"objective {objs[1]} (minimised)")
+        ax.set_title(f"{prep.p.machine}: Pareto front, {len(rows)} weightings")
+        fig.tight_layout()
+        fig.savefig(tmp / "front.png", dpi=120)
+        plt.close(fig)
+        (tmp / "metrics.json").write_text(json.dumps(_jsonable(md), indent=2))
+        _move_into_place(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    log(f"wrote {out}/front.csv, front.png, metrics.json, point_0..{len(rows) - 1}/design.toml "
+        f"({len(rows)} points, {seconds:.0f} s)")
+    return md
