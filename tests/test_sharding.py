@@ -7,6 +7,7 @@ which must be set before JAX starts, so the 4-device runs are subprocesses. What
   mesh by XLA's SPMD partitioner) against the same sweep on this process's single device: every
   element's RMS error and final state to 1e-12 relative (the same per-element arithmetic; only a
   different fusion of the partitioned program could add round-off);
+* ``skippy optimise --starts 4`` (the starts sharded) against one device: every step to 1e-12;
 * ``skippy robustness`` (its own sharded vmapped call, 25 rollouts padded to 28) on 4 devices
   against 1 device, both in subprocesses with the same seed (the command's own dtype, float32):
   the same outcome of every trial and the same group rates, its drawn sizes exactly (the same
@@ -97,3 +98,22 @@ def test_robustness_on_4_devices_equals_one_device(tmp_path):
     ma = json.loads((tmp_path / "d1" / "metrics.json").read_text())
     mb = json.loads((tmp_path / "d4" / "metrics.json").read_text())
     assert ma["groups"] == mb["groups"]
+
+
+def test_optimiser_starts_on_4_devices_equal_one_device(tmp_path):
+    """``skippy optimise --starts 4`` (the starts' batch sharded over a 4-device mesh,
+    optimise.run) against the same run on this process's one device: every step's best objective
+    and varied values to 1e-12 relative (measured ~1e-15: the same per-start arithmetic)."""
+    from skippy_jax.app.cli import main
+
+    args = ["optimise", "rolling_dp", "--objective", "tracking", "--command",
+            "smooth_step:amplitude=0.3,t_step=0.35,rise=0.2,duration=0.8", "--max-torque", "0.5",
+            "--steps", "3", "--starts", "4", "--quiet"]
+    _python(["-m", "skippy_jax.app.cli", *args, "--out", str(tmp_path / "d4")], 4)
+    assert main(args + ["--out", str(tmp_path / "d1")]) == 0
+    a, b = _rows(tmp_path / "d1" / "history.csv"), _rows(tmp_path / "d4" / "history.csv")
+    assert len(a) == len(b) == 3
+    for ra, rb in zip(a, b):
+        assert ra["start"] == rb["start"]
+        for k in ("objective", "control.lambda4", "contact.radius"):
+            np.testing.assert_allclose(float(rb[k]), float(ra[k]), rtol=1e-12, err_msg=k)

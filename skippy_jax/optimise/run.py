@@ -494,6 +494,11 @@ def optimise(problem: Problem, *, optimizer: str = "adam", steps: int = 50, n_st
     lo, hi = _bounds(problem.variables)
     X0 = starts(problem.variables, n_starts, seed)
     Z = jnp.asarray(np.stack([to_z(x, lo, hi, box=optimizer == "adam") for x in X0]))
+    n_dev = jax.local_device_count()
+    if n_dev > 1 and n_starts % n_dev == 0:  # the starts over the local devices (app.sharding's mesh)
+        from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+        Z = jax.device_put(Z, NamedSharding(Mesh(np.array(jax.local_devices()), ("batch",)), PartitionSpec("batch")))
     lo_j, hi_j = jnp.asarray(lo), jnp.asarray(hi)
     history, best_f, best, n_eval = [], [], None, 0
     stopped = f"--steps {steps} reached"
