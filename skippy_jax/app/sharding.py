@@ -1,7 +1,8 @@
 """The batch axis of a vmapped call sharded over the local devices (``jax.sharding``).
 
-Sweeps (``skippy simulate --sweep``) and the robustness Monte Carlo put their batch on a 1-D mesh
-of every local device; XLA's SPMD partitioner then runs each device's share of the one jitted,
+Sweeps (``skippy simulate --sweep``), the robustness Monte Carlo (app/robustness.py) and the
+optimiser's starts (optimise/run.py, when the starts divide by the device count) put their batch
+on a 1-D mesh of every local device; XLA's SPMD partitioner then runs each device's share of the one jitted,
 vmapped program. A batch that does not divide by the device count is padded with copies of its
 first element, and the results are cut back to the batch. With one device nothing changes.
 
