@@ -232,6 +232,100 @@ def test_skippy_measurement_faults():
     assert n_held == 46
 
 
+def test_friction_profile_closed_form():
+    """friction_profile against its closed form evaluated here in numpy (independent code):
+    odd in w, 0 at rest; far above the stiction band (w = +-200 rad/s >> 5 rad/s, tanh(200) = 1
+    and exp(-1600) = 0 in float64) it is size (tau_c + b |w|) with the sign of w; its viscous
+    slope there (central difference) is size b; its peak (the breakaway, at ~2 rad/s) lies
+    between tau_c and STICTION_RATIO tau_c (1.41 tau_c here: the tanh smoothing keeps it below
+    the 1.5 x bound). And in the motor model: the joint torque falls by G eta x the extra friction
+    (no clip binding), rounding only (1e-15)."""
+    tau_c, b, s = 1.5e-3, 1e-7, 3.0
+    w = np.array([-200.0, -7.0, -2.0, -0.3, 0.0, 0.3, 2.0, 7.0, 200.0])
+    got = np.asarray(F.friction_profile(s, tau_c, b, jnp.asarray(w)))
+    want = s * (b * w + np.tanh(w / 1.0) * tau_c * (1 + 0.5 * np.exp(-(w / 5.0) ** 2)))
+    np.testing.assert_allclose(got, want, rtol=1e-14, atol=0)
+    np.testing.assert_array_equal(got, -got[::-1])
+    assert got[4] == 0.0
+    assert got[-1] == pytest.approx(s * (tau_c + b * 200.0), rel=1e-14)
+    h = 1e-3
+    slope = (F.friction_profile(s, tau_c, b, 200.0 + h) - F.friction_profile(s, tau_c, b, 200.0 - h)) / (2 * h)
+    assert float(slope) == pytest.approx(s * b, rel=1e-6)
+    grid = np.asarray(F.friction_profile(1.0, tau_c, b, jnp.linspace(0.0, 20.0, 20001)))
+    assert 1.35 * tau_c < grid.max() < F.STICTION_RATIO * tau_c and 1.5 < np.argmax(grid) * 1e-3 < 2.5
+    from skippy_jax.physics import motor as M
+
+    m = M.dcx22l_capstan()
+    a = M.motor_outputs(m, 5.0, 100.0)
+    fx = F.friction_profile(s, tau_c, b, 100.0)
+    c = M.motor_outputs(m, 5.0, 100.0, extra_friction=fx)
+    assert float(a.torque - c.torque) == pytest.approx(float(12.5 * 0.95 * fx), rel=1e-12)
+    assert float(c.current) == float(a.current)
+
+
+def test_sagged_battery_clip_binds_at_v_nom_minus_r_int_current():
+    """battery_at_full_duty on a case where the clip binds (40 V asked of a 24 V battery, the
+    DCX22L at 100 rad/s, R_int 0.5 ohm): the motor model's applied voltage equals
+    V_nom - R_int |I| with I its own current (the brief's sag law, self-consistent), I the closed
+    form (V_nom - ke w) / (R + R_int) = 18.77 A, below the 30 A limit (smooth-clip corner error
+    w exp(-d/w) < 1e-30 here: rtol 1e-12); the same mirrored for -40 V at -100 rad/s; R_int = 0
+    gives the nominal 24 V exactly; and below the clip the command passes unchanged."""
+    from skippy_jax.physics import motor as M
+
+    m = M.dcx22l_capstan(battery_voltage=24.0)
+    for sgn in (1.0, -1.0):
+        w = sgn * 100.0
+        vb = F.battery_at_full_duty(24.0, 0.5, m.R, sgn * m.ke * w, m.current_limit)
+        mo = M.motor_outputs(m, sgn * 40.0, w, battery=vb)
+        i_cf = (24.0 - m.ke * 100.0) / (m.R + 0.5)
+        assert float(sgn * mo.current) == pytest.approx(i_cf, rel=1e-12)
+        assert float(sgn * mo.voltage) == pytest.approx(float(F.sagged_battery(24.0, 0.5, mo.current)), rel=1e-12)
+        assert float(sgn * mo.voltage) == pytest.approx(24.0 - 0.5 * i_cf, rel=1e-12)
+    assert float(F.battery_at_full_duty(24.0, 0.0, m.R, 1.46, m.current_limit)) == 24.0
+    vb = F.battery_at_full_duty(24.0, 0.5, m.R, 1.46, m.current_limit)
+    assert float(M.motor_outputs(m, 5.0, 100.0, battery=vb).voltage) == pytest.approx(5.0, rel=1e-12)
+
+
+def test_battery_sag_in_the_loop_limits_the_current(idp):
+    """In the shared idp loop with the battery lowered to 3 V and the servo gain raised (traced
+    values: no recompile) so that the clip binds from the first plant step, where the crossbar is
+    at rest (back-EMF 0): the period's largest current (``Trajectory.demand_current[0]``, the
+    first step's) is V_nom / R = 4.286 A without sag and V_nom / (R + R_int) = 2.5 A with
+    R_int = 0.5 ohm, i.e. the battery gave V_nom - R_int I = 1.75 V (smooth-clip corners only:
+    rtol 1e-9)."""
+    p = idp["p"].set("actuator.battery", 3.0).set("actuator.Kp", 1.0)
+    R = float(p.actuator.R)
+    for r_int in (0.0, 0.5):
+        tr = idp["f"](p, F.Faults(battery_sag=r_int))
+        assert float(tr.max_abs_voltage[0]) > 4.0  # the command is beyond the battery: the clip binds
+        assert float(tr.demand_current[0]) == pytest.approx(3.0 / (R + r_int), rel=1e-9)
+
+
+def test_friction_in_the_loop_lowers_the_torque_by_the_profile(idp):
+    """In the shared idp loop with friction = 20 (the no-load friction profile x 20 added): the
+    joint torque of each period is G eta (kt i - f_nom(w) - f_x(w)) with i the recorded current
+    and w = G q2' at the period's end, over the last 0.1 s (slow motion: the period-mean torque
+    against its last step's current then differs by <= 0.01 N m, the friction-free run's own
+    residual, measured); with the extra profile f_x subtracted the residual stays below 0.05 N m
+    while f_x's torque reaches 0.4 N m, which without it would be unexplained."""
+    p = idp["p"]
+    m = ml.motor_from_params(p)
+    G, eta, kt = float(m.gear), float(m.efficiency), float(m.kt)
+
+    def resid(tr, s):
+        w = G * np.asarray(tr.yd[1:, 1])
+        fn = float(m.viscous_friction) * w + float(m.static_friction) * np.tanh(w / float(m.stiction_velocity))
+        fx = G * eta * np.asarray(F.friction_profile(s, float(m.static_friction), float(m.viscous_friction), w))
+        r = np.asarray(tr.tau[:-1]) - G * eta * (kt * np.asarray(tr.current[:-1]) - fn) + fx
+        return np.max(np.abs(r[-100:])), np.max(np.abs(fx[-100:]))
+
+    r0, _ = resid(idp["f"](p, F.Faults()), 0.0)
+    tr = idp["f"](p, F.Faults(friction=20.0))
+    r, fx = resid(tr, 20.0)
+    r_without, _ = resid(tr, 0.0)
+    assert r0 < 0.015 and r < 0.05 and fx > 0.4 and r_without > 0.4
+
+
 def _cli(args, capsys):
     from skippy_jax.app import cli
 
@@ -276,6 +370,10 @@ def test_robustness_command_small_batch_and_reproducible(tmp_path, capsys):
     (["--fault", "gremlins=1"], "--fault 'gremlins' is unknown"),
     (["--fault", "imu_offset=-0.1"], "imu_offset = -0.1 rad is out of range"),
     (["--fault", "mass=nan"], "mass = nan 1 is out of range"),
+    (["--fault", "friction=-1"], "friction = -1 x no-load friction is out of range"),
+    (["--fault", "friction=nan"], "friction = nan x no-load friction is out of range"),
+    (["--fault", "battery_sag=-0.1"], "battery_sag = -0.1 ohm is out of range"),
+    (["--fault", "battery_sag=nan"], "battery_sag = nan ohm is out of range"),
     (["--fault", "spring_f25=0.1"], "spring_f25 applies to skippy2d only"),
     (["--fault", "imu_latency"], "expected NAME=VALUE"),
     (["--trials", "0"], "--trials = 0 is out of range"),

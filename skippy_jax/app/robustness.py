@@ -24,6 +24,10 @@ imu_drift         rad/s    IMU pitch drift rate U(-VALUE, VALUE) (Sec. 3.2.3)
 mass              1        each body's mass x (1 + U(-VALUE, VALUE))
 com               m        each body's CoM x and y + U(-VALUE, VALUE)
 spring_f25        1        each leaf spring's F25 x (1 + U(-VALUE, VALUE)) (skippy2d)
+friction          1        extra motor friction/stiction U(0, VALUE) x the motor's no-load
+                           friction profile (Coulomb kt I0, viscous, 1.5x breakaway; Sec. 7.4)
+battery_sag       ohm      battery internal resistance U(0, VALUE): the driver's clip at
+                           +-(V_nom - R_int |I|) instead of +-V_nom
 ================  =======  =====================================================================
 
 Success: a hop lands (touchdown detected), re-balances (``HopMetrics.rebalanced``) and stays
@@ -68,6 +72,8 @@ FAULTS = {
     "mass": ("1", 0.0, 0.5, "relative bound of each body's mass error"),
     "com": ("m", 0.0, 0.05, "bound of each body's CoM error (x and y)"),
     "spring_f25": ("1", 0.0, 0.5, "relative bound of each leaf spring's F25 error (skippy2d)"),
+    "friction": ("x no-load friction", 0.0, 100.0, "bound of the extra motor friction/stiction"),
+    "battery_sag": ("ohm", 0.0, 10.0, "bound of the battery's internal resistance"),
 }
 
 # The thesis's faults (the default set): Sec. 3.1 Tables 3.2-3.3, Sec. 3.2-4.4.3, the model errors.
@@ -82,6 +88,10 @@ THESIS = {
     "mass": 0.05,
     "com": 0.005,
     "spring_f25": 0.10,
+    # Sec. 7.4 names the main motor's stiction as the main cause of Skippy's balancing oscillation
+    # but gives no number: up to the data-sheet no-load friction once more (an estimate, not a
+    # thesis figure). battery_sag is not in the set: the thesis gives no battery data at all.
+    "friction": 1.0,
 }
 _SKIPPY_ONLY = {"spring_f25"}
 _DP_ONLY = set()
@@ -174,6 +184,10 @@ def _element_faults(jax, jnp, F, key, active: dict[str, float], T: float, dt_ctr
     f["mass_err"] = jnp.asarray(active.get("mass", 0.0), dt)
     f["com_err"] = jnp.asarray(active.get("com", 0.0), dt)
     f["f25_err"] = jnp.asarray(active.get("spring_f25", 0.0), dt)
+    f["friction"] = active.get("friction", 0.0) * u(5)
+    sizes["friction"] = f["friction"]
+    f["battery_sag"] = active.get("battery_sag", 0.0) * u(6)
+    sizes["battery_sag"] = f["battery_sag"]
     return F.Faults(**f), sizes
 
 
@@ -467,7 +481,7 @@ def _write_out(out: Path, doc, rows, groups, sizes, flags, group_of):
 _SIZE_UNIT = {"encoder_dropout": "x Table 3.2", "knock": "g", "encoder_noise": "rad RMS",
               "missed_counts": "1/turn", "imu_latency": "ms extra", "imu_offset": "rad",
               "imu_drift": "rad/s", "mass": "max |rel. error|", "com": "max |error| m",
-              "spring_f25": "max |rel. error|"}
+              "spring_f25": "max |rel. error|", "friction": "x no-load friction", "battery_sag": "ohm"}
 
 
 def _plot(path, doc, groups, sizes, flags, group_of):

@@ -13,7 +13,8 @@ periods; each period reads as a list of stages:
    With ``faults`` (:class:`skippy_jax.signals.faults.Faults`, traced; thesis Ch. 3) the IMU's
    signals also get the fault offset, the pitch drift and an extra traced latency, ``q2`` the
    band-limited position error of Table 3.3 and the CRC-error hold of Table 3.2, and the motor
-   encoder the missed counts; ``faults=None`` (default) is the loop without them, unchanged;
+   encoder the missed counts, and (motor mode) the motor its extra friction/stiction and the
+   battery its sag; ``faults=None`` (default) is the loop without them, unchanged;
 2. **observers** (optional): the balance-offset observer's ``q_o_hat`` is subtracted from ``q1``
    and the CoM observer's ``c_xo_hat`` is passed as ``cx_offset`` (:mod:`skippy_jax.signals.observers`);
 3. **balance controller** (``law``: :func:`skippy_jax.dp.control.control_law` or
@@ -273,8 +274,11 @@ def closed_loop(plant: pl.Plant, tree: DPModel, p: Params, ctrl_params: Params, 
         sizes): the IMU's offset, pitch drift (between ``drift_t0`` and ``drift_t1``) and extra
         latency on q1 and q1d; band-limited position error and the CRC-error hold (Table 3.2,
         from a knock of ``knock_g`` at ``knock_t``) on the absolute encoder's q2; missed counts on
-        the motor encoder. ``None`` (default): the loop without them (all sizes 0 gives the same
-        numbers bit for bit).
+        the motor encoder; on the motor (motor mode): the extra friction/stiction ``friction``
+        on its shaft and the battery's sag ``battery_sag`` (ohm) in the driver's voltage clip
+        (:func:`skippy_jax.signals.faults.friction_profile`, :func:`~skippy_jax.signals.faults.
+        battery_at_full_duty`). ``None`` (default): the loop without them (all sizes 0 gives the
+        same numbers to rounding: tests/test_faults.py).
     Returns:
       :class:`Trajectory` at the control rate.
     """
@@ -415,7 +419,15 @@ def closed_loop(plant: pl.Plant, tree: DPModel, p: Params, ctrl_params: Params, 
                 i_dem, v_dem = _torque_demand(motor, tau, gear * yds[1])
             else:
                 _, V = servo_f.update(servo0, w_cmd, w_est, motor, Kp=Kp)
-                mo = mot.motor_outputs(motor, V, gear * yds[1])
+                if fz is None:
+                    mo = mot.motor_outputs(motor, V, gear * yds[1])
+                else:  # friction/stiction added on the shaft, the battery's clip sagging with the current
+                    wm = gear * yds[1]
+                    vb = flt.battery_at_full_duty(motor.battery_voltage, fz.battery_sag, motor.R,
+                                                  jnp.where(V >= 0, 1.0, -1.0) * motor.ke * wm,
+                                                  motor.current_limit, motor.clip_width)
+                    fr = flt.friction_profile(fz.friction, motor.static_friction, motor.viscous_friction, wm)
+                    mo = mot.motor_outputs(motor, V, wm, battery=vb, extra_friction=fr)
                 tau, cur = mo.torque, mo.current
                 i_dem, v_dem = mo.current, V
             s = plant_step(plant, p, s, tau, arm)

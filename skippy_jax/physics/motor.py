@@ -243,7 +243,8 @@ class MotorOutputs(NamedTuple):
     motor_torque: Array  # N m at the motor shaft: kt i - friction (before gear and efficiency)
 
 
-def motor_outputs(motor: DCMotor, voltage: ArrayLike, motor_velocity: ArrayLike) -> MotorOutputs:
+def motor_outputs(motor: DCMotor, voltage: ArrayLike, motor_velocity: ArrayLike, *,
+                  battery: ArrayLike | None = None, extra_friction: ArrayLike | None = None) -> MotorOutputs:
     """Quasi-static DC-motor model with driver and transmission (Sec. 4.4.4).
 
     1. ``V_a = clip(V, +-V_battery)``  (PWM duty limited to 100 %);
@@ -259,11 +260,20 @@ def motor_outputs(motor: DCMotor, voltage: ArrayLike, motor_velocity: ArrayLike)
       motor: :class:`DCMotor`.
       voltage: commanded voltage, V, any shape.
       motor_velocity: motor shaft speed, rad/s (``= gear * joint velocity``), same shape.
+      battery: the voltage limit of step 1 (V) instead of ``motor.battery_voltage`` (a sagging
+        battery: :func:`skippy_jax.signals.faults.battery_at_full_duty`); None: the motor's.
+      extra_friction: N m at the motor shaft, subtracted in step 3 besides the motor's own
+        (:func:`skippy_jax.signals.faults.friction_profile`); None: none.
     """
     w = jnp.asarray(motor_velocity)
-    va = applied_voltage(motor, voltage)
+    if battery is None:
+        va = applied_voltage(motor, voltage)
+    else:
+        va = smooth_clip(voltage, battery, motor.clip_width)
     i = smooth_clip((va - motor.ke * w) / motor.R, motor.current_limit, motor.clip_width)
     tau_m = motor.kt * i - friction_torque(motor, w)
+    if extra_friction is not None:
+        tau_m = tau_m - extra_friction
     tau = motor.gear * motor.efficiency * tau_m
     if motor.output_torque_limit is not None:  # None: no limit (an empty pytree leaf)
         tau = smooth_clip(tau, motor.output_torque_limit, motor.clip_width)

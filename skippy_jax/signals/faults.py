@@ -47,6 +47,31 @@ The faults, what they act on, and where their numbers come from (read from the t
   ``f25_err`` (fraction: each leaf spring's F25 times 1 + f25_err u; Skippy only), applied to the
   plant's parameters through ``Params.set`` (:func:`perturb_params`); the controller keeps the
   nominal model.
+* **Motor friction and stiction** (Sec. 7.4: the main motor's stiction is "the most significant"
+  cause of Skippy's balancing oscillation; Fig. 7.14: the motor "is still for about 0.1 s" under
+  a small velocity command; Sec. 4.4.1: the capstan has "a reduced stiction coefficient"). The
+  thesis gives no friction numbers, so the friction profile is the motor's no-load friction from
+  the data the code already has (:mod:`skippy_jax.physics.motor`, ESTIMATES there): Coulomb
+  ``tau_c`` = kt I0 (DCX22L: 1.5 mN m, the double pendulums' ``actuator.static_friction``;
+  DCX32L + ball screw: 5 mN m, :func:`skippy_jax.physics.motor.dcx32l_ballscrew`), viscous ``b``
+  (1e-7 / 2e-6 N m s/rad), and a stiction band (ESTIMATES, not in any source): a breakaway torque
+  ``STICTION_RATIO`` = 1.5 x tau_c below ``STICTION_SPEED`` = 5 rad/s (48 rpm) of the motor.
+  :func:`friction_profile`: ``size (b w + tanh(w / w_t) (tau_c + (r - 1) tau_c exp(-(w/w_s)^2)))``,
+  smooth (tanh over ``FRICTION_TANH_SPEED`` = 1 rad/s, the motor model's own stiction_velocity,
+  so rollouts stay differentiable). ``friction`` (1) is the size: that profile *added* on the
+  motor shaft (1: the double pendulums' friction doubled; Skippy, whose plant has none, gets the
+  data-sheet friction), opposing the motor's speed; on the double pendulums inside the motor
+  model (before the gear and the capstan's slip clip), on Skippy as a force ``G eta tau`` on
+  the nut (:func:`skippy_jax.skippy.control.motor_substeps`).
+* **Battery sag**: the thesis gives no battery data (Sec. 7.1.8 names the 24 V motor and the
+  Pololu G2 driver only). ``battery_sag`` (ohm) is the battery's internal resistance R_int:
+  the driver's voltage clip is ``+-V_b(I)`` with ``V_b = V_nom - R_int |I|`` instead of the fixed
+  ``V_nom`` (:func:`sagged_battery`). The clip binds only at full duty, where the battery's
+  current is the motor's, so I is solved with it: ``I = clip((V_nom - e) / (R + R_int), +-i_max)``
+  (e the back-EMF in the command's direction) satisfies ``I = (V_b - e) / R`` exactly while the
+  motor draws current (the Thevenin source of battery and winding in series); regenerating
+  (e > V_nom) it still lowers V_b by R_int |I| (the |I| of the model: never above V_nom).
+  Below the clip an ideal PWM driver delivers the commanded voltage whatever the battery's.
 """
 
 from __future__ import annotations
@@ -62,7 +87,9 @@ __all__ = ["Faults", "TABLE_3_2_G", "TABLE_3_2_MS", "TABLE_3_3_RMSE", "TABLE_3_3
            "NOISE_BW_HZ", "MISSED_COUNTS", "MISSED_PER_EVENT", "IMU_LATENCY_S", "MAX_EXTRA_LATENCY",
            "DRIFT_RATE_8G", "DRIFT_RECOVERY_RATIO", "crc_error_duration", "hold_step", "band_noise",
            "missed_counts_step", "traced_delay", "drift_step", "perturb_params", "model_error_keys",
-           "FaultState", "uniform_draws", "skippy_sensor_faults", "skippy_fault_state"]
+           "FaultState", "uniform_draws", "skippy_sensor_faults", "skippy_fault_state", "STICTION_RATIO",
+           "STICTION_SPEED", "FRICTION_TANH_SPEED", "SKIPPY_FRICTION", "friction_profile", "sagged_battery",
+           "battery_at_full_duty"]
 
 # Table 3.2 (Sec. 3.1.3): peak acceleration (g) -> CRC error duration (ms), average of 3 slams.
 TABLE_3_2_G = (30.0, 45.0, 65.0, 93.0, 128.0)
@@ -77,6 +104,10 @@ IMU_LATENCY_S = (0.004, 0.0056)  # s, the VN-100's latency (Sec. 4.4.3)
 MAX_EXTRA_LATENCY = 0.01  # s, the traced extra IMU latency's static buffer (10 samples at 1 kHz)
 DRIFT_RATE_8G = 0.0175 / 55.0  # rad/s, as read: E_Pitch at the accuracy limit after ~55 s (8 g)
 DRIFT_RECOVERY_RATIO = 55.0 / 25.0  # recovery rate / growth rate (8 g: back inside in ~25 s)
+STICTION_RATIO = 1.5  # breakaway / Coulomb friction, ESTIMATE (the thesis gives none)
+STICTION_SPEED = 5.0  # rad/s at the motor: the stiction band's width, ESTIMATE
+FRICTION_TANH_SPEED = 1.0  # rad/s: the Coulomb term's tanh smoothing (motor.py's stiction_velocity)
+SKIPPY_FRICTION = (5e-3, 2e-6)  # (N m, N m s/rad) at the motor: motor.dcx32l_ballscrew's estimates
 G0 = 9.80665  # m/s^2 per g
 
 
@@ -98,6 +129,8 @@ class Faults(NamedTuple):
     mass_err: jax.Array | float = 0.0  # 1, relative body-mass error bound (+-5 %)
     com_err: jax.Array | float = 0.0  # m, body CoM error bound (+-5 mm)
     f25_err: jax.Array | float = 0.0  # 1, relative spring F25 error bound (+-10 %; Skippy)
+    friction: jax.Array | float = 0.0  # 1, x the motor's no-load friction profile, added (Sec. 7.4)
+    battery_sag: jax.Array | float = 0.0  # ohm, the battery's internal resistance (V_b = V_nom - R_int |I|)
 
 
 def _key(f: Faults):
@@ -292,3 +325,33 @@ def perturb_params(p, f: Faults):
 def _get(p, dotted: str):
     sec, key = dotted.split(".", 1)
     return getattr(getattr(p, sec), key)
+
+
+# Motor friction/stiction and battery sag (module doc): the plant side of the actuator.
+
+
+def friction_profile(size, tau_c, b, w, ratio=STICTION_RATIO, w_s=STICTION_SPEED, w_t=FRICTION_TANH_SPEED):
+    """Extra friction torque at the motor shaft (N m, opposing ``w``): ``size (b w + tanh(w / w_t)
+    (tau_c + (ratio - 1) tau_c exp(-(w / w_s)^2)))``: viscous ``b`` (N m s/rad), Coulomb ``tau_c``
+    (N m), a breakaway of ``ratio tau_c`` below about ``w_s`` (rad/s; Stribeck), the Coulomb term
+    smoothed over ``w_t`` (rad/s). Odd in ``w``; 0 at ``size`` = 0 (bit for bit: 0 x finite)."""
+    w = jnp.asarray(w)
+    band = tau_c * (1.0 + (ratio - 1.0) * jnp.exp(-(w / w_s) ** 2))
+    return size * (b * w + jnp.tanh(w / w_t) * band)
+
+
+def sagged_battery(v_nom, r_int, current):
+    """The battery's terminal voltage (V) at the current drawn (A): ``V_nom - R_int |I|``."""
+    return v_nom - r_int * jnp.abs(current)
+
+
+def battery_at_full_duty(v_nom, r_int, R, back_emf, i_max, width=0.01):
+    """The driver's voltage limit (V) with a battery of internal resistance ``r_int`` (ohm): at full
+    duty the battery's current is the motor's, ``I = clip((v_nom - e) / (R + r_int), +-i_max)``
+    (``e`` V: the back-EMF in the command's direction, ``R`` ohm the winding, ``i_max`` A the
+    driver's limit; smooth clip of ``width``), and the limit is ``sagged_battery(v_nom, r_int, I)``:
+    ``I = (V_b - e) / R`` holds exactly while the motor draws current (I > 0, below the limit)."""
+    from skippy_jax.physics.motor import smooth_clip
+
+    i = smooth_clip((v_nom - back_emf) / (R + r_int), i_max, width)
+    return sagged_battery(v_nom, r_int, i)

@@ -75,6 +75,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from skippy_jax.signals import filters
+from skippy_jax.signals import faults as FLT
 from skippy_jax.physics import motor as M
 from skippy_jax.skippy import plant as SP
 from skippy_jax.physics import springs as sp
@@ -512,7 +513,8 @@ def balance_controller(mx_tree: mjx.Model, config: BalanceConfig = BalanceConfig
     return filters.Filter(init, update)
 
 
-def motor_substeps(plant: SP.SkippyPlant, p: Params, d: mjx.Data, w_cmd, servo_on, v_ff, n: int):
+def motor_substeps(plant: SP.SkippyPlant, p: Params, d: mjx.Data, w_cmd, servo_on, v_ff, n: int,
+                   faults=None):
     """``n`` physics steps with the 5 kHz velocity servo (or a feed-forward voltage).
 
     Each step: V = Kp (w_cmd - G q10'_nut) + ke w_cmd (:func:`skippy_jax.physics.motor.velocity_servo`)
@@ -521,6 +523,12 @@ def motor_substeps(plant: SP.SkippyPlant, p: Params, d: mjx.Data, w_cmd, servo_o
     Returns (d, (mean applied V over the steps (signed, clipped at +-motor.battery), max |V|
     commanded (V), max loop residual (m), max toe height (m), max |motor current| (A: the
     actuator's force, clipped at the driver's limit by the plant's forcerange, over eta kt))).
+
+    ``faults`` (:class:`skippy_jax.signals.faults.Faults`; None: none): the motor's extra
+    friction/stiction (``friction`` x :data:`~skippy_jax.signals.faults.SKIPPY_FRICTION`'s
+    profile at the motor speed G q10', a nut force -G eta tau) and the battery's sag: V clipped
+    at +-``battery_at_full_duty`` (the plant's ctrlrange +-battery then never binds); the mean
+    applied V is then that clip's.
     """
     servo = M.velocity_servo()  # Kp passed traced (p.actuator.Kp)
     mot = skippy_motor(p)
@@ -535,11 +543,19 @@ def motor_substeps(plant: SP.SkippyPlant, p: Params, d: mjx.Data, w_cmd, servo_o
         w = G * d.qvel[plant.dof["q10"]]
         _, v_servo = servo.update(servo.init((), dt), w_cmd, w, mot, Kp=M.servo_gain(p.actuator))
         V = jnp.where(servo_on, v_servo, vff)
-        d = SP.skippy_step(plant, p, d, V)
+        if faults is None:
+            d = SP.skippy_step(plant, p, d, V)
+            v_app = jnp.clip(V, -batt, batt)
+        else:
+            vb = FLT.battery_at_full_duty(batt, faults.battery_sag, p.motor.R,
+                                          jnp.where(V >= 0, 1.0, -1.0) * p.motor.kt * w, p.motor.current_limit)
+            v_app = jnp.clip(V, -vb, vb)
+            tau_f = FLT.friction_profile(faults.friction, FLT.SKIPPY_FRICTION[0], FLT.SKIPPY_FRICTION[1], w)
+            d = SP.skippy_step(plant, p, d, v_app, nut_force=-G * p.motor.efficiency * tau_f)
         res = jnp.max(SP.loop_residual(plant, d))
         toe = measure(plant, p, d).toe_z
         cur = jnp.abs(d.actuator_force[0]) * i_per_force
-        return (d, vsum + jnp.clip(V, -batt, batt), jnp.maximum(vmax, jnp.abs(V)), jnp.maximum(rmax, res),
+        return (d, vsum + v_app, jnp.maximum(vmax, jnp.abs(V)), jnp.maximum(rmax, res),
                 jnp.maximum(zmax, toe), jnp.maximum(imax, cur)), None
 
     z = jnp.zeros((), dt)

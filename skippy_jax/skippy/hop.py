@@ -421,7 +421,8 @@ def skippy_loop(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
     sensor faults of thesis Ch. 3 on what the controller and the phase machine see
     (:func:`skippy_jax.signals.faults.skippy_sensor_faults`; the IMU drifts from the push until
     the controller re-engages, or between ``drift_t0`` and ``drift_t1`` on the balance schedule);
-    the trajectory records the true state. ``p_ctrl``: the controller's model when it differs
+    the trajectory records the true state; and on the plant's motor its extra friction/stiction
+    and the battery's sag (:func:`skippy.control.motor_substeps`). ``p_ctrl``: the controller's model when it differs
     from the plant's ``p`` (model errors; default ``p``).
     """
     pc_ = p if p_ctrl is None else p_ctrl
@@ -483,7 +484,8 @@ def skippy_loop(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
         if faults is None:
             cm, vc = SC.plant_com(plant, p, c.d.qpos, c.d.qvel)
         w_cmd = jnp.where(ph.land, G * ph.nut_speed, st.w_cmd) if config.landing == "yield" else st.w_cmd
-        d, (vmean, vmax, rmax, zmax, imax) = SC.motor_substeps(plant, p, c.d, w_cmd, ph.servo_on, v_ff, n_sub)
+        d, (vmean, vmax, rmax, zmax, imax) = SC.motor_substeps(plant, p, c.d, w_cmd, ph.servo_on, v_ff, n_sub,
+                                                                   faults=faults)
         ps = phase_after_period(config, ps, ph, zmax)
         row = HopTrajectory(t=t, phase=ph.phase, com=cm, vcom=vc, x_toe=c.d.qpos[plant.qpos["x"]],
                             toe_z=zmax, q4=meas.q4, q5=meas.q5, q10=meas.q10_hip, u=ph.u, voltage=vmean,

@@ -574,7 +574,7 @@ def _connect_jdotv(plant: SkippyPlant, mx: mjx.Model, d: mjx.Data) -> mjx.Data:
     return d.tree_replace({"_impl.efc_aref": aref})
 
 
-def skippy_step(plant: SkippyPlant, p: Params, d: mjx.Data, voltage) -> mjx.Data:
+def skippy_step(plant: SkippyPlant, p: Params, d: mjx.Data, voltage, nut_force=None) -> mjx.Data:
     """One physics step of ``p.sim.dt``: main-motor voltage (V) to ``ctrl``, springs to
     ``qfrc_applied``, forward dynamics, integration. MJX's ``step`` with one stage inserted.
 
@@ -582,11 +582,16 @@ def skippy_step(plant: SkippyPlant, p: Params, d: mjx.Data, voltage) -> mjx.Data
     anyway (the data a step returns holds the previous configuration's), so they are evaluated
     between ``fwd_position`` and ``fwd_velocity``; everything else is ``mjx.forward`` and the
     model's integrator (Euler or implicitfast; RK4 would re-run ``forward`` without the springs).
+    ``nut_force`` (N, traced; None: none) is added on the nut's dof q10 (the motor's extra
+    friction of :func:`skippy_jax.signals.faults.friction_profile` through the screw).
     """
     mx = plant_model(plant, p)
     d = d.replace(ctrl=jnp.reshape(voltage, (1,)).astype(d.ctrl.dtype))
     d = mjx.fwd_position(mx, d)  # kinematics, CoM, inertia, contact, constraint rows
-    d = d.replace(qfrc_applied=passive_forces(plant, p, d))  # ankle (and main) springs
+    qf = passive_forces(plant, p, d)  # ankle (and main) springs
+    if nut_force is not None:
+        qf = qf.at[plant.dof["q10"]].add(jnp.asarray(nut_force, qf.dtype))
+    d = d.replace(qfrc_applied=qf)
     d = mjx.fwd_velocity(mx, d)
     d = _connect_jdotv(plant, mx, d)  # the loops' velocity-product term, as MuJoCo C 4
     d = mjx.fwd_actuation(mx, d)  # DC motor: gain * V + bias * (gear * q10')
