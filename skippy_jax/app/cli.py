@@ -479,7 +479,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="a fault and its size (repeatable; default: the thesis's set): " + ", ".join(
                         "encoder_dropout (x Table 3.2), knock (g), encoder_noise (rad RMS), missed_counts "
                         "(1/turn), imu_latency (ms extra), imu_offset (rad), imu_drift (rad/s), mass (1), "
-                        "com (m), spring_f25 (1)".split(", ")))
+                        "com (m), spring_f25 (1), friction (x no-load friction), battery_sag (ohm)".split(", ")))
     sp.add_argument("--seed", type=int, default=0)
     sp.add_argument("--plant", choices=("ideal", "mjx"), default=None, help="double pendulums: default ideal")
     sp.add_argument("--duration", type=float, default=None, metavar="S",

@@ -72,7 +72,7 @@ FAULTS = {
     "mass": ("1", 0.0, 0.5, "relative bound of each body's mass error"),
     "com": ("m", 0.0, 0.05, "bound of each body's CoM error (x and y)"),
     "spring_f25": ("1", 0.0, 0.5, "relative bound of each leaf spring's F25 error (skippy2d)"),
-    "friction": ("x no-load friction", 0.0, 100.0, "bound of the extra motor friction/stiction"),
+    "friction": ("x no-load friction", 0.0, 1000.0, "bound of the extra motor friction/stiction"),
     "battery_sag": ("ohm", 0.0, 10.0, "bound of the battery's internal resistance"),
 }
 
