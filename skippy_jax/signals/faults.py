@@ -83,6 +83,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from skippy_jax.physics.motor import smooth_clip
+
 __all__ = ["Faults", "TABLE_3_2_G", "TABLE_3_2_MS", "TABLE_3_3_RMSE", "TABLE_3_3_PTPE", "NOISE_HZ",
            "NOISE_BW_HZ", "MISSED_COUNTS", "MISSED_PER_EVENT", "IMU_LATENCY_S", "MAX_EXTRA_LATENCY",
            "DRIFT_RATE_8G", "DRIFT_RECOVERY_RATIO", "crc_error_duration", "hold_step", "band_noise",
@@ -351,7 +353,5 @@ def battery_at_full_duty(v_nom, r_int, R, back_emf, i_max, width=0.01):
     (``e`` V: the back-EMF in the command's direction, ``R`` ohm the winding, ``i_max`` A the
     driver's limit; smooth clip of ``width``), and the limit is ``sagged_battery(v_nom, r_int, I)``:
     ``I = (V_b - e) / R`` holds exactly while the motor draws current (I > 0, below the limit)."""
-    from skippy_jax.physics.motor import smooth_clip
-
     i = smooth_clip((v_nom - back_emf) / (R + r_int), i_max, width)
     return sagged_battery(v_nom, r_int, i)
