@@ -1,7 +1,7 @@
 """Skippy's hop under all of the thesis's faults together, 200 trials, without the each-alone
 groups (``skippy robustness`` runs those too: 10x the rollouts, a GPU job). The same
 ``app.robustness.run_robustness`` (one vmapped call, the same draws per trial for the faults
-present), its group list cut to the nominal trial and "all". Writes OUT/{metrics.json,trials.csv,
+present), with ``each=False``: the nominal trial and "all" only. Writes OUT/{metrics.json,trials.csv,
 outcomes.png}.
 
     python -m experiments.robustness_all_only OUT [--main-springs] [--trials 200] [--seed 0]
@@ -26,8 +26,7 @@ def main():
     jax.config.update("jax_enable_x64", True)  # as skippy robustness does for skippy2d
     p = skippy_jax.load("models/skippy2d.toml", **({"springs.main_enabled": True} if a.main_springs else {}))
     faults = R.parse_faults(None, p.kind)  # the thesis's set for skippy2d (the CLI's default)
-    R._groups = lambda f: [("all", dict(f))]  # only the nominal trial and all faults together
-    doc = R.run_robustness(p, "hop", a.trials, faults, a.out, seed=a.seed, plant="mjx")
+    doc = R.run_robustness(p, "hop", a.trials, faults, a.out, seed=a.seed, plant="mjx", each=False)
     print(json.dumps({k: doc[k] for k in ("success_rate", "ci95")}), json.dumps(doc["groups"]["all"]))
 
 

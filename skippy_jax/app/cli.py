@@ -321,7 +321,7 @@ def cmd_robustness(args) -> int:
         fails = ", ".join(f"{k} {v}" for k, v in g["failures"].items() if v)
         print(f"{name:16s} {g['successes']:6d}/{g['n']:<6d} success {g['success_rate']:6.1%} "
               f"[{lo:.1%}, {hi:.1%}]" + (f"  ({fails})" if fails else ""))
-    print(f"wrote {args.out}/metrics.json, trials.csv, outcomes.png ({doc['elements']} rollouts in "
+    print(f"wrote {_shown(args)}/metrics.json, trials.csv, outcomes.png ({doc['elements']} rollouts in "
           f"{doc['seconds']:.1f} s on {doc['devices']} {doc['device']} device(s))")
     return 0
 

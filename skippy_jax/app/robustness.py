@@ -48,9 +48,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
-import shutil
-import tempfile
 import time
 from pathlib import Path
 
@@ -159,7 +156,6 @@ def _element_faults(jax, jnp, F, key, active: dict[str, float], T: float, dt_ctr
     ks = jax.random.split(key, 8)
     u = lambda i: jax.random.uniform(ks[i])  # noqa: E731
     dt = jnp.result_type(float)
-    z = jnp.zeros((), dt)
     f = dict(key=jax.random.fold_in(key, 99))
     sizes = {}
     knock = jnp.asarray(active["knock"], dt)
@@ -353,7 +349,10 @@ def _batched(element, keys, values, cache_key=None):
     return out, n_dev
 
 
-def _groups(faults: dict[str, float]) -> list[tuple[str, dict[str, float]]]:
+def _groups(faults: dict[str, float], each: bool = True) -> list[tuple[str, dict[str, float]]]:
+    """Each fault alone, then all together (two or more faults); ``each`` False: all together only."""
+    if not each:
+        return [("all", dict(faults))]
     g = [(name, {name: v}) for name, v in faults.items()]
     if len(faults) > 1:
         g.append(("all", dict(faults)))
@@ -362,9 +361,10 @@ def _groups(faults: dict[str, float]) -> list[tuple[str, dict[str, float]]]:
 
 def run_robustness(p: Params, command: str, trials: int, faults: dict[str, float], out: str | Path, *,
                    seed: int = 0, plant: str = "ideal", duration: float | None = None, observer: str = "auto",
-                   progress=None) -> dict:
+                   progress=None, each: bool = True) -> dict:
     """The Monte Carlo of the module doc; returns the metrics.json document. Every input is checked
-    (ParamError) before anything compiles."""
+    (ParamError) before anything compiles. ``each=False``: only the nominal trial and all the
+    faults together (a tenth of the rollouts for the thesis's set)."""
     import jax
     import jax.numpy as jnp
 
@@ -403,7 +403,7 @@ def run_robustness(p: Params, command: str, trials: int, faults: dict[str, float
                               np.asarray(cmd.ddq).tobytes(), plant or "ideal", obs_on,
                               bool(jax.config.jax_enable_x64))
 
-    groups = [("none", {})] + _groups(faults)
+    groups = [("none", {})] + _groups(faults, each)
     names = list(FAULTS)
     counts = [1] + [trials] * (len(groups) - 1)
     vals = {n: np.concatenate([np.full(c, g.get(n, 0.0)) for (_, g), c in zip(groups, counts)]) for n in names}
@@ -450,32 +450,17 @@ def run_robustness(p: Params, command: str, trials: int, faults: dict[str, float
 
 
 def _write_out(out: Path, doc, rows, groups, sizes, flags, group_of):
-    """metrics.json, trials.csv and outcomes.png into a temporary folder beside ``out``, renamed
-    into place at the end (nothing half-written is left behind)."""
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
+    """metrics.json, trials.csv and outcomes.png through :func:`skippy_jax.app.outdir.staged`
+    (nothing half-written is left behind)."""
+    from skippy_jax.app import outdir
+
+    with outdir.staged(out) as tmp:  # the project's one staging: nothing half-written on any exit
         (tmp / "metrics.json").write_text(json.dumps(doc, indent=2) + "\n")
         with open(tmp / "trials.csv", "w", newline="") as fh:
             w = csv.DictWriter(fh, fieldnames=list(rows[0]))
             w.writeheader()
             w.writerows(rows)
         _plot(tmp / "outcomes.png", doc, groups, sizes, flags, group_of)
-        os.chmod(tmp, 0o755)
-        if out.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old.", dir=out.parent))
-            os.rename(out, old / "x")
-            os.rename(tmp, out)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.rename(tmp, out)
-        tmp = None
-    except OSError as e:
-        raise ParamError(f"--out {str(out)!r}: cannot write: {e}") from None
-    finally:
-        if tmp is not None:
-            shutil.rmtree(tmp, ignore_errors=True)
 
 
 _SIZE_UNIT = {"encoder_dropout": "x Table 3.2", "knock": "g", "encoder_noise": "rad RMS",
