@@ -88,3 +88,34 @@ def test_staged_keeps_existing_folder_semantics(tmp_path):
     with outdir.staged(tmp_path / "a" / "b" / "c") as tmp:
         (tmp / "x").write_text("1")
     assert (tmp_path / "a" / "b" / "c" / "x").read_text() == "1"
+
+
+def test_swallowed_interrupt_is_not_moved_into_place(tmp_path):
+    """A SIGINT whose ``KeyboardInterrupt`` something swallowed (a C extension clearing the pending
+    error, simulated here by an ``except KeyboardInterrupt: pass``) must still keep the run out of
+    place: :func:`outdir.install_sigint` records it and :func:`outdir.staged` raises on the way
+    out, leaving neither DIR nor its temporary folder. Compared: the file system after the block."""
+    import signal as _signal
+
+    old = _signal.getsignal(_signal.SIGINT)
+    _signal.signal(_signal.SIGINT, _signal.default_int_handler)
+    try:
+        outdir.install_sigint()
+        d = tmp_path / "res"
+        with pytest.raises(KeyboardInterrupt):
+            with outdir.staged(d) as tmp:
+                (tmp / "metrics.json").write_text("{}")
+                try:
+                    os.kill(os.getpid(), _signal.SIGINT)
+                    time.sleep(0.2)
+                except KeyboardInterrupt:
+                    pass  # swallowed, as an extension might
+        assert not d.exists()
+        assert _leftovers(tmp_path, "res") == []
+        outdir.install_sigint()  # a new command starts uninterrupted
+        with outdir.staged(d) as tmp:
+            (tmp / "metrics.json").write_text("{}")
+        assert (d / "metrics.json").exists()
+    finally:
+        _signal.signal(_signal.SIGINT, old)
+        outdir._INTERRUPTED[0] = False

@@ -532,6 +532,7 @@ def main(argv: list[str] | None = None) -> int:
     args.argv = list(sys.argv[1:] if argv is None else argv)  # provenance (skippy optimise)
     from skippy_jax.app import outdir
 
+    outdir.install_sigint()
     try:
         out = getattr(args, "out", None)
         if out is not None and args.cmd not in _SELF_STAGED:  # written into a temporary sibling, moved at the end

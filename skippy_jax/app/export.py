@@ -54,6 +54,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from skippy_jax.app import outdir
 from skippy_jax.params import DERIVED, ParamError, load, validated_values
 
 __all__ = ["export", "c_float", "Constant", "design_constants", "hop_phase_reference", "FIRMWARE_DIR",
@@ -753,6 +754,7 @@ def export(model, out, overrides: dict | None = None) -> dict:
             _write_csv(tmp / "golden" / f"{name}.csv", cols, data, n_in)
         (tmp / _MARK).write_text(json.dumps(doc, indent=2) + "\n")
         os.chmod(tmp, 0o755)
+        outdir.raise_if_interrupted()
         if out.exists():  # an earlier export (checked above): swap it out, then drop it
             old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old.", dir=out.parent))
             os.rename(out, old / "x")

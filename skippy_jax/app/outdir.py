@@ -12,21 +12,51 @@ today's semantics of the commands that write into it (``skippy simulate``, ``inf
 atomic per file) and files the run did not write stay. ``skippy export`` and ``skippy optimise``
 stage their own folders (app/export.py, optimise/run.py) with their own semantics for an existing
 ``DIR``.
+
+Interrupts. Python turns SIGINT into ``KeyboardInterrupt`` at its next bytecode, but a C
+extension running then (XLA's compiler, MuJoCo's model compiler) can clear that pending error,
+so the exception alone may never reach the command. :func:`install_sigint` (called by the CLI)
+therefore also records the interrupt, and every move into place (:func:`staged`, export's and
+optimise's own staging) calls :func:`raise_if_interrupted` first: an interrupted run is never
+renamed into place, whatever swallowed the exception.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import signal
 import shutil
 import tempfile
 from pathlib import Path
 
 from skippy_jax.params import ParamError
 
-__all__ = ["check_out", "staged", "TMP_TAG"]
+__all__ = ["check_out", "staged", "TMP_TAG", "install_sigint", "raise_if_interrupted"]
 
 TMP_TAG = ".tmp-"  # the temporary folder of DIR is DIR's parent / f".{DIR.name}{TMP_TAG}XXXXXXXX"
+
+
+_INTERRUPTED = [False]  # set by the SIGINT handler of install_sigint
+
+
+def _on_sigint(signum, frame):
+    _INTERRUPTED[0] = True
+    raise KeyboardInterrupt
+
+
+def install_sigint() -> None:
+    """Record SIGINT as well as raising ``KeyboardInterrupt`` (module doc). Only where SIGINT has
+    Python's default handler: a run started with SIGINT ignored (``cmd &`` in a script) keeps it ignored."""
+    _INTERRUPTED[0] = False
+    if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+        signal.signal(signal.SIGINT, _on_sigint)
+
+
+def raise_if_interrupted() -> None:
+    """``KeyboardInterrupt`` if a SIGINT arrived since :func:`install_sigint` (module doc)."""
+    if _INTERRUPTED[0]:
+        raise KeyboardInterrupt
 
 
 def check_out(out, flag: str = "--out") -> Path:
@@ -82,6 +112,7 @@ def staged(out, flag: str = "--out"):
             tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}{TMP_TAG}", dir=final.parent))
         os.chmod(tmp, 0o755)
         yield tmp
+        raise_if_interrupted()
         if final.exists():
             _merge(tmp, final)
         else:

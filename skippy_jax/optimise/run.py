@@ -64,6 +64,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from skippy_jax.app import outdir
 from skippy_jax.params import SCHEMAS, ParamError, Params, Spec, load, load_dict, parse_value
 from skippy_jax.optimise.core import OBJECTIVES, ObjectiveSpec, Problem, Variable, split_key, values_dict, with_values
 
@@ -804,6 +805,7 @@ def plot_convergence(path: Path, problem: Problem, res: Result, title: str):
 
 
 def _move_into_place(tmp: Path, out: Path):
+    outdir.raise_if_interrupted()
     if not out.exists():
         os.replace(tmp, out)
         return
