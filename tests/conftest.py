@@ -8,7 +8,11 @@ import os
 # XLA's CPU fusion emitters (the MLIR ones, on by default) spend ~30 % more CPU time compiling
 # these programs than the classic emitters (measured: 165 -> 116 s user on four MJX tests); the
 # suite is compile-bound on 2 cores, the results agree to round-off. Appended unless set.
-_FLAGS = ("--xla_force_host_platform_device_count=1", "--xla_cpu_use_fusion_emitters=false")
+# LLVM at -O0 (xla_backend_optimization_level=0): the suite's programs are compiled once and run
+# for short horizons, so compiling them cheaply wins (measured on the Skippy torso-mass derivative
+# test: 53 -> 40 s user); no fast-math either way, so the numbers are the same to round-off.
+_FLAGS = ("--xla_force_host_platform_device_count=1", "--xla_cpu_use_fusion_emitters=false",
+          "--xla_backend_optimization_level=0")
 os.environ["XLA_FLAGS"] = " ".join([os.environ.get("XLA_FLAGS", "")] + [
     f for f in _FLAGS if f.split("=")[0] not in os.environ.get("XLA_FLAGS", "")]).strip()
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
@@ -76,6 +80,24 @@ def pytest_configure(config):
         jax.config.update("jax_compilation_cache_dir", path)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
         jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+
+# Test files by their measured cost (s of one worker, 2-core CPU, SKIPPY_TEST_PROFILE): xdist's
+# loadfile hands files out in collection order, so the heaviest go first and the light ones fill
+# in at the end (with pytest-xdist's own order, by test count, the 4-test but heaviest
+# test_optimise_hop came last and one core idled for minutes). Files not listed go after these.
+_FILE_COST = {"test_optimise_hop": 402, "test_hop": 319, "test_plants": 194, "test_skippy_control": 141,
+              "test_skippy_traced": 123, "test_sharding": 108, "test_skippy_plant": 100, "test_thesis_ch6": 79,
+              "test_motor_loop": 51, "test_bench": 48, "test_controller": 42, "test_planar": 41,
+              "test_optimise": 39, "test_faults": 34, "test_skippy_design": 31, "test_observers": 28,
+              "test_newuser": 25, "test_springs": 25}
+
+
+def pytest_collection_modifyitems(session, config, items):
+    def cost(item):
+        return -_FILE_COST.get(item.path.stem, 0)
+
+    items.sort(key=cost)  # stable: the order within a file and among unlisted files is kept
 
 
 def pytest_unconfigure(config):

@@ -25,6 +25,15 @@ def _leftovers(parent: Path, name: str):
     return sorted(p.name for p in parent.iterdir() if p.name.startswith(f".{name}"))
 
 
+def _interactive_sigint():
+    """In the child before exec: SIGINT as an interactive shell leaves it (default action, not
+    blocked). A signal mask and an ignored disposition are inherited through fork and exec, and
+    a test worker's may differ from a terminal's: in the full suite on 2 cores the child once ran
+    to exit 0 with the SIGINT never taken (a blocked or ignored SIGINT is what does that)."""
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_sigint_leaves_nothing(tmp_path):
     """One subprocess: ``skippy simulate rolling_dp --command hold`` (the 5 s hold, ideal plant:
     a short DP run) into --out; once its temporary folder exists (it is made before the model is
@@ -36,7 +45,7 @@ def test_sigint_leaves_nothing(tmp_path):
     env.update(PYTHONPATH=str(ROOT), JAX_PLATFORMS="cpu")
     proc = subprocess.Popen([sys.executable, "-m", "skippy_jax.app.cli", "simulate", "rolling_dp", "--command", "hold",
                              "--quiet", "--out", str(out)], cwd=ROOT, env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True, preexec_fn=_interactive_sigint)
     try:
         t0 = time.monotonic()
         while not _leftovers(tmp_path, "run"):
