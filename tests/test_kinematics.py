@@ -208,8 +208,8 @@ def test_g_matches_time_derivative_of_G_yd_at_20_states():
     length scale >= ~5 mm there), q1, q2, q4, q5 uniform in +-0.5, their rates uniform in +-1, nut
     speed 0.2..0.4 m/s either sign, rtoe = 0.03 m (the rolling row). Consistency: the independents
     go through hopper_gq_checked once and (qn, qdn) are fed back; the second call's qn, qdn equal
-    its inputs exactly (asserted), so its Baumgarte terms (qdn - qdo) 2/Tstab + (qn - qo)/Tstab^2
-    are exactly 0 and its gs is the pure g. Reference: q(t +- h) = the position solution at
+    its inputs to a few ulps (asserted), so its Baumgarte terms (qdn - qdo) 2/Tstab + (qn - qo)/Tstab^2
+    are 0 to round-off and its gs is the pure g. Reference: q(t +- h) = the position solution at
     y +- h y' (y' held, ydd = 0, so qdd = g) and fd = (G(q(t+h)) y' - G(q(t-h)) y') / 2h.
 
     h = 1e-6 s: truncation h^2/6 d^3(G y')/dt^3 ~ h^2 (v/l)^2 / 6 relative (v <= 0.4 m/s, l >= 5 mm:
@@ -224,8 +224,12 @@ def test_g_matches_time_derivative_of_G_yd_at_20_states():
     yd = rng.uniform(-1.0, 1.0, size=(n, 5))
     yd[:, 4] = rng.choice([-1.0, 1.0], size=n) * rng.uniform(0.2, 0.4, size=n)  # m/s, nut speed
     g, fd, dq, dqd = (np.asarray(x) for x in _g_and_fd_vmap(jnp.asarray(y), jnp.asarray(yd), h, rtoe))
-    np.testing.assert_array_equal(dq, 0.0)  # consistent: the Baumgarte terms vanish exactly
-    np.testing.assert_array_equal(dqd, 0.0)
+    # consistent: the second call reproduces its inputs (exactly with XLA's optimised CPU code; to
+    # a few ulps at -O0, tests/conftest.py: |dq| 1.2e-15, |dqd| 1.3e-14 measured), so its Baumgarte
+    # terms (qdn - qdo) 2/Tstab + (qn - qo)/Tstab^2 stay a tenth of the tolerance below or less
+    scale = np.abs(g).max(axis=1)
+    baum = (np.abs(dqd) * 2 / K.TSTAB + np.abs(dq) / K.TSTAB**2).max(axis=-1)
+    assert np.all(baum < 1e-8 * scale), (baum.max(), scale.min())
     scale = np.abs(g).max(axis=1, keepdims=True)
     assert np.all(scale > 1e-3)  # nut speeds >= 0.2 m/s: g is not trivially zero
     rel = np.abs(fd - g).max(axis=1) / scale[:, 0]
