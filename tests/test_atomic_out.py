@@ -25,13 +25,13 @@ def _leftovers(parent: Path, name: str):
     return sorted(p.name for p in parent.iterdir() if p.name.startswith(f".{name}"))
 
 
-def _interactive_sigint():
-    """In the child before exec: SIGINT as an interactive shell leaves it (default action, not
-    blocked). A signal mask and an ignored disposition are inherited through fork and exec, and
-    a test worker's may differ from a terminal's: in the full suite on 2 cores the child once ran
-    to exit 0 with the SIGINT never taken (a blocked or ignored SIGINT is what does that)."""
-    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
+# The child starts through this launcher, which gives SIGINT the state an interactive shell leaves
+# (default action, not blocked) and then execs the CLI: a signal mask and an ignored disposition
+# are inherited through fork and exec, and a test worker's may differ from a terminal's (in the
+# full suite on 2 cores the child once ran to exit 0 with the SIGINT never taken, which a blocked
+# or ignored SIGINT does). A launcher rather than preexec_fn: no fork of the multithreaded worker.
+_LAUNCH = ("import os, signal, sys; signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT}); "
+           "signal.signal(signal.SIGINT, signal.SIG_DFL); os.execv(sys.executable, [sys.executable] + sys.argv[1:])")
 
 
 def test_sigint_leaves_nothing(tmp_path):
@@ -43,9 +43,9 @@ def test_sigint_leaves_nothing(tmp_path):
     out = tmp_path / "run"
     env = {k: v for k, v in os.environ.items() if "CACHE" not in k}
     env.update(PYTHONPATH=str(ROOT), JAX_PLATFORMS="cpu")
-    proc = subprocess.Popen([sys.executable, "-m", "skippy_jax.app.cli", "simulate", "rolling_dp", "--command", "hold",
+    proc = subprocess.Popen([sys.executable, "-c", _LAUNCH, "-m", "skippy_jax.app.cli", "simulate", "rolling_dp", "--command", "hold",
                              "--quiet", "--out", str(out)], cwd=ROOT, env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, preexec_fn=_interactive_sigint)
+                            stderr=subprocess.PIPE, text=True)
     try:
         t0 = time.monotonic()
         while not _leftovers(tmp_path, "run"):
