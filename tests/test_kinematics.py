@@ -230,9 +230,8 @@ def test_g_matches_time_derivative_of_G_yd_at_20_states():
     scale = np.abs(g).max(axis=1)
     baum = (np.abs(dqd) * 2 / K.TSTAB + np.abs(dq) / K.TSTAB**2).max(axis=-1)
     assert np.all(baum < 1e-8 * scale), (baum.max(), scale.min())
-    scale = np.abs(g).max(axis=1, keepdims=True)
     assert np.all(scale > 1e-3)  # nut speeds >= 0.2 m/s: g is not trivially zero
-    rel = np.abs(fd - g).max(axis=1) / scale[:, 0]
+    rel = np.abs(fd - g).max(axis=1) / scale
     assert rel.max() < 1e-7, f"worst |g - fd| / max|g| = {rel.max():.3g} at state {rel.argmax()}"
 
 

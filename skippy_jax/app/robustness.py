@@ -247,7 +247,7 @@ def _dp_element(p: Params, command, plant_kind: str, observer: bool):
     return element, info
 
 
-def _skippy_element(p: Params, command: str, duration: float | None):
+def _skippy_element(p: Params, command: str, duration: float | None, hop: dict | None = None):
     """(element function, info) for Skippy's hop or balance on the MJX plant (motor mode)."""
     import jax
     import jax.numpy as jnp
@@ -262,7 +262,7 @@ def _skippy_element(p: Params, command: str, duration: float | None):
                                           observer_delay=float(np.asarray(p.hop.observer_delay)))
         if command == "hop":
             kw = {} if duration is None else {"t_total": round(float(duration), 3)}
-            cfg = H.HopConfig.from_params(p, balance=bc, **kw)
+            cfg = H.HopConfig.from_params(p, balance=bc, **{**kw, **(hop or {})})
         else:
             bc = SC.BalanceConfig.from_params(p, imu_latency=0.005)
             cfg = H.HopConfig.balance_schedule(bc, round(3.0 if duration is None else float(duration), 3))
@@ -361,10 +361,11 @@ def _groups(faults: dict[str, float], each: bool = True) -> list[tuple[str, dict
 
 def run_robustness(p: Params, command: str, trials: int, faults: dict[str, float], out: str | Path, *,
                    seed: int = 0, plant: str = "ideal", duration: float | None = None, observer: str = "auto",
-                   progress=None, each: bool = True) -> dict:
+                   progress=None, each: bool = True, hop: dict | None = None) -> dict:
     """The Monte Carlo of the module doc; returns the metrics.json document. Every input is checked
     (ParamError) before anything compiles. ``each=False``: only the nominal trial and all the
-    faults together (a tenth of the rollouts for the thesis's set)."""
+    faults together (a tenth of the rollouts for the thesis's set). ``hop``: skippy2d hop only,
+    :class:`skippy.hop.HopConfig` fields overriding the model's (e.g. ``t_balance``, ``t_total``)."""
     import jax
     import jax.numpy as jnp
 
@@ -383,8 +384,9 @@ def run_robustness(p: Params, command: str, trials: int, faults: dict[str, float
             raise ParamError("skippy2d runs on --plant mjx")
         if duration is not None and not (0.1 <= duration <= 30.0):
             raise ParamError(f"--duration {duration!r} s is out of range: must be >= 0.1 and <= 30")
-        element, info = _skippy_element(p, command, duration)
-        ckey = _structure_key(p, command, duration, bool(jax.config.jax_enable_x64))
+        element, info = _skippy_element(p, command, duration, hop)
+        ckey = _structure_key(p, command, duration, tuple(sorted((hop or {}).items())),
+                              bool(jax.config.jax_enable_x64))
     else:
         from skippy_jax.app import dp_run as S
 
