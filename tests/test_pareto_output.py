@@ -8,12 +8,16 @@ varied values as given (exact: repr of the floats); each point_<k>/design.toml l
 project's own loader, every key validated) with that point's values in place (exact) and the
 rest of the model as the source's; metrics.json and front.png exist and say what was not run
 (``verified``: "not run"). Measured on a real front: README (Co-design: Skippy).
+The front's algorithm itself (``pareto``: weightings, the vmapped L-BFGS, the normalisation and
+the landing-and-limits terms) is checked on two quadratic objectives against the closed form.
 """
 
 import csv
 import json
 
+import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import skippy_jax
 from skippy_jax.optimise import hop as OH
@@ -55,3 +59,54 @@ def test_pareto_writes_front_csv_png_and_one_design_per_point(tmp_path, monkeypa
     assert len(doc["points"]) == 3 and md["varied"] == ["kine.p8x", "kine.p9y"]
     assert (out / "front.png").stat().st_size > 1000
     assert sorted(p.name for p in tmp_path.iterdir()) == ["front"]  # no temporary folder left
+
+
+def test_pareto_weighted_optima_match_closed_form(monkeypatch):
+    """``optimise.hop.pareto`` itself (the vmapped optax L-BFGS over the weightings, the bounds by
+    reparameterisation, the normalisation by the start's values and the landing-and-limits terms
+    kept whole at every weighting) on two registered quadratic objectives over two model keys,
+    against the closed-form minimiser of each weighted sum. A: 1 + |x - a|^2/s^2 + R(x) with
+    R(x) = ((x0 - r)/s)^2 reported as ``landing_and_limits``; B: 1 + |x - b|^2/s^2. pareto minimises
+    w_A J_A/|J_A(x0)| + w_B J_B/|J_B(x0)| + (1 - w_A) R/|J_A(x0)| (w summed to 1), a quadratic whose
+    minimiser per coordinate is the weighted mean of the aims. Tolerance 1e-6 m (1e-4 of the
+    bounds' 10 mm width): L-BFGS on a 2-variable quadratic in the sigmoid coordinates converges to
+    machine precision in far fewer than the 40 steps given; 1e-6 leaves room for the line search's
+    stopping rule."""
+    from skippy_jax.optimise import core
+
+    p = skippy_jax.load("models/skippy2d.toml")
+    keys = ("kine.p8x", "kine.p9y")
+    x0 = np.array([float(np.asarray(getattr(p.kine, k.split(".")[1]))) for k in keys])
+    s = 2e-3  # m
+    a, b, r = x0 + [3e-3, -2e-3], x0 + [-2e-3, 4e-3], x0[0] + 1e-3
+    variables = OH.make_variables(p, keys, {k: (v - 5e-3, v + 5e-3) for k, v in zip(keys, x0)})
+
+    def spec(name, aim, rest):
+        def build(p_, variables_, targets, options):
+            def evaluate(x):
+                R = ((x[0] - r) / s) ** 2 if rest else 0.0
+                J = 1.0 + jnp.sum(((x - aim) / s) ** 2) + R
+                return core.Evaluation(objective=J, metrics={"landing_and_limits": R} if rest else {},
+                                       constraints={})
+            return core.Problem(name=name, variables=tuple(variables_), evaluate=evaluate)
+        return core.ObjectiveSpec(name=name, kinds=("skippy2d",), natural_vary=keys, default_targets={}, build=build)
+
+    monkeypatch.setitem(core.OBJECTIVES, "quad_a", spec("quad_a", a, True))
+    monkeypatch.setitem(core.OBJECTIVES, "quad_b", spec("quad_b", b, False))
+    W = np.array([[1.0, 0.0], [0.5, 0.5], [0.0, 1.0]])
+    pts = OH.pareto(p, ("quad_a", "quad_b"), weights=W, variables=variables, steps=40)
+
+    sA = 1.0 + np.sum(((x0 - a) / s) ** 2) + ((x0[0] - r) / s) ** 2
+    sB = 1.0 + np.sum(((x0 - b) / s) ** 2)
+    for (w, x, m), (wa, wb) in zip(pts, W):
+        # d/dx of wa/sA (|x-a|^2 + R) + wb/sB |x-b|^2 + (1-wa)/sA R = 0, R only in x0
+        cr = np.array([1.0 / sA, 0.0])  # R's weight per coordinate: wa/sA + (1 - wa)/sA
+        want = (wa / sA * a + wb / sB * b + cr * r) / (wa / sA + wb / sB + cr)
+        np.testing.assert_allclose(x, want, atol=1e-6)
+        assert w == [wa, wb]
+        J_A = 1.0 + np.sum(((want - a) / s) ** 2) + ((want[0] - r) / s) ** 2
+        assert m["objective_quad_a"] == pytest.approx(J_A, rel=1e-6)
+    # a front: moving the weight from A to B never improves A nor worsens B
+    ja = [m["objective_quad_a"] for _, _, m in pts]
+    jb = [m["objective_quad_b"] for _, _, m in pts]
+    assert ja[0] < ja[1] < ja[2] and jb[0] > jb[1] > jb[2]

@@ -622,6 +622,7 @@ def build_hop_height(p: Params, variables, targets, options) -> core.Problem:
         f = push_features(plant, px, prof, ref.d, t_push, t_after)
         J, met, cons = hop_terms(f, px, prof, t_push, None, weights)
         met["hop_height"] = f.apex
+        met["landing_and_limits"] = J  # the objective less its height reward (pareto() keeps it whole)
         return core.Evaluation(objective=J - w_h * f.apex / 0.01, metrics=met, constraints=cons)
 
     prob = core.Problem(name="hop_height", variables=variables, evaluate=evaluate,
@@ -654,7 +655,11 @@ def pareto(p: Params, objectives=("hop_height", "balance_margin"), weights=None,
     """Points of the front between ``objectives`` by weighted sums, all weights in one vmapped
     optax L-BFGS (each weight vector its own start and state): minimise sum_i w_i J_i(x) / |J_i(x0)|
     (each objective normalised by its value at the start, so that the weights compare like
-    with like). ``weights``: (W, len(objectives)) (default 5 points from (1, 0) to (0, 1));
+    with like) plus, at full weight for every point, the landing and limit terms of any objective
+    that reports them (metric ``landing_and_limits``: ``hop_height``'s objective less its height
+    reward), so that no weighting trades the limits or the landing's start for the other objective
+    (without it the pure balance-margin point left the valid region: a 36.9 m/s push, measured).
+    ``weights``: (W, len(objectives)) (default 5 points from (1, 0) to (0, 1));
     ``variables``: default the profile samples and :data:`HEIGHT_KEYS` within :func:`height_bounds`
     (the model should have ``springs.main_enabled``). Returns a list of (weights, x, metrics)
     with metrics every objective's metrics at x (``hop_height``, ``balance_margin``, ...) and
@@ -673,6 +678,15 @@ def pareto(p: Params, objectives=("hop_height", "balance_margin"), weights=None,
         es = [pr.evaluate(x) for pr in probs]
         return jnp.stack([e.objective for e in es]), [e.metrics for e in es]
 
+    def rest_of(mets, ws):
+        """The landing and limit terms every point keeps whole: each objective's own share already
+        counts them ``w_i`` times, so add them ``1 - w_i`` times (``w_i`` normalised)."""
+        r = 0.0
+        for i, m in enumerate(mets):
+            if "landing_and_limits" in m:
+                r = r + (1.0 - ws[i]) * m["landing_and_limits"] / scale[i]
+        return r
+
     x0 = np.array([v.init for v in variables])
     J0 = np.abs(np.asarray(jax.jit(lambda x: all_eval(x)[0])(jnp.asarray(x0))))
     scale = jnp.asarray(np.maximum(J0, 1e-6))
@@ -681,7 +695,8 @@ def pareto(p: Params, objectives=("hop_height", "balance_margin"), weights=None,
     opt = optax.lbfgs(linesearch=optax.scale_by_backtracking_linesearch(max_backtracking_steps=20))
 
     def f(z, w):
-        return jnp.sum(w * all_eval(to_bounded(variables, z))[0] / scale)
+        J, mets = all_eval(to_bounded(variables, z))
+        return jnp.sum(w * J / scale) + rest_of(mets, w / jnp.sum(w))
 
     def vg(z, w):  # forward mode: few variables through the push
         g, v = jax.jacfwd(lambda z: (lambda o: (o, o))(f(z, w)), has_aux=True)(z)
