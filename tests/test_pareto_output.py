@@ -40,7 +40,7 @@ def test_pareto_writes_front_csv_png_and_one_design_per_point(tmp_path, monkeypa
     monkeypatch.setattr(OH, "pareto", fake_pareto)
     out = tmp_path / "front"
     md = R.run_pareto(prep, out, steps=4, argv=["optimise", "skippy2d", "--pareto", "hop_height,balance_margin"],
-                      log=lambda *a: None)
+                      log=lambda *a: None, verify=False)
     assert seen == {"objectives": ("hop_height", "balance_margin"), "keys": ["kine.p8x", "kine.p9y"], "steps": 4}
     rows = list(csv.DictReader(open(out / "front.csv")))
     assert len(rows) == 3
@@ -110,3 +110,33 @@ def test_pareto_weighted_optima_match_closed_form(monkeypatch):
     ja = [m["objective_quad_a"] for _, _, m in pts]
     jb = [m["objective_quad_b"] for _, _, m in pts]
     assert ja[0] < ja[1] < ja[2] and jb[0] > jb[1] > jb[2]
+
+
+def test_pareto_verifies_every_point_at_full_fidelity(tmp_path, monkeypatch):
+    """With ``verify`` (the CLI's default) each point's design, with its values in place, goes to
+    ``verify_hop`` (stood in for here: the whole 6 s hop compiles for minutes on 2 cores; it is
+    tested in test_optimise_hop), and its result lands per point in metrics.json's ``verified``,
+    front.csv's ``verified_ok`` and the design's header; a point that fails is said so."""
+    prep = R.prepare("models/skippy2d.toml", "balance_margin", vary=["kine.p8x"],
+                     options={"pareto": ("hop_height", "balance_margin")})
+    x0 = prep.variables[0].init
+    pts = [([1.0, 0.0], np.array([x0 + 0.002]), {"objective_hop_height": -0.05, "objective_balance_margin": -0.01}),
+           ([0.0, 1.0], np.array([x0]), {"objective_hop_height": -0.03, "objective_balance_margin": -0.02})]
+    monkeypatch.setattr(OH, "pareto", lambda *a, **k: pts)
+    got = []
+
+    def fake_verify(p, v_target=None, tol=0.01):
+        got.append(float(np.asarray(p.kine.p8x)))
+        return {"ok": len(got) == 2, "apex_measured": 0.1 * len(got)}
+
+    monkeypatch.setattr(OH, "verify_hop", fake_verify)
+    out = tmp_path / "front"
+    R.run_pareto(prep, out, steps=2, argv=["optimise"], log=lambda *a: None)
+    assert got == [x0 + 0.002, x0]
+    doc = json.loads((out / "metrics.json").read_text())
+    assert [v["ok"] for v in doc["verified"]] == [False, True]
+    assert doc["verified"][1]["apex_measured"] == 0.2
+    rows = list(csv.DictReader(open(out / "front.csv")))
+    assert [float(r["verified_ok"]) for r in rows] == [0.0, 1.0]
+    assert "FAILED" in (out / "point_0" / "design.toml").read_text()
+    assert "re-balanced" in (out / "point_1" / "design.toml").read_text()

@@ -891,15 +891,17 @@ def run_optimise(prep: Prepared, out: str | Path, *, optimizer: str = "adam", st
 
 
 def run_pareto(prep: Prepared, out: str | Path, *, steps: int = 15, weights=None,
-               argv: Sequence[str] | None = None, log=print) -> dict:
+               argv: Sequence[str] | None = None, log=print, verify: bool = True) -> dict:
     """``skippy optimise MODEL --pareto A,B``: the front between objectives A and B
     (:func:`skippy_jax.optimise.hop.pareto`: weighted sums, every weight one start of one
     vmapped L-BFGS) over ``prep.variables`` (``--vary``, default the objective's natural ones).
     Writes, through a temporary folder: ``front.csv`` (per point: the weights, both objectives,
     every metric, every varied value), ``front.png`` (B against A), ``point_<k>/design.toml``
-    (complete model files, header with provenance) and ``metrics.json``. The points' designs are
-    not rerun at full fidelity here (``verified``: "not run"; ``skippy simulate
-    DIR/point_<k>/design.toml --command hop`` does it)."""
+    (complete model files, header with provenance) and ``metrics.json``. ``verify``: each point's
+    design rerun at full fidelity (:func:`skippy_jax.optimise.hop.verify_hop`, the whole hop
+    ``skippy simulate DIR/point_<k>/design.toml --command hop`` runs), its metrics under
+    ``verified`` per point (``ok``: landed, re-balanced, within the hip stops) and ``verified_ok``
+    in front.csv; ``verify=False``: ``verified`` is "not run"."""
     import time
 
     import matplotlib
@@ -919,26 +921,42 @@ def run_pareto(prep: Prepared, out: str | Path, *, steps: int = 15, weights=None
     pts = OH.pareto(prep.p, objs, weights=weights, options={k: v for k, v in prep.options.items() if k != "pareto"},
                     variables=list(prep.variables), steps=steps)
     seconds = time.time() - t0
+    checks = []
+    if verify:  # the whole hop of every point (one compile: the designs are traced values)
+        for k, (w, x, m) in enumerate(pts):
+            try:
+                checks.append(_jsonable(OH.verify_hop(with_values(prep.p, prep.variables, jnp.asarray(x)))))
+            except ParamError as e:
+                checks.append({"ok": False, "error": str(e)})
+            log(f"point {k}: full-fidelity hop {'re-balanced' if checks[-1].get('ok') else 'FAILED'}")
+    seconds_verify = time.time() - t0 - seconds
     cmdline = "skippy " + " ".join(argv) if argv is not None else "(python API)"
     now = _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat()
     keys = [v.key for v in prep.variables]
     rows, designs = [], []
     for k, (w, x, m) in enumerate(pts):
         vals = values_dict(prep.variables, x)
+        ver = ("rerun at full fidelity: " + ("re-balanced" if checks[k].get("ok") else "FAILED (see metrics.json)")
+               if verify else "not rerun at full fidelity: skippy simulate <this file> --command hop checks it")
         header = "".join([
             f"# design.toml written by skippy optimise --pareto (skippy-jax {_version()}), {now}\n",
             f"# source model: {prep.source}\n",
             f"# point {k} of the front {objs[0]} / {objs[1]}: weights {w}; objectives "
             + ", ".join(f"{o} {m[f'objective_{o}']:.6g}" for o in objs) + "\n",
             f"# command line: {cmdline}\n",
-            "# not rerun at full fidelity: skippy simulate <this file> --command hop checks it\n\n",
+            f"# {ver}\n\n",
         ])
         text, _ = design_text(prep, x, header)
         designs.append(text)
-        rows.append({"point": k, **{f"weight_{o}": wi for o, wi in zip(objs, w)}, **m, **vals})
+        row = {"point": k, **{f"weight_{o}": wi for o, wi in zip(objs, w)}, **m, **vals}
+        if verify:
+            row["verified_ok"] = bool(checks[k].get("ok"))
+        rows.append(row)
     md = {"pareto": list(objs), "points": _jsonable(rows), "steps": steps, "seconds": seconds,
           "device": device_name(), "varied": keys, "source_model": prep.source, "command_line": cmdline,
-          "verified": "not run"}
+          "verified": checks if verify else "not run"}
+    if verify:
+        md["seconds_verify"] = seconds_verify
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
