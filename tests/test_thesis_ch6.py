@@ -13,6 +13,7 @@ import pytest
 import skippy_jax as sj
 from skippy_jax.signals import commands as cmds
 from skippy_jax.app import dp_run as S
+from skippy_jax.dp import loop
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -108,9 +109,20 @@ def test_fig_6_15_to_6_18_slope(cmd):
 def test_ideal_and_mjx_agree_on_ch6(cmd, p002, radius_sweep):
     """The two plants on the Ch.6 trajectory (r = 0.02, rolling controller): the RMS difference of q2
     is well below (< 10 %) the tracking error itself. Measured 2.1e-3 vs 0.094 rad. The ideal run
-    is the sweep's r = 0.02 element."""
+    is the sweep's r = 0.02 element.
+
+    The MJX run's rolling-contact residual (the foot's distance from the plane less r,
+    ``Trajectory.contact_gap``) stays far inside dp.loop.CONTACT_GAP_TOL (1 mm): measured -22 um
+    at most (the soft contact's compression under the run's loads), bound 10 % of the tolerance;
+    and the divergence test reads it: one instant past the tolerance makes the run diverged (not
+    balanced), one inside it does not (flags: no tolerance)."""
     tri, mi = _element(radius_sweep[0], 1), _element(radius_sweep[1], 1)
     trm, mm, _ = S.run(p002, cmd, plant="mjx", controller="rolling")
     diff = float(np.sqrt(np.mean((np.asarray(trm.y)[:, 1] - np.asarray(tri.y)[:, 1]) ** 2)))
-    assert bool(mm.balanced)
+    assert bool(mm.balanced) and not bool(mm.diverged)
     assert diff < 0.1 * float(mi.rms_error)
+    assert float(np.max(np.abs(np.asarray(trm.contact_gap)))) < 0.1 * loop.CONTACT_GAP_TOL
+    assert float(np.max(np.abs(np.asarray(tri.contact_gap)))) == 0.0  # the ideal plant rolls exactly
+    for gap, div in ((1.5 * loop.CONTACT_GAP_TOL, True), (0.5 * loop.CONTACT_GAP_TOL, False)):
+        m2 = loop.metrics(trm._replace(contact_gap=trm.contact_gap.at[100].set(gap)))
+        assert bool(m2.diverged) is div and bool(m2.balanced) is (not div)

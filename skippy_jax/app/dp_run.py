@@ -191,7 +191,8 @@ _METRIC_DOC = {
     "torque_within_slip": ("bool", "max |joint torque| stayed below actuator.slip_torque (capstan slip)"),
     "voltage_within_battery": ("bool", "the voltage asked never reached actuator.battery"),
     "current_within_limit": ("bool", "the current asked never reached actuator.current_limit"),
-    "diverged": ("bool", "the state went non-finite or a joint rate passed dp.loop.DIVERGED_RATE (1e3 rad/s); "
+    "diverged": ("bool", "the state went non-finite, a joint rate passed dp.loop.DIVERGED_RATE (1e3 rad/s) or the "
+                         "MJX plant's foot left or sank into the plane by dp.loop.CONTACT_GAP_TOL (1 mm); "
                          "the run's non-finite metrics are null"),
     "diverged_elements": ("", "the batch elements (0-based indices) whose run diverged (one run: [0] or [])"),
     "Tc_star": ("s", "Tc* of the leaning filters (control.Tc_star, or Tc at the balanced reference), "

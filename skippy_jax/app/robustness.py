@@ -32,8 +32,10 @@ battery_sag       ohm      battery internal resistance U(0, VALUE): the driver's
 
 Success: a hop lands (touchdown detected), re-balances (``HopMetrics.rebalanced``) and stays
 within limits; a balance is balanced and within limits. Failure modes (counted per group, one
-trial may have several): ``fell``, ``limit_broken``, ``diverged`` (a non-finite state, or
-Skippy's loop-closure residual beyond ``BalanceConfig.residual_limit``), and for hops
+trial may have several): ``fell``, ``limit_broken``, ``diverged`` (a non-finite state; the double
+pendulums: a joint rate past ``dp.loop.DIVERGED_RATE`` or, on the MJX plant, the foot off or into
+the plane by ``dp.loop.CONTACT_GAP_TOL``; Skippy: its loop-closure residual beyond
+``BalanceConfig.residual_limit``), and for hops
 ``no_touchdown`` and ``not_rebalanced``. Limits: the double pendulums' ``within_limits``
 (:func:`skippy_jax.dp.loop.metrics`: capstan slip torque, battery voltage, driver current);
 Skippy: the servo's voltage command outside the push never beyond ``motor.battery``.
@@ -235,9 +237,10 @@ def _dp_element(p: Params, command, plant_kind: str, observer: bool):
         tr = L.closed_loop(plant, tree, pp, pc, contact, qc, dqc, ddqc, motor=L.motor_from_params(pp),
                            options=opts, law=law, substeps=n_sub, control_dt=ctrl_dt, faults=fz)
         m = L.metrics(tr, L.motor_from_params(pp))
-        finite = jnp.all(jnp.isfinite(tr.y)) & jnp.all(jnp.isfinite(tr.yd)) & jnp.all(jnp.isfinite(tr.tau))
-        flags = {"success": m.balanced & m.within_limits, "fell": ~m.balanced & finite,
-                 "limit_broken": ~m.within_limits, "diverged": ~finite}
+        # diverged: non-finite, a joint rate past DIVERGED_RATE or (MJX plant) the contact's residual
+        # past CONTACT_GAP_TOL (dp.loop.metrics); a diverged run is neither "fell" nor a number
+        flags = {"success": m.balanced & m.within_limits, "fell": ~m.balanced & ~m.diverged,
+                 "limit_broken": ~m.within_limits & ~m.diverged, "diverged": m.diverged}
         sizes.update(_model_error_sizes(jnp, F, p, pp))
         vals = {"max_abs_q1": m.max_abs_q1, "rms_error": m.rms_error, "max_abs_voltage": m.max_abs_voltage}
         return flags, sizes, vals

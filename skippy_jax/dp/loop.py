@@ -181,6 +181,7 @@ class Trajectory(NamedTuple):
     cx: jax.Array  # (N,) m, controller's (corrected) CoM x
     D: jax.Array  # (N,) D of eq. 6.23
     lean: jax.Array  # (N,) rad, true angle of the CoM about the contact point from the vertical
+    contact_gap: jax.Array  # (N,) m, the MJX plant's rolling-contact residual (plants.contact_gap; ideal: 0)
 
 
 class Metrics(NamedTuple):
@@ -195,7 +196,7 @@ class Metrics(NamedTuple):
     torque_within_slip: jax.Array  # bool: |joint torque| < actuator.slip_torque (capstan slip)
     voltage_within_battery: jax.Array  # bool: the voltage asked never exceeded actuator.battery
     current_within_limit: jax.Array  # bool: the current asked never exceeded the driver's limit
-    diverged: jax.Array  # bool: the state went non-finite or past DIVERGED_RATE (then balanced, within_limits False)
+    diverged: jax.Array  # bool: the state went non-finite, past DIVERGED_RATE or the contact past CONTACT_GAP_TOL (then balanced, within_limits False)
 
 
 def motor_from_params(p: Params) -> mot.DCMotor:
@@ -436,18 +437,18 @@ def closed_loop(plant: pl.Plant, tree: DPModel, p: Params, ctrl_params: Params, 
         (s, vel, w_est), (taus, vs, cur, idem, vdem) = jax.lax.scan(sub, (c.s, c.vel, c.w_est), None,
                                                                    length=substeps)
         rec = (y, yd, y_c, yd_c, jnp.mean(taus), qdd_c, vs[-1], jnp.max(jnp.abs(vs)), cur[-1],
-               jnp.max(idem), jnp.max(vdem), w_cmd, c.q_o, c.cx_o, out.cx, out.D)
+               jnp.max(idem), jnp.max(vdem), w_cmd, c.q_o, c.cx_o, out.cx, out.D, pl.contact_gap(plant, p, c.s))
         return _Carry(s=s, imu=imu, vel=vel, w_est=w_est, integ=integ, off_obs=off_obs,
                       com_obs=com_obs, q_o=q_o, cx_o=cx_o, flt=fstate), rec
 
     _, rec = jax.lax.scan(jax.checkpoint(period), carry0, u if fz is None else (u, f_xs))
-    (y, yd, y_c, yd_c, tau, qdd, V, Vmax, cur, idem, vdem, w_cmd, q_o, cx_o, cx, D) = rec
+    (y, yd, y_c, yd_c, tau, qdd, V, Vmax, cur, idem, vdem, w_cmd, q_o, cx_o, cx, D, gap) = rec
     t = jnp.arange(qc.shape[0]) * control_dt
     lean = jax.vmap(lambda yk: true_lean(tree, p, yk))(y)
     return Trajectory(t=t, y=y, yd=yd, y_ctrl=y_c, yd_ctrl=yd_c, tau=tau, qdd=qdd, voltage=V,
                            max_abs_voltage=Vmax, current=cur, demand_current=idem,
                       demand_voltage=vdem, w_cmd=w_cmd, q_o=q_o, cx_o=cx_o,
-                           qc=jnp.asarray(qc), u=u, qt=qt, cx=cx, D=D, lean=lean)
+                           qc=jnp.asarray(qc), u=u, qt=qt, cx=cx, D=D, lean=lean, contact_gap=gap)
 
 
 def true_lean(tree: DPModel, p: Params, y) -> jax.Array:
@@ -481,6 +482,13 @@ DIVERGED_RATE = 1e3
 crossbar motor can drive the joint (DCX22L, 10,800 rpm = 1131 rad/s through 12.5:1 = 90 rad/s);
 a run past it has left the physics it models, so it is reported as diverged, never as a number."""
 
+CONTACT_GAP_TOL = 1e-3
+"""m: the MJX plant's rolling-contact residual (:func:`plants.contact_gap`, the foot's distance
+from the plane less its radius) beyond which a run counts as diverged: a foot 1 mm off the plane
+has left the rolling contact that the controller's model (and the ideal plant) assume, and 1 mm
+sunk in is ~250 times the contact's static compression (a few micrometres), a broken contact
+solve. The ideal plant's residual is 0 by construction."""
+
 
 def metrics(tr: Trajectory, motor: mot.DCMotor | None = None, fall_angle: float = 1.0,
             t_from: float = 0.0) -> Metrics:
@@ -498,7 +506,8 @@ def metrics(tr: Trajectory, motor: mot.DCMotor | None = None, fall_angle: float 
     e = jnp.where(sel, tr.y[:, 1] - tr.qt, 0.0)
     finite = (jnp.all(jnp.isfinite(tr.y)) & jnp.all(jnp.isfinite(tr.yd)) & jnp.all(jnp.isfinite(tr.tau))
               & jnp.all(jnp.isfinite(tr.max_abs_voltage)))
-    diverged = ~finite | ~(jnp.max(jnp.abs(jnp.where(jnp.isfinite(tr.yd), tr.yd, 0.0))) < DIVERGED_RATE)
+    diverged = (~finite | ~(jnp.max(jnp.abs(jnp.where(jnp.isfinite(tr.yd), tr.yd, 0.0))) < DIVERGED_RATE)
+                | ~(jnp.max(jnp.abs(tr.contact_gap)) < CONTACT_GAP_TOL))
     e = jnp.where(jnp.isfinite(e), e, 0.0)
     n = jnp.maximum(jnp.sum(sel), 1)
     max_q1 = jnp.max(jnp.abs(jnp.where(jnp.isfinite(tr.y[:, 0]), tr.y[:, 0], jnp.inf)))

@@ -196,6 +196,18 @@ def ideal_observe(tree: DPModel, s: IdealState):
     return s.y, s.yd
 
 
+def contact_gap(plant: "Plant", p: Params, s):
+    """m: the foot's distance from the plane along its normal less the radius (positive: lifted
+    off, negative: sunk in), the MJX plant's residual of the rolling contact the controller's model
+    assumes (:func:`mjx_init` starts it at 0; the default solref's static compression is a few
+    micrometres). The ideal plant (exact rolling) and a pinned machine: 0."""
+    if plant.kind != "mjx" or plant.model.pinned:
+        return jnp.zeros((), jnp.result_type(p.contact.radius))
+    geo = dp_geometry(p)
+    r = jnp.maximum(geo.r, R_MIN)
+    return -jnp.sin(geo.alpha) * s.qpos[0] + jnp.cos(geo.alpha) * s.qpos[1] - r
+
+
 # --------------------------------------------------------------------------------------------
 # Rollouts
 # --------------------------------------------------------------------------------------------
