@@ -144,11 +144,43 @@ class Params(Section):
         if schema and not isinstance(value, jax.Array) and not isinstance(value, jax.core.Tracer):
             v = value.tolist() if isinstance(value, np.ndarray) else value
             if schema[dotted].type == "array" or np.ndim(v) == 0:
-                _check(f"Params.set({self._static.get('source', '')})", dotted, v, schema[dotted])
+                src = f"Params.set({self._static.get('source', '')})"
+                self._check_cross_keys(src, dotted, _check(src, dotted, v, schema[dotted]))
         old = getattr(getattr(self, sec), key)
         if isinstance(old, jax.Array) and not isinstance(value, jax.core.Tracer):
             value = jnp.asarray(value, dtype=old.dtype)
         return self.replace(**{sec: getattr(self, sec).replace(**{key: value})})
+
+    def _check_cross_keys(self, src: str, dotted: str, value):
+        """The model file's cross-key geometry checks (:func:`_check_dp_geometry`,
+        :func:`_check_skippy_geometry`: the circle below joint 2, the rocker/screw triangle over
+        the nut's travel, q10_ref inside it, the profiles within the battery, ...) on this model
+        with ``dotted`` = ``value``: a single key's range cannot see them. Skipped when any other
+        leaf is traced (inside jit/vmap its value is not known here)."""
+        kind = self._static.get("kind")
+        if kind not in ("double_pendulum", "skippy2d"):
+            return
+        values = {}
+        for sname in self.keys():
+            sec = getattr(self, sname)
+            if not isinstance(sec, Section):
+                continue
+            for k in sec.keys():
+                v = getattr(sec, k)
+                if isinstance(v, jax.core.Tracer):
+                    return
+                if isinstance(v, (jax.Array, np.ndarray)):  # float32 leaves as their shortest decimal
+                    a = np.asarray(v)
+                    if a.dtype == np.float32:
+                        a = np.array([float(str(x)) for x in a.ravel()]).reshape(a.shape)
+                    v = a.tolist()
+                values[f"{sname}.{k}"] = v
+        values[dotted] = value
+        schema = SCHEMAS[kind]
+        try:
+            (_check_dp_geometry if kind == "double_pendulum" else _check_skippy_geometry)(src, values, schema)
+        except ParamError as e:  # name the key that was set: the message may be about its partner
+            raise ParamError(f"{src}: with {dotted} = {value!r}: {str(e).removeprefix(src + ': ')}") from None
 
     def __repr__(self):
         return f"Params(machine={self._static.get('machine')!r}, kind={self._static.get('kind')!r})"

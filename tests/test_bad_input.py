@@ -276,6 +276,13 @@ def _api_cases():
         ("Params.set: NaN", lambda: p.set("contact.slope", float("nan")), ["contact.slope", "nan", "rad", "not finite"]),
         ("Params.set: wrong type", lambda: p.set("contact.radius", "big"), ["contact.radius", "'big'", "wrong type"]),
         ("Params.set: no section", lambda: p.set("radius", 0.1), ["'radius'", "dotted key"]),
+        # cross-key geometry (each key in its own range, the combination impossible)
+        ("Params.set: hip stop past q10_ref", lambda: sj.load(SK).set("kine.q10_min", 0.09),
+         ["kine.q10_min = 0.09", "hop.q10_ref = 0.048", " m", "> 0.09"]),
+        ("Params.set: battery below the profile", lambda: sj.load(SK).set("motor.battery", 5.0),
+         ["motor.battery = 5.0", "hop.profile[0]", " V", ">= -5 and <= 5"]),
+        ("Params.set: circle above joint 2", lambda: p.set("contact.radius", 0.3),
+         ["contact.radius = 0.3", " m", "<= 0.28", "joint 2 would lie below"]),
         ("commands: unknown name", lambda: cmds.get_command("ch9", 1e-3), ["'ch9'", "ch4"]),
         ("commands: bad dt", lambda: cmds.ch5(0.0), ["dt", "0.0", " s", "> 0"]),
         ("commands: bad rise", lambda: cmds.smooth_step(1e-3, rise=0.0), ["rise", "0.0", " s", "> 0"]),
@@ -290,6 +297,8 @@ def _api_cases():
 
 API_IDS = ["load: unknown override", "load: override out of range", "load: NaN override", "Params.set: unknown key",
            "Params.set: out of range", "Params.set: NaN", "Params.set: wrong type", "Params.set: no section",
+           "Params.set: hip stop past q10_ref", "Params.set: battery below the profile",
+           "Params.set: circle above joint 2",
            "commands: unknown name", "commands: bad dt", "commands: bad rise", "commands: CSV dt",
            "dp run: unknown actuation", "dp run: latency out of range", "skippy run: balance duration"]
 
