@@ -347,6 +347,12 @@ _SKIPPY = {
     "hop.yield_gain_main_springs": Spec("(m/s)/rad", lo=0.0, hi=5.0, doc="the same with the main springs"),
     "hop.yield_damping_main_springs": Spec("(m/s)/(rad/s)", lo=0.0, hi=0.5,
                                            doc="the same with the main springs"),
+    "hop.flight_gain": Spec("1/s", lo=0.0, hi=500.0,
+                            doc="flight: nut speed per m of the CoM's offset from the toe beyond flight_cx "
+                                "(0: the servo off in flight, the thesis's), rigid links"),
+    "hop.flight_cx": Spec("m", lo=-0.1, hi=0.1, doc="flight: the CoM's aimed offset from the toe, rigid links"),
+    "hop.flight_gain_main_springs": Spec("1/s", lo=0.0, hi=500.0, doc="the same with the main springs"),
+    "hop.flight_cx_main_springs": Spec("m", lo=-0.1, hi=0.1, doc="the same with the main springs"),
     "hop.t_total": Spec("s", lo=1.0, hi=30.0, doc="the whole hop run"),
     "hop.q10_ref": _any("m", "leg-angle command of the Sec. 7.4 experiment (within the nut's travel)"),
     "hop.observer_delay": Spec("s", lo=0.0, hi=2.0,

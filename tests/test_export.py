@@ -199,6 +199,16 @@ def test_golden_hop_phases_follow_the_schedule(trees):
     assert np.all(phase[k_on:] == 3) and np.flatnonzero(restart).tolist() == [k_on]
     assert set(phase[k_td:k_on]) == {2, 4}  # the bounce: off while flying, landing otherwise
     assert c["SKIPPY_CTRL_HOP_K_BALANCE"] == k_b and c["SKIPPY_CTRL_HOP_K_PUSH_END"] == k_e
+    # the foot placement (the shipped rigid hop has it on): from the first period whose previous
+    # period's toe rose above the lift height (phase_after_period marks the flight at a period's
+    # end) to the first touchdown, and only then, the servo tracks -FLIGHT_GAIN (cx - FLIGHT_CX) on the scripted cx input (column 14);
+    # float32 inputs, so 1e-6 m/s (the C test's tolerance)
+    placing, nut, cx, servo = d[:, 15], d[:, 12], d[:, 14], d[:, 9]
+    assert c["SKIPPY_CTRL_HOP_FLIGHT_GAIN"] > 0
+    assert np.flatnonzero(placing).tolist() == list(range(lifted, k_td))
+    want = -c["SKIPPY_CTRL_HOP_FLIGHT_GAIN"] * (cx - c["SKIPPY_CTRL_HOP_FLIGHT_CX"])
+    np.testing.assert_allclose(nut[placing == 1], want[placing == 1], atol=1e-6)
+    assert np.all(servo[placing == 1] == 1)
 
 
 BAD_MODELS = {

@@ -368,6 +368,9 @@ def design_constants(p) -> tuple[list[Constant], SimpleNamespace]:
         add("HOP_N_OFF", n_off, "periods", src_h, "timed re-engagement: periods after the push's end (t_off)")
         add("HOP_YIELD_GAIN", cfg.yield_gain, "(m/s)/rad", src_h, "landing nut speed per rad of ankle deflection")
         add("HOP_YIELD_DAMPING", cfg.yield_damping, "(m/s)/(rad/s)", src_h, "landing nut speed per ankle rate")
+        add("HOP_FLIGHT_GAIN", cfg.flight_gain, "1/s", src_h,
+            "flight: nut speed per m of the CoM's offset from the toe beyond HOP_FLIGHT_CX (0: off)")
+        add("HOP_FLIGHT_CX", cfg.flight_cx, "m", src_h, "flight: the CoM's aimed offset from the toe")
         add("HOP_LIFT_HEIGHT", cfg.lift_height, "m", src_h, "toe above this after the push began: flying")
         add("HOP_TOUCH_HEIGHT", cfg.touch_height, "m", src_h, "toe below this after a flight: touchdown")
         add("HOP_T_RETURN", cfg.t_return, "s", src_h, "time constant of the q10 command's return to q10_ref")
@@ -491,14 +494,16 @@ def _golden_hop_voltage(p, ctx):
     return ["t", "V"], np.column_stack([s, v])
 
 
-def hop_phase_reference(cfg, q_ref, a1, a2, toe_z, toe_z_max, q5, q5d, q10_hip, u_cmd):
+def hop_phase_reference(cfg, q_ref, a1, a2, toe_z, toe_z_max, q5, q5d, q10_hip, u_cmd, cx=None):
     """The hop's phase machine as :func:`skippy_jax.skippy.hop.skippy_loop` runs it
     (:func:`~skippy_jax.skippy.hop.phase_step` then :func:`~skippy_jax.skippy.hop.phase_after_period`
     each control period, the loop's own functions, jitted in one ``lax.scan``), one row per
     control period k, on given measured signals (arrays (N,)): ``toe_z`` the toe height at the
     period's start and ``toe_z_max`` its highest point over the period, the ankle angle and rate,
-    the hip's q10, the command. Returns a dict of numpy arrays: phase, active, restart, servo_on,
-    landing, u (m), nut_speed (m/s, 0 outside the landing phase), push_time (s)."""
+    the hip's q10, the command, ``cx`` the balance law's CoM offset from the toe of the previous
+    period (default 0). Returns a dict of numpy arrays: phase, active, restart, servo_on, landing,
+    placing, u (m), nut_speed (m/s, 0 outside the landing phase and the foot placement),
+    push_time (s)."""
     import jax
     import jax.numpy as jnp
 
@@ -508,8 +513,10 @@ def hop_phase_reference(cfg, q_ref, a1, a2, toe_z, toe_z_max, q5, q5d, q10_hip, 
         raise ValueError("hop_phase_reference follows reengage = 'touchdown' (the CLI's default)")
     h = cfg.balance.control_dt
     f64 = lambda x: jnp.asarray(np.asarray(x, float), jnp.float64)  # noqa: E731
-    xs = tuple(map(f64, (np.arange(len(toe_z)) * h, toe_z, toe_z_max, q5, q5d, q10_hip, u_cmd)))
+    cx = np.zeros(len(toe_z)) if cx is None else cx
+    xs = tuple(map(f64, (np.arange(len(toe_z)) * h, toe_z, toe_z_max, q5, q5d, q10_hip, u_cmd, cx)))
     ky, kd, qr = f64(cfg.yield_gain), f64(cfg.yield_damping), f64(q_ref)
+    kf, cxf = f64(cfg.flight_gain), f64(cfg.flight_cx)
 
     @jax.jit
     def run(xs):
@@ -517,18 +524,18 @@ def hop_phase_reference(cfg, q_ref, a1, a2, toe_z, toe_z_max, q5, q5d, q10_hip, 
         ps0 = H.PhaseState(flying=f, on=f, t_on=z, q_on=qr, landed=f, t_td=z, q5_s=xs[3][0])
 
         def period(ps, x):
-            t, tz, tmax, a, ad, q10, uk = x
-            ps, out = H.phase_step(cfg, ps, t, tz, a, ad, q10, uk, qr, a1, a2, ky, kd)
+            t, tz, tmax, a, ad, q10, uk, c = x
+            ps, out = H.phase_step(cfg, ps, t, tz, a, ad, q10, uk, qr, a1, a2, ky, kd, c, kf, cxf)
             return H.phase_after_period(cfg, ps, out, tmax), out
 
         return jax.lax.scan(period, ps0, xs)[1]
 
     out = run(xs)
-    land = np.asarray(out.land)
+    land, placing = np.asarray(out.land), np.asarray(out.placing)
     return {"phase": np.asarray(out.phase, float), "active": np.asarray(out.active, float),
             "restart": np.asarray(out.start, float), "servo_on": np.asarray(out.servo_on, float),
-            "landing": land.astype(float), "u": np.asarray(out.u),
-            "nut_speed": np.where(land, np.asarray(out.nut_speed), 0.0),
+            "landing": land.astype(float), "placing": placing.astype(float), "u": np.asarray(out.u),
+            "nut_speed": np.where(land | placing, np.asarray(out.nut_speed), 0.0),
             "push_time": np.asarray(xs[0]) - cfg.t_balance}
 
 
@@ -557,16 +564,17 @@ def _hop_inputs(ctx, q_ref):
     q5d = np.gradient(q5, h)
     q10 = 0.048 + 0.02 * np.sin(2 * np.pi * 0.7 * t)
     u = np.full(N, q_ref)
-    return [_f32(a) for a in (toe_z, toe_max, toe_max_prev, q5, q5d, q10, u)]
+    cx = -0.01 + 0.03 * np.sin(2 * np.pi * 3.0 * t)  # m: the law's CoM offset (the flight's input)
+    return [_f32(a) for a in (toe_z, toe_max, toe_max_prev, q5, q5d, q10, u, cx)]
 
 
 def _golden_hop_phase(p, ctx):
     q_ref = float(_f32(_num(p.hop.q10_ref)))  # the firmware's float32 q10_ref
-    toe_z, toe_max, toe_max_prev, q5, q5d, q10, u = _hop_inputs(ctx, q_ref)
-    r = hop_phase_reference(ctx.cfg, q_ref, ctx.a1, ctx.a2, toe_z, toe_max, q5, q5d, q10, u)
+    toe_z, toe_max, toe_max_prev, q5, q5d, q10, u, cx = _hop_inputs(ctx, q_ref)
+    r = hop_phase_reference(ctx.cfg, q_ref, ctx.a1, ctx.a2, toe_z, toe_max, q5, q5d, q10, u, cx)
     cols = ["toe_z", "toe_z_max_prev", "q5", "q5d", "q10_hip", "u_cmd", "phase", "active", "restart",
-            "servo_on", "landing", "u", "nut_speed", "push_time"]
-    data = np.column_stack([toe_z, toe_max_prev, q5, q5d, q10, u] + [r[k] for k in cols[6:]])
+            "servo_on", "landing", "u", "nut_speed", "push_time", "cx", "placing"]
+    data = np.column_stack([toe_z, toe_max_prev, q5, q5d, q10, u] + [r[k] for k in cols[6:14]] + [cx, r["placing"]])
     return cols, data
 
 

@@ -210,6 +210,22 @@ def skippy_motor(p: Params) -> M.DCMotor:
                      gear=M.screw_gear(m.lead), efficiency=m.efficiency)
 
 
+FLIGHT_VOLTAGE_MARGIN = 0.9
+"""The foot placement's speed command keeps the servo's voltage within this share of the battery at
+the period's start (:func:`servo_speed_bound`; the nut's speed changes over the period's plant
+steps, the margin leaves room for it)."""
+
+
+def servo_speed_bound(p: Params, w_meas, share: float = FLIGHT_VOLTAGE_MARGIN):
+    """(lo, hi) rad/s: the motor-speed commands for which the velocity servo's voltage
+    V = Kp (w_cmd - w_meas) + ke w_cmd (:func:`skippy_jax.physics.motor.velocity_servo`) stays within
+    +-``share`` x ``motor.battery`` at the measured motor speed ``w_meas`` (rad/s):
+    w_cmd = (+-share V_b + Kp w_meas) / (Kp + ke)."""
+    kp, ke = M.servo_gain(p.actuator), p.motor.kt
+    b = share * p.motor.battery
+    return (-b + kp * w_meas) / (kp + ke), (b + kp * w_meas) / (kp + ke)
+
+
 def servo_stiffness(p: Params) -> jax.Array:
     """k_s (N/(m/s)): nut force per nut-velocity error of the velocity servo driving the DC motor,
     eta kt G^2 (Kp + ke) / R (unsaturated; 6113 N/(m/s) nominal)."""

@@ -121,6 +121,7 @@ DEFAULT_YIELD_GAIN = _HOP["yield_gain"]  # (m/s)/rad, rigid links (hop.yield_gai
 DEFAULT_YIELD_DAMPING = _HOP["yield_damping"]  # (m/s)/(rad/s), rigid links (hop.yield_damping)
 # model keys checked by HopConfig (their unit and range: skippy_jax.params' schema)
 _RANGED = {"t_push": "hop.t_push", "t_off": "hop.t_off", "t_land": "hop.t_land",
+           "flight_gain": "hop.flight_gain", "flight_cx": "hop.flight_cx",
            "yield_gain": "hop.yield_gain", "yield_damping": "hop.yield_damping", "t_total": "hop.t_total"}
 
 
@@ -143,6 +144,10 @@ class HopConfig:
       ``reengage = "time"``).
     lift_height, touch_height: the toe-height thresholds of the touchdown test.
     t_return: time constant of the q10 command's return to q_ref after re-engagement.
+    flight_gain (1/s), flight_cx (m): foot placement in the first flight (from the lift-off to the
+      touchdown): the servo commands the nut speed -flight_gain (cx - flight_cx), cx the balance
+      law's CoM offset from the toe of the previous period; 0 gain: the servo off (0 V) in flight,
+      the thesis's. :func:`skippy_loop` takes them traced too (``flight``).
     t_measure: after the push's end, when ``v_takeoff`` is read.
     t_total: the whole run.
     settle_cx, settle_q10: the end-of-run tolerances of ``rebalanced``; fall_height: the CoM below
@@ -166,6 +171,8 @@ class HopConfig:
     lift_height: float = 2e-3
     touch_height: float = 2e-4
     t_return: float = 0.5
+    flight_gain: float = 0.0
+    flight_cx: float = 0.0
     t_measure: float = 0.0
     t_total: float = _HOP["t_total"]
     settle_cx: float = 5e-3
@@ -219,7 +226,8 @@ class HopConfig:
         sfx = "_main_springs" if bool(p.springs.main_enabled) else ""
         d = dict(t_push=round(_num(hp.t_push), 6), t_off=round(_num(hp.t_off), 6),
                  t_total=round(_num(hp.t_total), 6), t_land=round(_num(hp.get("t_land" + sfx)), 6),
-                 yield_gain=_num(hp.get("yield_gain" + sfx)), yield_damping=_num(hp.get("yield_damping" + sfx)))
+                 yield_gain=_num(hp.get("yield_gain" + sfx)), yield_damping=_num(hp.get("yield_damping" + sfx)),
+                 flight_gain=_num(hp.get("flight_gain" + sfx)), flight_cx=_num(hp.get("flight_cx" + sfx)))
         d.update({k: v for k, v in kw.items() if v is not None})
         if kw.get("landing") is None:
             d["landing"] = "yield" if d.get("reengage", "touchdown") == "touchdown" else "none"
@@ -299,6 +307,7 @@ class _Carry(NamedTuple):
     ctrl: SC.ControllerState
     phase: "PhaseState"
     fstate: object = None  # signals.faults.FaultState (None: no faults)
+    cx: jax.Array = 0.0  # m: the balance law's CoM offset from the toe, last period (foot placement)
 
 
 def _u_return(q_ref, q_on, s, T, a1, a2):
@@ -330,17 +339,21 @@ class PhaseOut(NamedTuple):
     land: jax.Array  # bool: the landing phase's yield drives the servo
     servo_on: jax.Array  # bool: the servo tracks a commanded motor speed (active or land)
     u: jax.Array  # m: the controller's q10 input (the command, or the return after re-engagement)
-    nut_speed: jax.Array  # m/s: the landing's yield command (the servo's nut speed while ``land``)
+    nut_speed: jax.Array  # m/s: the servo's nut-speed command while ``land`` (the yield) or ``placing``
+    placing: jax.Array = False  # bool: the first flight's foot placement drives the servo (``nut_speed``)
 
 
 def phase_step(config: HopConfig, ps: PhaseState, t, toe_z, q5, q5d, q10_hip, u_k, q_ref, a1, a2,
-               yield_gain, yield_damping) -> tuple[PhaseState, PhaseOut]:
+               yield_gain, yield_damping, cx=0.0, flight_gain=None, flight_cx=None) -> tuple[PhaseState, PhaseOut]:
     """One control period of the hop's phase machine on the signals the robot measures at the
     period's start (time ``t`` s, toe height ``toe_z`` m, ankle ``q5`` rad and ``q5d`` rad/s, the
     hip's ``q10_hip`` m, the command ``u_k`` m): the schedule of ``config`` (balance until
     ``t_balance``, the push for ``t_push``, then the flight), the touchdown that ends a flight,
     the landing phase, the re-engagement (``reengage``) and the command's return to ``q_ref``
-    (``a1``, ``a2`` the acausal filter's gains, 4.19). :func:`skippy_loop` runs it every period,
+    (``a1``, ``a2`` the acausal filter's gains, 4.19), and the foot placement of the first flight
+    on ``cx`` (m, the balance law's CoM offset from the toe, the previous period's) with
+    ``flight_gain`` (1/s) and ``flight_cx`` (m) (default ``config``'s; traced allowed).
+    :func:`skippy_loop` runs it every period,
     then :func:`phase_after_period` with the period's highest toe; ``skippy export`` writes its
     outputs as the golden vectors of the firmware's ``skippy_hop_step``. Pure, traced."""
     if config.push:
@@ -379,9 +392,15 @@ def phase_step(config: HopConfig, ps: PhaseState, t, toe_z, q5, q5d, q10_hip, u_
     else:
         land = jnp.zeros((), bool)
         nut_speed = jnp.zeros_like(q5)
+    # foot placement: from the lift-off to the first touchdown the servo moves the hip so that
+    # the CoM's offset from the toe goes to flight_cx (a proportional nut-speed command)
+    kf = config.flight_gain if flight_gain is None else flight_gain
+    cxf = config.flight_cx if flight_cx is None else flight_cx
+    placing = after_push & flying & ~landed & ~on & (jnp.asarray(kf) > 0)
+    nut_speed = jnp.where(placing, -kf * (cx - cxf), nut_speed)
     phase = jnp.where(before, 0, jnp.where(pushing, 1, jnp.where(on, 3, jnp.where(land, 4, 2))))
     out = PhaseOut(phase=phase, before=before, pushing=pushing, active=active, start=start, land=land,
-                   servo_on=active | land, u=u, nut_speed=nut_speed)
+                   servo_on=active | land | placing, u=u, nut_speed=nut_speed, placing=placing)
     return PhaseState(flying=flying, on=on, t_on=t_on, q_on=q_on, landed=landed, t_td=t_td, q5_s=q5_s), out
 
 
@@ -394,7 +413,8 @@ def phase_after_period(config: HopConfig, ps: PhaseState, out: PhaseOut, toe_z_m
 def skippy_loop(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *, u=None,
                 q_ref=SC.REFERENCE_Q10, cx_offset=0.0, d0: mjx.Data | None = None,
                 config: HopConfig = HopConfig(), yield_gain=None, yield_damping=None,
-                faults: FL.Faults | None = None, p_ctrl: Params | None = None, ref=None):
+                faults: FL.Faults | None = None, p_ctrl: Params | None = None, ref=None,
+                flight=None):
     """The Skippy closed loop: one ``lax.scan`` over 1 kHz control periods, each ``config.balance.
     substeps`` plant steps, on the phase schedule of ``config`` (the hop of the module doc, or with
     ``config.push = False`` balance throughout: :meth:`HopConfig.balance_schedule`).
@@ -416,6 +436,9 @@ def skippy_loop(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
     equilibrium's Newton solve out of this program: about half of its code). Returns
     (:class:`HopTrajectory`, the reference state at ``q_ref``). Jit with ``plant`` and ``config``
     static.
+
+    ``flight``: (flight_gain 1/s, flight_cx m), traced, the first flight's foot placement
+    (default ``config``'s; :class:`HopConfig`).
 
     ``faults`` (:class:`skippy_jax.signals.faults.Faults`, traced; default None: none): the
     sensor faults of thesis Ch. 3 on what the controller and the phase machine see
@@ -448,9 +471,11 @@ def skippy_loop(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
     z = jnp.zeros((), dtype)
     ky = jnp.asarray(config.yield_gain if yield_gain is None else yield_gain, dtype)
     kd = jnp.asarray(config.yield_damping if yield_damping is None else yield_damping, dtype)
+    kf, cxf = (config.flight_gain, config.flight_cx) if flight is None else flight
+    kf, cxf = jnp.asarray(kf, dtype), jnp.asarray(cxf, dtype)
     G = M.screw_gear(p.motor.lead)
     c0 = _Carry(d=d0, ctrl=s0, phase=PhaseState(flying=f, on=f, t_on=z, q_on=q_ref, landed=f, t_td=z,
-                                                 q5_s=SC.measure(plant, p, d0).q5))
+                                                 q5_s=SC.measure(plant, p, d0).q5), cx=z)
     sub_t = jnp.arange(n_sub) * dt
     xs = (jnp.arange(N), u)
     if faults is not None:
@@ -475,7 +500,7 @@ def skippy_loop(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
             seen, fstate = FL.skippy_sensor_faults(faults, c.fstate, meas, xs[2], t, vc, growing, h,
                                                    pc_.motor.lead)
         ps, ph = phase_step(config, c.phase, t, meas.toe_z, seen.q5, seen.q5d, seen.q10_hip, u_k, q_ref,
-                            a1, a2, ky, kd)
+                            a1, a2, ky, kd, c.cx, kf, cxf)
         s, st = ctrl.update(c.ctrl, pc_, seen, ph.u, cx_offset, active=ph.active, restart=ph.start, mx=mxc)
         if config.push:
             v_ff = profile_voltage(profile, t_p, t + sub_t - t_b).astype(dtype)
@@ -483,7 +508,10 @@ def skippy_loop(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
             v_ff = jnp.zeros((n_sub,), dtype)
         if faults is None:
             cm, vc = SC.plant_com(plant, p, c.d.qpos, c.d.qvel)
-        w_cmd = jnp.where(ph.land, G * ph.nut_speed, st.w_cmd) if config.landing == "yield" else st.w_cmd
+        # the foot placement's command, bounded so that the servo's voltage stays inside the battery
+        lo, hi = SC.servo_speed_bound(p, G * seen.nutd)
+        w_place = jnp.clip(G * ph.nut_speed, lo, hi)
+        w_cmd = jnp.where(ph.placing, w_place, jnp.where(ph.land, G * ph.nut_speed, st.w_cmd))
         d, (vmean, vmax, rmax, zmax, imax) = SC.motor_substeps(plant, p, c.d, w_cmd, ph.servo_on, v_ff, n_sub,
                                                                    faults=faults)
         ps = phase_after_period(config, ps, ph, zmax)
@@ -491,7 +519,7 @@ def skippy_loop(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
                             toe_z=zmax, q4=meas.q4, q5=meas.q5, q10=meas.q10_hip, u=ph.u, voltage=vmean,
                             voltage_cmd=vmax, residual=rmax, cxo=st.cxo, cx_ctrl=st.out.cx, qdd=st.out.qdd,
                             force=st.out.force, D=st.out.D, Tc=st.out.Tc, current=imax)
-        return _Carry(d=d, ctrl=s, phase=ps, fstate=fstate), row
+        return _Carry(d=d, ctrl=s, phase=ps, fstate=fstate, cx=st.out.cx.astype(dtype)), row
 
     _, tr = jax.lax.scan(period, c0, xs)
     return tr, ref
@@ -500,14 +528,14 @@ def skippy_loop(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
 def hop_rollout(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *, u=None,
                 q_ref=SC.REFERENCE_Q10, cx_offset=0.0, d0: mjx.Data | None = None,
                 config: HopConfig = HopConfig(), yield_gain=None, yield_damping=None,
-                faults: FL.Faults | None = None, p_ctrl: Params | None = None, ref=None):
+                faults: FL.Faults | None = None, p_ctrl: Params | None = None, ref=None, flight=None):
     """The whole hop (balance, push, flight, landing, balance): :func:`skippy_loop` on the
     schedule of ``config`` and :func:`hop_metrics`.
 
     ``profile`` (K,) V (traced, the design variable); ``u`` (N,) m the q10 command per control
     period until the re-engagement (default: the constant ``q_ref``); ``q_ref`` (m) the leg-angle
-    command; ``cx_offset`` (m) the CoM-estimate offset; ``ref``, ``faults``, ``p_ctrl``: as
-    :func:`skippy_loop`'s. Returns (:class:`HopTrajectory`,
+    command; ``cx_offset`` (m) the CoM-estimate offset; ``ref``, ``faults``, ``p_ctrl``, ``flight``
+    ((flight_gain, flight_cx), traced; default ``config``'s): as :func:`skippy_loop`'s. Returns (:class:`HopTrajectory`,
     :class:`HopMetrics`). Jit with ``plant`` and ``config`` static (``config.push`` True: the
     metrics read the push; the balance schedule is :func:`skippy.control.balance_rollout`'s).
     """
@@ -516,7 +544,7 @@ def hop_rollout(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
                          "skippy.control.balance_rollout")
     tr, _ = skippy_loop(plant, mx_tree, p, profile, u=u, q_ref=q_ref, cx_offset=cx_offset, d0=d0,
                         config=config, yield_gain=yield_gain, yield_damping=yield_damping,
-                        faults=faults, p_ctrl=p_ctrl, ref=ref)
+                        faults=faults, p_ctrl=p_ctrl, ref=ref, flight=flight)
     dtype = tr.q4.dtype
     return tr, hop_metrics(tr, p, jnp.asarray(q_ref, dtype), config)
 

@@ -50,7 +50,7 @@ int skippy_hop_step(skippy_hop_state_t *s, const skippy_hop_in_t *in, skippy_hop
     const int before = k < SKIPPY_CTRL_HOP_K_BALANCE;
     const int pushing = !before && k < SKIPPY_CTRL_HOP_K_PUSH_END;
     const int after = k >= SKIPPY_CTRL_HOP_K_PUSH_END;
-    int on, start, land = 0;
+    int on, start, land = 0, placing = 0;
 
     /* the end of the previous period: a lift-off once the push has begun */
     if (s->started_prev && in->toe_z_max_prev > SKIPPY_CTRL_HOP_LIFT_HEIGHT) {
@@ -82,15 +82,20 @@ int skippy_hop_step(skippy_hop_state_t *s, const skippy_hop_in_t *in, skippy_hop
     }
 #if !SKIPPY_HOP_REENGAGE_TIME
     land = after && s->landed && !s->flying && !on;
+    /* foot placement in the first flight: the servo moves the hip so that the CoM's offset from
+     * the toe goes to SKIPPY_CTRL_HOP_FLIGHT_CX (off when SKIPPY_CTRL_HOP_FLIGHT_GAIN is 0) */
+    placing = after && s->flying && !s->landed && !on && SKIPPY_CTRL_HOP_FLIGHT_GAIN > 0.0f;
 #endif
     out->controller_active = before || on;
     out->controller_restart = start;
     out->landing = land;
-    out->servo_on = out->controller_active || land;
+    out->placing = placing;
+    out->servo_on = out->controller_active || land || placing;
     /* 4.19's input for q_c(s) = q_ref + (q_on - q_ref) exp(-s/t_return), lambda2 = lambda3 */
     out->u = on ? SKIPPY_HOP_Q10_REF + s->e_return * SKIPPY_CTRL_HOP_RETURN_GAIN : in->u_cmd;
     out->nut_speed = land ? -SKIPPY_CTRL_HOP_YIELD_GAIN * (in->q5 - s->q5_s)
                                 - SKIPPY_CTRL_HOP_YIELD_DAMPING * in->q5d
+                     : placing ? -SKIPPY_CTRL_HOP_FLIGHT_GAIN * (in->cx - SKIPPY_CTRL_HOP_FLIGHT_CX)
                           : 0.0f;
     out->push_time = (float)(k - SKIPPY_CTRL_HOP_K_BALANCE) * SKIPPY_SIM_CONTROL_DT;
     out->phase = before ? SKIPPY_PHASE_BALANCE

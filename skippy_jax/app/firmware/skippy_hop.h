@@ -6,9 +6,9 @@
  *     the K samples spread uniformly over [0, SKIPPY_HOP_T_PUSH], joined by straight lines, 0 V
  *     outside the push. Call it at every servo tick.
  *   - skippy_hop_step: the hop's phase machine of skippy_jax.skippy.hop.skippy_loop (balance,
- *     push, off/flight, landing, re-balance), one call per balance-controller period, on the
- *     signals the robot measures. It says what runs this period: the balance controller (and
- *     whether to restart it bumplessly), the servo, the landing's nut-speed command, the q10
+ *     push, off/flight with the foot placement, landing, re-balance), one call per balance-controller
+ *     period, on the signals the robot measures. It says what runs this period: the balance controller
+ *     (and whether to restart it bumplessly), the servo, the landing's or the flight's nut-speed command, the q10
  *     input u of the balance law, and the time into the push for the voltage profile.
  * Re-engagement on the detected touchdown followed by the landing phase (the default of
  * `skippy simulate skippy2d --command hop`); compile with -DSKIPPY_HOP_REENGAGE_TIME=1 for the
@@ -54,6 +54,8 @@ typedef struct {
     float q5d;            /* rad/s: ankle rate */
     float q10_hip;        /* m: q10 from the hip's encoder through the 4-bar */
     float u_cmd;          /* m: the q10 command while balancing (normally SKIPPY_HOP_Q10_REF) */
+    float cx;             /* m: the balance law's CoM offset from the toe, from the previous period
+                             (evaluate the law's kinematics in flight too): the foot placement's input */
 } skippy_hop_in_t;
 
 typedef struct {
@@ -62,8 +64,13 @@ typedef struct {
     int controller_restart; /* re-engaging now: restart the integrator bumplessly */
     int servo_on;           /* the velocity servo drives the motor (else the push voltage / 0 V) */
     int landing;            /* the landing phase: the servo tracks nut_speed */
+    int placing;            /* the first flight's foot placement: the servo tracks nut_speed, its motor
+                               speed command clipped so that the servo's voltage stays within
+                               0.9 x SKIPPY_MOTOR_BATTERY at the measured motor speed w:
+                               (+-0.9 V_b + Kp w) / (Kp + ke) (skippy.control.servo_speed_bound) */
     float u;                /* m: the balance law's q10 input (4.19) */
-    float nut_speed;        /* m/s: the landing's nut-speed command (x SKIPPY_CTRL_GEAR: motor rad/s) */
+    float nut_speed;        /* m/s: the landing's or the foot placement's nut-speed command
+                               (x SKIPPY_CTRL_GEAR: motor rad/s) */
     float push_time;        /* s: time into the push at the period's start (skippy_hop_voltage at
                                push_time + i SKIPPY_SIM_SERVO_DT for servo tick i) */
 } skippy_hop_out_t;

@@ -326,7 +326,7 @@ static int test_hop_phase(void)
     check_init(&kn, "hop_phase nut_speed");
     check_init(&kt, "hop_phase push_time");
     /* toe_z, toe_z_max_prev, q5, q5d, q10_hip, u_cmd | phase, active, restart, servo_on, landing,
-     * u, nut_speed, push_time */
+     * u, nut_speed, push_time | cx (input) | placing */
     while (csv_row(&c, v)) {
         in.toe_z = (float)v[0];
         in.toe_z_max_prev = (float)v[1];
@@ -334,6 +334,7 @@ static int test_hop_phase(void)
         in.q5d = (float)v[3];
         in.q10_hip = (float)v[4];
         in.u_cmd = (float)v[5];
+        in.cx = (float)v[14];
         if (first) {
             skippy_hop_init(&s, in.q5);
             first = 0;
@@ -347,6 +348,7 @@ static int test_hop_phase(void)
         check(&ku, out.u, v[11], HOP_U_ATOL, 0.0);
         check(&kn, out.nut_speed, v[12], HOP_NUT_ATOL, 0.0);
         check(&kt, out.push_time, v[13], HOP_T_ATOL, 0.0);
+        check(&kf, out.placing, v[15], 0.0, 0.0);
     }
     fclose(c.f);
     return report(&kp) | report(&kf) | report(&ku) | report(&kn) | report(&kt);
