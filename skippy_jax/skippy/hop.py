@@ -171,8 +171,8 @@ class HopConfig:
     lift_height: float = 2e-3
     touch_height: float = 2e-4
     t_return: float = 0.5
-    flight_gain: float = 0.0
-    flight_cx: float = 0.0
+    flight_gain: float = _HOP["flight_gain"]
+    flight_cx: float = _HOP["flight_cx"]
     t_measure: float = 0.0
     t_total: float = _HOP["t_total"]
     settle_cx: float = 5e-3
