@@ -38,7 +38,8 @@ the plane by ``dp.loop.CONTACT_GAP_TOL``; Skippy: its loop-closure residual beyo
 ``BalanceConfig.residual_limit``), and for hops
 ``no_touchdown`` and ``not_rebalanced``. Limits: the double pendulums' ``within_limits``
 (:func:`skippy_jax.dp.loop.metrics`: capstan slip torque, battery voltage, driver current);
-Skippy: the servo's voltage command outside the push never beyond ``motor.battery``.
+Skippy: the servo's voltage command outside the push never beyond ``motor.battery``; for hops also
+the motor current below ``motor.current_limit`` and q10 within the hip's stops (``HopMetrics``).
 
 Outputs: ``metrics.json`` (``success_rate``, ``ci95`` (Wilson), ``n``, ``failures`` per group,
 ``overall`` = all faults together, the options), ``trials.csv`` (one row per trial: group, sizes,
@@ -290,6 +291,9 @@ def _skippy_element(p: Params, command: str, duration: float | None, hop: dict |
         within = jnp.max(v_out) < batt
         if cfg.push:
             m = H.hop_metrics(tr, pp, q_ref, cfg)
+            # within limits: the servo's voltage (outside the open-loop push), the driver's current
+            # (its clip never acted) and the hip's stops (HopMetrics' flags)
+            within = within & m.current_within_limit & m.q10_within_stops
             landed = jnp.isfinite(m.t_touchdown)
             ok = landed & m.rebalanced & within & ~diverged
             flags = {"success": ok, "fell": m.fell & ~diverged, "limit_broken": ~within, "diverged": diverged,

@@ -211,19 +211,22 @@ def skippy_motor(p: Params) -> M.DCMotor:
 
 
 FLIGHT_VOLTAGE_MARGIN = 0.9
-"""The foot placement's speed command keeps the servo's voltage within this share of the battery at
-the period's start (:func:`servo_speed_bound`; the nut's speed changes over the period's plant
+"""The foot placement's speed command keeps the servo's voltage and the motor current within this
+share of the battery and the driver's limit at the period's start (:func:`servo_speed_bound`; the nut's speed changes over the period's plant
 steps, the margin leaves room for it)."""
 
 
 def servo_speed_bound(p: Params, w_meas, share: float = FLIGHT_VOLTAGE_MARGIN):
     """(lo, hi) rad/s: the motor-speed commands for which the velocity servo's voltage
     V = Kp (w_cmd - w_meas) + ke w_cmd (:func:`skippy_jax.physics.motor.velocity_servo`) stays within
-    +-``share`` x ``motor.battery`` at the measured motor speed ``w_meas`` (rad/s):
-    w_cmd = (+-share V_b + Kp w_meas) / (Kp + ke)."""
+    ``share`` of the battery (|V| <= share V_b) and of the driver's current limit
+    (|V - ke w_meas| <= share I_max R: the motor current (V - ke w)/R) at the measured motor speed
+    ``w_meas`` (rad/s): w_cmd = (V_lo|hi + Kp w_meas) / (Kp + ke)."""
     kp, ke = M.servo_gain(p.actuator), p.motor.kt
-    b = share * p.motor.battery
-    return (-b + kp * w_meas) / (kp + ke), (b + kp * w_meas) / (kp + ke)
+    b, di = share * p.motor.battery, share * p.motor.current_limit * p.motor.R
+    v_hi = jnp.minimum(b, ke * w_meas + di)
+    v_lo = jnp.maximum(-b, ke * w_meas - di)
+    return (v_lo + kp * w_meas) / (kp + ke), (v_hi + kp * w_meas) / (kp + ke)
 
 
 def servo_stiffness(p: Params) -> jax.Array:

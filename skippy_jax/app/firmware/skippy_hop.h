@@ -65,9 +65,10 @@ typedef struct {
     int servo_on;           /* the velocity servo drives the motor (else the push voltage / 0 V) */
     int landing;            /* the landing phase: the servo tracks nut_speed */
     int placing;            /* the first flight's foot placement: the servo tracks nut_speed, its motor
-                               speed command clipped so that the servo's voltage stays within
-                               0.9 x SKIPPY_MOTOR_BATTERY at the measured motor speed w:
-                               (+-0.9 V_b + Kp w) / (Kp + ke) (skippy.control.servo_speed_bound) */
+                               speed command clipped so that the servo's voltage V stays within
+                               0.9 of the battery and of the current limit at the measured motor
+                               speed w: |V| <= 0.9 V_b, |V - ke w| <= 0.9 I_max R, the command
+                               (V + Kp w) / (Kp + ke) (skippy.control.servo_speed_bound) */
     float u;                /* m: the balance law's q10 input (4.19) */
     float nut_speed;        /* m/s: the landing's or the foot placement's nut-speed command
                                (x SKIPPY_CTRL_GEAR: motor rad/s) */
