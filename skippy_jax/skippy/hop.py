@@ -15,7 +15,9 @@ or on detected touchdown; balanced again. Phases (``HopTrajectory.phase``):
 ====  ==========  ========================================================================
 0     balance     t < t_balance: the balance controller of :mod:`skippy_jax.skippy.control`
 1     push        t_balance <= t < t_balance + t_push: V(t) = the profile (traced)
-2     off         0 V until the touchdown (or, timed, until the controller comes back on)
+2     off         0 V until the touchdown (or, timed, until the controller comes back on); with
+                  ``flight_gain`` > 0 the foot placement drives the servo from the lift-off
+                  to the touchdown (below)
 4     landing     ``landing = "yield"``: from the touchdown for ``t_land``, the servo yields
                   the hip by the ankle's deflection (below), the controller still off
 3     rebalance   the controller on again, the q10 command returning to q_ref
@@ -60,6 +62,22 @@ saturation); k_y >= 0.3: falls (the hip folds onto its stop). Tried and dropped:
 added to the controller's command with the controller on at the touchdown (every gain fell with
 the main springs), and the controller switched off during a bounce (the rigid hop without the
 landing phase then fell: the controller left on through the bounce catches it).
+
+Foot placement in flight (not in the thesis; ``HopConfig.flight_gain``, ``flight_cx``). The
+open-loop push turns small plant errors into large CoM offsets at the touchdown (a 2 % error of
+the ankle spring's F25: +15-30 mm), and the re-balance after the landing only works inside a
+window about 14 mm wide. From the lift-off to the first touchdown the servo therefore commands the
+nut speed -flight_gain (cx - flight_cx), cx the balance law's CoM offset from the toe (its
+kinematics on the IMU's attitude and the encoders, the previous period's), the motor-speed
+command bounded so that the servo's voltage and the motor current stay inside 90 % of the battery
+and the driver's limit (:func:`skippy.control.servo_speed_bound`). In flight the hip's motion
+moves the toe relative to the CoM (the angular momentum is conserved), so the toe lands where the
+aim says, whatever the take-off. Measured on the rigid hop (``python -m experiments.flight_grid``,
+the ankle spring's F25 x0.90-1.10 on the plant and the controller): without it 2 of 9 re-balance
+(x0.98, x1.00); with 40 1/s and -14.5 mm (the shipped values) 8 of 9 (all but x0.90); gains
+30-60 1/s give the same, the aim decides (-13: 8 of 9, -16: 8 of 9, -19: 2-3 of 9). With the
+main springs in series with the push rods no gain placed the foot (cx at the touchdown spread
+3-85 mm for any gain up to 400 1/s): off there.
 
 Metrics, smooth where gradients need them (DESIGN.md "Numerics": contact switches with a hard
 ``dist < 0`` test, so objectives must not hang on the instant of a contact event):
