@@ -142,3 +142,21 @@ def test_imu_latency_one_range_both_families(tmp_path, capsys):
         rc = cli.main(["simulate", model, "--command", cmd, "--imu-latency", "25", "--out", str(tmp_path)])
         err = capsys.readouterr().err
         assert rc == 2 and "--imu-latency" in err and "25" in err and "<= 20" in err and "ms" in err, err
+
+
+def test_float32_times_pass_the_period_checks():
+    """A float32 model's times read back rounded (0.001 s as 1.00000005e-3, 0.0002 s as
+    1.99999995e-4): the hop schedule's and the substep count's whole-number checks accept them
+    (relative 1e-6, far above float32's 6e-8 and far below one period's 1) and still refuse a
+    time that is off by a tenth of a period."""
+    h = float(np.float32(0.001))
+    bc = SC.BalanceConfig(control_dt=h)
+    c = H.HopConfig(balance=bc, t_balance=float(np.float32(0.2)), t_push=float(np.float32(0.24)),
+                    t_total=float(np.float32(6.0)))
+    assert c.t_push == float(np.float32(0.24))
+    with pytest.raises(ValueError, match="whole number of controller"):
+        H.HopConfig(balance=bc, t_balance=0.2001)
+    p = sj.load("models/skippy2d.toml")
+    p32 = p.replace(sim=p.sim.replace(**{k: np.float32(float(np.asarray(getattr(p.sim, k))))
+                                         for k in ("dt", "control_dt", "servo_dt")}))
+    assert SC._n_substeps(p32) == 5

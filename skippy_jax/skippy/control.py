@@ -586,9 +586,9 @@ def motor_substeps(plant: SP.SkippyPlant, p: Params, d: mjx.Data, w_cmd, servo_o
 def _n_substeps(p: Params) -> int:
     dt, cdt, sdt = (float(np.asarray(x)) for x in (p.sim.dt, p.sim.control_dt, p.sim.servo_dt))
     n = int(round(cdt / dt))
-    if abs(n * dt - cdt) > 1e-9 * cdt or n < 1:
+    if abs(n * dt - cdt) > 1e-6 * cdt or n < 1:  # 1e-6: float32 leaves (0.0002 reads 1.99999995e-4)
         raise ValueError(f"sim.control_dt = {cdt} s must be a whole multiple of sim.dt = {dt} s")
-    if abs(sdt - dt) > 1e-12:
+    if abs(sdt - dt) > 1e-6 * dt:
         raise ValueError(f"sim.servo_dt = {sdt} s: the velocity servo runs every physics step here, "
                          f"so it must equal sim.dt = {dt} s")
     return n

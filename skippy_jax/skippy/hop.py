@@ -214,7 +214,7 @@ class HopConfig:
                              f"touchdown), not {self.reengage!r} (--reengage {self.reengage})")
         h = self.balance.control_dt
         if not self.push:  # the balance schedule: only its duration matters
-            if not (self.t_total >= h and abs(round(self.t_total / h) * h - self.t_total) <= 1e-9):
+            if not (self.t_total >= h and abs(round(self.t_total / h) * h - self.t_total) <= 1e-6 * max(self.t_total, h)):
                 raise ValueError(f"HopConfig.t_total = {self.t_total} s (the balance's duration) must be "
                                  f"a whole number >= 1 of controller periods ({h} s)")
             return
@@ -222,7 +222,7 @@ class HopConfig:
             check_option(f"HopConfig.{name}", key, getattr(self, name))
         for name in ("t_balance", "t_push", "t_measure", "t_total"):
             v = getattr(self, name)
-            if abs(round(v / h) * h - v) > 1e-9:
+            if abs(round(v / h) * h - v) > 1e-6 * max(v, h):
                 raise ValueError(f"HopConfig.{name} = {v} s must be a whole number of controller "
                                  f"periods ({h} s)")
 
