@@ -74,8 +74,9 @@ and the driver's limit (:func:`skippy.control.servo_speed_bound`). In flight the
 moves the toe relative to the CoM (the angular momentum is conserved), so the toe lands where the
 aim says, whatever the take-off. Measured on the rigid hop (``python -m experiments.flight_grid``,
 the ankle spring's F25 x0.90-1.10 on the plant and the controller): without it 2 of 9 re-balance
-(x0.98, x1.00); with 40 1/s and -14.5 mm (the shipped values) 8 of 9 (all but x0.90); gains
-30-60 1/s give the same, the aim decides (-13: 8 of 9, -16: 8 of 9, -19: 2-3 of 9). With the
+(x0.98, x1.00); with 40 1/s and -14.5 mm 8 of 9 (all but x0.90); gains 30-60 1/s give the
+same, the aim decides (-13: 8 of 9, -16: 8 of 9, -19: 2-3 of 9). The shipped aim, -12.5 mm,
+centres the nominal landing in the window against the IMU offset (README, Robustness). With the
 main springs in series with the push rods no gain placed the foot (cx at the touchdown spread
 3-85 mm for any gain up to 400 1/s): off there.
 
