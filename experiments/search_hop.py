@@ -68,7 +68,9 @@ def main(argv=None):
     tree = SC.build_controller_tree(p)
     bc = SC.BalanceConfig.from_params(p, imu_latency=0.005,
                                       observer_delay=float(np.asarray(p.hop.observer_delay)))
-    cfg = H.HopConfig(balance=bc, landing=a.landing, t_land=a.t_land, t_total=a.t_total)
+    fc = H.HopConfig.from_params(p)  # the model's foot placement (off with the main springs)
+    cfg = H.HopConfig(balance=bc, landing=a.landing, t_land=a.t_land, t_total=a.t_total,
+                      flight_gain=fc.flight_gain, flight_cx=fc.flight_cx)
     std = np.full(mean.shape, a.std)
     if a.gains:
         mean = np.concatenate([mean, [float(v) for v in a.gains.split(",")]])

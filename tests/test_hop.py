@@ -120,7 +120,8 @@ def test_default_hop_takes_off_at_1m_s_rises_5cm_lands_and_rebalances(hop_run):
       return it (the toe up to 7.7 cm);
     * balanced again: no fall, toe on the ground over the last 0.5 s, CoM within 5 mm of the
       toe and q10 within 5 mm of 0.048 m at the end (6 s);
-    * the servo within the battery throughout (measured 16.2 V at most: no saturation);
+    * the servo within the battery throughout (measured 21.6 V at most, in flight: the foot
+      placement's bound, 90 % of the battery; 16.2 V without the placement);
     * the loops stay closed (< 1e-4 m) through the push and the landing."""
     tr, m = hop_run
     v_to, v_lo = float(m.v_takeoff), float(m.vz_liftoff)
@@ -225,7 +226,8 @@ def test_with_the_main_springs_balance_takeoff_and_landing(p):
     assert plant.main_springs
     tree = SC.build_controller_tree(pm)
     ky, kd, t_land = H.DEFAULT_YIELD_MAIN_SPRINGS
-    cfg = H.HopConfig(t_land=t_land, yield_gain=ky, yield_damping=kd)
+    kf, cxf = H.DEFAULT_FLIGHT_MAIN_SPRINGS  # HopConfig()'s flight defaults are the rigid hop's
+    cfg = H.HopConfig(t_land=t_land, yield_gain=ky, yield_damping=kd, flight_gain=kf, flight_cx=cxf)
     ref = SC.reference_state(plant, pm, SC.REFERENCE_Q10)  # its own compiled function
     tr, m = jax.jit(lambda p, prof, ref: H.hop_rollout(plant, tree, p, prof, config=cfg, ref=ref))(
         pm, jnp.asarray(H.DEFAULT_PROFILE_MAIN_SPRINGS), ref)

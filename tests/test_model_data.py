@@ -50,7 +50,7 @@ def test_hop_numbers_bit_identical():
     assert shipped_section("skippy2d", "hop") == {"profile": PROFILE, "profile_main_springs": PROFILE_MAIN, **HOP}
     assert H.DEFAULT_PROFILE.tolist() == PROFILE and H.DEFAULT_PROFILE_MAIN_SPRINGS.tolist() == PROFILE_MAIN
     assert H.DEFAULT_T_PUSH == 0.24 and (H.DEFAULT_YIELD_GAIN, H.DEFAULT_YIELD_DAMPING) == (0.1, 0.01)
-    assert H.DEFAULT_YIELD_MAIN_SPRINGS == (0.0631, 0.0185, 0.25)
+    assert H.DEFAULT_YIELD_MAIN_SPRINGS == (0.0631, 0.0185, 0.25) and H.DEFAULT_FLIGHT_MAIN_SPRINGS == (0.0, 0.0)
     assert SC.REFERENCE_Q10 == SI.REFERENCE_Q10 == 0.048
     c = H.HopConfig()
     assert (c.t_push, c.t_off, c.t_land, c.yield_gain, c.yield_damping, c.t_total, c.balance.observer_delay,

@@ -120,7 +120,7 @@ __all__ = ["HopConfig", "HopTrajectory", "HopMetrics", "profile_voltage", "skipp
            "hop_metrics", "push_rollout", "PushResult", "DEFAULT_PROFILE", "DEFAULT_PROFILE_MAIN_SPRINGS",
            "DEFAULT_T_PUSH", "takeoff_features", "tune_residuals", "tune_profile", "plant_momentum",
            "REENGAGE", "LANDING", "hop_score", "landing_score", "search_profile", "DEFAULT_YIELD_GAIN",
-           "DEFAULT_YIELD_DAMPING", "DEFAULT_YIELD_MAIN_SPRINGS"]
+           "DEFAULT_YIELD_DAMPING", "DEFAULT_YIELD_MAIN_SPRINGS", "DEFAULT_FLIGHT_MAIN_SPRINGS"]
 
 REENGAGE = ("time", "touchdown")
 LANDING = ("none", "yield")
@@ -136,6 +136,8 @@ DEFAULT_PROFILE_MAIN_SPRINGS = np.array(_HOP["profile_main_springs"])  # V, (11,
 # (yield_gain (m/s)/rad, yield_damping (m/s)/(rad/s), t_land s) of the main-springs hop
 DEFAULT_YIELD_MAIN_SPRINGS = (_HOP["yield_gain_main_springs"], _HOP["yield_damping_main_springs"],
                               _HOP["t_land_main_springs"])
+# (flight_gain 1/s, flight_cx m) of the main-springs hop (off: hop.flight_gain_main_springs = 0)
+DEFAULT_FLIGHT_MAIN_SPRINGS = (_HOP["flight_gain_main_springs"], _HOP["flight_cx_main_springs"])
 DEFAULT_YIELD_GAIN = _HOP["yield_gain"]  # (m/s)/rad, rigid links (hop.yield_gain)
 DEFAULT_YIELD_DAMPING = _HOP["yield_damping"]  # (m/s)/(rad/s), rigid links (hop.yield_damping)
 # model keys checked by HopConfig (their unit and range: skippy_jax.params' schema)
