@@ -529,7 +529,8 @@ def skippy_loop(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
             v_ff = jnp.zeros((n_sub,), dtype)
         if faults is None:
             cm, vc = SC.plant_com(plant, p, c.d.qpos, c.d.qvel)
-        # the foot placement's command, bounded so that the servo's voltage stays inside the battery
+        # the foot placement's command, bounded so that the servo's voltage and the motor current stay
+        # inside the battery and the driver's limit (SC.servo_speed_bound)
         lo, hi = SC.servo_speed_bound(p, G * seen.nutd)
         w_place = jnp.clip(G * ph.nut_speed, lo, hi)
         w_cmd = jnp.where(ph.placing, w_place, jnp.where(ph.land, G * ph.nut_speed, st.w_cmd))
