@@ -186,8 +186,10 @@ def test_takeoff_velocity_gradient_matches_central_differences(plant, p):
         r = H.push_rollout(plant, p, prof, ref.d, H.DEFAULT_T_PUSH, 0.0)
         return r.vcom[1], r.min_contact_depth
 
-    # one compile: value_and_grad's value (and aux) serve the checks and the central differences
+    # value_and_grad's value (and aux) serve the checks; the 22 central-difference values are
+    # one vmapped forward-only call (a forward pass costs about a third of a value_and_grad)
     vg = jax.jit(jax.value_and_grad(run, has_aux=True))
+    fwd = jax.jit(jax.vmap(lambda prof: run(prof)[0]))
     x = jnp.asarray(H.DEFAULT_PROFILE)
     (v, depth), g = vg(x)
     assert float(depth) > 0.0, float(depth)  # in contact at every step of the push
@@ -195,8 +197,9 @@ def test_takeoff_velocity_gradient_matches_central_differences(plant, p):
     g = np.asarray(g)
     assert np.all(np.isfinite(g))
     h = 1e-4
-    fd = np.array([(float(vg(x.at[i].add(h))[0][0]) - float(vg(x.at[i].add(-h))[0][0])) / (2 * h)
-                   for i in range(x.shape[0])])
+    n = x.shape[0]
+    vs = np.asarray(fwd(jnp.concatenate([x + h * jnp.eye(n), x - h * jnp.eye(n)])))
+    fd = (vs[:n] - vs[n:]) / (2 * h)
     err = np.max(np.abs(g - fd)) / np.max(np.abs(fd))
     assert err < 1e-2, (g, fd)
     print(f"\ngrad d v_takeoff / d profile (m/s/V): {np.round(g, 5)}; max rel. error vs FD {err:.1e}; "

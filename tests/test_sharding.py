@@ -43,8 +43,11 @@ print(json.dumps({"n_dev": jax.local_device_count(), "sharded_over": len(x.shard
 
 
 def _env(n):
-    env = dict(os.environ, JAX_PLATFORMS="cpu", XLA_FLAGS=f"--xla_force_host_platform_device_count={n}",
-               PYTHONPATH=str(ROOT))
+    # this process's XLA flags (conftest: -O0, the classic emitters: cheap compiles, the same
+    # numbers to round-off) with the device count replaced
+    flags = [f for f in os.environ.get("XLA_FLAGS", "").split() if "device_count" not in f]
+    env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONPATH=str(ROOT),
+               XLA_FLAGS=" ".join([f"--xla_force_host_platform_device_count={n}", *flags]))
     env.pop("SKIPPY_TEST_JAX_CACHE", None)
     return env
 

@@ -194,6 +194,35 @@ def test_balances_10s_with_latency_and_offset_removed_by_observer(balanced_run, 
           f"max |q4 - q4_ref| {float(m.max_q4_error):.4f} rad; max |V| {float(m.max_abs_voltage_cmd):.2f} V commanded")
 
 
+def test_settled_start_is_where_the_observer_converges(balanced_run, plant, tree, p, ref):
+    """The hop's settled start (``init(settled=True)``, HopConfig.settled_start: the firmware
+    stands balanced before it hops) puts the observer's estimate at its fixed point at rest at the
+    reference state, the law's c_x there plus the CoM-estimate offset. Compared against the 10 s
+    closed-loop balance above, whose observer starts at 0 and converges on the MJX plant (10 time
+    constants: e^-10 of the 5 mm left): its final estimate. Tolerance 1e-4 m: the closed loop
+    ends a few um off the rest state (the latency's and the servo's small motion, the 1 g bodies
+    the tree lacks: measured in the output); a wrong sign or a missed offset is off by 5-10 mm.
+    The law then starts at c_x = 0 (its own output at the start, to round-off)."""
+    tr, m = balanced_run
+    ctrl = SC.balance_controller(tree, CONFIG)
+    mxc = SC.apply_controller_params(tree, p)
+    meas = SC.measure(plant, p, ref.d)
+
+    @jax.jit
+    def settled(q4_err):
+        s = ctrl.init(p, meas._replace(q4=meas.q4 + q4_err), Q10, mx=mxc, settled=True, cx_offset=OFFSET)
+        _, st = ctrl.update(s, p, meas._replace(q4=meas.q4 + q4_err), Q10, OFFSET, mx=mxc)
+        return s.cxo, st.out.cx
+
+    cxo, cx0 = (float(v) for v in settled(0.0))
+    cxo_imu, cx0_imu = (float(v) for v in settled(0.0175))  # the VN100's 1 deg offset (Table 3.4)
+    print(f"\nsettled estimate {cxo * 1e3:.4f} mm, the 10 s balance's final {float(m.final_cxo) * 1e3:.4f} mm; "
+          f"law's c_x at the start {cx0:.1e} m; with a 17.5 mrad IMU offset {cxo_imu * 1e3:.3f} mm, c_x {cx0_imu:.1e} m")
+    assert abs(cxo - float(m.final_cxo)) < 1e-4, (cxo, float(m.final_cxo))
+    assert abs(cx0) < 1e-9 and abs(cx0_imu) < 1e-9
+    assert abs(cxo_imu - cxo) > 5e-3  # the IMU's offset moves the estimate (~0.58 m x 17.5 mrad)
+
+
 def test_loop_closure_residual_below_0p1mm_while_balancing(balanced_run):
     """The 4-bar and screw-triangle connects stay closed to < 1e-4 m at every physics step of the
     10 s balance (the plant's solimp 0.9999 loops sag ~1e-6 m under the balancing loads)."""

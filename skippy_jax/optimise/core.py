@@ -148,6 +148,15 @@ def values_dict(variables: Sequence[Variable], x) -> dict[str, Any]:
     return {v.key: float(xi) for v, xi in zip(variables, list(jnp.asarray(x)))}
 
 
+def strong_types(tree):
+    """``tree`` with every leaf strongly typed. ``optax.lbfgs``'s init state holds weakly typed
+    scalars (its line search's info) that its update returns strongly typed, so a jitted step fed
+    the init state compiles twice: once for the first step and once for every later one (measured
+    on the hop objective: 143 s of the first L-BFGS steps' compile). Optimiser inits go through
+    this."""
+    return jax.tree_util.tree_map(lambda a: jnp.asarray(a, dtype=jnp.asarray(a).dtype), tree)
+
+
 def reverse_via_forward(fun: Callable) -> Callable:
     """``fun(x, *args)`` (``x`` one array (n,), ``args`` float arrays not differentiated, any
     pytree out) with its reverse-mode derivative in ``x`` (``jax.grad``, ``jax.vjp``: what

@@ -510,9 +510,9 @@ def lbfgs_step(problem: core.Problem, scalar=None, evaluate=None):
     search) on ``scalar(evaluate(to_bounded(z), a))`` (default ``problem.evaluate(x)``, ``a``
     unused, and the objective), the gradient by forward mode where ``problem.grad_mode`` says so
     (:func:`core.reverse_via_forward`). ``a``: a traced argument (a target, weights), so that one
-    compile serves many. Returns (step, init(z) -> state). Measured on the shared 2-core CPU: the
-    step compiles in ~240-400 s (the push's Jacobian twice: the first value-and-gradient and the
-    line search's); a backtracking (Armijo) line search compiles faster but stalled on the hop
+    compile serves many. Returns (step, init(z) -> state). The init state is strongly typed
+    (:func:`core.strong_types`), so the step compiles once, not again at its second call (as it
+    did before: 143 s more on the 2-core CPU, the test's shortened push); a backtracking (Armijo) line search compiles faster but stalled on the hop
     objective (an objective that rose and stayed at 66 where zoom reached 15 in 25 steps)."""
     import optax
 
@@ -528,7 +528,7 @@ def lbfgs_step(problem: core.Problem, scalar=None, evaluate=None):
         u, state = opt.update(g, state, z, value=v, grad=g, value_fn=f)
         return optax.apply_updates(z, u), state, v, g
 
-    return step, opt.init
+    return step, lambda z: core.strong_types(opt.init(z))
 
 
 def minimise(problem: core.Problem, x0=None, steps: int = 30, rtol: float = 1e-6, step=None, log=None,
@@ -708,7 +708,7 @@ def pareto(p: Params, objectives=("hop_height", "balance_margin"), weights=None,
 
     vg_b, upd_b = jax.jit(jax.vmap(vg)), jax.jit(jax.vmap(upd))
     z = jnp.asarray(np.tile(to_unbounded(variables, x0), (W.shape[0], 1)))
-    state = jax.vmap(opt.init)(z)
+    state = core.strong_types(jax.vmap(opt.init)(z))
     Wj = jnp.asarray(W)
     for _ in range(steps):
         v, g = vg_b(z, Wj)

@@ -66,6 +66,7 @@ import optax
 
 from skippy_jax.app import outdir
 from skippy_jax.params import SCHEMAS, ParamError, Params, Spec, load, load_dict, parse_value
+from skippy_jax.optimise import core
 from skippy_jax.optimise.core import OBJECTIVES, ObjectiveSpec, Problem, Variable, split_key, values_dict, with_values
 
 PATIENCE = 10  # steps over which the relative change of the best objective is measured
@@ -532,7 +533,7 @@ def optimise(problem: Problem, *, optimizer: str = "adam", steps: int = 50, n_st
     try:
         if optimizer == "adam":
             opt = _adam(int(steps), float(lr))
-            state = opt.init(Z)
+            state = core.strong_types(opt.init(Z))
             for k in range(steps):
                 X, J = _z_to_x_and_jac(Z, lo_j, hi_j)
                 ev, gx = value_and_grad(problem.evaluate, problem.grad_mode, X)
@@ -550,7 +551,7 @@ def optimise(problem: Problem, *, optimizer: str = "adam", steps: int = 50, n_st
                     Z, state = _adam_update(opt, gz, state, Z, lo_j, hi_j)
         else:
             opt = _lbfgs()
-            state = jax.vmap(opt.init)(Z)
+            state = core.strong_types(jax.vmap(opt.init)(Z))
             for k in range(steps):
                 X = np.asarray(to_x(Z, lo_j, hi_j))
                 f, gn, Z, state, n_ls = _lbfgs_step(problem.evaluate, problem.grad_mode, opt, Z, state, lo_j, hi_j)

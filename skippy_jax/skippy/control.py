@@ -420,9 +420,12 @@ def balance_controller(mx_tree: mjx.Model, config: BalanceConfig = BalanceConfig
     come from the ``p`` passed to ``init``/``update`` (:func:`apply_controller_params`), or
     from their ``mx`` (that tree with ``p``'s values applied, once per rollout).
 
-    ``init(p, meas, u0, cxo0=0.0, mx=None) -> ControllerState``: at rest at the measurement ``meas``
-    (:class:`Measurement`), the IMU delay line filled with the current q4, the observer at 0 and the
-    integrator at the bumpless velocity command for the controller's own force at ``u0`` (m).
+    ``init(p, meas, u0, cxo0=0.0, mx=None, settled=False, cx_offset=0.0) -> ControllerState``: at
+    rest at the measurement ``meas`` (:class:`Measurement`), the IMU delay line filled with the
+    current q4, the observer at ``cxo0`` (``settled``: at its fixed point at rest at ``meas``, the
+    law's c_x there plus ``cx_offset``, as after standing balanced for many observer time
+    constants, so that the law starts at c_x = 0) and the integrator at the bumpless velocity
+    command for the controller's own force at ``u0`` (m).
 
     ``update(state, p, meas, u, cx_offset=0.0, active=True, restart=False, mx=None) -> (state,
     ControllerStep)``: one control period: delayed q4/q4', the law with c_x_hat = c_x +
@@ -470,11 +473,19 @@ def balance_controller(mx_tree: mjx.Model, config: BalanceConfig = BalanceConfig
         return control_law(mx_tree, pc, y, yd, q5, u, cx_bias=bias,
                            q5d=q5d if config.ankle_rate else None, mx=mx), y
 
-    def init(p: Params, meas: Measurement, u0, cxo0=0.0, mx=None) -> ControllerState:
+    def init(p: Params, meas: Measurement, u0, cxo0=0.0, mx=None, settled=False,
+             cx_offset=0.0) -> ControllerState:
         dl = filters.delay_line(_n_delay(config))
         q10, q10d = q10s(meas)
         mx = apply_controller_params(mx_tree, p) if mx is None else mx
-        out, _ = law(p, mx, meas.q4, meas.q5, q10, meas.q4d, q10d, u0, -cxo0, meas.q5d)
+        bias = -cxo0
+        if settled and config.observer:
+            # the observer's fixed point at rest at ``meas`` (L' = 0: c_xo = c_x_hat, the law's
+            # c_x there with the estimate offset), so that the law starts at c_x = 0
+            raw, _ = law(p, mx, meas.q4, meas.q5, q10, meas.q4d, q10d, u0, cx_offset, meas.q5d)
+            cxo0 = raw.cx
+            bias = cx_offset - cxo0
+        out, _ = law(p, mx, meas.q4, meas.q5, q10, meas.q4d, q10d, u0, bias, meas.q5d)
         v0 = bumpless_velocity_command(p, out.force, meas.nutd)
         dt = meas.q4.dtype
         return ControllerState(delay=dl.init(pack(meas)),

@@ -177,6 +177,13 @@ class HopConfig:
       the command ``u`` for the whole ``t_total`` (no push, flight or landing: t_balance, t_push,
       reengage and the landing options are unused; t_total is then the balance's duration, not a
       hop's, and only needs to be a whole number of periods).
+    settled_start: the hop starts as after standing balanced for many CoM-observer time
+      constants (the firmware stands before it hops): the observer's estimate starts at its fixed
+      point for what the controller sees at the start (the IMU's constant offset, the controller's
+      model errors, ``cx_offset``), not at 0 (:func:`skippy.control.balance_controller`'s
+      ``init(settled=True)``), and the controller starts from the sensors as the faults give them.
+      Without faults or model errors the fixed point is 0: the nominal hop is unchanged. Only the
+      hop (``push``); the balance schedule starts with the estimate at 0.
     """
 
     balance: SC.BalanceConfig = SC.BalanceConfig(observer_delay=_HOP["observer_delay"])
@@ -200,6 +207,7 @@ class HopConfig:
     settle_q10: float = 5e-3
     fall_height: float = 0.35
     push: bool = True
+    settled_start: bool = True
 
     def __post_init__(self):
         # the one statement of the landing / re-engagement rules (run_hop and the CLI rely on it;
@@ -485,7 +493,14 @@ def skippy_loop(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
                          f"for t_total = {config.t_total} s at control_dt = {h} s")
     ctrl = SC.balance_controller(mx_tree, bc)
     mxc = SC.apply_controller_params(mx_tree, pc_)  # the controller's model of this design, once
-    s0 = ctrl.init(pc_, SC.measure(plant, p, d0), q_ref, mx=mxc)
+    meas0 = SC.measure(plant, p, d0)
+    if config.push and config.settled_start:
+        # standing before the hop: the controller starts from what the sensors give at rest (the
+        # IMU's constant offset; noise and drift start at 0) with the observer at its fixed point
+        seen0 = meas0 if faults is None else meas0._replace(q4=meas0.q4 + faults.imu_offset)
+        s0 = ctrl.init(pc_, seen0, q_ref, mx=mxc, settled=True, cx_offset=cx_offset)
+    else:
+        s0 = ctrl.init(pc_, meas0, q_ref, mx=mxc)
     l23 = pc_.control.lambda23
     a1, a2 = filters.feedforward_gains(l23, l23)
     f = jnp.zeros((), bool)
