@@ -182,8 +182,11 @@ class HopConfig:
       point for what the controller sees at the start (the IMU's constant offset, the controller's
       model errors, ``cx_offset``), not at 0 (:func:`skippy.control.balance_controller`'s
       ``init(settled=True)``), and the controller starts from the sensors as the faults give them.
-      Without faults or model errors the fixed point is 0: the nominal hop is unchanged. Only the
-      hop (``push``); the balance schedule starts with the estimate at 0.
+      Without faults or model errors the fixed point is the controller's own model error, 0.06 mm
+      (the plant's 1 g follower, rocker and nut, absent from its tree). Only the hop (``push``);
+      the balance schedule starts with the estimate at 0. Measured (``experiments.imu_offset_grid``,
+      200-trial ``skippy robustness``): the CoM and mass errors no longer shift the landing; an
+      IMU offset still slows the re-balance (README, Robustness).
     """
 
     balance: SC.BalanceConfig = SC.BalanceConfig(observer_delay=_HOP["observer_delay"])
