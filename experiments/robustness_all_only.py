@@ -4,7 +4,9 @@ groups (``skippy robustness`` runs those too: 10x the rollouts, a GPU job). The 
 present), with ``each=False``: the nominal trial and "all" only. Writes OUT/{metrics.json,trials.csv,
 outcomes.png}.
 
-    python -m experiments.robustness_all_only OUT [--main-springs] [--trials 200] [--seed 0]
+    python -m experiments.robustness_all_only OUT [--main-springs] [--trials 200] [--seed 0] [--t-total S]
+
+``--t-total``: the hop's run (hop.t_total, default the model's 6 s), where "re-balanced" is judged.
 """
 
 import argparse
@@ -20,11 +22,15 @@ def main():
     ap.add_argument("--main-springs", action="store_true")
     ap.add_argument("--trials", type=int, default=200)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--t-total", type=float, default=None)
     a = ap.parse_args()
     import jax
 
     jax.config.update("jax_enable_x64", True)  # as skippy robustness does for skippy2d
-    p = skippy_jax.load("models/skippy2d.toml", **({"springs.main_enabled": True} if a.main_springs else {}))
+    kw = {"springs.main_enabled": True} if a.main_springs else {}
+    if a.t_total is not None:
+        kw["hop.t_total"] = a.t_total
+    p = skippy_jax.load("models/skippy2d.toml", **kw)
     faults = R.parse_faults(None, p.kind)  # the thesis's set for skippy2d (the CLI's default)
     doc = R.run_robustness(p, "hop", a.trials, faults, a.out, seed=a.seed, plant="mjx", each=False)
     print(json.dumps({k: doc[k] for k in ("success_rate", "ci95")}), json.dumps(doc["groups"]["all"]))
