@@ -512,8 +512,9 @@ def lbfgs_step(problem: core.Problem, scalar=None, evaluate=None):
     (:func:`core.reverse_via_forward`). ``a``: a traced argument (a target, weights), so that one
     compile serves many. Returns (step, init(z) -> state). The init state is strongly typed
     (:func:`core.strong_types`), so the step compiles once, not again at its second call (as it
-    did before: 143 s more on the 2-core CPU, the test's shortened push); a backtracking (Armijo) line search compiles faster but stalled on the hop
-    objective (an objective that rose and stayed at 66 where zoom reached 15 in 25 steps)."""
+    did before: 143 s more on the 2-core CPU, the test's shortened push); a backtracking
+    (Armijo) line search compiles faster but stalled on the hop objective (an objective that rose
+    and stayed at 66 where zoom reached 15 in 25 steps)."""
     import optax
 
     scalar = scalar or (lambda e: e.objective)
