@@ -294,8 +294,11 @@ def verify_hop(p: Params, v_target: float | None = None, tol: float = 0.01) -> d
     """The whole hop of design ``p`` at full fidelity (:func:`skippy_jax.app.skippy_run.run_hop`:
     its profile and landing gains, 6 s, 5 ms IMU latency, the CoM observer): ``skippy simulate``'s
     metrics plus ``q10_min``/``q10_max`` (m, the hip over the run), ``v_takeoff_rel_error``
-    (with ``v_target``) and ``ok``: re-balanced, no fall, the hip inside its stops, the samples
-    within the battery, and (with ``v_target``) the take-off within ``tol`` of it."""
+    (with ``v_target``), ``within_limits`` (the loop's: not diverged, the commanded voltage within
+    the battery, the driver's current limit, the hip stops) and ``ok``: re-balanced, no fall,
+    within the limits, and (with ``v_target``) the take-off within ``tol`` of it. (Until
+    2026-12-18 ``within_limits`` here was the hip stops alone, which reported a hop that
+    commanded 26.9 kV after a fall as within its limits.)"""
     from skippy_jax.app import skippy_run as K
 
     tr, m, _ = K.run_hop(p)
@@ -305,6 +308,9 @@ def verify_hop(p: Params, v_target: float | None = None, tol: float = 0.01) -> d
     k = p.kine
     within = (out["q10_min"] >= float(np.asarray(k.q10_min)) - 1e-4
               and out["q10_max"] <= float(np.asarray(k.q10_max)) + 1e-4)
+    # the loop's own flags (not diverged, the voltage commanded within the battery, the driver's
+    # current limit, the hip stops) and the stops over the whole run
+    within = within and bool(m.within_limits)
     ok = bool(m.rebalanced) and not bool(m.fell) and within
     if v_target is not None:
         e = abs(float(m.v_takeoff) - v_target) / v_target
@@ -312,7 +318,7 @@ def verify_hop(p: Params, v_target: float | None = None, tol: float = 0.01) -> d
         ok = ok and e <= tol
     out["within_limits"] = bool(within)
     out["ok"] = bool(ok)
-    out["ok_means"] = ("re-balanced, did not fall, q10 within the hip stops"
+    out["ok_means"] = ("re-balanced, did not fall, within the limits (battery, driver current, hip stops)"
                        + (f", v_takeoff within {tol:.0%} of {v_target:g} m/s" if v_target is not None else "")
                        + (f" (v_takeoff {float(m.v_takeoff):.4g} m/s)" if v_target is not None else ""))
     return out
