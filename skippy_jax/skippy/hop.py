@@ -514,7 +514,7 @@ def skippy_loop(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
     kf, cxf = jnp.asarray(kf, dtype), jnp.asarray(cxf, dtype)
     G = M.screw_gear(p.motor.lead)
     c0 = _Carry(d=d0, ctrl=s0, phase=PhaseState(flying=f, on=f, t_on=z, q_on=q_ref, landed=f, t_td=z,
-                                                 q5_s=SC.measure(plant, p, d0).q5), cx=z)
+                                                 q5_s=meas0.q5), cx=z)
     sub_t = jnp.arange(n_sub) * dt
     xs = (jnp.arange(N), u)
     if faults is not None:
@@ -524,7 +524,7 @@ def skippy_loop(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
                     FL.band_noise(jax.random.fold_in(fkey, 3), N, h, faults.encoder_noise,
                                   faults.noise_hz).astype(dtype),
                     FL.uniform_draws(faults, N, 2).astype(dtype)),)
-        c0 = c0._replace(fstate=FL.skippy_fault_state(faults, SC.measure(plant, p, d0),
+        c0 = c0._replace(fstate=FL.skippy_fault_state(faults, meas0,
                                                       SC.plant_com(plant, p, d0.qpos, d0.qvel)[1], h))
 
     def period(c: _Carry, xs):
