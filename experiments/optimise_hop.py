@@ -1,10 +1,11 @@
 """The ``hop`` objective over a range of take-off targets, and the CEM on the same target.
 
 ``python -m experiments.optimise_hop [--main-springs] [--targets 0.6,0.8,1.0,1.2,1.4] [--steps 25]
-[--cem] [--cem-samples 64] [--cem-iters 4] [--out DIR]``: for each target, L-BFGS (optax, forward-mode
+[--cem] [--cem-samples 64] [--cem-iters 4] [--landing-search] [--out DIR]``: for each target, L-BFGS (optax, forward-mode
 gradients through the push: :mod:`skippy_jax.optimise.hop`) from the model's profile scaled by
 target / 1 m/s, one compile for every target (the target is traced), then the whole hop at full
-fidelity (:func:`skippy_jax.optimise.hop.verify_hop`); ``--cem``: the cross-entropy search
+fidelity (:func:`skippy_jax.optimise.hop.verify_hop`; with ``--landing-search``, where it does not
+re-balance, :func:`skippy_jax.optimise.hop.search_landing` and the verify again); ``--cem``: the cross-entropy search
 (:func:`skippy_jax.optimise.cem.search_profile`, whole hops scored by ``hop_score``) from the same
 start on each target. Prints and writes ``DIR/results.json``: per target the steps, objective
 evaluations (each a push and its forward-mode Jacobian), seconds, the take-off, the verified hop,
@@ -33,6 +34,8 @@ def main(argv=None):
     ap.add_argument("--cem-iters", type=int, default=4)
     ap.add_argument("--cem-std", type=float, default=2.0)
     ap.add_argument("--no-verify", action="store_true")
+    ap.add_argument("--landing-search", action="store_true",
+                    help="where the verified hop does not re-balance: optimise.hop.search_landing, then verify again")
     ap.add_argument("--weights", default="", help="the hop terms' multipliers, e.g. capture=4,L=0.5 (traced: no recompile)")
     ap.add_argument("--start", default="", help="comma-separated start profile (V), default the model's (scaled)")
     ap.add_argument("--height", action="store_true",
@@ -94,8 +97,16 @@ def main(argv=None):
              "constraints": {k: float(v) for k, v in e.constraints.items()}, "device": device}
         if not a.no_verify:
             t1 = time.time()
-            r["verified"] = OH.verify_hop(core.with_values(p, prob.variables, x), vt)
+            pd = core.with_values(p, prob.variables, x)
+            r["verified"] = OH.verify_hop(pd, vt)
             r["verify_seconds"] = time.time() - t1
+            if a.landing_search and not r["verified"]["ok"]:
+                s = OH.search_landing(pd, log=print)
+                r["landing_search"] = s
+                if s["found"]:
+                    for k, v in s["values"].items():
+                        pd = pd.set(k, v)
+                    r["verified_after_search"] = OH.verify_hop(pd, vt)
         if a.cem:
             bc = H.HopConfig.from_params(p).balance
             cfg = H.HopConfig.from_params(p, balance=bc)

@@ -48,14 +48,20 @@ def tree(p):
 def hop_runs(plant, tree, p):
     """The default hop (touchdown re-engagement, the landing phase with the default gains) and,
     in the same vmapped call (one compile), the same hop with the landing gains at 0: the servo
-    then holds the nut still through the 0.2 s landing phase instead of yielding."""
+    then holds the nut still through the 0.2 s landing phase instead of yielding; and the default
+    hop with a 0.3 s landing phase. The landing phase's duration is a traced argument here (as the
+    landing search, optimise.hop.search_landing, runs it): the first element, at the config's
+    0.2 s, is the default hop that the tests below hold to its measured numbers."""
     cfg = H.HopConfig()  # touchdown re-engagement, the default profile's t_push, 6 s
     # the start (the static equilibrium) in its own compiled function: nothing here differentiates
     ref = SC.reference_state(plant, p, SC.REFERENCE_Q10)
-    f = jax.jit(jax.vmap(lambda ky, kd, ref: H.hop_rollout(plant, tree, p, jnp.asarray(H.DEFAULT_PROFILE), config=cfg,
-                                                           yield_gain=ky, yield_damping=kd, ref=ref),
-                         in_axes=(0, 0, None)))
-    tr, m = f(jnp.array([H.DEFAULT_YIELD_GAIN, 0.0]), jnp.array([H.DEFAULT_YIELD_DAMPING, 0.0]), ref)
+    f = jax.jit(jax.vmap(lambda ky, kd, tl, ref: H.hop_rollout(plant, tree, p, jnp.asarray(H.DEFAULT_PROFILE),
+                                                               config=cfg, yield_gain=ky, yield_damping=kd,
+                                                               t_land=tl, ref=ref),
+                         in_axes=(0, 0, 0, None)))
+    tr, m = f(jnp.array([H.DEFAULT_YIELD_GAIN, 0.0, H.DEFAULT_YIELD_GAIN]),
+              jnp.array([H.DEFAULT_YIELD_DAMPING, 0.0, H.DEFAULT_YIELD_DAMPING]),
+              jnp.array([cfg.t_land, cfg.t_land, 0.3]), ref)
     return jax.tree_util.tree_map(lambda a: np.asarray(a), (tr, m))
 
 
@@ -151,7 +157,8 @@ def test_landing_yield_is_what_removes_the_bounce(hop_runs, p):
     phase, then the controller): the ankle returns the impact and the toe leaves the ground again
     (measured 2.0 cm), against none with the yield (previous test). During the yielding phase (4)
     the hip folds (q10 falls from the flight's 82 mm by more than 10 mm) and stays above its fold
-    stop (0), and the yield phase lasts t_land = 0.2 s (200 control periods) from the touchdown."""
+    stop (0), and the yield phase lasts t_land = 0.2 s (200 control periods) from the touchdown
+    (0.3 s, 300 periods, for the third element: the traced duration acts)."""
     tr, m = hop_runs
     assert float(m.max_toe_after_landing[1]) > 1e-2, float(m.max_toe_after_landing[1])
     assert float(m.max_toe_after_landing[0]) < 1e-3
@@ -162,6 +169,11 @@ def test_landing_yield_is_what_removes_the_bounce(hop_runs, p):
     assert abs(tr.t[0][k_td] - float(m.t_touchdown[0])) < 1.5e-3
     assert q10[land][-1] < q10[land][0] - 0.01, (q10[land][0], q10[land][-1])
     assert np.min(q10[land]) > 0.0
+    # the traced landing duration: 0.3 s is 300 periods from the same touchdown (the flight before
+    # the touchdown does not depend on it)
+    land3 = tr.phase[2] == 4
+    assert int(land3.sum()) == 300, int(land3.sum())
+    assert int(np.argmax(land3)) == k_td
     print(f"\nbounce with the yield {float(m.max_toe_after_landing[0]) * 1e3:.2f} mm, holding the nut "
           f"{float(m.max_toe_after_landing[1]) * 1e2:.2f} cm; q10 through the landing phase "
           f"{q10[land][0] * 1e3:.1f} -> {q10[land][-1] * 1e3:.1f} mm")

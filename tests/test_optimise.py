@@ -187,3 +187,43 @@ def test_runner_on_a_bounded_quadratic(optimizer, mode):
     np.testing.assert_allclose(res.x, [0.3, 0.0], atol=1e-3)
     assert res.objective_initial == pytest.approx((-0.8 - 0.3) ** 2 + 4 * 2.0 ** 2)
     assert res.objective < 1.0 + 5e-3  # 4 (0 + 0.5)^2 = 1 at the bound
+
+
+def test_runner_repairs_a_design_that_fails_its_rerun(tmp_path, monkeypatch):
+    """``Problem.repair`` (the hop's landing search): when the optimised design fails its
+    full-fidelity rerun, the runner asks the repair for values, writes them into design.toml beside
+    the optimised ones (a ``# repaired:`` header line each), verifies again, and records the first
+    verify under ``repair.verified_before``. A stub objective on rolling_dp (tiny compiles): a
+    quadratic in contact.radius, a verify that passes only with control.lambda4 = -25 1/s, and a
+    repair that supplies it. The saved file must load with both values."""
+    import jax.numpy as jnp
+    import skippy_jax as sj
+
+    calls = []
+
+    def verify(pd):
+        lam = float(np.asarray(pd.control.lambda4))
+        calls.append(lam)
+        return {"ok": lam == -25.0, "lambda4": lam}
+
+    def build(p, variables, targets, options):
+        def evaluate(x):
+            return core.Evaluation(objective=(x[0] - 0.01) ** 2 * 1e4, metrics={}, constraints={})
+        return core.Problem(name="stub_repair", variables=variables, evaluate=evaluate, verify=verify,
+                            repair=lambda pd, v: {"found": True, "values": {"control.lambda4": -25.0},
+                                                  "succeeded": 1, "candidates": 2})
+
+    monkeypatch.setitem(core.OBJECTIVES, "stub_repair", core.ObjectiveSpec(
+        name="stub_repair", kinds=("double_pendulum",), natural_vary=("contact.radius",), default_targets={},
+        build=build))
+    prep = R.prepare("rolling_dp", "stub_repair")
+    out = tmp_path / "rep"
+    md = R.run_optimise(prep, out, optimizer="adam", steps=2, argv=["optimise", "rolling_dp"])
+    assert calls[0] != -25.0 and calls[-1] == -25.0  # verified, repaired, verified again
+    saved = json.loads((out / "metrics.json").read_text())
+    assert saved["verified"]["ok"] is True and saved["repair"]["verified_before"]["ok"] is False
+    text = (out / "design.toml").read_text()
+    assert "# repaired: control.lambda4 = -25.0" in text
+    p = sj.load(out / "design.toml")
+    assert float(p.control.lambda4) == -25.0
+    assert float(p.contact.radius) == md["values"]["contact.radius"]

@@ -144,3 +144,20 @@ def test_design_keys_reach_plant_and_controller_without_recompiling(p_short, com
     assert np.all(np.abs(traced[:3] - base[:3]) > 1e-6 * np.abs(base[:3]))  # |Gv|, Tc, q5 moved
     assert abs(traced[3] - base[3]) > 1e-7  # the nut: the main springs deflect by another amount
     np.testing.assert_allclose(traced, rebuilt, rtol=1e-9, atol=1e-12)
+
+
+def test_choose_landing_prefers_a_landing_whose_neighbours_also_land():
+    """optimise.hop.choose_landing on hand-made grids (its rule, exactly): of the succeeding
+    landings, the most succeeding grid neighbours (one step along one axis, no wrap-around) first,
+    then the smallest bounce; none succeeding: None."""
+    from skippy_jax.optimise.hop import choose_landing
+
+    ok = np.array([[True, True, False], [True, False, False]])
+    bounce = np.array([[0.02, 0.001, np.nan], [0.0, np.nan, np.nan]])
+    i, nb = choose_landing(ok.ravel(), bounce.ravel(), ok.shape)
+    assert nb.tolist() == [2, 1, 1, 1, 2, 0]  # (0,0): right, below; (0,2): left; (1,1), failing: above, left
+    assert i == 0  # two succeeding neighbours beat the smaller bounces of (0,1) and (1,0)
+    i, nb = choose_landing([True, False, True], [0.01, 0.0, 0.005], (1, 3))
+    assert nb.tolist() == [0, 2, 0] and i == 2  # a tie on neighbours: the smaller bounce
+    i, _ = choose_landing([False, False], [0.0, 0.0], (2,))
+    assert i is None

@@ -191,18 +191,24 @@ def _element_faults(jax, jnp, F, key, active: dict[str, float], T: float, dt_ctr
 
 
 def _model_error_sizes(jnp, F, p, pp) -> dict:
-    """The largest error each model-error fault applied (relative for masses and F25, m for CoMs)."""
+    """The largest error each model-error fault applied, signed (the error of the largest magnitude
+    over the fault's keys, with its sign: relative for masses and F25, m for CoMs). A key that
+    does nothing in this model (the main springs' F25 while ``springs.main_enabled`` is off) does
+    not count."""
     out = {}
+    main_on = p.kind != "skippy2d" or bool(np.asarray(p.springs.main_enabled))
     for name, keys in F.model_error_keys(p.kind).items():
         label = {"mass_err": "mass", "com_err": "com", "f25_err": "spring_f25"}[name]
+        keys = tuple(k for k in keys if main_on or k != "springs.main_F25")
         if not keys:
             out[label] = jnp.zeros(())
             continue
         vals = []
         for k in keys:
             a, b = F._get(p, k), F._get(pp, k)
-            vals.append(jnp.abs(b - a) if name == "com_err" else jnp.abs(b / a - 1.0))
-        out[label] = jnp.max(jnp.stack(vals))
+            vals.append(b - a if name == "com_err" else b / a - 1.0)
+        v = jnp.stack(vals)
+        out[label] = v[jnp.argmax(jnp.abs(v))]
     return out
 
 
@@ -474,8 +480,8 @@ def _write_out(out: Path, doc, rows, groups, sizes, flags, group_of):
 
 _SIZE_UNIT = {"encoder_dropout": "x Table 3.2", "knock": "g", "encoder_noise": "rad RMS",
               "missed_counts": "1/turn", "imu_latency": "ms extra", "imu_offset": "rad",
-              "imu_drift": "rad/s", "mass": "max |rel. error|", "com": "max |error| m",
-              "spring_f25": "max |rel. error|", "friction": "x no-load friction", "battery_sag": "ohm"}
+              "imu_drift": "rad/s", "mass": "largest rel. error, signed", "com": "largest error m, signed",
+              "spring_f25": "largest rel. error of an active spring, signed", "friction": "x no-load friction", "battery_sag": "ohm"}
 
 
 def _plot(path, doc, groups, sizes, flags, group_of):

@@ -84,6 +84,11 @@ class Problem:
     unit: str = ""
     # added for the runner: extra files it writes into --out, {name: text} (e.g. the sampled command)
     files: Mapping[str, str] = dataclasses.field(default_factory=dict)
+    # added for the runner: ``repair(p, verified) -> dict | None``, called when the design fails its
+    # full-fidelity rerun: {"found": bool, "values": {model key: value}, ...} to write into the
+    # design beside the optimised values (the hop: a landing search, optimise.hop.search_landing),
+    # or None where it does not apply. The runner re-verifies the repaired design.
+    repair: Callable[[Params, dict], dict | None] | None = None
 
 
 @dataclasses.dataclass(frozen=True)

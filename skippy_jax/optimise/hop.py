@@ -45,7 +45,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from skippy_jax.optimise import core
-from skippy_jax.params import Params
+from skippy_jax.params import Params, check_option
 from skippy_jax.skippy import control as SC
 from skippy_jax.skippy import hop as H
 from skippy_jax.skippy import plant as SP
@@ -324,6 +324,128 @@ def verify_hop(p: Params, v_target: float | None = None, tol: float = 0.01) -> d
     return out
 
 
+# The landing grid of :func:`search_landing` (t_land s, yield_gain (m/s)/rad, yield_damping
+# (m/s)/(rad/s), flight_cx m offsets from the model's aim): around the shipped rigid landing
+# (0.2 s, 0.1, 0.01, -12.5 mm), the ranges of the grids that found it (models/skippy2d.toml [hop]).
+LANDING_GRID = {"t_land": (0.15, 0.2, 0.25, 0.3), "yield_gain": (0.05, 0.1, 0.2, 0.3),
+                "yield_damping": (0.0, 0.01, 0.02), "flight_cx": (-0.0035, 0.0, 0.0035)}
+_LANDING_JIT: dict = {}
+
+
+def landing_keys(p: Params) -> dict[str, str]:
+    """{landing parameter: the model key the hop of ``p`` reads it from} (the ``_main_springs``
+    twins with ``springs.main_enabled``)."""
+    sfx = "_main_springs" if bool(np.asarray(p.springs.main_enabled)) else ""
+    return {n: f"hop.{n}{sfx}" for n in ("t_land", "yield_gain", "yield_damping", "flight_cx")}
+
+
+def choose_landing(ok, bounce, shape) -> tuple[int | None, np.ndarray]:
+    """(the chosen candidate's flat index or None, each candidate's count of succeeding
+    neighbours) on a grid of ``shape`` (C order; ``ok`` and ``bounce`` flat): of the candidates
+    that succeeded, the one with the most succeeding neighbours (one step along one axis, no
+    wrap-around), then the smallest bounce (a non-finite bounce counts as the largest)."""
+    ok = np.asarray(ok, bool).reshape(-1)
+    okg = ok.reshape(shape)
+    nb = np.zeros(shape, int)
+    for ax in range(len(shape)):
+        n = shape[ax]
+        if n < 2:
+            continue
+        lo = [slice(None)] * len(shape)
+        hi = [slice(None)] * len(shape)
+        lo[ax], hi[ax] = slice(0, n - 1), slice(1, n)
+        nb[tuple(lo)] += okg[tuple(hi)]  # the neighbour above along ax
+        nb[tuple(hi)] += okg[tuple(lo)]  # the neighbour below
+    nb = nb.reshape(-1)
+    if not ok.any():
+        return None, nb
+    b = np.asarray(bounce, float).reshape(-1)
+    b = np.where(np.isfinite(b), b, np.inf)
+    order = np.lexsort((b, -nb, ~ok))  # ok first, then the most neighbours, then the smallest bounce
+    return int(order[0]), nb
+
+
+def search_landing(p: Params, grid: dict | None = None, log=None) -> dict:
+    """A landing for design ``p``'s hop that re-balances, found on a grid (one vmapped call of
+    whole hops: ``run_hop``'s 6 s at full fidelity, 5 ms IMU latency, the CoM observer, the
+    design's profile; only the landing changes).
+
+    The landing is event-driven and off the push objective's gradient path, and it is tuned on one
+    take-off (models/skippy2d.toml: the 1 m/s hop): another take-off lands harder or softer. The
+    grid (:data:`LANDING_GRID`, or ``grid``) spans the landing phase's duration and yield gains and
+    the foot placement's aim (offsets from the model's ``flight_cx``; only where the placement is on,
+    ``flight_gain`` > 0). A candidate succeeds if the hop re-balanced, did not fall and stayed within
+    the loop's limits (battery, driver current, hip stops, not diverged). Of those, the one with the
+    most succeeding neighbours on the grid (one step along one axis: a landing that does not hinge on
+    its exact gains), then the smallest bounce after the touchdown.
+
+    Returns {"found": bool, "values": {model key: value} (the best; {} if none), "succeeded": n of
+    "candidates", "neighbours": of the best, "bounce_m", "seconds", "grid": the axes}."""
+    import time
+
+    import jax
+    import jax.numpy as jnp
+
+    from skippy_jax.app import skippy_run as K
+    from skippy_jax.skippy import control as SC
+
+    t0 = time.time()
+    g = dict(LANDING_GRID if grid is None else grid)
+    bc = SC.BalanceConfig.from_params(p, imu_latency=0.005, observer_delay=float(np.asarray(p.hop.observer_delay)))
+    cfg = H.HopConfig.from_params(p, balance=bc)
+    if cfg.flight_gain <= 0:
+        g["flight_cx"] = (0.0,)  # the placement is off: its aim does nothing
+    axes = [np.asarray(g[n], float) for n in ("t_land", "yield_gain", "yield_damping", "flight_cx")]
+    for n, a in zip(("t_land", "yield_gain", "yield_damping"), axes):
+        check_option(f"landing grid {n}", landing_keys(p)[n], float(a.min()))
+        check_option(f"landing grid {n}", landing_keys(p)[n], float(a.max()))
+    idx = np.stack(np.meshgrid(*[np.arange(a.size) for a in axes], indexing="ij"), -1).reshape(-1, 4)
+    vals = np.stack([axes[j][idx[:, j]] for j in range(4)], -1)
+    vals[:, 3] += cfg.flight_cx
+    plant, tree = K._models(p)
+    q_ref = jnp.asarray(float(np.asarray(p.hop.q10_ref)))
+    ref = SC.reference_state(plant, p, q_ref)
+    key = (id(plant), id(tree), cfg)
+    if key not in _LANDING_JIT:
+        def one(pp, prof, r, v):
+            tr, m = H.hop_rollout(plant, tree.obj, pp, prof, q_ref=q_ref, config=cfg, ref=r, yield_gain=v[1],
+                                  yield_damping=v[2], flight=(cfg.flight_gain, v[3]), t_land=v[0])
+            ok = m.rebalanced & ~m.fell & m.within_limits & m.current_within_limit & m.q10_within_stops
+            return ok, m.max_toe_after_landing
+        _LANDING_JIT.clear()
+        _LANDING_JIT[key] = jax.jit(jax.vmap(one, in_axes=(None, None, None, 0)))
+    prof = jnp.asarray(K.default_profile(p))
+    ok, bounce = (np.asarray(x) for x in _LANDING_JIT[key](p, prof, ref, jnp.asarray(vals)))
+    i, nb = choose_landing(ok, bounce, tuple(a.size for a in axes))
+    out = {"candidates": int(ok.size), "succeeded": int(ok.sum()), "grid": {k: list(map(float, v)) for k, v in g.items()},
+           "seconds": None, "found": i is not None, "values": {}}
+    if i is not None:
+        names = landing_keys(p)
+        out["values"] = {names["t_land"]: round(float(vals[i, 0]), 3), names["yield_gain"]: float(vals[i, 1]),
+                         names["yield_damping"]: float(vals[i, 2])}
+        if cfg.flight_gain > 0:
+            out["values"][names["flight_cx"]] = round(float(vals[i, 3]), 6)
+        out["neighbours"] = int(nb[i])
+        out["bounce_m"] = float(bounce[i])
+    out["seconds"] = time.time() - t0
+    if log is not None:
+        log(f"landing search: {out['succeeded']} of {out['candidates']} landings re-balance"
+            + (f"; chosen {out['values']} ({out['neighbours']} succeeding neighbours)" if i is not None else "")
+            + f" ({out['seconds']:.0f} s)")
+    return out
+
+
+def _landing_repair(v_target, tol: float = 0.01):
+    """The hop's repair (:attr:`core.Problem.repair`): when the take-off met its target (within
+    ``tol``) but the whole hop did not land and re-balance, :func:`search_landing` for this design."""
+    def repair(pd: Params, verified: dict):
+        e = verified.get("v_takeoff_rel_error")
+        if verified.get("ok") or (v_target is not None and (e is None or e > tol)):
+            return None
+        return search_landing(pd, log=print)
+    return repair
+
+
 def _push_setup(p: Params, options):
     t_push = round(float(np.asarray(p.hop.t_push)), 6)
     t_after = float(options.get("t_after", 0.03))
@@ -372,7 +494,8 @@ def build_hop(p: Params, variables, targets, options) -> core.Problem:
         "hop.yield_gain", "hop.yield_damping", "hop.t_land"}]
     if bad:
         raise ParamError(f"--vary {bad[0]}: the landing gains do not act during the push, the hop "
-                         f"objective's gradient path (they are searched by the CEM: optimise.cem)")
+                         f"objective's gradient path (when the whole hop does not land, skippy optimise searches them on "
+                         f"whole hops: optimise.hop.search_landing; or the CEM: optimise.cem)")
     v_target = float(targets.get("v_takeoff", 1.0))
     if not (0.05 <= v_target <= 3.0):
         raise ParamError(f"--target v_takeoff={v_target!r} m/s is out of range: must be >= 0.05 and <= 3 m/s")
@@ -383,6 +506,7 @@ def build_hop(p: Params, variables, targets, options) -> core.Problem:
     prob = core.Problem(name="hop", variables=variables, evaluate=lambda x: ev(x, v_target, weights),
                         constraints=_hop_constraints(p),
                         verify=lambda pd: verify_hop(pd, v_target), grad_mode="forward",
+                        repair=_landing_repair(v_target) if options.get("landing_search", True) else None,
                         notes=f"take-off {v_target} m/s through the push (t_push {t_push} s, window {t_after} s)")
     return _maybe_robust(prob, p, options)
 

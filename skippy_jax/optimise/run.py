@@ -843,6 +843,24 @@ def run_optimise(prep: Prepared, out: str | Path, *, optimizer: str = "adam", st
     ])
     text, p_design = design_text(prep, res.x, header)
     verified = problem.verify(p_design) if problem.verify is not None else {"ok": False, "error": "no verify"}
+    repaired = None
+    if problem.repair is not None and not verified.get("ok"):
+        # the design failed its full-fidelity rerun: the objective's repair (the hop: a landing
+        # searched on whole hops), written beside the optimised values and verified again
+        repaired = problem.repair(p_design, verified)
+        if repaired is not None and repaired.get("found"):
+            p_rep = prep.p
+            for k, v in repaired["values"].items():
+                p_rep = p_rep.set(k, v)
+            prep = dataclasses.replace(prep, p=p_rep, overrides={**prep.overrides, **repaired["values"]})
+            header = header[:-1] + "".join(
+                f"# repaired: {k} = {v!r} (landing search: {repaired['succeeded']} of {repaired['candidates']} "
+                f"landings re-balance; the optimised design's own landing did not)\n"
+                for k, v in repaired["values"].items()) + "\n"
+            verified_before = verified
+            text, p_design = design_text(prep, res.x, header)
+            verified = problem.verify(p_design)
+            repaired["verified_before"] = verified_before
     cons = {}
     for c in problem.constraints:
         val = res.constraints.get(c.name)
@@ -859,6 +877,8 @@ def run_optimise(prep: Prepared, out: str | Path, *, optimizer: str = "adam", st
         "metrics": res.metrics, "constraints": cons, "targets": prep.targets, "verified": verified,
         "source_model": prep.source, "command_line": cmdline, "notes": problem.notes,
     }
+    if repaired is not None:
+        md["repair"] = repaired
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))

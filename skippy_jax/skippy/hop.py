@@ -376,7 +376,8 @@ class PhaseOut(NamedTuple):
 
 
 def phase_step(config: HopConfig, ps: PhaseState, t, toe_z, q5, q5d, q10_hip, u_k, q_ref, a1, a2,
-               yield_gain, yield_damping, cx=0.0, flight_gain=None, flight_cx=None) -> tuple[PhaseState, PhaseOut]:
+               yield_gain, yield_damping, cx=0.0, flight_gain=None, flight_cx=None,
+               t_land=None) -> tuple[PhaseState, PhaseOut]:
     """One control period of the hop's phase machine on the signals the robot measures at the
     period's start (time ``t`` s, toe height ``toe_z`` m, ankle ``q5`` rad and ``q5d`` rad/s, the
     hip's ``q10_hip`` m, the command ``u_k`` m): the schedule of ``config`` (balance until
@@ -384,7 +385,8 @@ def phase_step(config: HopConfig, ps: PhaseState, t, toe_z, q5, q5d, q10_hip, u_
     the landing phase, the re-engagement (``reengage``) and the command's return to ``q_ref``
     (``a1``, ``a2`` the acausal filter's gains, 4.19), and the foot placement of the first flight
     on ``cx`` (m, the balance law's CoM offset from the toe, the previous period's) with
-    ``flight_gain`` (1/s) and ``flight_cx`` (m) (default ``config``'s; traced allowed).
+    ``flight_gain`` (1/s) and ``flight_cx`` (m) (default ``config``'s; traced allowed), and the
+    landing phase's ``t_land`` (s; default ``config.t_land``; traced allowed).
     :func:`skippy_loop` runs it every period,
     then :func:`phase_after_period` with the period's highest toe; ``skippy export`` writes its
     outputs as the golden vectors of the firmware's ``skippy_hop_step``. Pure, traced."""
@@ -395,7 +397,7 @@ def phase_step(config: HopConfig, ps: PhaseState, t, toe_z, q5, q5d, q10_hip, u_
     else:  # the balance schedule: balancing throughout, never a push or a re-engagement
         pushing = after_push = jnp.zeros((), bool)
         before = jnp.ones((), bool)
-    t_wait = config.t_land if config.landing == "yield" else config.t_settle
+    t_wait = (config.t_land if t_land is None else t_land) if config.landing == "yield" else config.t_settle
     if config.reengage == "time":
         trigger = after_push & (t >= config.t_balance + config.t_push + config.t_off - 1e-9)
         start = trigger & jnp.logical_not(ps.on)
@@ -446,7 +448,7 @@ def skippy_loop(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
                 q_ref=SC.REFERENCE_Q10, cx_offset=0.0, d0: mjx.Data | None = None,
                 config: HopConfig = HopConfig(), yield_gain=None, yield_damping=None,
                 faults: FL.Faults | None = None, p_ctrl: Params | None = None, ref=None,
-                flight=None):
+                flight=None, t_land=None):
     """The Skippy closed loop: one ``lax.scan`` over 1 kHz control periods, each ``config.balance.
     substeps`` plant steps, on the phase schedule of ``config`` (the hop of the module doc, or with
     ``config.push = False`` balance throughout: :meth:`HopConfig.balance_schedule`).
@@ -470,7 +472,8 @@ def skippy_loop(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
     static.
 
     ``flight``: (flight_gain 1/s, flight_cx m), traced, the first flight's foot placement
-    (default ``config``'s; :class:`HopConfig`).
+    (default ``config``'s; :class:`HopConfig`); ``t_land`` (s, traced): the landing phase's
+    duration (default ``config.t_land``), so that a search over landings compiles once.
 
     ``faults`` (:class:`skippy_jax.signals.faults.Faults`, traced; default None: none): the
     sensor faults of thesis Ch. 3 on what the controller and the phase machine see
@@ -512,6 +515,7 @@ def skippy_loop(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
     kd = jnp.asarray(config.yield_damping if yield_damping is None else yield_damping, dtype)
     kf, cxf = (config.flight_gain, config.flight_cx) if flight is None else flight
     kf, cxf = jnp.asarray(kf, dtype), jnp.asarray(cxf, dtype)
+    tl = None if t_land is None else jnp.asarray(t_land, dtype)
     G = M.screw_gear(p.motor.lead)
     c0 = _Carry(d=d0, ctrl=s0, phase=PhaseState(flying=f, on=f, t_on=z, q_on=q_ref, landed=f, t_td=z,
                                                  q5_s=meas0.q5), cx=z)
@@ -539,7 +543,7 @@ def skippy_loop(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
             seen, fstate = FL.skippy_sensor_faults(faults, c.fstate, meas, xs[2], t, vc, growing, h,
                                                    pc_.motor.lead)
         ps, ph = phase_step(config, c.phase, t, meas.toe_z, seen.q5, seen.q5d, seen.q10_hip, u_k, q_ref,
-                            a1, a2, ky, kd, c.cx, kf, cxf)
+                            a1, a2, ky, kd, c.cx, kf, cxf, tl)
         s, st = ctrl.update(c.ctrl, pc_, seen, ph.u, cx_offset, active=ph.active, restart=ph.start, mx=mxc)
         if config.push:
             v_ff = profile_voltage(profile, t_p, t + sub_t - t_b).astype(dtype)
@@ -568,14 +572,15 @@ def skippy_loop(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
 def hop_rollout(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *, u=None,
                 q_ref=SC.REFERENCE_Q10, cx_offset=0.0, d0: mjx.Data | None = None,
                 config: HopConfig = HopConfig(), yield_gain=None, yield_damping=None,
-                faults: FL.Faults | None = None, p_ctrl: Params | None = None, ref=None, flight=None):
+                faults: FL.Faults | None = None, p_ctrl: Params | None = None, ref=None, flight=None,
+                t_land=None):
     """The whole hop (balance, push, flight, landing, balance): :func:`skippy_loop` on the
     schedule of ``config`` and :func:`hop_metrics`.
 
     ``profile`` (K,) V (traced, the design variable); ``u`` (N,) m the q10 command per control
     period until the re-engagement (default: the constant ``q_ref``); ``q_ref`` (m) the leg-angle
     command; ``cx_offset`` (m) the CoM-estimate offset; ``ref``, ``faults``, ``p_ctrl``, ``flight``
-    ((flight_gain, flight_cx), traced; default ``config``'s): as :func:`skippy_loop`'s. Returns (:class:`HopTrajectory`,
+    ((flight_gain, flight_cx), traced; default ``config``'s), ``t_land`` (traced): as :func:`skippy_loop`'s. Returns (:class:`HopTrajectory`,
     :class:`HopMetrics`). Jit with ``plant`` and ``config`` static (``config.push`` True: the
     metrics read the push; the balance schedule is :func:`skippy.control.balance_rollout`'s).
     """
@@ -584,7 +589,7 @@ def hop_rollout(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
                          "skippy.control.balance_rollout")
     tr, _ = skippy_loop(plant, mx_tree, p, profile, u=u, q_ref=q_ref, cx_offset=cx_offset, d0=d0,
                         config=config, yield_gain=yield_gain, yield_damping=yield_damping,
-                        faults=faults, p_ctrl=p_ctrl, ref=ref, flight=flight)
+                        faults=faults, p_ctrl=p_ctrl, ref=ref, flight=flight, t_land=t_land)
     dtype = tr.q4.dtype
     return tr, hop_metrics(tr, p, jnp.asarray(q_ref, dtype), config)
 
