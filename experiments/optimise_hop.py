@@ -144,7 +144,15 @@ def height(a, p):
          "values": core.values_dict(prob.variables, x), "metrics": {k: float(v) for k, v in e.metrics.items()},
          "constraints": {k: float(v) for k, v in e.constraints.items()}, "device": str(jax.devices()[0].device_kind)}
     if not a.no_verify:
-        r["verified"] = prob.verify(core.with_values(p, prob.variables, x))
+        pd = core.with_values(p, prob.variables, x)
+        r["verified"] = prob.verify(pd)
+        if a.landing_search and not r["verified"]["ok"]:
+            s = OH.search_landing(pd, log=print)
+            r["landing_search"] = s
+            if s["found"]:
+                for k, v in s["values"].items():
+                    pd = pd.set(k, v)
+                r["verified_after_search"] = prob.verify(pd)
     print(json.dumps(r, indent=1), flush=True)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -25,14 +25,15 @@ objectives read
 The landing itself is not on the gradient path (it is event-driven: the touchdown test, the
 landing phase, the controller's restart): ``verify`` reruns the whole hop at full fidelity
 (:func:`skippy_jax.app.skippy_run.run_hop`, 6 s, 5 ms IMU latency, the model's landing gains) and
-says whether it landed and re-balanced within the limits.
+says whether it landed and re-balanced within the limits. Where the take-off met its target but
+the hop did not re-balance, the runner's repair (:attr:`core.Problem.repair`) searches the landing
+on whole hops (:func:`search_landing`: the landing phase's duration and gains and the foot
+placement's aim, one vmapped call) and writes the chosen landing into the design beside the
+profile: the landings are tuned on the 1 m/s hop, and another take-off lands harder or softer.
 
-Measured (README "Co-design"): the take-off reaches every target from 0.6 to 1.4 m/s within 1 %
-in the full-fidelity rerun, within the battery and the 30 A limit (binding at 1.4 m/s); none of
-those hops re-balanced after the landing, with or without the landing's-start terms (the
-predicted touchdown offset matched the measured one to 0.5 cm, but was no guide to a landing that
-re-balances). The landing needs the whole hop: the CEM (:mod:`skippy_jax.optimise.cem`) or a
-gradient through it (not done).
+Measured (README "Co-design"): with the foot placement, the settled start and the landing search,
+the rigid hop takes off within 1 % of its target and re-balances from 0.6 to 1.2 m/s; at 1.4 m/s
+the driver's 30 A binds in the push (1.04 % short) and no landing of the grid re-balances.
 """
 
 from __future__ import annotations
@@ -380,7 +381,8 @@ def search_landing(p: Params, grid: dict | None = None, log=None) -> dict:
     its exact gains), then the smallest bounce after the touchdown.
 
     Returns {"found": bool, "values": {model key: value} (the best; {} if none), "succeeded": n of
-    "candidates", "neighbours": of the best, "bounce_m", "seconds", "grid": the axes}."""
+    "candidates", "neighbours": of the best, "bounce_m", "seconds", "grid": the axes, and per
+    candidate (C order over the axes) "ok", "bounce_per_candidate_m", "neighbours_per_candidate"}."""
     import time
 
     import jax
@@ -418,7 +420,10 @@ def search_landing(p: Params, grid: dict | None = None, log=None) -> dict:
     ok, bounce = (np.asarray(x) for x in _LANDING_JIT[key](p, prof, ref, jnp.asarray(vals)))
     i, nb = choose_landing(ok, bounce, tuple(a.size for a in axes))
     out = {"candidates": int(ok.size), "succeeded": int(ok.sum()), "grid": {k: list(map(float, v)) for k, v in g.items()},
-           "seconds": None, "found": i is not None, "values": {}}
+           "seconds": None, "found": i is not None, "values": {},
+           # per candidate, C order over the grid's axes (t_land, yield_gain, yield_damping, flight_cx)
+           "ok": ok.astype(bool).tolist(), "bounce_per_candidate_m": [float(b) if np.isfinite(b) else None for b in bounce],
+           "neighbours_per_candidate": nb.tolist()}
     if i is not None:
         names = landing_keys(p)
         out["values"] = {names["t_land"]: round(float(vals[i, 0]), 3), names["yield_gain"]: float(vals[i, 1]),
@@ -758,6 +763,7 @@ def build_hop_height(p: Params, variables, targets, options) -> core.Problem:
 
     prob = core.Problem(name="hop_height", variables=variables, evaluate=evaluate,
                         constraints=_hop_constraints(p), verify=lambda pd: verify_hop(pd, None),
+                        repair=_landing_repair(None) if options.get("landing_search", True) else None,
                         grad_mode="forward", notes="maximise the predicted CoM rise; verify: the whole hop")
     return _maybe_robust(prob, p, options)
 
