@@ -391,3 +391,41 @@ def test_xml_errors():
         SP.skippy_plant_xml(p, iterations=0)
     with pytest.raises(ValueError, match="integrator"):
         SP.build_skippy_plant(p, integrator="RK4")
+
+
+def test_battery_sag_and_friction_reach_skippys_motor(plant, p, d_hold):
+    """Skippy's motor faults where skippy_loop applies them (skippy.control.motor_substeps, each
+    control period's physics steps), against a closed form derived here. Battery sag r = 0.5 ohm,
+    open loop with 30 V asked, from rest (no back-EMF): the driver can give only the sagged
+    battery's V = V_nom - r I with I = V / R, i.e. V = V_nom R / (R + r) (DCX32L R = 0.35 ohm:
+    9.882 V), against the 24 V clip without the fault. Tolerance 1e-3 V: faults.battery_at_full_duty
+    clips the current smoothly (softplus corners w = 0.01 x 30 A = 0.3 A wide), which at
+    d = 1.76 A below the limit lowers I by w exp(-d / w) = 8.4e-4 A, i.e. raises V by r x that =
+    4.2e-4 V (measured: 4.18e-4). Friction (20 x the no-load profile, a nut force against the motion): from
+    the state one step later (the nut moving), the same step at 24 V leaves the nut slower than
+    without it, with the same applied voltage."""
+    from skippy_jax.skippy import control as SC
+    from skippy_jax.signals import faults as F
+
+    step = jax.jit(lambda d, v, f: SC.motor_substeps(plant, p, d, 0.0, False, v, 1, faults=f))
+    dt = d_hold.qpos.dtype
+    none = F.Faults(battery_sag=jnp.asarray(0.0, dt), friction=jnp.asarray(0.0, dt))
+    sag = none._replace(battery_sag=jnp.asarray(0.5, dt))
+    v30 = jnp.asarray(30.0, dt)
+    _, (v_none, vcmd, *_ ) = step(d_hold, v30, none)
+    _, (v_sag, *_ ) = step(d_hold, v30, sag)
+    R, V = float(np.asarray(p.motor.R)), float(np.asarray(p.motor.battery))
+    assert float(vcmd) == 30.0
+    assert float(v_none) == pytest.approx(V, abs=1e-9)
+    assert float(v_sag) == pytest.approx(V * R / (R + 0.5), abs=1e-3), (float(v_sag), V * R / (R + 0.5))
+    v24 = jnp.asarray(24.0, dt)
+    d1, _ = step(d_hold, v24, none)
+    j = plant.dof["q10"]
+    assert float(d1.qvel[j]) != 0.0  # the nut moves: friction now acts
+    d_f, (va_f, *_ ) = step(d1, v24, none._replace(friction=jnp.asarray(20.0, dt)))
+    d_0, (va_0, *_ ) = step(d1, v24, none)
+    assert float(va_f) == float(va_0)
+    s = np.sign(float(d1.qvel[j]))
+    assert s * float(d_f.qvel[j]) < s * float(d_0.qvel[j]), (float(d_f.qvel[j]), float(d_0.qvel[j]))
+    print(f"\nsag 0.5 ohm: {float(v_sag):.4f} V (closed form {V * R / (R + 0.5):.4f}); nut speed after a step "
+          f"{float(d_0.qvel[j]):.5f} -> {float(d_f.qvel[j]):.5f} m/s with friction x20")
