@@ -4,7 +4,7 @@ groups (``skippy robustness`` runs those too: 10x the rollouts, a GPU job). The 
 present), with ``each=False``: the nominal trial and "all" only. Writes OUT/{metrics.json,trials.csv,
 outcomes.png}.
 
-    python -m experiments.robustness_all_only OUT [--main-springs] [--trials 200] [--seed 0] [--t-total S]
+    python -m experiments.robustness_all_only OUT [--main-springs] [--trials 200] [--seed 0] [--t-total S] [--set KEY=VALUE]...
 
 ``--t-total``: the hop's run (hop.t_total, default the model's 6 s), where "re-balanced" is judged.
 """
@@ -23,6 +23,8 @@ def main():
     ap.add_argument("--trials", type=int, default=200)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--t-total", type=float, default=None)
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="a model value, e.g. hop.t_land=0.1 (repeatable)")
     a = ap.parse_args()
     import jax
 
@@ -30,6 +32,9 @@ def main():
     kw = {"springs.main_enabled": True} if a.main_springs else {}
     if a.t_total is not None:
         kw["hop.t_total"] = a.t_total
+    for kv in a.set:
+        k, v = kv.split("=", 1)
+        kw[k] = float(v)
     p = skippy_jax.load("models/skippy2d.toml", **kw)
     faults = R.parse_faults(None, p.kind)  # the thesis's set for skippy2d (the CLI's default)
     doc = R.run_robustness(p, "hop", a.trials, faults, a.out, seed=a.seed, plant="mjx", each=False)
