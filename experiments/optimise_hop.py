@@ -22,6 +22,20 @@ from pathlib import Path
 import numpy as np
 
 
+def _search_landing(r: dict, pd, verify) -> None:
+    """--landing-search: optimise.hop.search_landing for design ``pd``, its result into
+    ``r["landing_search"]`` and, if it found one, ``verify`` of the design with that landing into
+    ``r["verified_after_search"]``."""
+    from skippy_jax.optimise import hop as OH
+
+    s = OH.search_landing(pd, log=print)
+    r["landing_search"] = s
+    if s["found"]:
+        for k, v in s["values"].items():
+            pd = pd.set(k, v)
+        r["verified_after_search"] = verify(pd)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="optimise_hop")
     ap.add_argument("--main-springs", action="store_true")
@@ -101,12 +115,7 @@ def main(argv=None):
             r["verified"] = OH.verify_hop(pd, vt)
             r["verify_seconds"] = time.time() - t1
             if a.landing_search and not r["verified"]["ok"]:
-                s = OH.search_landing(pd, log=print)
-                r["landing_search"] = s
-                if s["found"]:
-                    for k, v in s["values"].items():
-                        pd = pd.set(k, v)
-                    r["verified_after_search"] = OH.verify_hop(pd, vt)
+                _search_landing(r, pd, lambda q: OH.verify_hop(q, vt))
         if a.cem:
             bc = H.HopConfig.from_params(p).balance
             cfg = H.HopConfig.from_params(p, balance=bc)
@@ -147,12 +156,7 @@ def height(a, p):
         pd = core.with_values(p, prob.variables, x)
         r["verified"] = prob.verify(pd)
         if a.landing_search and not r["verified"]["ok"]:
-            s = OH.search_landing(pd, log=print)
-            r["landing_search"] = s
-            if s["found"]:
-                for k, v in s["values"].items():
-                    pd = pd.set(k, v)
-                r["verified_after_search"] = prob.verify(pd)
+            _search_landing(r, pd, prob.verify)
     print(json.dumps(r, indent=1), flush=True)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -196,7 +196,6 @@ def test_runner_repairs_a_design_that_fails_its_rerun(tmp_path, monkeypatch):
     verify under ``repair.verified_before``. A stub objective on rolling_dp (tiny compiles): a
     quadratic in contact.radius, a verify that passes only with control.lambda4 = -25 1/s, and a
     repair that supplies it. The saved file must load with both values."""
-    import jax.numpy as jnp
     import skippy_jax as sj
 
     calls = []

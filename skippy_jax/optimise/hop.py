@@ -39,6 +39,7 @@ the driver's 30 A binds in the push (1.04 % short) and no landing of the grid re
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import NamedTuple
 
 import jax
@@ -279,8 +280,9 @@ def _remap_profile(p: Params, variables):
 
 
 def _landing_keys(p: Params):
-    sfx = "_main_springs" if bool(np.asarray(p.springs.main_enabled)) else ""
-    return {"hop.yield_gain" + sfx, "hop.yield_damping" + sfx, "hop.t_land" + sfx}
+    """The landing gains' model keys of ``p``'s hop (:func:`landing_keys` less the placement's aim)."""
+    k = landing_keys(p)
+    return {k["t_land"], k["yield_gain"], k["yield_damping"]}
 
 
 def _floats(m) -> dict:
@@ -330,7 +332,17 @@ def verify_hop(p: Params, v_target: float | None = None, tol: float = 0.01) -> d
 # (0.2 s, 0.1, 0.01, -12.5 mm), the ranges of the grids that found it (models/skippy2d.toml [hop]).
 LANDING_GRID = {"t_land": (0.15, 0.2, 0.25, 0.3), "yield_gain": (0.05, 0.1, 0.2, 0.3),
                 "yield_damping": (0.0, 0.01, 0.02), "flight_cx": (-0.0035, 0.0, 0.0035)}
-_LANDING_JIT: dict = {}
+
+
+@functools.partial(jax.jit, static_argnames=("plant", "tree", "config"))
+def _landing_hops(plant, tree, config, p, prof, ref, q_ref, vals):
+    """(ok, bounce) of the whole hop for each landing ``vals`` (C, 4): (t_land, yield_gain,
+    yield_damping, flight_cx). ``ok``: re-balanced (not fallen, not diverged) within the loop's limits."""
+    def one(v):
+        _, m = H.hop_rollout(plant, tree.obj, p, prof, q_ref=q_ref, config=config, ref=ref, yield_gain=v[1],
+                             yield_damping=v[2], flight=(config.flight_gain, v[3]), t_land=v[0])
+        return m.rebalanced & m.within_limits, m.max_toe_after_landing
+    return jax.vmap(one)(vals)
 
 
 def landing_keys(p: Params) -> dict[str, str]:
@@ -407,17 +419,8 @@ def search_landing(p: Params, grid: dict | None = None, log=None) -> dict:
     plant, tree = K._models(p)
     q_ref = jnp.asarray(float(np.asarray(p.hop.q10_ref)))
     ref = SC.reference_state(plant, p, q_ref)
-    key = (id(plant), id(tree), cfg)
-    if key not in _LANDING_JIT:
-        def one(pp, prof, r, v):
-            tr, m = H.hop_rollout(plant, tree.obj, pp, prof, q_ref=q_ref, config=cfg, ref=r, yield_gain=v[1],
-                                  yield_damping=v[2], flight=(cfg.flight_gain, v[3]), t_land=v[0])
-            ok = m.rebalanced & ~m.fell & m.within_limits & m.current_within_limit & m.q10_within_stops
-            return ok, m.max_toe_after_landing
-        _LANDING_JIT.clear()
-        _LANDING_JIT[key] = jax.jit(jax.vmap(one, in_axes=(None, None, None, 0)))
     prof = jnp.asarray(K.default_profile(p))
-    ok, bounce = (np.asarray(x) for x in _LANDING_JIT[key](p, prof, ref, jnp.asarray(vals)))
+    ok, bounce = (np.asarray(x) for x in _landing_hops(plant, tree, cfg, p, prof, ref, q_ref, jnp.asarray(vals)))
     i, nb = choose_landing(ok, bounce, tuple(a.size for a in axes))
     out = {"candidates": int(ok.size), "succeeded": int(ok.sum()), "grid": {k: list(map(float, v)) for k, v in g.items()},
            "seconds": None, "found": i is not None, "values": {},
