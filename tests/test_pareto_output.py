@@ -116,27 +116,54 @@ def test_pareto_verifies_every_point_at_full_fidelity(tmp_path, monkeypatch):
     """With ``verify`` (the CLI's default) each point's design, with its values in place, goes to
     ``verify_hop`` (stood in for here: the whole 6 s hop compiles for minutes on 2 cores; it is
     tested in test_optimise_hop), and its result lands per point in metrics.json's ``verified``,
-    front.csv's ``verified_ok`` and the design's header; a point that fails is said so."""
+    front.csv's ``verified_ok`` and the design's header; a point that fails is said so. A point
+    whose own landing fails gets the landing search (stood in for: a search that finds
+    hop.t_land = 0.25 s for point 0 and nothing for point 1), written into its design.toml
+    (``# repaired:``, the file loads with it) and verified again; metrics.json ``repair`` per
+    point (null where the landing was not searched), front.csv ``landing_searched``/``found``."""
     prep = R.prepare("models/skippy2d.toml", "balance_margin", vary=["kine.p8x"],
                      options={"pareto": ("hop_height", "balance_margin")})
     x0 = prep.variables[0].init
     pts = [([1.0, 0.0], np.array([x0 + 0.002]), {"objective_hop_height": -0.05, "objective_balance_margin": -0.01}),
+           ([0.5, 0.5], np.array([x0 + 0.001]), {"objective_hop_height": -0.04, "objective_balance_margin": -0.015}),
            ([0.0, 1.0], np.array([x0]), {"objective_hop_height": -0.03, "objective_balance_margin": -0.02})]
     monkeypatch.setattr(OH, "pareto", lambda *a, **k: pts)
-    got = []
+    got, searched = [], []
 
     def fake_verify(p, v_target=None, tol=0.01):
-        got.append(float(np.asarray(p.kine.p8x)))
-        return {"ok": len(got) == 2, "apex_measured": 0.1 * len(got)}
+        # point 0 lands only with t_land 0.25 s; point 1 never; point 2 with its own landing
+        x, tl = float(np.asarray(p.kine.p8x)), float(np.asarray(p.hop.t_land))
+        got.append((x, tl))
+        return {"ok": (x == x0 + 0.002 and tl == 0.25) or x == x0, "apex_measured": float(len(got))}
+
+    def fake_search(p, grid=None, log=None):
+        x = float(np.asarray(p.kine.p8x))
+        searched.append(x)
+        found = x == x0 + 0.002
+        return {"found": found, "values": {"hop.t_land": 0.25} if found else {}, "succeeded": int(found),
+                "candidates": 144}
 
     monkeypatch.setattr(OH, "verify_hop", fake_verify)
+    monkeypatch.setattr(OH, "search_landing", fake_search)
     out = tmp_path / "front"
     R.run_pareto(prep, out, steps=2, argv=["optimise"], log=lambda *a: None)
-    assert got == [x0 + 0.002, x0]
+    tl0 = float(np.asarray(prep.p.hop.t_land))
+    assert got == [(x0 + 0.002, tl0), (x0 + 0.002, 0.25), (x0 + 0.001, tl0), (x0, tl0)]
+    assert searched == [x0 + 0.002, x0 + 0.001]  # the failing points only
     doc = json.loads((out / "metrics.json").read_text())
-    assert [v["ok"] for v in doc["verified"]] == [False, True]
-    assert doc["verified"][1]["apex_measured"] == 0.2
+    assert [v["ok"] for v in doc["verified"]] == [True, False, True]
+    assert doc["repair"][0]["verified_before"]["ok"] is False and doc["repair"][0]["values"] == {"hop.t_land": 0.25}
+    assert doc["repair"][1]["found"] is False and doc["repair"][2] is None
+    assert doc["verified"][1]["apex_measured"] == 3.0  # its own (third) verify
     rows = list(csv.DictReader(open(out / "front.csv")))
-    assert [float(r["verified_ok"]) for r in rows] == [0.0, 1.0]
-    assert "FAILED" in (out / "point_0" / "design.toml").read_text()
-    assert "re-balanced" in (out / "point_1" / "design.toml").read_text()
+    assert [float(r["verified_ok"]) for r in rows] == [1.0, 0.0, 1.0]
+    assert [float(r["landing_searched"]) for r in rows] == [1.0, 1.0, 0.0]
+    assert [float(r["landing_found"]) for r in rows] == [1.0, 0.0, 0.0]
+    t0 = (out / "point_0" / "design.toml").read_text()
+    assert "# repaired: hop.t_land = 0.25" in t0 and "re-balanced" in t0
+    p0 = skippy_jax.load(out / "point_0" / "design.toml")
+    assert float(p0.hop.t_land) == 0.25 and float(p0.kine.p8x) == x0 + 0.002
+    assert "FAILED" in (out / "point_1" / "design.toml").read_text()
+    p1 = skippy_jax.load(out / "point_1" / "design.toml")
+    assert float(p1.hop.t_land) == tl0  # nothing found: the model's own landing stays
+    assert "re-balanced" in (out / "point_2" / "design.toml").read_text()

@@ -912,7 +912,7 @@ def run_optimise(prep: Prepared, out: str | Path, *, optimizer: str = "adam", st
 
 
 def run_pareto(prep: Prepared, out: str | Path, *, steps: int = 15, weights=None,
-               argv: Sequence[str] | None = None, log=print, verify: bool = True) -> dict:
+               argv: Sequence[str] | None = None, log=print, verify: bool = True, repair: bool = True) -> dict:
     """``skippy optimise MODEL --pareto A,B``: the front between objectives A and B
     (:func:`skippy_jax.optimise.hop.pareto`: weighted sums, every weight one start of one
     vmapped L-BFGS) over ``prep.variables`` (``--vary``, default the objective's natural ones).
@@ -922,7 +922,11 @@ def run_pareto(prep: Prepared, out: str | Path, *, steps: int = 15, weights=None
     design rerun at full fidelity (:func:`skippy_jax.optimise.hop.verify_hop`, the whole hop
     ``skippy simulate DIR/point_<k>/design.toml --command hop`` runs), its metrics under
     ``verified`` per point (``ok``: landed, re-balanced, within the hip stops) and ``verified_ok``
-    in front.csv; ``verify=False``: ``verified`` is "not run"."""
+    in front.csv; ``verify=False``: ``verified`` is "not run". ``repair`` (with ``verify``): a
+    point whose own landing fails gets :func:`skippy_jax.optimise.hop.search_landing` (as
+    ``--objective hop_height`` does), the chosen landing written into its design.toml (a
+    ``# repaired:`` header line per key) and verified again; metrics.json ``repair`` per point
+    (null where not needed), front.csv ``landing_searched`` and ``landing_found``."""
     import time
 
     import matplotlib
@@ -942,7 +946,7 @@ def run_pareto(prep: Prepared, out: str | Path, *, steps: int = 15, weights=None
     pts = OH.pareto(prep.p, objs, weights=weights, options={k: v for k, v in prep.options.items() if k != "pareto"},
                     variables=list(prep.variables), steps=steps)
     seconds = time.time() - t0
-    checks = []
+    checks, preps, repairs = [], [prep] * len(pts), [None] * len(pts)
     if verify:  # the whole hop of every point (one compile: the designs are traced values)
         for k, (w, x, m) in enumerate(pts):
             try:
@@ -950,6 +954,20 @@ def run_pareto(prep: Prepared, out: str | Path, *, steps: int = 15, weights=None
             except ParamError as e:
                 checks.append({"ok": False, "error": str(e)})
             log(f"point {k}: full-fidelity hop {'re-balanced' if checks[-1].get('ok') else 'FAILED'}")
+            if repair and not checks[-1].get("ok") and "error" not in checks[-1]:
+                # as skippy optimise --objective hop_height does: a landing searched on whole hops
+                # for this point's design, written into its design.toml and verified again
+                rep = OH.search_landing(with_values(prep.p, prep.variables, jnp.asarray(x)), log=log)
+                if rep.get("found"):
+                    p_rep = prep.p
+                    for key, v in rep["values"].items():
+                        p_rep = p_rep.set(key, v)
+                    preps[k] = dataclasses.replace(prep, p=p_rep, overrides={**prep.overrides, **rep["values"]})
+                    rep["verified_before"] = checks[-1]
+                    checks[-1] = _jsonable(OH.verify_hop(with_values(p_rep, prep.variables, jnp.asarray(x))))
+                    log(f"point {k}: with the searched landing {'re-balanced' if checks[-1].get('ok') else 'FAILED'}")
+                repairs[k] = {q: rep[q] for q in ("found", "values", "succeeded", "candidates", "neighbours",
+                                                   "bounce_m", "seconds", "grid", "verified_before") if q in rep}
     seconds_verify = time.time() - t0 - seconds
     cmdline = "skippy " + " ".join(argv) if argv is not None else "(python API)"
     now = _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat()
@@ -959,25 +977,32 @@ def run_pareto(prep: Prepared, out: str | Path, *, steps: int = 15, weights=None
         vals = values_dict(prep.variables, x)
         ver = ("rerun at full fidelity: " + ("re-balanced" if checks[k].get("ok") else "FAILED (see metrics.json)")
                if verify else "not rerun at full fidelity: skippy simulate <this file> --command hop checks it")
+        rep = repairs[k]
         header = "".join([
             f"# design.toml written by skippy optimise --pareto (skippy-jax {_version()}), {now}\n",
             f"# source model: {prep.source}\n",
             f"# point {k} of the front {objs[0]} / {objs[1]}: weights {w}; objectives "
             + ", ".join(f"{o} {m[f'objective_{o}']:.6g}" for o in objs) + "\n",
             f"# command line: {cmdline}\n",
+            *([f"# repaired: {key} = {v!r} (landing search: {rep['succeeded']} of {rep['candidates']} landings "
+               f"re-balance; the point's own landing did not)\n" for key, v in rep["values"].items()]
+              if rep is not None and rep.get("found") else []),
             f"# {ver}\n\n",
         ])
-        text, _ = design_text(prep, x, header)
+        text, _ = design_text(preps[k], x, header)
         designs.append(text)
         row = {"point": k, **{f"weight_{o}": wi for o, wi in zip(objs, w)}, **m, **vals}
         if verify:
             row["verified_ok"] = bool(checks[k].get("ok"))
+            row["landing_searched"] = rep is not None
+            row["landing_found"] = bool(rep is not None and rep.get("found"))
         rows.append(row)
     md = {"pareto": list(objs), "points": _jsonable(rows), "steps": steps, "seconds": seconds,
           "device": device_name(), "varied": keys, "source_model": prep.source, "command_line": cmdline,
           "verified": checks if verify else "not run"}
     if verify:
         md["seconds_verify"] = seconds_verify
+        md["repair"] = repairs  # per point: the landing search where its own landing failed (else null)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
@@ -994,7 +1019,16 @@ def run_pareto(prep: Prepared, out: str | Path, *, steps: int = 15, weights=None
         fig, ax = plt.subplots(figsize=(5, 4))
         a = [r[f"objective_{objs[0]}"] for r in rows]
         b = [r[f"objective_{objs[1]}"] for r in rows]
-        ax.plot(a, b, "o-")
+        ax.plot(a, b, "-", color="0.6", zorder=1)
+        if verify:  # re-balanced at full fidelity (filled) or not (a cross)
+            okm = np.array([bool(r["verified_ok"]) for r in rows])
+            ax.scatter(np.asarray(a)[okm], np.asarray(b)[okm], marker="o", color="C2", zorder=2,
+                       label="whole hop re-balanced")
+            ax.scatter(np.asarray(a)[~okm], np.asarray(b)[~okm], marker="x", color="C3", zorder=2,
+                       label="whole hop failed")
+            ax.legend(fontsize=8)
+        else:
+            ax.scatter(a, b, marker="o", color="C0", zorder=2)
         for r, ai, bi in zip(rows, a, b):
             ax.annotate(str(r["point"]), (ai, bi), textcoords="offset points", xytext=(4, 4), fontsize=8)
         ax.set_xlabel(f"objective {objs[0]} (minimised)")
