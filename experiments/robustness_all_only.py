@@ -4,9 +4,10 @@ groups (``skippy robustness`` runs those too: 10x the rollouts, a GPU job). The 
 present), with ``each=False``: the nominal trial and "all" only. Writes OUT/{metrics.json,trials.csv,
 outcomes.png}.
 
-    python -m experiments.robustness_all_only OUT [--main-springs] [--trials 200] [--seed 0] [--t-total S] [--set KEY=VALUE]...
+    python -m experiments.robustness_all_only OUT [--main-springs] [--trials 200] [--seed 0] [--t-total S] [--set KEY=VALUE]... [--hop FIELD=VALUE]...
 
 ``--t-total``: the hop's run (hop.t_total, default the model's 6 s), where "re-balanced" is judged.
+``--hop``: a :class:`skippy_jax.skippy.hop.HopConfig` field (e.g. ``imu_calibration=true``).
 """
 
 import argparse
@@ -25,6 +26,8 @@ def main():
     ap.add_argument("--t-total", type=float, default=None)
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="a model value, e.g. hop.t_land=0.1 (repeatable)")
+    ap.add_argument("--hop", action="append", default=[], metavar="FIELD=VALUE",
+                    help="a HopConfig field, e.g. imu_calibration=true (repeatable)")
     a = ap.parse_args()
     import jax
 
@@ -37,7 +40,13 @@ def main():
         kw[k] = float(v)
     p = skippy_jax.load("models/skippy2d.toml", **kw)
     faults = R.parse_faults(None, p.kind)  # the thesis's set for skippy2d (the CLI's default)
-    doc = R.run_robustness(p, "hop", a.trials, faults, a.out, seed=a.seed, plant="mjx", each=False)
+    hop = {}
+    for kv in a.hop:
+        k, v = kv.split("=", 1)
+        hop[k] = {"true": True, "false": False}.get(v.lower(), None)
+        if hop[k] is None:
+            hop[k] = float(v)
+    doc = R.run_robustness(p, "hop", a.trials, faults, a.out, seed=a.seed, plant="mjx", each=False, hop=hop or None)
     print(json.dumps({k: doc[k] for k in ("success_rate", "ci95")}), json.dumps(doc["groups"]["all"]))
 
 

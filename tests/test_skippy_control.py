@@ -223,6 +223,41 @@ def test_settled_start_is_where_the_observer_converges(balanced_run, plant, tree
     assert abs(cxo_imu - cxo) > 5e-3  # the IMU's offset moves the estimate (~0.58 m x 17.5 mrad)
 
 
+def test_imu_calibration_recovers_the_imu_offset(plant, tree, p, ref):
+    """HopConfig.imu_calibration (:func:`skippy.hop.settled_imu_correction`): standing balanced at
+    the reference state, the correction the firmware computes from the IMU's reading is the IMU's
+    offset, compared against the offset injected: 0, -17.5 and +17.5 mrad (Table 3.4's VN100) and
+    a drifted 5 mrad. Tolerance 3e-4 rad: what the controller's own model error (the plant's 1 g
+    bodies it lacks: a 0.06 mm fixed point, test above) looks like as an angle at the CoM's ~0.5 m
+    height, ~1e-4 rad, the same for every offset (checked: the corrections minus the offsets agree
+    to 2e-6 rad); a wrong sign is off by 35 mrad. After the correction the settled observer's
+    fixed point is 0 to 1e-9 m (Newton's 3 steps converged), where without it it is the offset's
+    ~10 mm."""
+    from skippy_jax.skippy import hop as H
+
+    ctrl = SC.balance_controller(tree, CONFIG)
+    mxc = SC.apply_controller_params(tree, p)
+    meas = SC.measure(plant, p, ref.d)
+
+    @jax.jit
+    def calibrate(off):
+        seen = meas._replace(q4=meas.q4 + off)
+        dq = H.settled_imu_correction(ctrl, p, seen, Q10, mxc)
+        after = ctrl.init(p, seen._replace(q4=seen.q4 - dq), Q10, mx=mxc, settled=True).cxo
+        before = ctrl.init(p, seen, Q10, mx=mxc, settled=True).cxo
+        return dq, after, before
+
+    offs = np.array([0.0, -0.0175, 0.0175, 0.005])
+    got = [tuple(float(v) for v in calibrate(jnp.asarray(o))) for o in offs]
+    dq = np.array([g[0] for g in got])
+    print("\nIMU offsets (mrad) " + ", ".join(f"{o * 1e3:+.1f} -> correction {d * 1e3:+.4f}" for o, d in zip(offs, dq))
+          + f"; fixed point after {max(abs(g[1]) for g in got):.1e} m, before up to {max(abs(g[2]) for g in got) * 1e3:.2f} mm")
+    np.testing.assert_allclose(dq, offs, atol=3e-4)
+    assert np.ptp(dq - offs) < 2e-5  # the model's own error, the same at every offset
+    assert all(abs(g[1]) < 1e-9 for g in got)
+    assert abs(got[2][2]) > 5e-3  # uncorrected, the 17.5 mrad offset moves the fixed point by ~10 mm
+
+
 def test_loop_closure_residual_below_0p1mm_while_balancing(balanced_run):
     """The 4-bar and screw-triangle connects stay closed to < 1e-4 m at every physics step of the
     10 s balance (the plant's solimp 0.9999 loops sag ~1e-6 m under the balancing loads)."""

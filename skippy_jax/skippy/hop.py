@@ -187,6 +187,13 @@ class HopConfig:
       the balance schedule starts with the estimate at 0. Measured (``experiments.imu_offset_grid``,
       200-trial ``skippy robustness``): the CoM and mass errors no longer shift the landing; an
       IMU offset still slows the re-balance (README, Robustness).
+    imu_calibration: with ``settled_start``, the firmware calibrates the IMU on the standing
+      robot before the hop: standing balanced, the true CoM is over the toe, so the attitude at
+      which the controller's model puts its CoM over the toe (:func:`settled_imu_correction`)
+      differs from the IMU's reading by the IMU's offset (plus what the controller's model errors
+      look like as an angle). That difference is subtracted from every IMU reading of the run;
+      the observer then starts at its fixed point for the corrected reading (near 0) and keeps
+      running as before. Only the hop (``push``).
     """
 
     balance: SC.BalanceConfig = SC.BalanceConfig(observer_delay=_HOP["observer_delay"])
@@ -211,6 +218,7 @@ class HopConfig:
     fall_height: float = 0.35
     push: bool = True
     settled_start: bool = True
+    imu_calibration: bool = False
 
     def __post_init__(self):
         # the one statement of the landing / re-engagement rules (run_hop and the CLI rely on it;
@@ -444,6 +452,25 @@ def phase_after_period(config: HopConfig, ps: PhaseState, out: PhaseOut, toe_z_m
     return ps._replace(flying=ps.flying | (~out.before & (toe_z_max > config.lift_height)))
 
 
+def settled_imu_correction(ctrl, pc: Params, seen, q_ref, mx, cx_offset=0.0, iterations: int = 3):
+    """The IMU calibration of :attr:`HopConfig.imu_calibration` (rad): the correction dq4 such that
+    the balance controller ``ctrl`` (:func:`skippy.control.balance_controller`), at rest at the
+    measurement ``seen`` with ``seen.q4 - dq4``, puts the CoM of its model ``pc`` (with the estimate
+    offset ``cx_offset``) over the toe: the settled observer's fixed point at the corrected reading
+    is 0. Newton's method on that fixed point (``init(settled=True)``'s c_xo) as a function of the
+    reading, its derivative by ``jax.jvp`` (about the CoM's height: c_x = h sin(...)),
+    ``iterations`` steps (each the fixed point's error times ~1e-3: the map is nearly linear over
+    the thesis's 17.5 mrad). Traced."""
+    def cxo(dq):
+        return ctrl.init(pc, seen._replace(q4=seen.q4 - dq), q_ref, mx=mx, settled=True, cx_offset=cx_offset).cxo
+
+    dq = jnp.zeros((), seen.q4.dtype)
+    for _ in range(iterations):
+        c, dc = jax.jvp(cxo, (dq,), (jnp.ones_like(dq),))
+        dq = dq - c / dc
+    return dq
+
+
 def skippy_loop(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *, u=None,
                 q_ref=SC.REFERENCE_Q10, cx_offset=0.0, d0: mjx.Data | None = None,
                 config: HopConfig = HopConfig(), yield_gain=None, yield_damping=None,
@@ -500,10 +527,14 @@ def skippy_loop(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
     ctrl = SC.balance_controller(mx_tree, bc)
     mxc = SC.apply_controller_params(mx_tree, pc_)  # the controller's model of this design, once
     meas0 = SC.measure(plant, p, d0)
+    dq4 = jnp.zeros((), d0.qpos.dtype)  # the IMU calibration's correction (rad; imu_calibration)
     if config.push and config.settled_start:
         # standing before the hop: the controller starts from what the sensors give at rest (the
         # IMU's constant offset; noise and drift start at 0) with the observer at its fixed point
         seen0 = meas0 if faults is None else meas0._replace(q4=meas0.q4 + faults.imu_offset)
+        if config.imu_calibration:
+            dq4 = settled_imu_correction(ctrl, pc_, seen0, q_ref, mxc, cx_offset)
+            seen0 = seen0._replace(q4=seen0.q4 - dq4)
         s0 = ctrl.init(pc_, seen0, q_ref, mx=mxc, settled=True, cx_offset=cx_offset)
     else:
         s0 = ctrl.init(pc_, meas0, q_ref, mx=mxc)
@@ -542,6 +573,8 @@ def skippy_loop(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
                 ((t >= faults.drift_t0) & (t < faults.drift_t1))
             seen, fstate = FL.skippy_sensor_faults(faults, c.fstate, meas, xs[2], t, vc, growing, h,
                                                    pc_.motor.lead)
+        if config.imu_calibration and config.push and config.settled_start:
+            seen = seen._replace(q4=seen.q4 - dq4)  # the firmware's calibration, fixed for the run
         ps, ph = phase_step(config, c.phase, t, meas.toe_z, seen.q5, seen.q5d, seen.q10_hip, u_k, q_ref,
                             a1, a2, ky, kd, c.cx, kf, cxf, tl)
         s, st = ctrl.update(c.ctrl, pc_, seen, ph.u, cx_offset, active=ph.active, restart=ph.start, mx=mxc)
