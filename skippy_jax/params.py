@@ -357,6 +357,8 @@ _SKIPPY = {
     "hop.q10_ref": _any("m", "leg-angle command of the Sec. 7.4 experiment (within the nut's travel)"),
     "hop.observer_delay": Spec("s", lo=0.0, hi=2.0,
                                doc="CoM observer held this long after the controller (re)starts"),
+    "hop.imu_calibration": Spec("", type="bool", default=False,
+                                doc="the IMU calibrated on the standing robot before the hop (HopConfig.imu_calibration)"),
 }
 
 SCHEMAS: dict[str, dict[str, Spec]] = {"double_pendulum": _DP, "skippy2d": _SKIPPY}

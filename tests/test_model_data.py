@@ -26,12 +26,13 @@ from skippy_jax.skippy import info as SI
 PROFILE = [7.93, 2.9, 8.82, 11.58, 16.23, 14.35, 14.39, 3.38, 0.17, 6.63, 14.15]
 # the main-springs profile, searched with its landing gains (seed 7), V
 PROFILE_MAIN = [6.16, -6.5, 12.32, 10.5, 14.07, 14.05, 10.02, 2.05, -0.43, 16.04, 22.19]
-HOP = dict(t_push=0.24, t_off=0.20, t_land=0.2, t_land_main_springs=0.25, yield_gain=0.1,
+HOP = dict(t_push=0.24, t_off=0.20, t_land=0.1, t_land_main_springs=0.25, yield_gain=0.2,
            yield_damping=0.01, yield_gain_main_springs=0.0631, yield_damping_main_springs=0.0185,
            t_total=6.0, q10_ref=0.048, observer_delay=0.3,  # s, (m/s)/rad, (m/s)/(rad/s), m
            # the foot placement in flight (1/s, m): rigid links from the F25 grid and the Monte Carlo (README),
            # off with the main springs (no gain found that places the foot)
-           flight_gain=40.0, flight_cx=-0.0125, flight_gain_main_springs=0.0, flight_cx_main_springs=0.0)
+           flight_gain=40.0, flight_cx=-0.0125, flight_gain_main_springs=0.0, flight_cx_main_springs=0.0,
+           imu_calibration=True)  # the IMU calibrated standing before the hop (README, Robustness)
 # the DCX22L capstan drive (estimates and data-sheet numbers of motor.dcx22l_capstan's notes)
 DCX22L = dict(kt=0.0146, R=0.70, rotor_inertia=9.82e-7, viscous_friction=1e-7, static_friction=1.5e-3,
               stiction_velocity=1.0, efficiency=0.95, current_limit=30.0)
@@ -49,14 +50,14 @@ def test_hop_numbers_bit_identical():
         assert float(np.asarray(getattr(p.hop, k))) == v, k
     assert shipped_section("skippy2d", "hop") == {"profile": PROFILE, "profile_main_springs": PROFILE_MAIN, **HOP}
     assert H.DEFAULT_PROFILE.tolist() == PROFILE and H.DEFAULT_PROFILE_MAIN_SPRINGS.tolist() == PROFILE_MAIN
-    assert H.DEFAULT_T_PUSH == 0.24 and (H.DEFAULT_YIELD_GAIN, H.DEFAULT_YIELD_DAMPING) == (0.1, 0.01)
+    assert H.DEFAULT_T_PUSH == 0.24 and (H.DEFAULT_YIELD_GAIN, H.DEFAULT_YIELD_DAMPING) == (0.2, 0.01)
     assert H.DEFAULT_YIELD_MAIN_SPRINGS == (0.0631, 0.0185, 0.25) and H.DEFAULT_FLIGHT_MAIN_SPRINGS == (0.0, 0.0)
     assert SC.REFERENCE_Q10 == SI.REFERENCE_Q10 == 0.048
     c = H.HopConfig()
     assert (c.t_push, c.t_off, c.t_land, c.yield_gain, c.yield_damping, c.t_total, c.balance.observer_delay,
-            c.flight_gain, c.flight_cx) == (0.24, 0.20, 0.2, 0.1, 0.01, 6.0, 0.3, 40.0, -0.0125)
+            c.flight_gain, c.flight_cx, c.imu_calibration) == (0.24, 0.20, 0.1, 0.2, 0.01, 6.0, 0.3, 40.0, -0.0125, True)
     assert H.HopConfig.from_params(p) == c
-    assert K.default_profile(p).tolist() == PROFILE and K.default_landing(p) == (0.1, 0.01, 0.2)
+    assert K.default_profile(p).tolist() == PROFILE and K.default_landing(p) == (0.2, 0.01, 0.1)
     pm = p.replace(springs=p.springs.replace(main_enabled=True))
     assert K.default_profile(pm).tolist() == PROFILE_MAIN and K.default_landing(pm) == (0.0631, 0.0185, 0.25)
 

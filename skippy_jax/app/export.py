@@ -380,6 +380,10 @@ def design_constants(p) -> tuple[list[Constant], SimpleNamespace]:
             "e's factor per controller period")
         add("HOP_OBSERVER_DELAY", cfg.balance.observer_delay, "s", src_h,
             "CoM observer held this long after the controller (re)starts")
+        add("HOP_IMU_CALIBRATION", int(cfg.imu_calibration), "", src_h,
+            "1: calibrate the IMU standing before the hop: subtract, from every IMU pitch reading, "
+            "the reading's offset from the attitude at which the controller's model has the CoM "
+            "over the toe (skippy_jax.skippy.hop.settled_imu_correction)")
         lo, hi = (_num(x) for x in K.q10_valid_range(p.kine))
         src_k = "skippy_jax.skippy.kinematics.q10_valid_range"
         C.append(Constant("SKIPPY_KINE_Q10_VALID_LO", lo, "m", src_k, "loops close for q10 above this (open)"))

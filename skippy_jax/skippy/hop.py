@@ -218,7 +218,7 @@ class HopConfig:
     fall_height: float = 0.35
     push: bool = True
     settled_start: bool = True
-    imu_calibration: bool = False
+    imu_calibration: bool = bool(_HOP.get("imu_calibration", False))
 
     def __post_init__(self):
         # the one statement of the landing / re-engagement rules (run_hop and the CLI rely on it;
@@ -267,7 +267,8 @@ class HopConfig:
         d = dict(t_push=round(_num(hp.t_push), 6), t_off=round(_num(hp.t_off), 6),
                  t_total=round(_num(hp.t_total), 6), t_land=round(_num(hp.get("t_land" + sfx)), 6),
                  yield_gain=_num(hp.get("yield_gain" + sfx)), yield_damping=_num(hp.get("yield_damping" + sfx)),
-                 flight_gain=_num(hp.get("flight_gain" + sfx)), flight_cx=_num(hp.get("flight_cx" + sfx)))
+                 flight_gain=_num(hp.get("flight_gain" + sfx)), flight_cx=_num(hp.get("flight_cx" + sfx)),
+                 imu_calibration=bool(np.asarray(hp.get("imu_calibration", False))))
         d.update({k: v for k, v in kw.items() if v is not None})
         if kw.get("landing") is None:
             d["landing"] = "yield" if d.get("reengage", "touchdown") == "touchdown" else "none"
