@@ -330,7 +330,9 @@ def verify_hop(p: Params, v_target: float | None = None, tol: float = 0.01) -> d
 # The landing grid of :func:`search_landing` (t_land s, yield_gain (m/s)/rad, yield_damping
 # (m/s)/(rad/s), flight_cx m offsets from the model's aim): around the shipped rigid landing
 # (0.2 s, 0.1, 0.01, -12.5 mm), the ranges of the grids that found it (models/skippy2d.toml [hop]).
-LANDING_GRID = {"t_land": (0.15, 0.2, 0.25, 0.3), "yield_gain": (0.05, 0.1, 0.2, 0.3),
+# (0.1 s added on 2026-12-20 with the shipped rigid landing, 0.1 s at gain 0.2: 180 landings; the
+# README's "of 144" rows are the grid before)
+LANDING_GRID = {"t_land": (0.1, 0.15, 0.2, 0.25, 0.3), "yield_gain": (0.05, 0.1, 0.2, 0.3),
                 "yield_damping": (0.0, 0.01, 0.02), "flight_cx": (-0.0035, 0.0, 0.0035)}
 
 
