@@ -56,9 +56,13 @@ m z'' = k (x - x_s) with h' = -beta (x - x_s) gives e'' + beta e' + (k/m) e = 0 
 a damper of rate beta in series with the spring, the energy going into the motor. Then the
 controller comes back on as above (bumpless, from where the hip is). Measured on the rigid hop
 (DEFAULT_PROFILE, t_land = 0.2 s; highest toe point after the touchdown / fell):
-k_y = 0: 2.0 cm; k_y = 0.05: 1.1 cm; 0.1 with k_d = 0.01 (the default): none (-0.04 mm), the hip
-folding from 82 to 67 mm through the phase, re-balanced by 6 s with 16.2 V at most (no
-saturation); k_y >= 0.3: falls (the hip folds onto its stop). Tried and dropped: the same yield
+k_y = 0: 2.0 cm; k_y = 0.05: 1.1 cm; 0.1 with k_d = 0.01 (the default until 2026-12-20): none
+(-0.04 mm), the hip folding from 82 to 67 mm through the phase, re-balanced by 6 s with 16.2 V at
+most (no saturation); k_y >= 0.3: falls (the hip folds onto its stop). The shipped landing is now
+shorter and stiffer, t_land = 0.1 s at k_y = 0.2: a 3.7 mm toe lift on the nominal hop, but it
+re-balances the softer ankle springs the 0.2 s landing lost, and with the IMU calibration
+(:attr:`HopConfig.imu_calibration`) 182 of 200 hops under all the thesis's faults (README,
+Robustness). Tried and dropped: the same yield
 added to the controller's command with the controller on at the touchdown (every gain fell with
 the main springs), and the controller switched off during a bounce (the rigid hop without the
 landing phase then fell: the controller left on through the bounce catches it).
