@@ -849,14 +849,8 @@ def run_optimise(prep: Prepared, out: str | Path, *, optimizer: str = "adam", st
         # searched on whole hops), written beside the optimised values and verified again
         repaired = problem.repair(p_design, verified)
         if repaired is not None and repaired.get("found"):
-            p_rep = prep.p
-            for k, v in repaired["values"].items():
-                p_rep = p_rep.set(k, v)
-            prep = dataclasses.replace(prep, p=p_rep, overrides={**prep.overrides, **repaired["values"]})
-            header = header[:-1] + "".join(
-                f"# repaired: {k} = {v!r} (landing search: {repaired['succeeded']} of {repaired['candidates']} "
-                f"landings re-balance; the optimised design's own landing did not)\n"
-                for k, v in repaired["values"].items()) + "\n"
+            prep = _with_repair(prep, repaired)
+            header = header[:-1] + _repair_lines(repaired, "the optimised design's") + "\n"
             verified_before = verified
             text, p_design = design_text(prep, res.x, header)
             verified = problem.verify(p_design)
@@ -911,6 +905,21 @@ def run_optimise(prep: Prepared, out: str | Path, *, optimizer: str = "adam", st
     return md
 
 
+def _with_repair(prep: Prepared, repaired: dict) -> Prepared:
+    """``prep`` with a repair's values (``repaired["values"]``, model keys) set in its model and
+    recorded among its overrides (what design.toml writes)."""
+    p = prep.p
+    for k, v in repaired["values"].items():
+        p = p.set(k, v)
+    return dataclasses.replace(prep, p=p, overrides={**prep.overrides, **repaired["values"]})
+
+
+def _repair_lines(repaired: dict, whose: str) -> str:
+    """design.toml's ``# repaired:`` header lines, one per repaired key."""
+    return "".join(f"# repaired: {k} = {v!r} (landing search: {repaired['succeeded']} of {repaired['candidates']} "
+                   f"landings re-balance; {whose} own landing did not)\n" for k, v in repaired["values"].items())
+
+
 def run_pareto(prep: Prepared, out: str | Path, *, steps: int = 15, weights=None,
                argv: Sequence[str] | None = None, log=print, verify: bool = True, repair: bool = True) -> dict:
     """``skippy optimise MODEL --pareto A,B``: the front between objectives A and B
@@ -959,12 +968,9 @@ def run_pareto(prep: Prepared, out: str | Path, *, steps: int = 15, weights=None
                 # for this point's design, written into its design.toml and verified again
                 rep = OH.search_landing(with_values(prep.p, prep.variables, jnp.asarray(x)), log=log)
                 if rep.get("found"):
-                    p_rep = prep.p
-                    for key, v in rep["values"].items():
-                        p_rep = p_rep.set(key, v)
-                    preps[k] = dataclasses.replace(prep, p=p_rep, overrides={**prep.overrides, **rep["values"]})
+                    preps[k] = _with_repair(prep, rep)
                     rep["verified_before"] = checks[-1]
-                    checks[-1] = _jsonable(OH.verify_hop(with_values(p_rep, prep.variables, jnp.asarray(x))))
+                    checks[-1] = _jsonable(OH.verify_hop(with_values(preps[k].p, prep.variables, jnp.asarray(x))))
                     log(f"point {k}: with the searched landing {'re-balanced' if checks[-1].get('ok') else 'FAILED'}")
                 repairs[k] = {q: rep[q] for q in ("found", "values", "succeeded", "candidates", "neighbours",
                                                    "bounce_m", "seconds", "grid", "verified_before") if q in rep}
@@ -984,9 +990,7 @@ def run_pareto(prep: Prepared, out: str | Path, *, steps: int = 15, weights=None
             f"# point {k} of the front {objs[0]} / {objs[1]}: weights {w}; objectives "
             + ", ".join(f"{o} {m[f'objective_{o}']:.6g}" for o in objs) + "\n",
             f"# command line: {cmdline}\n",
-            *([f"# repaired: {key} = {v!r} (landing search: {rep['succeeded']} of {rep['candidates']} landings "
-               f"re-balance; the point's own landing did not)\n" for key, v in rep["values"].items()]
-              if rep is not None and rep.get("found") else []),
+            _repair_lines(rep, "the point's") if rep is not None and rep.get("found") else "",
             f"# {ver}\n\n",
         ])
         text, _ = design_text(preps[k], x, header)

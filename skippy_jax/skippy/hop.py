@@ -533,11 +533,12 @@ def skippy_loop(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
     mxc = SC.apply_controller_params(mx_tree, pc_)  # the controller's model of this design, once
     meas0 = SC.measure(plant, p, d0)
     dq4 = jnp.zeros((), d0.qpos.dtype)  # the IMU calibration's correction (rad; imu_calibration)
+    calibrate = config.push and config.settled_start and config.imu_calibration
     if config.push and config.settled_start:
         # standing before the hop: the controller starts from what the sensors give at rest (the
         # IMU's constant offset; noise and drift start at 0) with the observer at its fixed point
         seen0 = meas0 if faults is None else meas0._replace(q4=meas0.q4 + faults.imu_offset)
-        if config.imu_calibration:
+        if calibrate:
             dq4 = settled_imu_correction(ctrl, pc_, seen0, q_ref, mxc, cx_offset)
             seen0 = seen0._replace(q4=seen0.q4 - dq4)
         s0 = ctrl.init(pc_, seen0, q_ref, mx=mxc, settled=True, cx_offset=cx_offset)
@@ -578,7 +579,7 @@ def skippy_loop(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
                 ((t >= faults.drift_t0) & (t < faults.drift_t1))
             seen, fstate = FL.skippy_sensor_faults(faults, c.fstate, meas, xs[2], t, vc, growing, h,
                                                    pc_.motor.lead)
-        if config.imu_calibration and config.push and config.settled_start:
+        if calibrate:
             seen = seen._replace(q4=seen.q4 - dq4)  # the firmware's calibration, fixed for the run
         ps, ph = phase_step(config, c.phase, t, meas.toe_z, seen.q5, seen.q5d, seen.q10_hip, u_k, q_ref,
                             a1, a2, ky, kd, c.cx, kf, cxf, tl)
