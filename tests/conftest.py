@@ -86,7 +86,7 @@ def pytest_configure(config):
 # loadfile hands files out in collection order, so the heaviest go first and the light ones fill
 # in at the end (with pytest-xdist's own order, by test count, the 4-test but heaviest
 # test_optimise_hop came last and one core idled for minutes). Files not listed go after these.
-_FILE_COST = {"test_optimise_hop": 290, "test_hop": 175, "test_skippy_control": 128, "test_plants": 122,
+_FILE_COST = {"test_hop": 175, "test_optimise_hop": 140, "test_skippy_control": 128, "test_plants": 122,
               "test_sharding": 75, "test_skippy_plant": 66, "test_skippy_traced": 58, "test_thesis_ch6": 51,
               "test_bench": 47, "test_optimise": 37, "test_motor_loop": 34, "test_controller": 28,
               "test_faults": 26, "test_newuser": 23, "test_planar": 21, "test_springs": 20}

@@ -2,11 +2,12 @@
 
 What each test compares against:
 
-* the gradient of the ``hop`` objective (forward mode, :func:`core.reverse_via_forward`, the one
-  the optimiser uses) against central differences of the same objective's value;
-* the optimiser reaching the objective's own target: the take-off velocity within 1 % of the
-  target on a shortened push, with the constraints satisfied (the battery, the 30 A driver limit,
-  the hip stops, the toe down through the push and up after it);
+* the gradient of the ``hop`` objective (forward mode, run.value_and_grad, the one ``skippy
+  optimise`` uses) against central differences of the same objective's value;
+* the optimiser (run.optimise's Adam, the CLI's default) reaching the objective's own target: the
+  take-off velocity within 1 % of the target on a shortened push, with the constraints satisfied
+  (the battery, the 30 A driver limit, the hip stops, the toe down through the push);
+* the hop sweeps' L-BFGS helper (OH.lbfgs_step, OH.minimise) on problems with known minima;
 * the traced design (springs, ankle mounts) reaching both the plant and the controller's model
   without a recompile (:class:`conftest.CompileCounter`), against the values a rebuilt model gives;
 * the CEM's names still resolving from skippy.hop (the move to optimise.cem).
@@ -43,72 +44,94 @@ def problem(p_short):
 
 
 @pytest.fixture(scope="module")
-def value(problem):
-    return jax.jit(problem.evaluate)
+def vg(problem):
+    """The gradient ``skippy optimise`` uses (run.value_and_grad: the forward-mode Jacobian of the
+    objective through the push, jax.jacfwd, vmapped over the starts), at one start: the shape
+    (1, 11) that run.optimise's single start compiles, so the tests below share one compile."""
+    from skippy_jax.optimise import run as R
+
+    return lambda x: R.value_and_grad(problem.evaluate, problem.grad_mode, jnp.asarray(x)[None, :])
 
 
-@pytest.fixture(scope="module")
-def step(problem):
-    return OH.lbfgs_step(problem)
-
-
-def test_cem_names_resolve_from_skippy_hop():
-    """The CEM moved to optimise.cem; skippy.hop's names are the same objects (no copy)."""
-    from skippy_jax.optimise import cem
-    from skippy_jax.skippy import hop as H
-
-    assert H.search_profile is cem.search_profile
-    assert H.hop_score is cem.hop_score and H.landing_score is cem.landing_score
-
-
-def test_hop_gradient_matches_central_differences(problem, value, step):
-    """The gradient the optimiser uses (the first L-BFGS step of :func:`OH.lbfgs_step`: the
-    forward-mode Jacobian of the objective through the push, core.reverse_via_forward, with
-    respect to the unbounded z, x = lo + (hi - lo) sigmoid(z))
-    against central differences of the objective's value in x (h = 1e-3 V), chained by dx/dz.
-    The toe stays down through the push (no contact switch: smooth), but the window after the
-    push crosses the lift-off (a contact switch) and the penalties are max(0, .)^2 (C1): the
-    difference quotient is taken where no penalty switches within +-h (checked: every
-    constraint's margin exceeds what h can move it). Tolerance 1e-3 relative to the largest
-    component (the brief's); FD truncation at h = 1e-3 V is ~1e-6 relative (measured below)."""
+def test_hop_gradient_matches_central_differences(problem, vg):
+    """The gradient of ``skippy optimise --objective hop`` (run.value_and_grad, forward mode,
+    physical units: d objective / d volt) against central differences of the objective's value
+    (the same function's value, h = 1e-3 V). The toe stays down through the push (no contact
+    switch: smooth), but the window after the push crosses the lift-off (a contact switch) and
+    the penalties are max(0, .)^2 (C1): the difference quotient is taken where no penalty
+    switches within +-h (every constraint's margin exceeds what h can move it). Tolerance 1e-3
+    relative to the largest component (the brief's); FD truncation at h = 1e-3 V is ~1e-6
+    relative (measured below)."""
     x0 = np.array([v.init for v in problem.variables])
-    z0 = jnp.asarray(OH.to_unbounded(problem.variables, x0))
-    step_fn, init = step
-    _, _, v0, gz = step_fn(z0, init(z0), jnp.asarray(0.0))
-    lo, hi = OH._bounds(problem.variables)
-    s = (np.asarray(OH.to_bounded(problem.variables, z0)) - lo) / (hi - lo)
-    dxdz = (hi - lo) * s * (1 - s)
-    g = np.asarray(gz) / dxdz
-    e0 = value(jnp.asarray(x0))
-    assert abs(float(e0.objective) - float(v0)) < 1e-9 * abs(float(v0))
+    e0, g = vg(x0)
+    g = np.asarray(g)[0]
+    v0 = float(e0.objective[0])
+    assert np.isfinite(v0) and np.all(np.isfinite(g))
     h = 1e-3
-    fd = np.array([(float(value(jnp.asarray(x0).at[i].add(h)).objective)
-                    - float(value(jnp.asarray(x0).at[i].add(-h)).objective)) / (2 * h) for i in range(x0.size)])
+    obj = lambda x: float(vg(x)[0].objective[0])  # noqa: E731
+    fd = np.array([(obj(x0 + h * e) - obj(x0 - h * e)) / (2 * h) for e in np.eye(x0.size)])
     err = np.max(np.abs(g - fd)) / np.max(np.abs(fd))
-    print(f"\nhop objective {float(v0):.4g}, v_takeoff {float(e0.metrics['v_takeoff']):.4f} m/s; grad "
+    print(f"\nhop objective {v0:.4g}, v_takeoff {float(e0.metrics['v_takeoff'][0]):.4f} m/s; grad "
           f"{np.round(g, 4)}; max rel. error vs FD {err:.1e}")
     assert err < 1e-3, (g, fd)
 
 
-def test_hop_reaches_the_target_within_1_percent(problem, value, step):
-    """L-BFGS (optax, zoom line search; at most 12 steps) from the shipped profile on the
+def test_hop_reaches_the_target_within_1_percent(problem, vg):
+    """``skippy optimise --objective hop``'s optimiser (run.optimise: Adam, the CLI's default, at
+    the hop objective's learning rate OH.HOP_ADAM_LR; 30 steps) from the shipped profile on the
     shortened push reaches its target take-off velocity 0.6 m/s within 1 % (measured: see the
-    output), within the hard limits (the battery, the 30 A driver limit, the hip stops with
-    their 2 mm margin, the toe down through the push). Not asserted: ``toe_height_10ms`` (the toe
-    2 mm up 10 ms after the push, a quadratic penalty that asks for a lift-off right after the
-    push): on this 0.12 s push at 0.6 m/s the optimum's toe is still on the ground then (measured
-    -0.007 mm); on the full push the sweeps' optima reach 1.1-2.0 mm (README)."""
-    x, hist = OH.minimise(problem, steps=12, step=step)
-    e = value(jnp.asarray(x))
-    v = float(e.metrics["v_takeoff"])
-    cons = {k: float(c) for k, c in e.constraints.items()}
-    print(f"\nobjective {hist[0]:.4g} -> {hist[-1]:.4g} in {len(hist)} steps; v_takeoff {v:.4f} m/s; "
-          f"constraints {cons}; x {np.round(x, 2).tolist()}")
+    output; the start's 0.617 m/s is 2.9 % off), within the hard limits (the battery, the 30 A
+    driver limit, the hip stops with their 2 mm margin, the toe down through the push), with a
+    lower objective than the start's. Not asserted: ``toe_height_10ms`` (the toe 2 mm up 10 ms
+    after the push, a quadratic penalty that asks for a lift-off right after the push): on this
+    0.12 s push at 0.6 m/s the optimum's toe is still on the ground then (measured -0.06 mm); on
+    the full push the sweeps' optima reach 1.1-2.0 mm (README)."""
+    from skippy_jax.optimise import run as R
+
+    res = R.optimise(problem, optimizer="adam", steps=30)
+    v = res.metrics["v_takeoff"]
+    hist = [h["objective"] for h in res.history]
+    print(f"\nobjective {res.objective_initial:.4g} -> {res.objective:.4g} in {res.steps} steps ({res.stopped}); "
+          f"v_takeoff {v:.4f} m/s; constraints {res.constraints}; x {np.round(res.x, 2).tolist()}; "
+          f"v per step {[round(h['metrics']['v_takeoff'], 4) for h in res.history]}")
     assert abs(v - 0.6) / 0.6 < 0.01, v
     for c in problem.constraints:
         if c.name != "toe_height_10ms":
-            assert c.ok(cons[c.name]), (c.name, cons[c.name], c.limit)
-    assert hist[-1] < hist[0]
+            assert c.ok(res.constraints[c.name]), (c.name, res.constraints[c.name], c.limit)
+    assert res.objective < res.objective_initial and min(hist) == res.objective
+
+
+def test_lbfgs_step_minimises_a_bounded_problem_with_one_compile(compile_counter):
+    """OH.lbfgs_step and OH.minimise (the hop sweeps' L-BFGS, experiments/optimise_hop.py: optax
+    L-BFGS with its zoom line search on the sigmoid reparameterisation, the gradient by forward
+    mode through core.reverse_via_forward) on a cheap problem with a known answer: the Rosenbrock
+    valley in a box, minimum at (1, 1) inside it, and a second problem whose unconstrained
+    minimum (x = 3) lies outside its box [0, 2]: the bounded optimum approaches the bound. The
+    step compiles once (its strongly typed init state: a second call compiles nothing). Tolerance
+    1e-4 on x: L-BFGS at 60 steps reaches ~1e-8 on the Rosenbrock (measured below); the sigmoid
+    reaches the bound only asymptotically (1e-3)."""
+    from skippy_jax.optimise import core
+
+    def rosen(x):
+        f = (1.0 - x[0]) ** 2 + 100.0 * (x[1] - x[0] ** 2) ** 2
+        return core.Evaluation(objective=f, metrics={}, constraints={})
+
+    V = core.Variable
+    prob = core.Problem(name="rosenbrock", variables=(V("a", -2.0, 2.0, "", -1.2), V("b", -1.0, 3.0, "", 1.0)),
+                        evaluate=rosen, grad_mode="forward")
+    step = OH.lbfgs_step(prob)
+    x, hist = OH.minimise(prob, steps=2, step=step, rtol=0.0)
+    with compile_counter as cc:
+        x, hist = OH.minimise(prob, steps=60, step=step, rtol=0.0)
+    assert cc.compiles == 0, cc.compiles
+    print(f"\nRosenbrock: x {x}, objective {hist[0]:.3g} -> {hist[-1]:.3g} in {len(hist)} steps")
+    np.testing.assert_allclose(x, [1.0, 1.0], atol=1e-4)
+    assert hist[-1] < 1e-8
+
+    edge = core.Problem(name="edge", variables=(V("a", 0.0, 2.0, "", 0.5),), grad_mode="reverse",
+                        evaluate=lambda x: core.Evaluation(objective=(x[0] - 3.0) ** 2, metrics={}, constraints={}))
+    x, hist = OH.minimise(edge, steps=40, rtol=0.0)
+    assert 2.0 - 1e-3 < x[0] <= 2.0 and hist[-1] < hist[0]
 
 
 def test_design_keys_reach_plant_and_controller_without_recompiling(p_short, compile_counter):

@@ -89,6 +89,9 @@ class Problem:
     # design beside the optimised values (the hop: a landing search, optimise.hop.search_landing),
     # or None where it does not apply. The runner re-verifies the repaired design.
     repair: Callable[[Params, dict], dict | None] | None = None
+    # added for the runner: Adam's initial learning rate (the normalised box's step) where the
+    # objective needs another than the runner's default (run.optimise's ``lr``)
+    lr: float | None = None
 
 
 @dataclasses.dataclass(frozen=True)

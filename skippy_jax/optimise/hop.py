@@ -517,8 +517,16 @@ def build_hop(p: Params, variables, targets, options) -> core.Problem:
                         constraints=_hop_constraints(p),
                         verify=lambda pd: verify_hop(pd, v_target), grad_mode="forward",
                         repair=_landing_repair(v_target) if options.get("landing_search", True) else None,
-                        notes=f"take-off {v_target} m/s through the push (t_push {t_push} s, window {t_after} s)")
+                        notes=f"take-off {v_target} m/s through the push (t_push {t_push} s, window {t_after} s)",
+                        lr=HOP_ADAM_LR)
     return _maybe_robust(prob, p, options)
+
+
+# Adam's learning rate on the hop objective: the runner's 0.05 (5 % of a sample's range a step) overshoots
+# the take-off (measured, shortened push, target 0.6 m/s, 40 steps: v swings 0.43..0.72 m/s, the
+# objective 168 -> 57 with rises to 3169); 0.02 swings less (best 71.9 in 30 steps), 0.01 falls
+# steadily (168 -> 67.2 in 30 steps, v within 1 % from step 3: tests/test_optimise_hop.py)
+HOP_ADAM_LR = 0.01
 
 
 # the robust modifier's perturbations (options override: robust_dv, robust_latency, robust_offset, robust_gain)

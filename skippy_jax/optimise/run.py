@@ -69,6 +69,7 @@ from skippy_jax.params import SCHEMAS, ParamError, Params, Spec, load, load_dict
 from skippy_jax.optimise import core
 from skippy_jax.optimise.core import OBJECTIVES, ObjectiveSpec, Problem, Variable, split_key, values_dict, with_values
 
+LR = 0.05  # Adam's initial learning rate (~5 % of each variable's range a step) where Problem.lr is None
 PATIENCE = 10  # steps over which the relative change of the best objective is measured
 RTOL = 1e-4
 GTOL = 1e-7
@@ -485,7 +486,7 @@ def _tree_row(tree, i) -> dict:
 
 
 def optimise(problem: Problem, *, optimizer: str = "adam", steps: int = 50, n_starts: int = 1, seed: int = 0,
-             lr: float = 0.05, rtol: float = RTOL, gtol: float = GTOL, progress: bool = False,
+             lr: float | None = None, rtol: float = RTOL, gtol: float = GTOL, progress: bool = False,
              desc: str = "skippy optimise") -> Result:
     """Minimise ``problem.evaluate`` over its bounded variables (module docstring)."""
     from tqdm import tqdm
@@ -532,7 +533,7 @@ def optimise(problem: Problem, *, optimizer: str = "adam", steps: int = 50, n_st
 
     try:
         if optimizer == "adam":
-            opt = _adam(int(steps), float(lr))
+            opt = _adam(int(steps), float(lr if lr is not None else (problem.lr or LR)))
             state = core.strong_types(opt.init(Z))
             for k in range(steps):
                 X, J = _z_to_x_and_jac(Z, lo_j, hi_j)
