@@ -357,6 +357,12 @@ _SKIPPY = {
     "hop.q10_ref": _any("m", "leg-angle command of the Sec. 7.4 experiment (within the nut's travel)"),
     "hop.observer_delay": Spec("s", lo=0.0, hi=2.0,
                                doc="CoM observer held this long after the controller (re)starts"),
+    "hop.flight_brake_current": Spec("A", lo=0.0, hi=100.0, default=0.0,
+                                     doc="after the push, where the servo is off: the driver bounds the shorted "
+                                         "motor's braking current to this (0: plain 0 V), rigid links "
+                                         "(HopConfig.flight_brake_current)"),
+    "hop.flight_brake_current_main_springs": Spec("A", lo=0.0, hi=100.0, default=0.0,
+                                                  doc="the same with the main springs"),
     "hop.imu_calibration": Spec("", type="bool", default=False,
                                 doc="the IMU calibrated on the standing robot before the hop (HopConfig.imu_calibration)"),
 }

@@ -233,6 +233,9 @@ def test_with_the_main_springs_balance_takeoff_and_landing(p):
     * the take-off: the smooth metric and the lift-off velocity within 5 % of 1.0 m/s (measured
       1.007 and 1.012 m/s), a 4-6 cm rise consistent with the lift-off velocity (v^2/2g within
       3 mm), a real flight;
+    * the motor current below the driver's 30 A throughout: the flight's braking current (the
+      shorted motor, at 0 V, brakes the nut the released springs drive) bounded by the driver at
+      hop.flight_brake_current_main_springs (27 A; at plain 0 V it reached the 30 A clip);
     * the landing: no bounce (the toe's highest point after the touchdown below 1 mm), no fall,
       re-balanced by 6 s (the CoM within 5 mm of the toe, q10 within 5 mm of 0.048 m), loops
       closed (< 1e-4 m) throughout.
@@ -245,7 +248,12 @@ def test_with_the_main_springs_balance_takeoff_and_landing(p):
     tree = SC.build_controller_tree(pm)
     ky, kd, t_land = H.DEFAULT_YIELD_MAIN_SPRINGS
     kf, cxf = H.DEFAULT_FLIGHT_MAIN_SPRINGS  # HopConfig()'s flight defaults are the rigid hop's
-    cfg = H.HopConfig(t_land=t_land, yield_gain=ky, yield_damping=kd, flight_gain=kf, flight_cx=cxf)
+    # the shipped main-springs hop (the model's *_main_springs keys, its flight's braking current
+    # bounded at hop.flight_brake_current_main_springs)
+    cfg = H.HopConfig.from_params(pm, balance=H.HopConfig().balance)
+    assert (cfg.t_land, cfg.yield_gain, cfg.yield_damping, cfg.flight_gain, cfg.flight_cx) == (t_land, ky, kd, kf, cxf)
+    i_brake = float(np.asarray(pm.hop.flight_brake_current_main_springs))
+    assert cfg.flight_brake_current == i_brake > 0
     ref = SC.reference_state(plant, pm, SC.REFERENCE_Q10)  # its own compiled function
     tr, m = jax.jit(lambda p, prof, ref: H.hop_rollout(plant, tree, p, prof, config=cfg, ref=ref))(
         pm, jnp.asarray(H.DEFAULT_PROFILE_MAIN_SPRINGS), ref)
@@ -260,6 +268,12 @@ def test_with_the_main_springs_balance_takeoff_and_landing(p):
     # below the battery after a start transient (measured: 31.7 V commanded in the 2nd ms, clipped
     # by the plant; then <= 13 V)
     assert float(np.max(np.asarray(tr.voltage_cmd)[pre][5:])) < 24.0
+    # the flight's braking current bounded by the driver (at 0 V it reached the 30 A clip), and the
+    # motor current below the driver's limit through the whole hop (measured: 27.0 A in flight,
+    # 29.5 A at most, in the balance before the push)
+    cur = np.asarray(tr.current)
+    assert np.max(cur[ph == 2]) <= i_brake + 1e-6, np.max(cur[ph == 2])
+    assert bool(m.current_within_limit), float(np.max(cur))
     assert float(np.max(np.asarray(tr.residual))) < 1e-4
     assert float(np.max(np.abs(np.asarray(tr.q4)[pre] - float(tr.q4[0])))) < 0.01
     assert abs(float(m.v_takeoff) - 1.0) < 0.05, float(m.v_takeoff)

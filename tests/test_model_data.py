@@ -32,7 +32,9 @@ HOP = dict(t_push=0.24, t_off=0.20, t_land=0.1, t_land_main_springs=0.25, yield_
            # the foot placement in flight (1/s, m): rigid links from the F25 grid and the Monte Carlo (README),
            # off with the main springs (no gain found that places the foot)
            flight_gain=40.0, flight_cx=-0.0125, flight_gain_main_springs=0.0, flight_cx_main_springs=0.0,
-           imu_calibration=True)  # the IMU calibrated standing before the hop (README, Robustness)
+           imu_calibration=True,  # the IMU calibrated standing before the hop (README, Robustness)
+           # the flight's braking current bounded by the driver (A): main springs only (models/skippy2d.toml)
+           flight_brake_current=0.0, flight_brake_current_main_springs=27.0)
 # the DCX22L capstan drive (estimates and data-sheet numbers of motor.dcx22l_capstan's notes)
 DCX22L = dict(kt=0.0146, R=0.70, rotor_inertia=9.82e-7, viscous_friction=1e-7, static_friction=1.5e-3,
               stiction_velocity=1.0, efficiency=0.95, current_limit=30.0)

@@ -429,3 +429,36 @@ def test_battery_sag_and_friction_reach_skippys_motor(plant, p, d_hold):
     assert s * float(d_f.qvel[j]) < s * float(d_0.qvel[j]), (float(d_f.qvel[j]), float(d_0.qvel[j]))
     print(f"\nsag 0.5 ohm: {float(v_sag):.4f} V (closed form {V * R / (R + 0.5):.4f}); nut speed after a step "
           f"{float(d_0.qvel[j]):.5f} -> {float(d_f.qvel[j]):.5f} m/s with friction x20")
+
+
+def test_flight_brake_current_bounds_the_shorted_motor(plant, p, d_hold):
+    """skippy.control.motor_substeps's ``brake_current`` (HopConfig.flight_brake_current: the
+    driver bounding the braking current of the shorted motor in flight) against the DC motor's
+    closed form I = (V - ke w) / R, w = G q10' (ke = kt). The nut set moving so fast that 0 V
+    would draw ke w / R = 40 A (past the driver's 30 A clip): with the bound 10 A the voltage is
+    moved to ke w - 10 R and the current read back is 10 A (1e-9 A: the same arithmetic, float64);
+    without it the plant's clip gives 30 A; a slow nut (ke w / R = 4 A < 10 A) keeps the plain
+    0 V (the bound does not act)."""
+    from skippy_jax.physics import motor as M
+    from skippy_jax.skippy import control as SC
+
+    j = plant.dof["q10"]
+    dt = d_hold.qpos.dtype
+    kt, R = float(np.asarray(p.motor.kt)), float(np.asarray(p.motor.R))
+    G = float(np.asarray(M.screw_gear(p.motor.lead)))
+    step = jax.jit(lambda d, ib: SC.motor_substeps(plant, p, d, 0.0, False, jnp.asarray(0.0, dt), 1,
+                                                   brake_current=ib))
+    plain = jax.jit(lambda d: SC.motor_substeps(plant, p, d, 0.0, False, jnp.asarray(0.0, dt), 1))
+
+    def moving(i_short):  # the nut speed (m/s) at which 0 V draws i_short A
+        return d_hold.replace(qvel=d_hold.qvel.at[j].set(i_short * R / (kt * G)))
+
+    _, (v_b, _, _, _, i_b) = step(moving(40.0), jnp.asarray(10.0, dt))
+    _, (v_0, _, _, _, i_0) = plain(moving(40.0))
+    _, (v_s, _, _, _, i_s) = step(moving(4.0), jnp.asarray(10.0, dt))
+    print(f"\n0 V at 40 A of back-EMF: {float(i_0):.3f} A; bounded at 10 A: {float(i_b):.6f} A at "
+          f"{float(v_b):.4f} V (closed form {40.0 * R - 10.0 * R:.4f} V); slow nut: {float(i_s):.4f} A at {float(v_s)} V")
+    assert float(i_0) == pytest.approx(float(np.asarray(p.motor.current_limit)), abs=1e-6)
+    assert float(i_b) == pytest.approx(10.0, abs=1e-9)
+    assert float(v_b) == pytest.approx(40.0 * R - 10.0 * R, abs=1e-9)
+    assert float(v_s) == 0.0 and float(i_s) == pytest.approx(4.0, abs=1e-9)

@@ -371,6 +371,9 @@ def design_constants(p) -> tuple[list[Constant], SimpleNamespace]:
         add("HOP_FLIGHT_GAIN", cfg.flight_gain, "1/s", src_h,
             "flight: nut speed per m of the CoM's offset from the toe beyond HOP_FLIGHT_CX (0: off)")
         add("HOP_FLIGHT_CX", cfg.flight_cx, "m", src_h, "flight: the CoM's aimed offset from the toe")
+        add("HOP_FLIGHT_BRAKE_CURRENT", cfg.flight_brake_current, "A", src_h,
+            "after the push, servo off (0 V): the driver's current loop bounds the shorted motor's braking "
+            "current to this (0: unbounded, the driver's own current_limit clips)")
         add("HOP_LIFT_HEIGHT", cfg.lift_height, "m", src_h, "toe above this after the push began: flying")
         add("HOP_TOUCH_HEIGHT", cfg.touch_height, "m", src_h, "toe below this after a flight: touchdown")
         add("HOP_T_RETURN", cfg.t_return, "s", src_h, "time constant of the q10 command's return to q10_ref")

@@ -544,7 +544,7 @@ def balance_controller(mx_tree: mjx.Model, config: BalanceConfig = BalanceConfig
 
 
 def motor_substeps(plant: SP.SkippyPlant, p: Params, d: mjx.Data, w_cmd, servo_on, v_ff, n: int,
-                   faults=None):
+                   faults=None, brake_current=None):
     """``n`` physics steps with the 5 kHz velocity servo (or a feed-forward voltage).
 
     Each step: V = Kp (w_cmd - G q10'_nut) + ke w_cmd (:func:`skippy_jax.physics.motor.velocity_servo`)
@@ -554,11 +554,10 @@ def motor_substeps(plant: SP.SkippyPlant, p: Params, d: mjx.Data, w_cmd, servo_o
     commanded (V), max loop residual (m), max toe height (m), max |motor current| (A: the
     actuator's force, clipped at the driver's limit by the plant's forcerange, over eta kt))).
 
-    ``faults`` (:class:`skippy_jax.signals.faults.Faults`; None: none): the motor's extra
-    friction/stiction (``friction`` x :data:`~skippy_jax.signals.faults.SKIPPY_FRICTION`'s
-    profile at the motor speed G q10', a nut force -G eta tau) and the battery's sag: V clipped
-    at +-``battery_at_full_duty`` (the plant's ctrlrange +-battery then never binds); the mean
-    applied V is then that clip's.
+    ``brake_current`` (A, traced; None: unbounded): where the servo is off, the feed-forward
+    voltage moved just enough that the motor current (V - ke G q10') / R stays within
+    +-``brake_current`` (the flight's 0 V shorts the motor, a brake whose current the nut's speed
+    sets; the driver bounds it in its current loop instead).
     """
     servo = M.velocity_servo()  # Kp passed traced (p.actuator.Kp)
     mot = skippy_motor(p)
@@ -572,6 +571,9 @@ def motor_substeps(plant: SP.SkippyPlant, p: Params, d: mjx.Data, w_cmd, servo_o
         d, vsum, vmax, rmax, zmax, imax = c
         w = G * d.qvel[plant.dof["q10"]]
         _, v_servo = servo.update(servo.init((), dt), w_cmd, w, mot, Kp=M.servo_gain(p.actuator))
+        if brake_current is not None:
+            emf, dv = mot.ke * w, brake_current * mot.R
+            vff = jnp.clip(vff, emf - dv, emf + dv)
         V = jnp.where(servo_on, v_servo, vff)
         if faults is None:
             d = SP.skippy_step(plant, p, d, V)

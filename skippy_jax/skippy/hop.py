@@ -191,6 +191,10 @@ class HopConfig:
       the balance schedule starts with the estimate at 0. Measured (``experiments.imu_offset_grid``,
       200-trial ``skippy robustness``): the CoM and mass errors no longer shift the landing; an
       IMU offset still slows the re-balance (README, Robustness).
+    flight_brake_current: A, > 0: after the push, wherever the servo is off (the flight, until the
+      landing phase or the re-engagement), the driver bounds the braking current of the shorted
+      motor to this (:func:`skippy.control.motor_substeps`'s ``brake_current``); 0: the thesis's
+      plain 0 V ("zero Volts are applied to the motor"), whose current the nut's speed sets.
     imu_calibration: with ``settled_start``, the firmware calibrates the IMU on the standing
       robot before the hop: standing balanced, the true CoM is over the toe, so the attitude at
       which the controller's model puts its CoM over the toe (:func:`settled_imu_correction`)
@@ -223,6 +227,7 @@ class HopConfig:
     push: bool = True
     settled_start: bool = True
     imu_calibration: bool = bool(_HOP.get("imu_calibration", False))
+    flight_brake_current: float = 0.0
 
     def __post_init__(self):
         # the one statement of the landing / re-engagement rules (run_hop and the CLI rely on it;
@@ -262,8 +267,8 @@ class HopConfig:
     @classmethod
     def from_params(cls, p: Params, balance: SC.BalanceConfig | None = None, **kw) -> "HopConfig":
         """The hop of model ``p``: ``p.hop``'s t_push, t_off, t_total and, for ``p.springs.
-        main_enabled``, the ``*_main_springs`` landing (t_land, yield_gain, yield_damping) or the
-        rigid-links one; ``balance`` default ``BalanceConfig.from_params(p, observer_delay=
+        main_enabled``, the ``*_main_springs`` landing (t_land, yield_gain, yield_damping, flight_gain,
+        flight_cx, flight_brake_current) or the rigid-links one; ``balance`` default ``BalanceConfig.from_params(p, observer_delay=
         hop.observer_delay)``. ``kw`` override any field (``landing=None``: "yield" with
         ``reengage = "touchdown"``, else "none")."""
         hp = p.hop  # times rounded to 1 us below: a float32 leaf 0.24 reads 0.2399999
@@ -272,7 +277,8 @@ class HopConfig:
                  t_total=round(_num(hp.t_total), 6), t_land=round(_num(hp.get("t_land" + sfx)), 6),
                  yield_gain=_num(hp.get("yield_gain" + sfx)), yield_damping=_num(hp.get("yield_damping" + sfx)),
                  flight_gain=_num(hp.get("flight_gain" + sfx)), flight_cx=_num(hp.get("flight_cx" + sfx)),
-                 imu_calibration=bool(np.asarray(hp.get("imu_calibration", False))))
+                 imu_calibration=bool(np.asarray(hp.get("imu_calibration", False))),
+                 flight_brake_current=_num(hp.get("flight_brake_current" + sfx, 0.0)))
         d.update({k: v for k, v in kw.items() if v is not None})
         if kw.get("landing") is None:
             d["landing"] = "yield" if d.get("reengage", "touchdown") == "touchdown" else "none"
@@ -595,8 +601,11 @@ def skippy_loop(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
         lo, hi = SC.servo_speed_bound(p, G * seen.nutd)
         w_place = jnp.clip(G * ph.nut_speed, lo, hi)
         w_cmd = jnp.where(ph.placing, w_place, jnp.where(ph.land, G * ph.nut_speed, st.w_cmd))
+        ib = None
+        if config.flight_brake_current > 0:  # bounded only after the push, where the servo is off
+            ib = jnp.where(ph.phase == 2, config.flight_brake_current, jnp.inf).astype(dtype)
         d, (vmean, vmax, rmax, zmax, imax) = SC.motor_substeps(plant, p, c.d, w_cmd, ph.servo_on, v_ff, n_sub,
-                                                                   faults=faults)
+                                                                   faults=faults, brake_current=ib)
         ps = phase_after_period(config, ps, ph, zmax)
         row = HopTrajectory(t=t, phase=ph.phase, com=cm, vcom=vc, x_toe=c.d.qpos[plant.qpos["x"]],
                             toe_z=zmax, q4=meas.q4, q5=meas.q5, q10=meas.q10_hip, u=ph.u, voltage=vmean,
