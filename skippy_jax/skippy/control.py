@@ -554,6 +554,12 @@ def motor_substeps(plant: SP.SkippyPlant, p: Params, d: mjx.Data, w_cmd, servo_o
     commanded (V), max loop residual (m), max toe height (m), max |motor current| (A: the
     actuator's force, clipped at the driver's limit by the plant's forcerange, over eta kt))).
 
+    ``faults`` (:class:`skippy_jax.signals.faults.Faults`; None: none): the motor's extra
+    friction/stiction (``friction`` x :data:`~skippy_jax.signals.faults.SKIPPY_FRICTION`'s
+    profile at the motor speed G q10', a nut force -G eta tau) and the battery's sag: V clipped
+    at +-``battery_at_full_duty`` (the plant's ctrlrange +-battery then never binds); the mean
+    applied V is then that clip's.
+
     ``brake_current`` (A, traced; None: unbounded): where the servo is off, the feed-forward
     voltage moved just enough that the motor current (V - ke G q10') / R stays within
     +-``brake_current`` (the flight's 0 V shorts the motor, a brake whose current the nut's speed

@@ -267,9 +267,9 @@ class HopConfig:
     @classmethod
     def from_params(cls, p: Params, balance: SC.BalanceConfig | None = None, **kw) -> "HopConfig":
         """The hop of model ``p``: ``p.hop``'s t_push, t_off, t_total and, for ``p.springs.
-        main_enabled``, the ``*_main_springs`` landing (t_land, yield_gain, yield_damping, flight_gain,
-        flight_cx, flight_brake_current) or the rigid-links one; ``balance`` default ``BalanceConfig.from_params(p, observer_delay=
-        hop.observer_delay)``. ``kw`` override any field (``landing=None``: "yield" with
+        main_enabled``, the ``*_main_springs`` landing (t_land, yield_gain, yield_damping,
+        flight_gain, flight_cx, flight_brake_current) or the rigid-links one; ``balance`` default
+        ``BalanceConfig.from_params(p, observer_delay=hop.observer_delay)``. ``kw`` override any field (``landing=None``: "yield" with
         ``reengage = "touchdown"``, else "none")."""
         hp = p.hop  # times rounded to 1 us below: a float32 leaf 0.24 reads 0.2399999
         sfx = "_main_springs" if bool(p.springs.main_enabled) else ""
