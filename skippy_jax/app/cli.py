@@ -547,8 +547,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"skippy: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
+        # the staged --out is already removed (outdir.staged, on the way out). Exit at once with
+        # 130: a normal interpreter exit after a SIGINT sometimes ended the process by the signal
+        # instead (exit status -2 after this message, measured 2-3 of 6 runs on a loaded 2-core
+        # machine: the interpreter's finalization re-raises it), which a caller reads as a crash
         print("skippy: interrupted: nothing written to --out", file=sys.stderr)
-        return 130
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(130)
 
 
 if __name__ == "__main__":
