@@ -37,7 +37,7 @@ def main():
         kw["hop.t_total"] = a.t_total
     for kv in a.set:
         k, v = kv.split("=", 1)
-        kw[k] = float(v)
+        kw[k] = {"true": True, "false": False}.get(v.lower(), None) if v.lower() in ("true", "false") else float(v)
     p = skippy_jax.load("models/skippy2d.toml", **kw)
     faults = R.parse_faults(None, p.kind)  # the thesis's set for skippy2d (the CLI's default)
     hop = {}

@@ -308,6 +308,10 @@ _SKIPPY = {
     "kine.q10_max": _any("m", "nut travel upper limit", default=0.12),
     **{f"dyn.{b}_{k}": (_pos("kg") if k == "m" else _pos("m") if k == "rog" else _any("m"))
        for b in ("foot", "leg", "lever", "torso") for k in ("m", "cx", "cy", "rog")},
+    "control.imu_latency_compensation": Spec(
+        "", type="bool", default=False,
+        doc="the firmware carries the angular momentum over the IMU's latency to predict the foot's rate "
+            "(BalanceConfig.imu_predict = \"momentum\"; false: the thesis's delayed attitude)"),
     "dyn.follower_m": _nonneg("kg", default=0.0),
     "dyn.rocker_m": _nonneg("kg", default=0.0),
     "dyn.nut_m": _nonneg("kg", default=0.0),

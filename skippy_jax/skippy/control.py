@@ -97,6 +97,7 @@ __all__ = [
 ]
 
 LATENCY_ON = ("torso", "q4")
+IMU_PREDICT = ("none", "momentum")
 Q10_SOURCES = ("hip", "motor", "mixed")
 
 
@@ -116,6 +117,26 @@ class BalanceConfig:
       q4 = theta_torso(t - latency) - q5(t) - q67(t) (Sec. 7.1.9: "q4 is a combination of the
       torso absolute orientation measured via IMU, q5 and q67"). "q4": the whole foot angle and
       rate delayed (the ankle's fast motion too; see the test module for what that does).
+    imu_predict: the firmware's compensation of the IMU's latency tau (the delay line's whole
+      samples of ``imu_latency``: the robot knows its IMU's nominal latency), before the law:
+      "none" (the thesis's: the delayed attitude as it comes); "momentum": the foot's rate now from
+      the angular momentum about the contact, carried over the latency by the thesis's own 7.6
+      (L' = -m g c_x): L(t) = L(t - tau) + tau L'(t - tau) + tau^2/2 L''(t - tau), the three from
+      the time-aligned delayed sensors (the aligned observer's evaluation, c_x corrected by the
+      observer's c_xo), then q4'(t) = (L(t) - H_R12 q10'(t) - h5 q5'(t)) / H_R11 with the current
+      encoders' rates (7.5) and the delayed instant's H_R; the torso's angle carried over the
+      latency by the trapezoid of its delayed and predicted rates. Cost: none with the aligned
+      observer (the evaluation is shared), else one more law evaluation per period. Why: the
+      law's q4' = theta'(t - tau) - q5'(t) - q67'(t) lags by tau where the hip accelerates the
+      torso; measured (balance schedule, a 5 mm q10 command step, 5 ms latency): "none" rings at
+      ~0.5 Hz, 55 % overshoot on the nominal model, growing on some all-faults models; the current
+      rate with the delayed angle is well damped on both, the current angle with the delayed rate
+      is not, and extrapolating the delayed angle and rate by their own derivatives (tau theta',
+      or the foot's tau q4') is worse than "none" (falls): it is the rate that must be predicted,
+      and L, which changes only as fast as c_x, is what extrapolates (README, Robustness).
+    imu_predict_after: s, the prediction starts this long after the controller (re)starts (before,
+      the thesis's delayed attitude): after a landing the delayed samples are the flight's and the
+      impact's, where 7.6 does not hold (at least the latency).
     observer: run the CoM observer (7.9) and use c_x_hat - c_xo.
     observer_aligned: the observer's c_x_hat and L come from time-aligned sensors (the encoders
       delayed by the IMU's latency too), so that L' = -m g c_x holds between them; False: the
@@ -151,6 +172,9 @@ class BalanceConfig:
 
     imu_latency: float = 0.005
     latency_on: str = "torso"
+    imu_predict: str = "none"
+    imu_predict_after: float = 0.3
+    imu_predict_ramp: float = 0.2
     observer: bool = True
     observer_aligned: bool = True
     observer_T: float = 1.0
@@ -167,8 +191,12 @@ class BalanceConfig:
     @classmethod
     def from_params(cls, p: Params, **kw) -> "BalanceConfig":
         """A config with the rates of ``p.sim`` (concrete values; raises ``ValueError`` when
-        ``control_dt`` is not a whole multiple of ``dt`` or the servo does not run every step)."""
+        ``control_dt`` is not a whole multiple of ``dt`` or the servo does not run every step) and
+        ``imu_predict = "momentum"`` where the model's ``control.imu_latency_compensation`` is true
+        (``kw`` overrides)."""
         n = _n_substeps(p)
+        if "imu_predict" not in kw and bool(np.asarray(p.control.get("imu_latency_compensation", False))):
+            kw["imu_predict"] = "momentum"  # the model's control.imu_latency_compensation
         return cls(control_dt=float(np.asarray(p.sim.control_dt)), substeps=n, **kw)
 
 
@@ -313,6 +341,7 @@ class SkippyControlOutput(NamedTuple):
     D: jax.Array  # D of 6.23 (0: unable to balance)
     Tc: jax.Array  # s: toppling time constant in the current configuration
     valid: jax.Array  # bool: the loops close at the measured q10
+    L_rates: jax.Array  # (3,): L's coefficients of (q4', q10', q5') (7.5; q5''s 0 without q5d)
 
 
 def control_law(mx_tree: mjx.Model, pc: Params, y, yd, q5, u, *, cx_bias=0.0,
@@ -338,9 +367,11 @@ def control_law(mx_tree: mjx.Model, pc: Params, y, yd, q5, u, *, cx_bias=0.0,
     L = HX[1, 1] * yd[0] + HX[1, 2] * yd[1]  # 7.5 (H_R, 6.11)
     Ld = -m * g * cx_hat  # 7.6
     Ldd = -g * (HX[0, 1] * yd[0] + HX[0, 2] * yd[1])  # 4.10 / 6.20
+    h5 = jnp.zeros_like(HX[1, 1])
     if q5d is not None:  # the ankle's measured rate in the momenta (L and m c_x')
         L = L + cm.h5[1] * q5d
         Ldd = Ldd - g * cm.h5[0] * q5d
+        h5 = cm.h5[1]
     l23 = pc.control.lambda23 if lam23 is None else lam23
     l4 = pc.control.lambda4 if lam4 is None else lam4
     kdd, kd, kL, kq = gains(bal, -1.0 / bal.Tc, l23, l23, l4)
@@ -349,7 +380,8 @@ def control_law(mx_tree: mjx.Model, pc: Params, y, yd, q5, u, *, cx_bias=0.0,
     b = jnp.stack([-Lddd / g - CG[0], -CG[1], -CG[2]])
     sol = jnp.linalg.solve(A, b)  # [tau10, q4'', q10''] (4.22 / 6.27)
     return SkippyControlOutput(qdd=sol[2], force=sol[0], L=L, Ld=Ld, Ldd=Ldd, Lddd=Lddd,
-                               cx=cx_hat, m=m, D=bal.D, Tc=bal.Tc, valid=valid)
+                               cx=cx_hat, m=m, D=bal.D, Tc=bal.Tc, valid=valid,
+                               L_rates=jnp.stack([HX[1, 1], HX[1, 2], h5]))
 
 
 # --------------------------------------------------------------------------------------------
@@ -440,6 +472,10 @@ def balance_controller(mx_tree: mjx.Model, config: BalanceConfig = BalanceConfig
     if config.latency_on not in LATENCY_ON:
         raise ValueError(f"BalanceConfig.latency_on = {config.latency_on!r} is not valid: one of {LATENCY_ON}")
 
+    if config.imu_predict not in IMU_PREDICT:
+        raise ValueError(f"BalanceConfig.imu_predict = {config.imu_predict!r} is not valid: one of {IMU_PREDICT}")
+    tau = _n_delay(config) * config.control_dt  # s: the latency the delay line applies
+
     if config.q10_source not in Q10_SOURCES:
         raise ValueError(f"BalanceConfig.q10_source = {config.q10_source!r} is not valid: one of {Q10_SOURCES}")
 
@@ -502,12 +538,27 @@ def balance_controller(mx_tree: mjx.Model, config: BalanceConfig = BalanceConfig
         q4, q4d = law_inputs(meas, z)
         cxo = state.cxo if config.observer else jnp.zeros_like(state.cxo)
         q10, q10d = q10s(meas)
+        if config.observer_aligned or config.imu_predict == "momentum":
+            # the law at the time-aligned (all delayed) sensors: the observer's c_x_hat and L
+            # (the hip's q10' for L: L' = -m g c_x holds for the robot's true momentum; the
+            # observer's 1 rad/s low-pass makes the non-collocated rate harmless here), and the
+            # momentum the latency's compensation carries forward
+            ob, _ = law(p, mx, z[0], z[1], z[2], z[4], z[8], u, cx_offset, z[5])
+        if config.imu_predict == "momentum":
+            g = p.sim.gravity
+            Lt = ob.L + tau * (-ob.m * g * (ob.cx - cxo)) + 0.5 * tau ** 2 * ob.Ldd
+            c4, c10, c5 = ob.L_rates[0], ob.L_rates[1], ob.L_rates[2]
+            q4d_new = (Lt - c10 * q10d - c5 * meas.q5d) / c4
+            thd_d, thd_t = z[4] + z[5] + z[7], q4d_new + meas.q5d + meas.q67d
+            q4_new = z[0] + z[1] + z[3] + 0.5 * tau * (thd_d + thd_t) - meas.q5 - meas.q67
+            # only once the delayed samples are all from this period of balancing (after a
+            # (re)start, e.g. a landing, they are still the flight's, where 7.6 does not hold)
+            w = jnp.clip((state.age - config.imu_predict_after) / config.imu_predict_ramp, 0.0, 1.0)
+            w = jnp.where(jnp.isfinite(q4d_new) & jnp.isfinite(q4_new), w, 0.0)
+            q4d = q4d + w * (jnp.where(w > 0, q4d_new, q4d) - q4d)
+            q4 = q4 + w * (jnp.where(w > 0, q4_new, q4) - q4)
         out, y = law(p, mx, q4, meas.q5, q10, q4d, q10d, u, cx_offset - cxo, meas.q5d)
         if config.observer_aligned:
-            # the observer's c_x_hat and L from time-aligned (all delayed) sensors
-            # (the hip's q10' for L: L' = -m g c_x holds for the robot's true momentum; the
-            # observer's 1 rad/s low-pass makes the non-collocated rate harmless here)
-            ob, _ = law(p, mx, z[0], z[1], z[2], z[4], z[8], u, cx_offset, z[5])
             cx_hat, L_obs = ob.cx, ob.L
         else:
             cx_hat, L_obs = out.cx + cxo, out.L
