@@ -258,6 +258,40 @@ def test_imu_calibration_recovers_the_imu_offset(plant, tree, p, ref):
     assert abs(got[2][2]) > 5e-3  # uncorrected, the 17.5 mrad offset moves the fixed point by ~10 mm
 
 
+def test_latency_compensation_balances_as_without_latency(plant, tree, p, ref):
+    """``BalanceConfig(imu_predict="momentum")`` (the model's ``control.imu_latency_compensation``)
+    against the loop with no IMU latency at all: a 5 mm q10 command step at 0.6 s (after the
+    prediction's 0.3-0.5 s ramp-in from the start), 1.6 s on the MJX plant, nominal model, the
+    observer on. With the 5 ms latency compensated, q10 and q4 follow the latency-free loop's to
+    0.2 mm / 1 mrad over the second after the step (measured 0.064 mm / 0.26 mrad: the
+    prediction's error is second order in the 5 ms), and that loop does not overshoot (< 10 % of
+    the step; measured: still 23 % short of it after 1 s, the non-minimum-phase start then a slow
+    approach). Without the compensation the same step overshoots by 55 % and rings at ~0.5 Hz for
+    seconds (measured on 5 s runs by ``experiments``-style scripts, not here: it would be a third
+    compile), up to 1.6 mm from the latency-free loop within the 1 s after the step: the swing behind
+    the all-faults hops' "not re-balanced" (README, Robustness). Tolerances: ~3x the measured
+    difference, ~4x below the uncompensated loop's."""
+    n, k_step, step = 1600, 600, 0.005
+    u = jnp.where(jnp.arange(n) >= k_step, Q10 + step, Q10)
+    runs = {}
+    for name, cfg in (("compensated", SC.BalanceConfig(imu_latency=0.005, observer=True, imu_predict="momentum")),
+                      ("no latency", SC.BalanceConfig(imu_latency=0.0, observer=True))):
+        f = jax.jit(lambda p, u, ref, cfg=cfg: SC.balance_rollout(plant, tree, p, u, config=cfg, ref=ref))
+        runs[name] = f(p, u, ref)
+    (a, ma), (b, mb) = runs["compensated"], runs["no latency"]
+    assert bool(ma.balanced) and bool(mb.balanced)
+    after = slice(k_step, n)
+    dq10 = float(np.max(np.abs(np.asarray(a.q10 - b.q10)[after])))
+    dq4 = float(np.max(np.abs(np.asarray(a.q4 - b.q4)[after])))
+    q = np.asarray(b.q10)[after] - Q10
+    overshoot = (float(np.max(q)) - step) / step
+    print(f"\nlatency compensated vs no latency after the step: max |dq10| {dq10 * 1e3:.4f} mm, "
+          f"max |dq4| {dq4 * 1e3:.4f} mrad; no-latency overshoot {overshoot * 100:.1f} %")
+    assert dq10 < 2e-4 and dq4 < 1e-3, (dq10, dq4)
+    assert overshoot < 0.1, overshoot
+    assert float(np.asarray(a.q10)[-1]) - Q10 > 0.5 * step  # the step was followed
+
+
 def test_loop_closure_residual_below_0p1mm_while_balancing(balanced_run):
     """The 4-bar and screw-triangle connects stay closed to < 1e-4 m at every physics step of the
     10 s balance (the plant's solimp 0.9999 loops sag ~1e-6 m under the balancing loads)."""
