@@ -65,7 +65,10 @@ def test_make_test_passes(trees, name):
     assert "all golden vectors within tolerance" in log
     expected = {"butter", "velest", "acausal", "response"}
     if name == "skippy2d":
-        expected |= {"hopper_gq qn", "hopper_gq qdn", "hopper_gq G", "hopper_gq g", "hop_voltage", "hop_phase phase"}
+        # imu_calibration: skippy_calib.c's closed form (the model's CoM over the toe) against
+        # skippy.hop.settled_imu_correction (Newton on the whole law's settled observer, float64)
+        expected |= {"hopper_gq qn", "hopper_gq qdn", "hopper_gq G", "hopper_gq g", "hop_voltage", "hop_phase phase",
+                     "imu_calibration dq4", "imu_calibration tree CoM"}
     else:  # the beyond part of issue 10: the DP balance law against dp.control.control_law
         expected |= {"dp_control tau", "dp_control qdd"}
     found = {m.group(1).strip() for m in re.finditer(r"^(\w[\w _]*?)\s+\d+ values", log, re.M)}

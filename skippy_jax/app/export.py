@@ -62,7 +62,7 @@ __all__ = ["export", "c_float", "Constant", "design_constants", "hop_phase_refer
 
 FIRMWARE_DIR = Path(__file__).resolve().parent / "firmware"
 _COMMON_C = ("skippy_filters",)
-_SKIPPY_C = ("skippy_kin", "skippy_hop")
+_SKIPPY_C = ("skippy_kin", "skippy_hop", "skippy_calib")
 _DP_C = ("skippy_dp",)
 _MARK = "skippy_design.json"  # an earlier export: the one kind of existing --out replaced
 
@@ -482,6 +482,89 @@ def _golden_kin(p, ctx) -> tuple[list[str], np.ndarray]:
     return cols, data
 
 
+def _tree_export(p) -> tuple[list[Constant], dict]:
+    """The controller's model (skippy_jax.skippy.model.skippy_tree_model of
+    skippy.control.controller_params: the tree the balance law and the IMU calibration use) for
+    skippy_calib.c: per body (in MuJoCo's order, the world left out) its parent, offset (x, z) and
+    rotation in the parent, CoM (x, z) and mass, and its one joint: a hinge's sense about -y (+-1)
+    or 0 for a slide, with the slide's axis (x, z). Raises unless every body has one joint at its
+    origin (the structure skippy_calib.c composes)."""
+    import mujoco
+
+    from skippy_jax.skippy import control as SC
+    from skippy_jax.skippy.model import skippy_tree_model
+
+    pc = SC.controller_params(p)
+    m = skippy_tree_model(pc)
+    nb = m.nbody - 1
+    jb = np.asarray(m.jnt_bodyid)
+    if m.njnt != nb or not np.array_equal(jb, np.arange(1, nb + 1)) or np.any(np.asarray(m.jnt_pos) != 0.0):
+        raise ParamError(f"{p.source}: the controller's tree is not one joint per body at the body's origin: "
+                         "skippy_calib.c cannot compose it")
+    hinge = np.asarray(m.jnt_type) == mujoco.mjtJoint.mjJNT_HINGE
+    src = "skippy_jax.skippy.model.skippy_tree_model(skippy.control.controller_params(model))"
+    quat = np.asarray(m.body_quat)[1:]
+    arr = {
+        "SKIPPY_TREE_PARENT": ([float(x) for x in m.body_parentid[1:]], "", "each body's parent (0: the world; bodies 1..N)"),
+        "SKIPPY_TREE_POS": ([float(x) for r in m.body_pos[1:] for x in (r[0], r[2])], "m", "each body's offset (x, z) in its parent"),
+        "SKIPPY_TREE_ROT": ([float(x) for x in -2.0 * np.arctan2(quat[:, 2], quat[:, 0])], "rad",
+                            "each body's rotation in its parent, CCW in x-z (about -y)"),
+        "SKIPPY_TREE_IPOS": ([float(x) for r in m.body_ipos[1:] for x in (r[0], r[2])], "m", "each body's CoM (x, z) in its frame"),
+        "SKIPPY_TREE_MASS": ([float(x) for x in m.body_mass[1:]], "kg", "each body's mass (the controller's model)"),
+        "SKIPPY_TREE_HINGE": ([float(-a[1]) if h else 0.0 for a, h in zip(m.jnt_axis, hinge)], "",
+                              "each body's joint: a hinge's sense about -y (+-1), 0: a slide"),
+        "SKIPPY_TREE_AXIS": ([float(x) if not h else 0.0 for a, h in zip(m.jnt_axis, hinge) for x in (a[0], a[2])], "",
+                             "a slide's axis (x, z) in its body (0 for hinges)"),
+    }
+    arrays = {k: {"value": v, "unit": u, "source": src, "doc": d} for k, (v, u, d) in arr.items()}
+    consts = [Constant("SKIPPY_TREE_NBODY", nb, "", src, "bodies of the controller's tree (the world left out)"),
+              Constant("SKIPPY_TREE_RTOE", _num(pc.contact.radius), "m",
+                       "skippy.control.controller_params: max(contact.radius, R_MIN)",
+                       "the toe circle's radius in the controller's model (the foot's frame at its centre)")]
+    return consts, arrays
+
+
+def _golden_imu_calibration(p, ctx):
+    """skippy_imu_calibration against HopConfig.imu_calibration's own route
+    (skippy.hop.settled_imu_correction: Newton on the settled CoM observer's fixed point of the
+    balance law, float64), and the tree's CoM (skippy_tree_com) against physics.planar.tree_com,
+    at standing readings: the ankle and the nut over their standing ranges, the reading up to
+    +-60 mrad (3.4x the thesis's IMU offset) from the balanced foot angle."""
+    import jax
+    import jax.numpy as jnp
+
+    from skippy_jax.skippy import control as SC
+    from skippy_jax.skippy import hop as H
+    from skippy_jax.skippy.model import balanced_q, tree_com
+
+    rng = np.random.default_rng(11)
+    n = 120
+    lo, hi = ctx.q10_lo, ctx.q10_hi
+    q10 = _f32(rng.uniform(max(lo + 5e-3, _num(p.kine.q10_min)), min(hi - 5e-3, _num(p.kine.q10_max)), n))
+    q5 = _f32(rng.uniform(0.05, 0.35, n))
+    pc = SC.controller_params(p)
+    tree = SC.build_controller_tree(p)
+    mx = SC.apply_controller_params(tree, p)
+    ctrl = SC.balance_controller(tree, SC.BalanceConfig(imu_latency=0.0, observer=True))
+    rtoe = pc.contact.radius
+    q4b = np.asarray(jax.jit(jax.vmap(lambda a, b: balanced_q(mx, pc.kine, b, a, rtoe)[3]))(jnp.asarray(q5), jnp.asarray(q10)))
+    q4r = _f32(q4b + rng.uniform(-0.06, 0.06, n))
+    z = jnp.zeros((), jnp.float64)
+
+    def one(q4, a, b):
+        seen = SC.Measurement(q4=q4, q5=a, q10=b, q67=z, q4d=z, q5d=z, q67d=z, q10d=z, q10_hip=b, q10d_hip=z,
+                              nut=b, nutd=z, toe_z=z)
+        dq = H.settled_imu_correction(ctrl, pc, seen, b, mx)
+        from skippy_jax.skippy.kinematics import hopper_gq_checked
+        q = jnp.zeros(10, jnp.float64).at[4].set(a).at[9].set(b)
+        q = hopper_gq_checked(q, jnp.zeros(10, jnp.float64), pc.kine, rtoe)[0]
+        return dq, tree_com(mx, q)
+
+    dq, com = (np.asarray(x) for x in jax.jit(jax.vmap(one))(jnp.asarray(q4r), jnp.asarray(q5), jnp.asarray(q10)))
+    cols = ["q4_read", "q5", "q10", "dq4", "com_x", "com_y"]
+    return cols, np.column_stack([q4r, q5, q10, dq, com])
+
+
 def _golden_hop_voltage(p, ctx):
     import jax.numpy as jnp
 
@@ -718,6 +801,9 @@ def export(model, out, overrides: dict | None = None) -> dict:
     consts = sorted(consts, key=lambda c: order[c.name.split("_")[1]])
     derived, ctx = design_constants(p)
     consts = consts + derived
+    if p.kind == "skippy2d":
+        tc, ta = _tree_export(p)
+        consts, arrays = consts + tc, {**arrays, **ta}
     names = [c.name for c in consts] + list(arrays)
     if len(set(names)) != len(names):
         dup = sorted({n for n in names if names.count(n) > 1})
@@ -727,6 +813,7 @@ def export(model, out, overrides: dict | None = None) -> dict:
         golden["hopper_gq"] = (_golden_kin(p, ctx), 20)
         golden["hop_voltage"] = (_golden_hop_voltage(p, ctx), 1)
         golden["hop_phase"] = (_golden_hop_phase(p, ctx), 6)
+        golden["imu_calibration"] = (_golden_imu_calibration(p, ctx), 3)
     else:
         golden["dp_control"] = (_golden_dp_control(ctx), 6)
     for name, ((cols, data), _) in golden.items():

@@ -19,6 +19,7 @@
 #include "skippy_dp.h"
 #endif
 #ifdef SKIPPY_KIND_SKIPPY2D
+#include "skippy_calib.h"
 #include "skippy_hop.h"
 #include "skippy_kin.h"
 #endif
@@ -73,6 +74,13 @@
 #define HOP_U_ATOL 1e-6
 #define HOP_NUT_ATOL 1e-6
 #define HOP_T_ATOL 2e-6
+/* IMU calibration: the tree's CoM is a mass-weighted sum over 10 bodies of positions ~0.6 m built
+ * from float32 sines and cosines of angles ~1 rad (a few ulp each: ~1e-7 m), on top of
+ * hopper6gq's dependents (KIN_Q_ATOL 1e-5 rad at lever arms <= 0.5 m: ~5e-6 m); q4* = atan2 of
+ * the CoM over its ~0.6 m height: ~1e-5 rad; the reference is Newton on the whole law in float64
+ * (3 steps, converged to ~1e-12). */
+#define CALIB_COM_ATOL 1e-5
+#define CALIB_DQ_ATOL 3e-5
 #endif
 #ifdef SKIPPY_KIND_DOUBLE_PENDULUM
 /* DP balance law: H_G, C_G in closed form against MJX's (float64). D = H01 H12 - H11 H02 is a
@@ -296,6 +304,35 @@ static int test_kin(void)
     return report(&kv) | report(&kq) | report(&kqd) | report(&kG) | report(&kg);
 }
 
+/* ---- IMU calibration ------------------------------------------------------------------------- */
+
+static int test_imu_calibration(void)
+{
+    csv_t c;
+    check_t kd, kc, kv;
+    double v[MAX_COLS];
+    float q[10] = {0}, qd[10] = {0}, qn[10], qdn[10], G[10][5], g[10], com[2], dq4;
+    int rc;
+    if (csv_open(&c, "imu_calibration")) return 1;
+    check_init(&kv, "imu_calibration loops closed");
+    check_init(&kd, "imu_calibration dq4");
+    check_init(&kc, "imu_calibration tree CoM");
+    /* q4_read, q5, q10, dq4, com_x, com_y */
+    while (csv_row(&c, v)) {
+        rc = skippy_imu_calibration((float)v[0], (float)v[1], (float)v[2], &dq4);
+        check(&kv, rc == 0 ? 1.0 : 0.0, 1.0, 0.0, 0.0);
+        check(&kd, dq4, v[3], CALIB_DQ_ATOL, 0.0);
+        q[4] = (float)v[1];
+        q[9] = (float)v[2];
+        skippy_hopper_gq(q, qd, qn, qdn, G, g);
+        skippy_tree_com(qn, com);
+        check(&kc, com[0], v[4], CALIB_COM_ATOL, 0.0);
+        check(&kc, com[1], v[5], CALIB_COM_ATOL, 0.0);
+    }
+    fclose(c.f);
+    return report(&kv) | report(&kd) | report(&kc);
+}
+
 /* ---- hop ------------------------------------------------------------------------------------- */
 
 static int test_hop_voltage(void)
@@ -401,6 +438,7 @@ int main(void)
     bad |= test_kin();
     bad |= test_hop_voltage();
     bad |= test_hop_phase();
+    bad |= test_imu_calibration();
 #endif
 #ifdef SKIPPY_KIND_DOUBLE_PENDULUM
     bad |= test_dp_control();
