@@ -83,14 +83,19 @@ def test_c_uses_only_the_allowed_libm(trees, tmp_path):
     sinf/cosf pair of one angle into sincosf, a glibc extension: a compiler choice, not a call the
     source makes; a target libm without it gets sinf and cosf)."""
     allowed = {"sqrtf", "sinf", "cosf", "atan2f", "acosf"}
-    for c in sorted((trees["skippy2d"] / "src").glob("*.c")) + sorted((trees["rolling_dp_hw"] / "src").glob("*.c")):
-        d = c.parent.parent
-        obj = tmp_path / (c.stem + ".o")
-        subprocess.run([CC, "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O0", "-I", str(d / "include"),
-                        "-c", str(c), "-o", str(obj)], check=True)
-        und = subprocess.run(["nm", "-u", str(obj)], capture_output=True, text=True, check=True).stdout.split()
-        syms = {s for s in und if s not in ("U", "w")}
-        assert syms <= allowed, (c.name, syms - allowed)
+    for tree in ("skippy2d", "rolling_dp_hw"):
+        d = trees[tree]
+        und, defined = {}, set()
+        for c in sorted((d / "src").glob("*.c")):
+            obj = tmp_path / f"{tree}_{c.stem}.o"
+            subprocess.run([CC, "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O0", "-I", str(d / "include"),
+                            "-c", str(c), "-o", str(obj)], check=True)
+            u = subprocess.run(["nm", "-u", str(obj)], capture_output=True, text=True, check=True).stdout.split()
+            und[c.name] = {s for s in u if s not in ("U", "w")}
+            nm = subprocess.run(["nm", "-g", "--defined-only", str(obj)], capture_output=True, text=True, check=True)
+            defined |= {line.split()[-1] for line in nm.stdout.splitlines() if line.strip()}
+        for name, syms in und.items():  # a call into another source of the same export is no libm call
+            assert syms - defined <= allowed, (name, syms - defined - allowed)
     # the hop's timed re-engagement (no golden vectors: the CLI's default is the touchdown) compiles too
     d = trees["skippy2d"]
     subprocess.run([CC, "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O2", "-DSKIPPY_HOP_REENGAGE_TIME=1",

@@ -58,6 +58,7 @@ def test_hop_numbers_bit_identical():
     c = H.HopConfig()
     assert (c.t_push, c.t_off, c.t_land, c.yield_gain, c.yield_damping, c.t_total, c.balance.observer_delay,
             c.flight_gain, c.flight_cx, c.imu_calibration) == (0.24, 0.20, 0.1, 0.2, 0.01, 6.0, 0.3, 40.0, -0.0125, True)
+    assert c.balance.imu_predict == "momentum"  # control.imu_latency_compensation = true (README, Robustness)
     assert H.HopConfig.from_params(p) == c
     assert K.default_profile(p).tolist() == PROFILE and K.default_landing(p) == (0.2, 0.01, 0.1)
     pm = p.replace(springs=p.springs.replace(main_enabled=True))

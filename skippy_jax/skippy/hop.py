@@ -134,6 +134,9 @@ LANDING = ("none", "yield")
 # shipped (read without JAX, exact), the defaults of HopConfig; HopConfig.from_params reads them
 # from a loaded model instead (its --set / load(...) overrides, its main-springs variants).
 _HOP = shipped_section("skippy2d", "hop")
+# the shipped model's IMU latency compensation (control.imu_latency_compensation): the default
+# HopConfig's balance, as HopConfig.from_params builds it from the file
+_IMU_PREDICT = "momentum" if shipped_section("skippy2d", "control").get("imu_latency_compensation", False) else "none"
 DEFAULT_T_PUSH = _HOP["t_push"]  # s: the default profiles' duration (hop.t_push)
 DEFAULT_PROFILE = np.array(_HOP["profile"])  # V, (11,): rigid links (hop.profile)
 DEFAULT_PROFILE_MAIN_SPRINGS = np.array(_HOP["profile_main_springs"])  # V, (11,): main springs
@@ -204,7 +207,7 @@ class HopConfig:
       running as before. Only the hop (``push``).
     """
 
-    balance: SC.BalanceConfig = SC.BalanceConfig(observer_delay=_HOP["observer_delay"])
+    balance: SC.BalanceConfig = SC.BalanceConfig(observer_delay=_HOP["observer_delay"], imu_predict=_IMU_PREDICT)
     t_balance: float = 0.2
     t_push: float = DEFAULT_T_PUSH
     reengage: str = "touchdown"
