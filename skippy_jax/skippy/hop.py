@@ -61,8 +61,9 @@ k_y = 0: 2.0 cm; k_y = 0.05: 1.1 cm; 0.1 with k_d = 0.01 (the default until 2026
 most (no saturation); k_y >= 0.3: falls (the hip folds onto its stop). The shipped landing is now
 shorter and stiffer, t_land = 0.1 s at k_y = 0.2: a 3.7 mm toe lift on the nominal hop, but it
 re-balances the softer ankle springs the 0.2 s landing lost, and with the IMU calibration
-(:attr:`HopConfig.imu_calibration`) 182 of 200 hops under all the thesis's faults (README,
-Robustness). Tried and dropped: the same yield
+(:attr:`HopConfig.imu_calibration`) 182 of 200 hops under all the thesis's faults judged at 10 s
+(164 at 6 s; with the IMU latency compensated, ``control.imu_latency_compensation``, 182-190 of
+200 at 6 s: README, Robustness). Tried and dropped: the same yield
 added to the controller's command with the controller on at the touchdown (every gain fell with
 the main springs), and the controller switched off during a bounce (the rigid hop without the
 landing phase then fell: the controller left on through the bounce catches it).
