@@ -474,6 +474,9 @@ def balance_controller(mx_tree: mjx.Model, config: BalanceConfig = BalanceConfig
 
     if config.imu_predict not in IMU_PREDICT:
         raise ValueError(f"BalanceConfig.imu_predict = {config.imu_predict!r} is not valid: one of {IMU_PREDICT}")
+    if not (config.imu_predict_ramp > 0.0 and config.imu_predict_after >= 0.0):
+        raise ValueError(f"BalanceConfig.imu_predict_ramp = {config.imu_predict_ramp} s must be > 0 and "
+                         f"imu_predict_after = {config.imu_predict_after} s >= 0")
     tau = _n_delay(config) * config.control_dt  # s: the latency the delay line applies
 
     if config.q10_source not in Q10_SOURCES:
