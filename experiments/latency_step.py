@@ -8,7 +8,8 @@ ELEMENTS: comma-separated trial indices of the all-faults run (seed 0; the plant
 model errors, masses, CoMs and F25, the controller keeps the nominal model; the sensor faults are
 off), -1 the nominal plant. FIELD=VALUE: a :class:`skippy_jax.skippy.control.BalanceConfig` field
 (``imu_latency=0``, ``imu_predict=momentum``, ``observer=False``, ...); set:KEY=VALUE a model value.
-Measured (README, Robustness): the nominal plant at 5 ms rings at ~0.5 Hz with 55 % overshoot;
+Measured (README, Robustness): the nominal plant at 5 ms rings at ~0.5 Hz with 55 % overshoot
+(the peak over the value at 5 s);
 ``imu_latency=0`` and ``imu_predict=momentum`` do not.
 """
 import dataclasses
@@ -74,7 +75,7 @@ def main():
         x = q[i, k_step // 10:] - q[i, -1]
         tt = np.arange(len(x)) * 0.01
         zc = tt[1:][np.sign(x[1:]) != np.sign(x[:-1])]
-        over = (q[i, k_step // 10:].max() - 5.0) / 5.0 * 100
+        over = (q[i, k_step // 10:].max() - q[i, -1]) / q[i, -1] * 100  # of the final value, at 5 s
         print(f" trial {e:4d}: final {q[i, -1]:.2f} mm, overshoot {over:.0f} %, zero crossings (s after the step) "
               f"{np.round(zc, 2).tolist()[:8]}")
         print("   q10 - final every 0.1 s (mm):", np.round(x[::10], 2).tolist()[:45])
