@@ -7,7 +7,7 @@ after the step (relative to its final value) and the zero crossings.
 ELEMENTS: comma-separated trial indices of the all-faults run (seed 0; the plant gets that trial's
 model errors, masses, CoMs and F25, the controller keeps the nominal model; the sensor faults are
 off), -1 the nominal plant. FIELD=VALUE: a :class:`skippy_jax.skippy.control.BalanceConfig` field
-(``imu_latency=0``, ``imu_predict=momentum``, ``observer=False``, ...); set:KEY=VALUE a model value.
+(``imu_latency=0``, ``imu_predict=momentum``, ``observer=false``, ...); set:KEY=VALUE a model value.
 Measured (README, Robustness): the nominal plant at 5 ms rings at ~0.5 Hz with 55 % overshoot
 (the peak over the value at 5 s);
 ``imu_latency=0`` and ``imu_predict=momentum`` do not.
@@ -25,17 +25,9 @@ jax.config.update("jax_enable_x64", True)
 import skippy_jax  # noqa: E402
 from skippy_jax.app import robustness as R  # noqa: E402
 from skippy_jax.app import skippy_run as K  # noqa: E402
+from skippy_jax.params import parse_value  # noqa: E402
 from skippy_jax.signals import faults as F  # noqa: E402
 from skippy_jax.skippy import control as SC  # noqa: E402
-
-
-def _value(v: str):
-    if v in ("True", "False"):
-        return v == "True"
-    try:
-        return float(v)
-    except ValueError:
-        return v
 
 
 def main():
@@ -45,9 +37,9 @@ def main():
     for a in sys.argv[2:]:
         k, v = a.split("=", 1)
         if k.startswith("set:"):
-            p = p.set(k[4:], float(v))
+            p = p.set(k[4:], parse_value(v))
         else:
-            kw[k] = _value(v)
+            kw[k] = parse_value(v)  # the CLI's --set parser: bools, numbers, else the string
     faults = R.parse_faults(None, p.kind)
     bc = dataclasses.replace(SC.BalanceConfig.from_params(p, imu_latency=0.005, imu_predict="none"), **kw)
     plant, tree = K._models(p)

@@ -15,6 +15,7 @@ import json
 
 import skippy_jax
 from skippy_jax.app import robustness as R
+from skippy_jax.params import parse_value
 
 
 def main():
@@ -37,7 +38,7 @@ def main():
         kw["hop.t_total"] = a.t_total
     for kv in a.set:
         k, v = kv.split("=", 1)
-        kw[k] = {"true": True, "false": False}.get(v.lower(), None) if v.lower() in ("true", "false") else float(v)
+        kw[k] = parse_value(v)  # the CLI's --set parser (bools, numbers, lists)
     p = skippy_jax.load("models/skippy2d.toml", **kw)
     faults = R.parse_faults(None, p.kind)  # the thesis's set for skippy2d (the CLI's default)
     hop = {}

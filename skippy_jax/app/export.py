@@ -535,6 +535,7 @@ def _golden_imu_calibration(p, ctx):
 
     from skippy_jax.skippy import control as SC
     from skippy_jax.skippy import hop as H
+    from skippy_jax.skippy.kinematics import hopper_gq_checked
     from skippy_jax.skippy.model import balanced_q, tree_com
 
     rng = np.random.default_rng(11)
@@ -555,7 +556,6 @@ def _golden_imu_calibration(p, ctx):
         seen = SC.Measurement(q4=q4, q5=a, q10=b, q67=z, q4d=z, q5d=z, q67d=z, q10d=z, q10_hip=b, q10d_hip=z,
                               nut=b, nutd=z, toe_z=z)
         dq = H.settled_imu_correction(ctrl, pc, seen, b, mx)
-        from skippy_jax.skippy.kinematics import hopper_gq_checked
         q = jnp.zeros(10, jnp.float64).at[4].set(a).at[9].set(b)
         q = hopper_gq_checked(q, jnp.zeros(10, jnp.float64), pc.kine, rtoe)[0]
         return dq, tree_com(mx, q)

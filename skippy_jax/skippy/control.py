@@ -136,7 +136,9 @@ class BalanceConfig:
       and L, which changes only as fast as c_x, is what extrapolates (README, Robustness).
     imu_predict_after: s, the prediction starts this long after the controller (re)starts (before,
       the thesis's delayed attitude): after a landing the delayed samples are the flight's and the
-      impact's, where 7.6 does not hold (at least the latency).
+      impact's, where 7.6 does not hold (at least the latency). imu_predict_ramp: s, then the
+      prediction's weight rises linearly from 0 to 1 over this long (a switch at once, measured
+      with a 10 ms start, turned good landings into falls: README, Robustness).
     observer: run the CoM observer (7.9) and use c_x_hat - c_xo.
     observer_aligned: the observer's c_x_hat and L come from time-aligned sensors (the encoders
       delayed by the IMU's latency too), so that L' = -m g c_x holds between them; False: the
@@ -549,17 +551,17 @@ def balance_controller(mx_tree: mjx.Model, config: BalanceConfig = BalanceConfig
             ob, _ = law(p, mx, z[0], z[1], z[2], z[4], z[8], u, cx_offset, z[5])
         if config.imu_predict == "momentum":
             g = p.sim.gravity
-            Lt = ob.L + tau * (-ob.m * g * (ob.cx - cxo)) + 0.5 * tau ** 2 * ob.Ldd
+            Lt = ob.L + tau * (ob.Ld + ob.m * g * cxo) + 0.5 * tau ** 2 * ob.Ldd  # L' with c_x - c_xo
             c4, c10, c5 = ob.L_rates[0], ob.L_rates[1], ob.L_rates[2]
             q4d_new = (Lt - c10 * q10d - c5 * meas.q5d) / c4
             thd_d, thd_t = z[4] + z[5] + z[7], q4d_new + meas.q5d + meas.q67d
             q4_new = z[0] + z[1] + z[3] + 0.5 * tau * (thd_d + thd_t) - meas.q5 - meas.q67
             # only once the delayed samples are all from this period of balancing (after a
             # (re)start, e.g. a landing, they are still the flight's, where 7.6 does not hold)
+            ok = jnp.isfinite(q4d_new) & jnp.isfinite(q4_new)  # a singular H_R11 keeps the delayed ones
             w = jnp.clip((state.age - config.imu_predict_after) / config.imu_predict_ramp, 0.0, 1.0)
-            w = jnp.where(jnp.isfinite(q4d_new) & jnp.isfinite(q4_new), w, 0.0)
-            q4d = q4d + w * (jnp.where(w > 0, q4d_new, q4d) - q4d)
-            q4 = q4 + w * (jnp.where(w > 0, q4_new, q4) - q4)
+            q4d = q4d + w * (jnp.where(ok, q4d_new, q4d) - q4d)
+            q4 = q4 + w * (jnp.where(ok, q4_new, q4) - q4)
         out, y = law(p, mx, q4, meas.q5, q10, q4d, q10d, u, cx_offset - cxo, meas.q5d)
         if config.observer_aligned:
             cx_hat, L_obs = ob.cx, ob.L
