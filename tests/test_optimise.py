@@ -133,6 +133,9 @@ def test_design_toml_round_trip(setup, tmp_path, capsys):
     (["rolling_dp", "--objective", "tracking", "--command", "nope"], "--command 'nope' is unknown"),
     (["skippy2d", "--objective", "tracking", "--command", "ch6"], "is for double_pendulum models"),
     (["skippy2d", "--objective", "stub_skippy", "--command", "ch6"], "--command is not an option"),
+    (["skippy2d", "--objective", "hop_height", "--along", "hop.q10_ref=0.03:0.05"], "only with --pareto"),
+    (["skippy2d", "--objective", "hop_height", "--pareto", "hop_height,balance_margin", "--along",
+      "hop.q10_ref=0.03:0.2"], "--along hop.q10_ref: the bound 0.2 is not a valid model value"),
 ])
 def test_bad_input_exits_2_writes_nothing_compiles_nothing(argv, says, tmp_path, capsys, monkeypatch,
                                                            compile_counter):

@@ -33,8 +33,9 @@ def test_pareto_writes_front_csv_png_and_one_design_per_point(tmp_path, monkeypa
            ([0.0, 1.0], base, {"objective_hop_height": -0.03, "objective_balance_margin": -0.013})]
     seen = {}
 
-    def fake_pareto(p, objectives, weights=None, options=None, variables=None, steps=15):
+    def fake_pareto(p, objectives, weights=None, options=None, variables=None, steps=15, along=None):
         seen.update(objectives=objectives, keys=[v.key for v in variables], steps=steps)
+        assert along is None
         return pts
 
     monkeypatch.setattr(OH, "pareto", fake_pareto)
@@ -167,3 +168,112 @@ def test_pareto_verifies_every_point_at_full_fidelity(tmp_path, monkeypatch):
     p1 = skippy_jax.load(out / "point_1" / "design.toml")
     assert float(p1.hop.t_land) == tl0  # nothing found: the model's own landing stays
     assert "re-balanced" in (out / "point_2" / "design.toml").read_text()
+
+
+def _quad_specs(p, keys, a, b, r, s):
+    from skippy_jax.optimise import core
+
+    def spec(name, aim, rest):
+        def build(p_, variables_, targets, options):
+            def evaluate(x):
+                R = ((x[0] - r) / s) ** 2 if rest else 0.0
+                J = 1.0 + jnp.sum(((x - aim) / s) ** 2) + R
+                return core.Evaluation(objective=J, metrics={"landing_and_limits": R} if rest else {},
+                                       constraints={})
+            return core.Problem(name=name, variables=tuple(variables_), evaluate=evaluate)
+        return core.ObjectiveSpec(name=name, kinds=("skippy2d",), natural_vary=keys, default_targets={}, build=build)
+
+    return spec("quad_a", a, True), spec("quad_b", b, False)
+
+
+def test_pareto_along_holds_the_key_and_optimises_the_first_objective(monkeypatch):
+    """``pareto(along=(key, values))``, the epsilon-constraint front (``skippy optimise --pareto
+    A,B --along KEY=LO:HI[:N]``): point k holds ``key`` at values[k] and minimises A alone over
+    the other variables, one vmapped L-BFGS; B is evaluated there. On the quadratics of the test
+    above (A = 1 + |x - a|^2/s^2 + ((x0 - r)/s)^2, B = 1 + |x - b|^2/s^2), holding x1 the minimiser
+    over x0 is (a0 + r)/2 in closed form for every point, and B's value follows from it. Tolerance
+    1e-6 m as above (L-BFGS on a 1-variable quadratic)."""
+    from skippy_jax.optimise import core
+
+    p = skippy_jax.load("models/skippy2d.toml")
+    keys = ("kine.p8x", "kine.p9y")
+    x0 = np.array([float(np.asarray(getattr(p.kine, k.split(".")[1]))) for k in keys])
+    s = 2e-3
+    a, b, r = x0 + [3e-3, -2e-3], x0 + [-2e-3, 4e-3], x0[0] + 1e-3
+    qa, qb = _quad_specs(p, keys, a, b, r, s)
+    monkeypatch.setitem(core.OBJECTIVES, "quad_a", qa)
+    monkeypatch.setitem(core.OBJECTIVES, "quad_b", qb)
+    variables = OH.make_variables(p, keys, {k: (v - 5e-3, v + 5e-3) for k, v in zip(keys, x0)})
+    held = x0[1] + np.array([-3e-3, 0.0, 3e-3])
+    pts = OH.pareto(p, ("quad_a", "quad_b"), variables=variables, steps=40, along=("kine.p9y", held))
+    assert len(pts) == 3
+    for (w, x, m), h in zip(pts, held):
+        assert w == [1.0, 0.0] and m["along_value"] == h
+        assert x[1] == h  # held exactly
+        np.testing.assert_allclose(x[0], (a[0] + r) / 2, atol=1e-6)
+        want_b = 1.0 + ((x[0] - b[0]) / s) ** 2 + ((h - b[1]) / s) ** 2
+        assert m["objective_quad_b"] == pytest.approx(want_b, rel=1e-9)
+    # B improves as the held value moves towards b1 (above x0), A worsens away from a1 (below it)
+    jb = [m["objective_quad_b"] for _, _, m in pts]
+    ja = [m["objective_quad_a"] for _, _, m in pts]
+    assert jb[0] > jb[1] > jb[2] and ja[0] < ja[1] < ja[2]
+    with pytest.raises(ValueError, match="not one of the varied keys"):
+        OH.pareto(p, ("quad_a", "quad_b"), variables=variables, steps=1, along=("kine.p9x", held))
+
+
+def test_pareto_along_writes_the_held_value_and_the_non_dominated_points(tmp_path, monkeypatch):
+    """``run_pareto`` with ``--along``: the held key joins the varied values (front.csv, each
+    design.toml, exact), the landing's-start terms are off for the search (``ALONG_WEIGHTS``:
+    the landing is judged by the whole hop), metrics.json says the method and the held values,
+    and ``on_front`` marks the non-dominated points among the re-balanced ones (here: point 2 is
+    dominated by point 1 in both objectives, point 3 failed its whole hop)."""
+    prep = R.prepare("models/skippy2d.toml", "hop_height", vary=["kine.p8x"],
+                     options={"pareto": ("hop_height", "balance_margin"), "along": "hop.q10_ref=0.03:0.05:4"})
+    assert prep.options["along"]["variable"].key == "hop.q10_ref"
+    np.testing.assert_array_equal(prep.options["along"]["values"], np.linspace(0.03, 0.05, 4))
+    x0 = prep.variables[0].init
+    obj = [(-30.0, -105.0), (-40.0, -98.0), (-35.0, -95.0), (-50.0, -90.0)]  # (hop_height, balance_margin)
+    seen = {}
+
+    def fake_pareto(p, objectives, weights=None, options=None, variables=None, steps=15, along=None):
+        seen.update(keys=[v.key for v in variables], along=along, options=options)
+        return [([1.0, 0.0], np.array([x0 + 1e-3 * k, v]),
+                 {"along_value": float(v), "hop_height": -o[0] / 100, "balance_margin": -o[1] / 100,
+                  "objective_hop_height": o[0], "objective_balance_margin": o[1]})
+                for k, (v, o) in enumerate(zip(along[1], obj))]
+
+    monkeypatch.setattr(OH, "pareto", fake_pareto)
+    monkeypatch.setattr(OH, "verify_hop", lambda p, v_target=None, tol=0.01: {"ok": float(p.hop.q10_ref) < 0.049})
+    monkeypatch.setattr(OH, "search_landing", lambda p, grid=None, log=None: {"found": False, "candidates": 0})
+    out = tmp_path / "front"
+    md = R.run_pareto(prep, out, steps=3, argv=["optimise"], log=lambda *a: None)
+    assert seen["keys"] == ["kine.p8x", "hop.q10_ref"] and seen["along"][0] == "hop.q10_ref"
+    assert seen["options"]["weights"] == R.ALONG_WEIGHTS
+    rows = list(csv.DictReader(open(out / "front.csv")))
+    assert [float(r["hop.q10_ref"]) for r in rows] == list(np.linspace(0.03, 0.05, 4))
+    assert [r["on_front"] for r in rows] == ["1.0", "1.0", "0.0", "0.0"]
+    for k in range(4):
+        pk = skippy_jax.load(out / f"point_{k}" / "design.toml")
+        assert float(pk.hop.q10_ref) == np.linspace(0.03, 0.05, 4)[k]
+        assert "hop.q10_ref held at" in (out / f"point_{k}" / "design.toml").read_text()
+    doc = json.loads((out / "metrics.json").read_text())
+    assert doc["method"] == "epsilon-constraint" and doc["along"]["key"] == "hop.q10_ref"
+    assert md["varied"] == ["kine.p8x", "hop.q10_ref"]
+
+
+@pytest.mark.parametrize("along, vary, msg", [
+    ("hop.q10_ref", (), "expected KEY=LO:HI"),
+    ("hop.q10_ref=0.03:0.05:1", (), "N = 1 points is out of range"),
+    ("hop.q10_ref=0.03:0.05:x", (), "is not an integer"),
+    ("hop.q10_ref=0.05:0.03", (), "LO"),
+    ("hop.profile=0:1", (), "not a scalar number"),
+    ("hop.q10_ref=0.03:0.05", ("hop.q10_ref",), "also in --vary"),
+    ("hop.nosuch=0:1", (), "unknown key"),
+])
+def test_pareto_along_bad_input(along, vary, msg):
+    """--along's bad input refused before anything compiles, the key and the range named."""
+    from skippy_jax.params import ParamError
+
+    with pytest.raises(ParamError, match=msg):
+        R.prepare("models/skippy2d.toml", "hop_height", vary=list(vary),
+                  options={"pareto": ("hop_height", "balance_margin"), "along": along})

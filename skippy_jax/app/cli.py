@@ -361,8 +361,10 @@ def cmd_optimise(args) -> int:
         pareto = tuple(x.strip() for x in args.pareto.split(","))
         if len(pareto) != 2 or not all(pareto):
             raise ParamError(f"--pareto {args.pareto!r}: expected two objective names A,B")
+    if args.along is not None and pareto is None:
+        raise ParamError(f"--along {args.along}: only with --pareto A,B (the key held at each point of the front)")
     options = {"command": args.command, "plant": args.plant, "robust": args.robust, "pareto": pareto,
-               "max_torque": args.max_torque, "actuation": args.actuation}
+               "along": args.along, "max_torque": args.max_torque, "actuation": args.actuation}
     prep = R.prepare(args.model, args.objective, vary=args.vary or (), targets=args.target or (),
                      overrides=_overrides(args.set), options=options)
     from skippy_jax.app import progress
@@ -468,6 +470,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--seed", type=int, default=0)
     sp.add_argument("--robust", type=int, default=0, metavar="N", help="average over N perturbed copies")
     sp.add_argument("--pareto", default=None, metavar="A,B", help="a Pareto front between two objectives")
+    sp.add_argument("--along", default=None, metavar="KEY=LO:HI[:N]",
+                    help="with --pareto: the epsilon-constraint front, KEY held at N values from LO to HI "
+                         "(default 5), the first objective optimised at each (else weighted sums)")
     sp.add_argument("--quiet", action="store_true", help="no progress bar")
     sp.add_argument("--out", required=True)
     sp.set_defaults(func=cmd_optimise)

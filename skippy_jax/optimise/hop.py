@@ -801,7 +801,7 @@ def build_balance_margin(p: Params, variables, targets, options) -> core.Problem
 
 
 def pareto(p: Params, objectives=("hop_height", "balance_margin"), weights=None, options=None,
-           variables=None, steps: int = 15):
+           variables=None, steps: int = 15, along=None):
     """Points of the front between ``objectives`` by weighted sums, all weights in one vmapped
     optax L-BFGS (each weight vector its own start and state): minimise sum_i w_i J_i(x) / |J_i(x0)|
     (each objective normalised by its value at the start, so that the weights compare like
@@ -814,8 +814,22 @@ def pareto(p: Params, objectives=("hop_height", "balance_margin"), weights=None,
     (the model should have ``springs.main_enabled``). Returns a list of (weights, x, metrics)
     with metrics every objective's metrics at x (``hop_height``, ``balance_margin``, ...) and
     ``objective_<name>``. Writing the front (CSV, PNG, one design.toml per point) is the runner's
-    (``--pareto``), with :func:`core.with_values`."""
+    (``--pareto``), with :func:`core.with_values`.
+
+    ``along = (key, values)``: the epsilon-constraint method instead of weighted sums. ``key`` is
+    one of ``variables`` (a scalar key); point k holds it at ``values[k]`` and minimises the first
+    objective alone over the other variables (its landing and limit terms included), all points
+    one vmapped L-BFGS; the other objectives are evaluated at each point's optimum. Why (measured,
+    README "Co-design"): the weighted sums of hop height and |Gv| over the profile and the springs
+    found one point, every weighting pinned by the push's limit terms; |Gv| depends on the standing
+    posture ``hop.q10_ref`` (0.93 at 40 mm, 0.86 at 48 mm, 0.77 at 70 mm), which also sets the
+    push's stroke, so holding the posture and asking for the highest hop from it traces the
+    trade-off point by point, non-convex parts included (which weighted sums cannot reach). The
+    returned weights are then ``[1, 0, ...]`` and each point's metrics carry ``along_value``."""
     import optax
+
+    if along is not None:
+        return _pareto_along(p, objectives, along, options, variables, steps)
 
     options = dict(options or {})
     if variables is None:
@@ -872,6 +886,70 @@ def pareto(p: Params, objectives=("hop_height", "balance_margin"), weights=None,
             m.update({k: float(np.asarray(v)[i]) for k, v in mi.items()})
         m.update({f"objective_{o}": float(np.asarray(Js)[i, j]) for j, o in enumerate(objectives)})
         out.append((W[i].tolist(), X[i], m))
+    return out
+
+
+def _pareto_along(p: Params, objectives, along, options, variables, steps):
+    """:func:`pareto`'s epsilon-constraint method (``along = (key, values)``)."""
+    import optax
+
+    options = dict(options or {})
+    key, values = along
+    values = np.asarray(values, float).reshape(-1)
+    if variables is None:
+        variables = make_variables(p, [profile_key(p), key], {key: (float(values.min()), float(values.max()))})
+    probs = [core.OBJECTIVES[o].build(p, variables, dict(core.OBJECTIVES[o].default_targets), options)
+             for o in objectives]
+    variables = probs[0].variables
+    names = [v.key for v in variables]
+    if key not in names:
+        raise ValueError(f"pareto(along=({key!r}, ...)): {key!r} is not one of the varied keys {names}")
+    j = names.index(key)
+    free = [i for i in range(len(variables)) if i != j]
+    fvars = [variables[i] for i in free]
+    x0 = np.array([v.init for v in variables])
+
+    def full_x(zf, a):
+        xf = to_bounded(fvars, zf)
+        return jnp.concatenate([xf[:j], jnp.reshape(a, (1,)).astype(xf.dtype), xf[j:]])
+
+    scale = float(max(abs(float(jax.jit(lambda x: probs[0].evaluate(x).objective)(jnp.asarray(x0)))), 1e-6))
+
+    def f(zf, a):
+        return probs[0].evaluate(full_x(zf, a)).objective / scale
+
+    def vg(zf, a):  # forward mode: few variables through the push
+        g, v = jax.jacfwd(lambda z: (lambda o: (o, o))(f(z, a)), has_aux=True)(zf)
+        return v, g
+
+    opt = optax.lbfgs(linesearch=optax.scale_by_backtracking_linesearch(max_backtracking_steps=20))
+
+    def upd(z, state, a, v, g):
+        u, state = opt.update(g, state, z, value=v, grad=g, value_fn=lambda z: f(z, a))
+        return optax.apply_updates(z, u), state
+
+    vg_b, upd_b = jax.jit(jax.vmap(vg)), jax.jit(jax.vmap(upd))
+    A = jnp.asarray(values)
+    z = jnp.asarray(np.tile(to_unbounded(fvars, x0[free]), (len(values), 1)))
+    state = core.strong_types(jax.vmap(opt.init)(z))
+    for _ in range(steps):
+        v, g = vg_b(z, A)
+        z, state = upd_b(z, state, A, v, g)
+    X = np.asarray(jax.vmap(full_x)(z, A))
+
+    def all_eval(x):
+        es = [pr.evaluate(x) for pr in probs]
+        return jnp.stack([e.objective for e in es]), [e.metrics for e in es]
+
+    Js, mets = jax.jit(jax.vmap(all_eval))(jnp.asarray(X))
+    out = []
+    w = [1.0] + [0.0] * (len(objectives) - 1)
+    for i in range(len(values)):
+        m = {"along_value": float(values[i])}
+        for name, mi in zip(objectives, mets):
+            m.update({k: float(np.asarray(v)[i]) for k, v in mi.items()})
+        m.update({f"objective_{o}": float(np.asarray(Js)[i, k]) for k, o in enumerate(objectives)})
+        out.append((w, X[i], m))
     return out
 
 

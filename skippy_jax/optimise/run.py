@@ -115,6 +115,42 @@ def _model_value(p: Params, key: str, i: int | None):
     return float(v) if i is None else float(v[i])
 
 
+ALONG_POINTS = (2, 64)  # --along's N: the points of an epsilon-constraint front
+
+
+def parse_along(p: Params, item: str, spec: ObjectiveSpec | None, src: Mapping | None,
+                variables: Sequence[Variable]) -> dict:
+    """``--along KEY=LO:HI[:N]`` -> ``{"variable": Variable, "values": (N,)}`` (ParamError on bad
+    input): a scalar numeric key, LO < HI within its valid range (as ``--vary``'s bounds), N points
+    (default 5) in :data:`ALONG_POINTS`, not also in ``--vary``."""
+    key, _, rng = str(item).partition("=")
+    parts = rng.split(":")
+    if not rng or len(parts) not in (2, 3):
+        raise ParamError(f"--along {item!r}: expected KEY=LO:HI[:N], e.g. hop.q10_ref=0.03:0.05:5")
+    n = 5
+    if len(parts) == 3:
+        try:
+            n = int(parts[2])
+        except ValueError:
+            raise ParamError(f"--along {item!r}: N = {parts[2]!r} is not an integer (points of the front, "
+                             f"{ALONG_POINTS[0]}-{ALONG_POINTS[1]})") from None
+        if not (ALONG_POINTS[0] <= n <= ALONG_POINTS[1]):
+            raise ParamError(f"--along {item!r}: N = {n} points is out of range: must be >= {ALONG_POINTS[0]} "
+                             f"and <= {ALONG_POINTS[1]}")
+    base, idx = split_key(key.strip())
+    ks = SCHEMAS[p.kind].get(base)
+    if ks is not None and (ks.type != "float" or idx is not None):
+        raise ParamError(f"--along {key.strip()}: {base} is not a scalar number (type {ks.type}: "
+                         f"{ks.range_text()}); --along holds one value per point")
+    try:
+        (var,) = parse_vary(p, [f"{key.strip()}={parts[0]}:{parts[1]}"], spec, src)
+    except ParamError as e:
+        raise ParamError(str(e).replace("--vary", "--along", 1)) from None
+    if any(v.key == var.key for v in variables):
+        raise ParamError(f"--along {var.key}: the key is also in --vary (it is held at each point, not varied)")
+    return {"variable": var, "values": np.linspace(var.lo, var.hi, n)}
+
+
 def parse_vary(p: Params, items: Sequence[str], spec: ObjectiveSpec | None = None,
                src: Mapping | None = None) -> tuple[Variable, ...]:
     """``--vary KEY[=LO:HI]`` items -> bounded :class:`Variable` s (ParamError on bad input).
@@ -276,6 +312,8 @@ def prepare(model: str, objective: str, *, vary: Sequence[str] = (), targets: Se
         vary = spec.default_vary(p) if spec.default_vary else spec.natural_vary
         vary = tuple(k for k in vary if split_key(k)[0] in SCHEMAS[p.kind])
     variables = parse_vary(p, vary, spec, src)
+    if opts.get("along") is not None:
+        opts["along"] = parse_along(p, opts["along"], spec, src, variables)
     tg = parse_targets(targets, spec)
     if spec.check is not None:
         spec.check(p, variables, tg, opts)
@@ -921,6 +959,11 @@ def _repair_lines(repaired: dict, whose: str) -> str:
                    f"landings re-balance; {whose} own landing did not)\n" for k, v in repaired["values"].items())
 
 
+# --along's hop-objective term weights: the landing's-start terms off (vx, L, the predicted touchdown
+# and capture: optimise.hop.hop_terms), the limits and the lift-off kept
+ALONG_WEIGHTS = {"vx": 0.0, "L": 0.0, "cx": 0.0, "capture": 0.0}
+
+
 def run_pareto(prep: Prepared, out: str | Path, *, steps: int = 15, weights=None,
                argv: Sequence[str] | None = None, log=print, verify: bool = True, repair: bool = True) -> dict:
     """``skippy optimise MODEL --pareto A,B``: the front between objectives A and B
@@ -952,9 +995,17 @@ def run_pareto(prep: Prepared, out: str | Path, *, steps: int = 15, weights=None
         if o not in known or prep.p.kind not in known[o].kinds:
             raise ParamError(f"--pareto {','.join(objs)}: {o!r} is not an objective for {prep.p.kind} models "
                              f"(for it: {', '.join(sorted(n for n, s in known.items() if prep.p.kind in s.kinds))})")
+    along = prep.options.get("along")
+    opts = {k: v for k, v in prep.options.items() if k not in ("pareto", "along")}
+    if along is not None:
+        # the epsilon-constraint front: the held key joins the design's values (design.toml), and the
+        # landing is judged by each point's whole hop and the landing search, not by the push's
+        # predicted touchdown (with those terms on, every point stays at the start: README, Co-design)
+        prep = dataclasses.replace(prep, variables=tuple(prep.variables) + (along["variable"],))
+        opts.setdefault("weights", dict(ALONG_WEIGHTS))
     t0 = time.time()
-    pts = OH.pareto(prep.p, objs, weights=weights, options={k: v for k, v in prep.options.items() if k != "pareto"},
-                    variables=list(prep.variables), steps=steps)
+    pts = OH.pareto(prep.p, objs, weights=weights, options=opts, variables=list(prep.variables), steps=steps,
+                    along=None if along is None else (along["variable"].key, along["values"]))
     seconds = time.time() - t0
     checks, preps, repairs = [], [prep] * len(pts), [None] * len(pts)
     if verify:  # the whole hop of every point (one compile: the designs are traced values)
@@ -988,7 +1039,9 @@ def run_pareto(prep: Prepared, out: str | Path, *, steps: int = 15, weights=None
         header = "".join([
             f"# design.toml written by skippy optimise --pareto (skippy-jax {_version()}), {now}\n",
             f"# source model: {prep.source}\n",
-            f"# point {k} of the front {objs[0]} / {objs[1]}: weights {w}; objectives "
+            (f"# point {k} of the front {objs[0]} / {objs[1]}: {along['variable'].key} held at {m['along_value']:.6g}, "
+             f"{objs[0]} optimised (epsilon-constraint); objectives " if along is not None else
+             f"# point {k} of the front {objs[0]} / {objs[1]}: weights {w}; objectives ")
             + ", ".join(f"{o} {m[f'objective_{o}']:.6g}" for o in objs) + "\n",
             f"# command line: {cmdline}\n",
             _repair_lines(rep, "the point's") if rep is not None and rep.get("found") else "",
@@ -1002,7 +1055,18 @@ def run_pareto(prep: Prepared, out: str | Path, *, steps: int = 15, weights=None
             row["landing_searched"] = rep is not None
             row["landing_found"] = bool(rep is not None and rep.get("found"))
         rows.append(row)
-    md = {"pareto": list(objs), "points": _jsonable(rows), "steps": steps, "seconds": seconds,
+    # non-dominated among the points whose whole hop re-balanced (all points without verify), by
+    # the minimised objectives
+    ok_rows = [r for r in rows if r.get("verified_ok", True)]
+    for r in rows:
+        r["on_front"] = bool(r.get("verified_ok", True)) and not any(
+            all(q[f"objective_{o}"] <= r[f"objective_{o}"] for o in objs)
+            and any(q[f"objective_{o}"] < r[f"objective_{o}"] for o in objs) for q in ok_rows)
+    md = {"pareto": list(objs), "method": "weighted sums" if along is None else "epsilon-constraint",
+          "along": None if along is None else {"key": along["variable"].key,
+                                                "values": [float(v) for v in along["values"]]},
+          "options": _jsonable({k: v for k, v in opts.items() if k == "weights"}),
+          "points": _jsonable(rows), "steps": steps, "seconds": seconds,
           "device": device_name(), "varied": keys, "source_model": prep.source, "command_line": cmdline,
           "verified": checks if verify else "not run"}
     if verify:
@@ -1022,9 +1086,17 @@ def run_pareto(prep: Prepared, out: str | Path, *, steps: int = 15, weights=None
             (tmp / f"point_{k}").mkdir()
             (tmp / f"point_{k}" / "design.toml").write_text(text)
         fig, ax = plt.subplots(figsize=(5, 4))
-        a = [r[f"objective_{objs[0]}"] for r in rows]
-        b = [r[f"objective_{objs[1]}"] for r in rows]
+        # the objectives' own metrics where they have one of their name (hop_height m, |Gv|), else
+        # the minimised objectives
+        named = all(o in rows[0] for o in objs)
+        a = [r[objs[0]] if named else r[f"objective_{objs[0]}"] for r in rows]
+        b = [r[objs[1]] if named else r[f"objective_{objs[1]}"] for r in rows]
         ax.plot(a, b, "-", color="0.6", zorder=1)
+        front = [r for r in rows if r.get("on_front")]
+        if front:
+            ax.scatter([r[objs[0]] if named else r[f"objective_{objs[0]}"] for r in front],
+                       [r[objs[1]] if named else r[f"objective_{objs[1]}"] for r in front],
+                       s=120, facecolors="none", edgecolors="k", zorder=3, label="non-dominated, re-balanced")
         if verify:  # re-balanced at full fidelity (filled) or not (a cross)
             okm = np.array([bool(r["verified_ok"]) for r in rows])
             ax.scatter(np.asarray(a)[okm], np.asarray(b)[okm], marker="o", color="C2", zorder=2,
@@ -1036,9 +1108,10 @@ def run_pareto(prep: Prepared, out: str | Path, *, steps: int = 15, weights=None
             ax.scatter(a, b, marker="o", color="C0", zorder=2)
         for r, ai, bi in zip(rows, a, b):
             ax.annotate(str(r["point"]), (ai, bi), textcoords="offset points", xytext=(4, 4), fontsize=8)
-        ax.set_xlabel(f"objective {objs[0]} (minimised)")
-        ax.set_ylabel(f"objective {objs[1]} (minimised)")
-        ax.set_title(f"{prep.p.machine}: Pareto front, {len(rows)} weightings")
+        ax.set_xlabel(objs[0] if named else f"objective {objs[0]} (minimised)")
+        ax.set_ylabel(objs[1] if named else f"objective {objs[1]} (minimised)")
+        ax.set_title(f"{prep.p.machine}: Pareto front, " + (f"{len(rows)} weightings" if along is None else
+                     f"{along['variable'].key} held at {len(rows)} values"), fontsize=9)
         fig.tight_layout()
         fig.savefig(tmp / "front.png", dpi=120)
         plt.close(fig)
