@@ -223,8 +223,7 @@ def test_pareto_along_holds_the_key_and_optimises_the_first_objective(monkeypatc
 
 def test_pareto_along_writes_the_held_value_and_the_non_dominated_points(tmp_path, monkeypatch):
     """``run_pareto`` with ``--along``: the held key joins the varied values (front.csv, each
-    design.toml, exact), the landing's-start terms are off for the search (``ALONG_WEIGHTS``:
-    the landing is judged by the whole hop), metrics.json says the method and the held values,
+    design.toml, exact), the first objective keeps its own terms (no weights passed), metrics.json says the method and the held values,
     and ``on_front`` marks the non-dominated points among the re-balanced ones (here: point 2 is
     dominated by point 1 in both objectives, point 3 failed its whole hop)."""
     prep = R.prepare("models/skippy2d.toml", "hop_height", vary=["kine.p8x"],
@@ -248,7 +247,7 @@ def test_pareto_along_writes_the_held_value_and_the_non_dominated_points(tmp_pat
     out = tmp_path / "front"
     md = R.run_pareto(prep, out, steps=3, argv=["optimise"], log=lambda *a: None)
     assert seen["keys"] == ["kine.p8x", "hop.q10_ref"] and seen["along"][0] == "hop.q10_ref"
-    assert seen["options"]["weights"] == R.ALONG_WEIGHTS
+    assert "weights" not in seen["options"]  # the objective's own terms, the landing's start included
     rows = list(csv.DictReader(open(out / "front.csv")))
     assert [float(r["hop.q10_ref"]) for r in rows] == list(np.linspace(0.03, 0.05, 4))
     assert [r["on_front"] for r in rows] == ["1.0", "1.0", "0.0", "0.0"]

@@ -959,8 +959,9 @@ def _repair_lines(repaired: dict, whose: str) -> str:
                    f"landings re-balance; {whose} own landing did not)\n" for k, v in repaired["values"].items())
 
 
-# --along's hop-objective term weights: the landing's-start terms off (vx, L, the predicted touchdown
-# and capture: optimise.hop.hop_terms), the limits and the lift-off kept
+# the hop objectives' term weights with the landing's-start terms off (vx, L, the predicted touchdown
+# and capture: optimise.hop.hop_terms), the limits and the lift-off kept (the API's
+# options={"weights": ALONG_WEIGHTS}; not the CLI's default: see run_pareto)
 ALONG_WEIGHTS = {"vx": 0.0, "L": 0.0, "cx": 0.0, "capture": 0.0}
 
 
@@ -998,11 +999,12 @@ def run_pareto(prep: Prepared, out: str | Path, *, steps: int = 15, weights=None
     along = prep.options.get("along")
     opts = {k: v for k, v in prep.options.items() if k not in ("pareto", "along")}
     if along is not None:
-        # the epsilon-constraint front: the held key joins the design's values (design.toml), and the
-        # landing is judged by each point's whole hop and the landing search, not by the push's
-        # predicted touchdown (with those terms on, every point stays at the start: README, Co-design)
+        # the epsilon-constraint front: the held key joins the design's values (design.toml); the
+        # first objective keeps all its terms (hop_height: the landing's start too). Measured
+        # (README, Co-design): with the landing's-start terms off (ALONG_WEIGHTS, the API's
+        # options={"weights": ...}) the postures 30-45 mm took off at 1.59-1.77 m/s and none
+        # re-balanced, with a landing search or without; with them on, 3 of 5 re-balanced unaided
         prep = dataclasses.replace(prep, variables=tuple(prep.variables) + (along["variable"],))
-        opts.setdefault("weights", dict(ALONG_WEIGHTS))
     t0 = time.time()
     pts = OH.pareto(prep.p, objs, weights=weights, options=opts, variables=list(prep.variables), steps=steps,
                     along=None if along is None else (along["variable"].key, along["values"]))
