@@ -826,8 +826,6 @@ def pareto(p: Params, objectives=("hop_height", "balance_margin"), weights=None,
     push's stroke, so holding the posture and asking for the highest hop from it traces the
     trade-off point by point, non-convex parts included (which weighted sums cannot reach). The
     returned weights are then ``[1, 0, ...]`` and each point's metrics carry ``along_value``."""
-    import optax
-
     if along is not None:
         return _pareto_along(p, objectives, along, options, variables, steps)
 
@@ -856,43 +854,54 @@ def pareto(p: Params, objectives=("hop_height", "balance_margin"), weights=None,
     scale = jnp.asarray(np.maximum(J0, 1e-6))
     W = np.asarray(weights if weights is not None else
                    [(1 - a, a) for a in np.linspace(0.0, 1.0, 5)], float).reshape(-1, len(objectives))
-    opt = optax.lbfgs(linesearch=optax.scale_by_backtracking_linesearch(max_backtracking_steps=20))
-
     def f(z, w):
         J, mets = all_eval(to_bounded(variables, z))
         return jnp.sum(w * J / scale) + rest_of(mets, w / jnp.sum(w))
 
-    def vg(z, w):  # forward mode: few variables through the push
-        g, v = jax.jacfwd(lambda z: (lambda o: (o, o))(f(z, w)), has_aux=True)(z)
+    z = _batched_lbfgs(f, np.tile(to_unbounded(variables, x0), (W.shape[0], 1)), jnp.asarray(W), steps)
+    X = np.asarray(jax.vmap(lambda z: to_bounded(variables, z))(z))
+    return [(W[i].tolist(), X[i], m) for i, m in enumerate(_point_metrics(all_eval, X, objectives))]
+
+
+def _batched_lbfgs(f, z0, args, steps: int):
+    """``steps`` optax L-BFGS steps on ``f(z, a)`` for every row of ``z0`` with its row of ``args``,
+    one vmapped, jitted step (forward-mode gradient: few variables through the push). Returns z."""
+    import optax
+
+    opt = optax.lbfgs(linesearch=optax.scale_by_backtracking_linesearch(max_backtracking_steps=20))
+
+    def vg(z, a):
+        g, v = jax.jacfwd(lambda z: (lambda o: (o, o))(f(z, a)), has_aux=True)(z)
         return v, g
 
-    def upd(z, state, w, v, g):
-        u, state = opt.update(g, state, z, value=v, grad=g, value_fn=lambda z: f(z, w))
+    def upd(z, state, a, v, g):
+        u, state = opt.update(g, state, z, value=v, grad=g, value_fn=lambda z: f(z, a))
         return optax.apply_updates(z, u), state
 
     vg_b, upd_b = jax.jit(jax.vmap(vg)), jax.jit(jax.vmap(upd))
-    z = jnp.asarray(np.tile(to_unbounded(variables, x0), (W.shape[0], 1)))
+    z = jnp.asarray(z0)
     state = core.strong_types(jax.vmap(opt.init)(z))
-    Wj = jnp.asarray(W)
     for _ in range(steps):
-        v, g = vg_b(z, Wj)
-        z, state = upd_b(z, state, Wj, v, g)
-    X = np.asarray(jax.vmap(lambda z: to_bounded(variables, z))(z))
+        v, g = vg_b(z, args)
+        z, state = upd_b(z, state, args, v, g)
+    return z
+
+
+def _point_metrics(all_eval, X, objectives) -> list[dict]:
+    """Every objective's metrics and ``objective_<name>`` at each row of ``X`` (one vmapped call)."""
     Js, mets = jax.jit(jax.vmap(all_eval))(jnp.asarray(X))
     out = []
-    for i in range(W.shape[0]):
+    for i in range(np.shape(X)[0]):
         m = {}
-        for name, mi in zip(objectives, mets):
+        for mi in mets:
             m.update({k: float(np.asarray(v)[i]) for k, v in mi.items()})
         m.update({f"objective_{o}": float(np.asarray(Js)[i, j]) for j, o in enumerate(objectives)})
-        out.append((W[i].tolist(), X[i], m))
+        out.append(m)
     return out
 
 
 def _pareto_along(p: Params, objectives, along, options, variables, steps):
     """:func:`pareto`'s epsilon-constraint method (``along = (key, values)``)."""
-    import optax
-
     options = dict(options or {})
     key, values = along
     values = np.asarray(values, float).reshape(-1)
@@ -918,39 +927,17 @@ def _pareto_along(p: Params, objectives, along, options, variables, steps):
     def f(zf, a):
         return probs[0].evaluate(full_x(zf, a)).objective / scale
 
-    def vg(zf, a):  # forward mode: few variables through the push
-        g, v = jax.jacfwd(lambda z: (lambda o: (o, o))(f(z, a)), has_aux=True)(zf)
-        return v, g
-
-    opt = optax.lbfgs(linesearch=optax.scale_by_backtracking_linesearch(max_backtracking_steps=20))
-
-    def upd(z, state, a, v, g):
-        u, state = opt.update(g, state, z, value=v, grad=g, value_fn=lambda z: f(z, a))
-        return optax.apply_updates(z, u), state
-
-    vg_b, upd_b = jax.jit(jax.vmap(vg)), jax.jit(jax.vmap(upd))
     A = jnp.asarray(values)
-    z = jnp.asarray(np.tile(to_unbounded(fvars, x0[free]), (len(values), 1)))
-    state = core.strong_types(jax.vmap(opt.init)(z))
-    for _ in range(steps):
-        v, g = vg_b(z, A)
-        z, state = upd_b(z, state, A, v, g)
+    z = _batched_lbfgs(f, np.tile(to_unbounded(fvars, x0[free]), (len(values), 1)), A, steps)
     X = np.asarray(jax.vmap(full_x)(z, A))
 
     def all_eval(x):
         es = [pr.evaluate(x) for pr in probs]
         return jnp.stack([e.objective for e in es]), [e.metrics for e in es]
 
-    Js, mets = jax.jit(jax.vmap(all_eval))(jnp.asarray(X))
-    out = []
     w = [1.0] + [0.0] * (len(objectives) - 1)
-    for i in range(len(values)):
-        m = {"along_value": float(values[i])}
-        for name, mi in zip(objectives, mets):
-            m.update({k: float(np.asarray(v)[i]) for k, v in mi.items()})
-        m.update({f"objective_{o}": float(np.asarray(Js)[i, k]) for k, o in enumerate(objectives)})
-        out.append((w, X[i], m))
-    return out
+    return [(w, X[i], {"along_value": float(values[i]), **m})
+            for i, m in enumerate(_point_metrics(all_eval, X, objectives))]
 
 
 # --------------------------------------------------------------------------------------------
