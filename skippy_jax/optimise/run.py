@@ -2,7 +2,7 @@
 
     skippy optimise MODEL --objective NAME [--vary KEY[=LO:HI]]... [--target METRIC=VALUE]...
         [--set KEY=VALUE]... [--command CMD] [--plant ideal|mjx] [--optimizer adam|lbfgs]
-        [--steps N] [--starts M] [--seed S] [--robust N] [--pareto A,B] --out DIR
+        [--steps N] [--starts M] [--seed S] [--robust N] [--pareto A,B [--along KEY=LO:HI[:N]]] --out DIR
 
 What it owns (the objectives own the physics, :mod:`skippy_jax.optimise.core` the contract):
 
