@@ -62,6 +62,24 @@ def test_pareto_writes_front_csv_png_and_one_design_per_point(tmp_path, monkeypa
     assert sorted(p.name for p in tmp_path.iterdir()) == ["front"]  # no temporary folder left
 
 
+def _quad_specs(p, keys, a, b, r, s):
+    """Two registered objectives over ``keys``: A = 1 + |x - a|^2/s^2 + R (R = ((x0 - r)/s)^2, its
+    ``landing_and_limits``), B = 1 + |x - b|^2/s^2."""
+    from skippy_jax.optimise import core
+
+    def spec(name, aim, rest):
+        def build(p_, variables_, targets, options):
+            def evaluate(x):
+                R = ((x[0] - r) / s) ** 2 if rest else 0.0
+                J = 1.0 + jnp.sum(((x - aim) / s) ** 2) + R
+                return core.Evaluation(objective=J, metrics={"landing_and_limits": R} if rest else {},
+                                       constraints={})
+            return core.Problem(name=name, variables=tuple(variables_), evaluate=evaluate)
+        return core.ObjectiveSpec(name=name, kinds=("skippy2d",), natural_vary=keys, default_targets={}, build=build)
+
+    return spec("quad_a", a, True), spec("quad_b", b, False)
+
+
 def test_pareto_weighted_optima_match_closed_form(monkeypatch):
     """``optimise.hop.pareto`` itself (the vmapped optax L-BFGS over the weightings, the bounds by
     reparameterisation, the normalisation by the start's values and the landing-and-limits terms
@@ -82,18 +100,9 @@ def test_pareto_weighted_optima_match_closed_form(monkeypatch):
     a, b, r = x0 + [3e-3, -2e-3], x0 + [-2e-3, 4e-3], x0[0] + 1e-3
     variables = OH.make_variables(p, keys, {k: (v - 5e-3, v + 5e-3) for k, v in zip(keys, x0)})
 
-    def spec(name, aim, rest):
-        def build(p_, variables_, targets, options):
-            def evaluate(x):
-                R = ((x[0] - r) / s) ** 2 if rest else 0.0
-                J = 1.0 + jnp.sum(((x - aim) / s) ** 2) + R
-                return core.Evaluation(objective=J, metrics={"landing_and_limits": R} if rest else {},
-                                       constraints={})
-            return core.Problem(name=name, variables=tuple(variables_), evaluate=evaluate)
-        return core.ObjectiveSpec(name=name, kinds=("skippy2d",), natural_vary=keys, default_targets={}, build=build)
-
-    monkeypatch.setitem(core.OBJECTIVES, "quad_a", spec("quad_a", a, True))
-    monkeypatch.setitem(core.OBJECTIVES, "quad_b", spec("quad_b", b, False))
+    qa, qb = _quad_specs(p, keys, a, b, r, s)
+    monkeypatch.setitem(core.OBJECTIVES, "quad_a", qa)
+    monkeypatch.setitem(core.OBJECTIVES, "quad_b", qb)
     W = np.array([[1.0, 0.0], [0.5, 0.5], [0.0, 1.0]])
     pts = OH.pareto(p, ("quad_a", "quad_b"), weights=W, variables=variables, steps=40)
 
@@ -168,22 +177,6 @@ def test_pareto_verifies_every_point_at_full_fidelity(tmp_path, monkeypatch):
     p1 = skippy_jax.load(out / "point_1" / "design.toml")
     assert float(p1.hop.t_land) == tl0  # nothing found: the model's own landing stays
     assert "re-balanced" in (out / "point_2" / "design.toml").read_text()
-
-
-def _quad_specs(p, keys, a, b, r, s):
-    from skippy_jax.optimise import core
-
-    def spec(name, aim, rest):
-        def build(p_, variables_, targets, options):
-            def evaluate(x):
-                R = ((x[0] - r) / s) ** 2 if rest else 0.0
-                J = 1.0 + jnp.sum(((x - aim) / s) ** 2) + R
-                return core.Evaluation(objective=J, metrics={"landing_and_limits": R} if rest else {},
-                                       constraints={})
-            return core.Problem(name=name, variables=tuple(variables_), evaluate=evaluate)
-        return core.ObjectiveSpec(name=name, kinds=("skippy2d",), natural_vary=keys, default_targets={}, build=build)
-
-    return spec("quad_a", a, True), spec("quad_b", b, False)
 
 
 def test_pareto_along_holds_the_key_and_optimises_the_first_objective(monkeypatch):
