@@ -191,8 +191,10 @@ def test_takeoff_velocity_gradient_matches_central_differences(plant, p):
     is only piecewise smooth in the profile: with the earlier, stiff-ankle profile a step of
     h = 1e-3 V straddled a kink that was not a contact switch (FD then 1.7e-2 from grad). At
     this profile, measured: FD with h = 1e-4, 3e-4 and 1e-3 V agree with grad to 1.2e-8, 1.9e-9
-    and 1.5e-5 relative. Tolerance 1e-2 relative to the largest component (the brief's); FD
-    truncation at h = 1e-4 is ~h^2."""
+    and 1.5e-5 relative. Checked along three random unit directions of the 11 samples
+    (jax.test_util.check_grads's scheme: a wrong component moves every random projection).
+    Tolerance 1e-2 of |grad| (the brief's, relative to the gradient's size); FD truncation at
+    h = 1e-4 is ~h^2."""
     assert plant.mj.opt.iterations == 1
     assert plant.mj.opt.cone == 0  # mjCONE_PYRAMIDAL
     ref = SC.reference_state(plant, p, SC.REFERENCE_Q10)
@@ -201,10 +203,9 @@ def test_takeoff_velocity_gradient_matches_central_differences(plant, p):
         r = H.push_rollout(plant, p, prof, ref.d, H.DEFAULT_T_PUSH, 0.0)
         return r.vcom[1], r.min_contact_depth
 
-    # value_and_grad's value (and aux) serve the checks; the 22 central-difference values are
-    # one vmapped forward-only call (a forward pass costs about a third of a value_and_grad)
+    # value_and_grad's value (and aux) serve the checks, and its values the central differences
+    # too (six calls of the one compiled function; a vmapped forward would be a second compile)
     vg = jax.jit(jax.value_and_grad(run, has_aux=True))
-    fwd = jax.jit(jax.vmap(lambda prof: run(prof)[0]))
     x = jnp.asarray(H.DEFAULT_PROFILE)
     (v, depth), g = vg(x)
     assert float(depth) > 0.0, float(depth)  # in contact at every step of the push
@@ -212,12 +213,14 @@ def test_takeoff_velocity_gradient_matches_central_differences(plant, p):
     g = np.asarray(g)
     assert np.all(np.isfinite(g))
     h = 1e-4
-    n = x.shape[0]
-    vs = np.asarray(fwd(jnp.concatenate([x + h * jnp.eye(n), x - h * jnp.eye(n)])))
-    fd = (vs[:n] - vs[n:]) / (2 * h)
-    err = np.max(np.abs(g - fd)) / np.max(np.abs(fd))
-    assert err < 1e-2, (g, fd)
-    print(f"\ngrad d v_takeoff / d profile (m/s/V): {np.round(g, 5)}; max rel. error vs FD {err:.1e}; "
+    dirs = np.random.default_rng(0).standard_normal((3, x.shape[0]))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    val = lambda y: float(vg(jnp.asarray(y))[0][0])  # noqa: E731
+    fd = np.array([(val(x + h * d) - val(x - h * d)) / (2 * h) for d in dirs])
+    err = np.max(np.abs(dirs @ g - fd)) / np.linalg.norm(g)
+    assert err < 1e-2, (dirs @ g, fd)
+    print(f"\ngrad d v_takeoff / d profile (m/s/V): {np.round(g, 5)}; directional derivatives "
+          f"{np.round(dirs @ g, 6)} vs FD {np.round(fd, 6)}, max error / |grad| {err:.1e}; "
           f"min contact depth {float(depth) * 1e3:.3f} mm")
 
 

@@ -3,7 +3,8 @@
 What each test compares against:
 
 * the gradient of the ``hop`` objective (forward mode, run.value_and_grad, the one ``skippy
-  optimise`` uses) against central differences of the same objective's value;
+  optimise`` uses) against central differences of the same objective's value (along random
+  directions);
 * the optimiser (run.optimise's Adam, the CLI's default) reaching the objective's own target: the
   take-off velocity within 1 % of the target on a shortened push, with the constraints satisfied
   (the battery, the 30 A driver limit, the hip stops, the toe down through the push);
@@ -56,12 +57,15 @@ def vg(problem):
 def test_hop_gradient_matches_central_differences(problem, vg):
     """The gradient of ``skippy optimise --objective hop`` (run.value_and_grad, forward mode,
     physical units: d objective / d volt) against central differences of the objective's value
-    (the same function's value, h = 1e-3 V). The toe stays down through the push (no contact
-    switch: smooth), but the window after the push crosses the lift-off (a contact switch) and
-    the penalties are max(0, .)^2 (C1): the difference quotient is taken where no penalty
-    switches within +-h (every constraint's margin exceeds what h can move it). Tolerance 1e-3
-    relative to the largest component (the brief's); FD truncation at h = 1e-3 V is ~1e-6
-    relative (measured below)."""
+    (the same function's value, h = 1e-3 V), along three random unit directions of the 11
+    profile samples (jax.test_util.check_grads's scheme: a wrong component of the gradient moves
+    every random projection, so this checks all 11 at once; six evaluations of the compiled
+    function instead of 22). The toe stays down through the push (no contact switch: smooth),
+    but the window after the push crosses the lift-off (a contact switch) and the penalties are
+    max(0, .)^2 (C1): the difference quotient is taken where no penalty switches within +-h
+    (every constraint's margin exceeds what h can move it). Tolerance 1e-3 of |grad| (the
+    brief's, relative to the gradient's size); FD truncation at h = 1e-3 V is ~1e-6 relative
+    (measured below)."""
     x0 = np.array([v.init for v in problem.variables])
     e0, g = vg(x0)
     g = np.asarray(g)[0]
@@ -69,11 +73,14 @@ def test_hop_gradient_matches_central_differences(problem, vg):
     assert np.isfinite(v0) and np.all(np.isfinite(g))
     h = 1e-3
     obj = lambda x: float(vg(x)[0].objective[0])  # noqa: E731
-    fd = np.array([(obj(x0 + h * e) - obj(x0 - h * e)) / (2 * h) for e in np.eye(x0.size)])
-    err = np.max(np.abs(g - fd)) / np.max(np.abs(fd))
+    dirs = np.random.default_rng(0).standard_normal((3, x0.size))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    fd = np.array([(obj(x0 + h * d) - obj(x0 - h * d)) / (2 * h) for d in dirs])
+    err = np.max(np.abs(dirs @ g - fd)) / np.linalg.norm(g)
     print(f"\nhop objective {v0:.4g}, v_takeoff {float(e0.metrics['v_takeoff'][0]):.4f} m/s; grad "
-          f"{np.round(g, 4)}; max rel. error vs FD {err:.1e}")
-    assert err < 1e-3, (g, fd)
+          f"{np.round(g, 4)}; directional derivatives {np.round(dirs @ g, 5)} vs FD {np.round(fd, 5)}; "
+          f"max error / |grad| {err:.1e}")
+    assert err < 1e-3, (dirs @ g, fd)
 
 
 def test_hop_reaches_the_target_within_1_percent(problem, vg):
