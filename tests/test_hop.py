@@ -231,10 +231,12 @@ def test_with_the_main_springs_balance_takeoff_and_landing(p):
 
     * balancing before the push (the controller with the series-elastic feed-forward of
       BalanceConfig.spring_feedforward and the hip's q10; without them it falls, see its doc):
-      the toe stays down, q4 within 10 mrad, loops closed, the servo below the battery after a
-      5 ms start transient;
+      the toe stays down, q4 within 10 mrad, loops closed, the servo below the battery and the
+      motor current below 10 A (the feed-forward held for the run's
+      first BalanceConfig.spring_ff_start = 20 ms: without the hold the plant's start transient
+      drew 29.5 A, measured);
     * the take-off: the smooth metric and the lift-off velocity within 5 % of 1.0 m/s (measured
-      1.007 and 1.012 m/s), a 4-6 cm rise consistent with the lift-off velocity (v^2/2g within
+      1.007 and 1.014 m/s), a 4-6 cm rise consistent with the lift-off velocity (v^2/2g within
       3 mm), a real flight;
     * the motor current below the driver's 30 A throughout: the flight's braking current (the
       shorted motor, at 0 V, brakes the nut the released springs drive) bounded by the driver at
@@ -268,13 +270,18 @@ def test_with_the_main_springs_balance_takeoff_and_landing(p):
           f"{float(m.max_toe_after_landing) * 1e3:.2f} mm, final cx {float(m.final_cx) * 1e3:.2f} mm, "
           f"q10 {float(m.final_q10) * 1e3:.2f} mm, max |V| commanded {float(m.max_abs_voltage_cmd):.1f} V")
     assert np.all(np.asarray(tr.toe_z)[pre] < 1e-3)
-    # below the battery after a start transient (measured: 31.7 V commanded in the 2nd ms, clipped
-    # by the plant; then <= 13 V)
-    assert float(np.max(np.asarray(tr.voltage_cmd)[pre][5:])) < 24.0
+    # below the battery from the first period, the motor current far below the driver's 30 A
+    # (measured: 2.3 V and 6.4 A at most before the push; without the feed-forward's start hold,
+    # BalanceConfig.spring_ff_start = 0: 31.7 V commanded in the 2nd ms, clipped by the plant,
+    # and 29.5 A)
+    cur = np.asarray(tr.current)
+    print(f"before the push: max |V| commanded {float(np.max(np.asarray(tr.voltage_cmd)[pre])):.1f} V, "
+          f"max current {float(np.max(cur[pre])):.1f} A")
+    assert float(np.max(np.asarray(tr.voltage_cmd)[pre])) < 24.0
+    assert float(np.max(cur[pre])) < 10.0, float(np.max(cur[pre]))
     # the flight's braking current bounded by the driver (at 0 V it reached the 30 A clip), and the
     # motor current below the driver's limit through the whole hop (measured: 27.0 A in flight,
-    # 29.5 A at most, in the balance before the push)
-    cur = np.asarray(tr.current)
+    # the hop's largest)
     assert np.max(cur[ph == 2]) <= i_brake + 1e-6, np.max(cur[ph == 2])
     assert bool(m.current_within_limit), float(np.max(cur))
     assert float(np.max(np.asarray(tr.residual))) < 1e-4
