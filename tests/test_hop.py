@@ -232,11 +232,10 @@ def test_with_the_main_springs_balance_takeoff_and_landing(p):
     * balancing before the push (the controller with the series-elastic feed-forward of
       BalanceConfig.spring_feedforward and the hip's q10; without them it falls, see its doc):
       the toe stays down, q4 within 10 mrad, loops closed, the servo below the battery and the
-      motor current below 10 A (the feed-forward held for the run's
-      first BalanceConfig.spring_ff_start = 20 ms: without the hold the plant's start transient
-      drew 29.5 A, measured);
+      motor current below 10 A (the feed-forward held for BalanceConfig.spring_ff_start = 20 ms
+      after the start: without the hold the plant's start transient drew 29.5 A, measured);
     * the take-off: the smooth metric and the lift-off velocity within 5 % of 1.0 m/s (measured
-      1.007 and 1.014 m/s), a 4-6 cm rise consistent with the lift-off velocity (v^2/2g within
+      1.006 and 1.013 m/s), a 4-6 cm rise consistent with the lift-off velocity (v^2/2g within
       3 mm), a real flight;
     * the motor current below the driver's 30 A throughout: the flight's braking current (the
       shorted motor, at 0 V, brakes the nut the released springs drive) bounded by the driver at

@@ -164,17 +164,24 @@ class BalanceConfig:
       feed-forward; the thesis's controller assumes rigid links); no effect with rigid links.
       spring_ff_T (s): the force is low-passed (first order) before the difference, so that the
       law's 1 kHz force noise does not chatter the servo. Sensitive (3 s balance with the main
-      springs, 5 ms latency, 5 mm offset): unfiltered it balances with the servo chattering at
-      +-24 V; T = 3 ms and 10 ms fall; 30 ms (default) balances with max 28 V commanded, no
-      saturation; 100 ms saturates half the time and loses the toe contact.
-      spring_ff_start (s): no feed-forward for the run's first ``spring_ff_start`` (the force is
-      followed, unfiltered, and not differenced): the plant starts in :func:`~skippy_jax.skippy.
-      plant.skippy_init`'s static equilibrium with its soft loop and contact constraints not yet
-      loaded; they load within the first millisecond and the law's force jumps (231 -> 544 N
-      with the main springs), which the feed-forward would turn into a nut-speed step. Measured
-      on the shipped main-springs hop: 0 (no hold) drew 29.5 A of the driver's 30 A in the 2nd ms
-      (with the encoder's noise on top: over the limit in every trial); 20 ms (default) 6.4 A,
-      and the same hop otherwise (take-off 1.0066 against 1.0059 m/s). No effect with rigid links.
+      springs, 5 ms latency, 5 mm offset; before the start hold below): unfiltered it balances with
+      the servo chattering at +-24 V; T = 3 ms and 10 ms fall; 30 ms balances with max 28 V
+      commanded; 100 ms saturates half the time and loses the toe contact. With the start hold
+      (2026-12-21, the same balance, ``scratch``-style script): 30 ms and 80 ms both balance
+      nominally (4.5 V, 7.5 A at most); under Table 3.3's encoder noise (0.0073 rad RMS on q5 and
+      q67, two draws) 30 ms reaches the driver's 30 A, 80 ms (default) 21.7-21.9 A and 7.7-9.4 V.
+      In the main-springs hop under that noise (``skippy robustness ... --fault
+      encoder_noise=0.0073``, 200 trials): 30 ms 0/200 succeed (every one a limit broken, after
+      the landing the loop went unstable in 3 of 4 inspected), 80 ms 138/200.
+      spring_ff_start (s): no feed-forward at a (re)start and for ``spring_ff_start`` after it (the
+      force is followed, unfiltered, and not differenced): the plant starts in :func:`~skippy_jax.
+      skippy.plant.skippy_init`'s static equilibrium with its soft loop and contact constraints not
+      yet loaded; they load within the first millisecond and the law's force jumps (231 -> 544 N
+      with the main springs), which the feed-forward would turn into a nut-speed step (and a
+      landing's restart starts from the flight's stale force). Measured on the shipped
+      main-springs hop: 0 (no hold) drew 29.5 A of the driver's 30 A in the 2nd ms; 20 ms
+      (default) 6.4 A and 2.3 V before the push, the same hop otherwise (take-off 1.0061 against
+      1.0059 m/s). No effect with rigid links.
     control_dt: s, controller period (1 kHz); substeps: physics steps (and servo ticks) per
       controller period (5: sim.dt = servo_dt = 0.2 ms). Rates are structure (static): build the
       config with :meth:`from_params` to take them from ``p.sim`` and check them.
@@ -196,7 +203,7 @@ class BalanceConfig:
     q10_source: str = "hip"
     ankle_rate: bool = True
     spring_feedforward: bool = True
-    spring_ff_T: float = 0.03
+    spring_ff_T: float = 0.08
     spring_ff_start: float = 0.02
 
     @classmethod
@@ -443,7 +450,6 @@ class ControllerState(NamedTuple):
     integ: M.IntegratorState  # nut-velocity command, m/s
     age: jax.Array  # s, (): time since the controller (re)started
     F_prev: jax.Array  # N, (): the law's low-passed nut force (spring feed-forward)
-    t_run: jax.Array  # s, (): time since init (never reset: the spring feed-forward's start hold)
 
 
 class ControllerStep(NamedTuple):
@@ -542,8 +548,7 @@ def balance_controller(mx_tree: mjx.Model, config: BalanceConfig = BalanceConfig
         return ControllerState(delay=dl.init(pack(meas)),
                                observer=obs.init(out.L), cxo=jnp.asarray(cxo0, dt),
                                integ=M.IntegratorState(qd_cmd=v0.astype(dt)),
-                               age=jnp.zeros((), dt), F_prev=jnp.asarray(out.force, dt),
-                               t_run=jnp.zeros((), dt))
+                               age=jnp.zeros((), dt), F_prev=jnp.asarray(out.force, dt))
 
     def update(state: ControllerState, p: Params, meas: Measurement, u, cx_offset=0.0,
                active=True, restart=False, mx=None):
@@ -596,9 +601,9 @@ def balance_controller(mx_tree: mjx.Model, config: BalanceConfig = BalanceConfig
         integ, w_cmd = M.acceleration_integrator().update(integ, qdd, G, h)
         F_raw = jnp.where(jnp.isfinite(out.force), out.force, state.F_prev)
         a = h / (config.spring_ff_T + h)
-        # the low-passed force; at a restart, and through the run's first spring_ff_start, it
-        # follows the law's force without feeding forward (the plant's start transient)
-        hold = restart | (state.t_run < config.spring_ff_start)
+        # the low-passed force; at a (re)start and for spring_ff_start after it, it follows the
+        # law's force without feeding forward (the plant's start transient, a landing's restart)
+        hold = restart | (state.age < config.spring_ff_start)
         F = jnp.where(hold, F_raw, state.F_prev + a * (F_raw - state.F_prev))
         if config.spring_feedforward and meas.spring_length is not None:
             k = sp.stiffness(SP.main_spring(p), meas.spring_length)
@@ -607,8 +612,7 @@ def balance_controller(mx_tree: mjx.Model, config: BalanceConfig = BalanceConfig
         integ = M.IntegratorState(qd_cmd=jnp.where(active, integ.qd_cmd, state.integ.qd_cmd))
         age = jnp.where(active, state.age + h, jnp.zeros_like(state.age))
         new = ControllerState(delay=sd, observer=so, cxo=cxo_new.astype(state.cxo.dtype),
-                              integ=integ, age=age, F_prev=F.astype(state.F_prev.dtype),
-                              t_run=state.t_run + h)
+                              integ=integ, age=age, F_prev=F.astype(state.F_prev.dtype))
         return new, ControllerStep(out=out, w_cmd=w_cmd, cxo=cxo_new, y=y)
 
     return filters.Filter(init, update)
