@@ -461,3 +461,15 @@ def test_literal_law_is_unstable_on_the_nominal_ankle_and_the_ankle_rate_fixes_i
         worst.append(float(np.max(ev.real)))
     print(f"\nankle stiffness {k_nom:.1f} N m/rad; q5' = 0 law: unstable {np.round(unstable, 2)}; "
           f"with the ankle rate: max Re {np.round(worst, 2)} at 1x, 2x, 4x")
+
+
+@pytest.mark.parametrize("kw, words", [({"spring_ff_start": -0.01}, "spring_ff_start = -0.01 s"),
+                                       ({"spring_ff_start": float("nan")}, "spring_ff_start = nan s"),
+                                       ({"spring_ff_T": -1.0}, "spring_ff_T = -1.0 s")])
+def test_balance_config_refuses_bad_feedforward_times(tree, kw, words):
+    """The series-elastic feed-forward's times (BalanceConfig.spring_ff_T, spring_ff_start, s):
+    a negative or non-finite value is refused when the controller is built, before anything is
+    traced, with the field, its value and unit, and the valid range in the message."""
+    with pytest.raises(ValueError) as e:
+        SC.balance_controller(tree, SC.BalanceConfig(**kw))
+    assert words in str(e.value) and ">= 0" in str(e.value), str(e.value)

@@ -171,8 +171,9 @@ class BalanceConfig:
       nominally (4.5 V, 7.5 A at most); under Table 3.3's encoder noise (0.0073 rad RMS on q5 and
       q67, two draws) 30 ms reaches the driver's 30 A, 80 ms (default) 21.7-21.9 A and 7.7-9.4 V.
       In the main-springs hop under that noise (``skippy robustness ... --fault
-      encoder_noise=0.0073``, 200 trials): 30 ms 0/200 succeed (every one a limit broken, after
-      the landing the loop went unstable in 3 of 4 inspected), 80 ms 138/200.
+      encoder_noise=0.0073``, 200 trials): 30 ms with the hold at the run's start only 0/200
+      succeed (every one a limit broken; after the landing the loop went unstable in 3 of 4
+      inspected), 80 ms with the hold after every (re)start 138/200.
       spring_ff_start (s): no feed-forward at a (re)start and for ``spring_ff_start`` after it (the
       force is followed, unfiltered, and not differenced): the plant starts in :func:`~skippy_jax.
       skippy.plant.skippy_init`'s static equilibrium with its soft loop and contact constraints not
@@ -495,6 +496,9 @@ def balance_controller(mx_tree: mjx.Model, config: BalanceConfig = BalanceConfig
     if not (config.imu_predict_ramp > 0.0 and config.imu_predict_after >= 0.0):
         raise ValueError(f"BalanceConfig.imu_predict_ramp = {config.imu_predict_ramp} s must be > 0 and "
                          f"imu_predict_after = {config.imu_predict_after} s >= 0")
+    if not (config.spring_ff_T >= 0.0 and 0.0 <= config.spring_ff_start < np.inf):
+        raise ValueError(f"BalanceConfig.spring_ff_T = {config.spring_ff_T} s must be >= 0 and "
+                         f"spring_ff_start = {config.spring_ff_start} s finite and >= 0")
     tau = _n_delay(config) * config.control_dt  # s: the latency the delay line applies
 
     if config.q10_source not in Q10_SOURCES:
