@@ -82,14 +82,15 @@ def pytest_configure(config):
         jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 
-# Test files by their measured cost (s of one worker, 2-core CPU, SKIPPY_TEST_PROFILE): xdist's
+# Test files by their measured cost (s of one worker, 2-core CPU, SKIPPY_TEST_PROFILE, 2026-12-21): xdist's
 # loadfile hands files out in collection order, so the heaviest go first and the light ones fill
 # in at the end (with pytest-xdist's own order, by test count, the 4-test but heaviest
 # test_optimise_hop came last and one core idled for minutes). Files not listed go after these.
-_FILE_COST = {"test_hop": 175, "test_optimise_hop": 140, "test_skippy_control": 128, "test_plants": 122,
-              "test_sharding": 75, "test_skippy_plant": 66, "test_skippy_traced": 58, "test_thesis_ch6": 51,
-              "test_bench": 47, "test_optimise": 37, "test_motor_loop": 34, "test_controller": 28,
-              "test_faults": 26, "test_newuser": 23, "test_planar": 21, "test_springs": 20}
+_FILE_COST = {"test_hop": 256, "test_skippy_control": 166, "test_optimise_hop": 150, "test_plants": 131,
+              "test_skippy_plant": 108, "test_sharding": 85, "test_skippy_traced": 60, "test_bench": 59,
+              "test_thesis_ch6": 54, "test_optimise": 53, "test_motor_loop": 48, "test_controller": 45,
+              "test_faults": 36, "test_newuser": 36, "test_springs": 32, "test_export": 30, "test_planar": 27,
+              "test_skippy_ideal": 24, "test_skippy_design": 23, "test_filters": 22}
 
 
 def pytest_collection_modifyitems(session, config, items):
