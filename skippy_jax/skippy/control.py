@@ -597,8 +597,14 @@ def balance_controller(mx_tree: mjx.Model, config: BalanceConfig = BalanceConfig
         cxo_new = jnp.where(act, cxo_new, state.cxo)
         qdd = jnp.where(jnp.isfinite(out.qdd), out.qdd, 0.0)  # a singular D reports, never NaNs
         # restart: bumpless velocity command for the law's own force (see the module doc)
-        v_restart = bumpless_velocity_command(p, jnp.where(jnp.isfinite(out.force), out.force, 0.0),
-                                              meas.nutd)
+        F_restart = jnp.where(jnp.isfinite(out.force), out.force, 0.0)
+        if meas.spring_length is not None:
+            # with the main springs, the restart's force bounded at 90 % of what the driver's
+            # current limit gives at the nut (G eta kt I_max): the law's force there comes from
+            # the noisy encoders (Table 3.3), and a servo voltage asking for more hits the clip
+            f_max = 0.9 * M.screw_gear(p.motor.lead) * p.motor.efficiency * p.motor.kt * p.motor.current_limit
+            F_restart = jnp.clip(F_restart, -f_max, f_max)
+        v_restart = bumpless_velocity_command(p, F_restart, meas.nutd)
         integ = M.IntegratorState(qd_cmd=jnp.where(restart, v_restart.astype(state.integ.qd_cmd.dtype),
                                                    state.integ.qd_cmd))
         G = M.screw_gear(p.motor.lead)
