@@ -167,7 +167,8 @@ class BalanceConfig:
       springs, 5 ms latency, 5 mm offset; before the start hold below): unfiltered it balances with
       the servo chattering at +-24 V; T = 3 ms and 10 ms fall; 30 ms balances with max 28 V
       commanded; 100 ms saturates half the time and loses the toe contact. With the start hold
-      (2026-12-21, the same balance, ``scratch``-style script): 30 ms and 80 ms both balance
+      (2026-12-21, the same balance as one vmapped balance_rollout of the nominal run and two
+      noise draws; the script is not shipped): 30 ms and 80 ms both balance
       nominally (4.5 V, 7.5 A at most); under Table 3.3's encoder noise (0.0073 rad RMS on q5 and
       q67, two draws) 30 ms reaches the driver's 30 A, 80 ms (default) 21.7-21.9 A and 7.7-9.4 V.
       In the main-springs hop under that noise (``skippy robustness ... --fault
@@ -597,17 +598,18 @@ def balance_controller(mx_tree: mjx.Model, config: BalanceConfig = BalanceConfig
         cxo_new = jnp.where(act, cxo_new, state.cxo)
         qdd = jnp.where(jnp.isfinite(out.qdd), out.qdd, 0.0)  # a singular D reports, never NaNs
         # restart: bumpless velocity command for the law's own force (see the module doc)
+        G = M.screw_gear(p.motor.lead)
         F_restart = jnp.where(jnp.isfinite(out.force), out.force, 0.0)
         if meas.spring_length is not None:
             # with the main springs, the restart's force bounded at 90 % of what the driver's
-            # current limit gives at the nut (G eta kt I_max): the law's force there comes from
-            # the noisy encoders (Table 3.3), and a servo voltage asking for more hits the clip
-            f_max = 0.9 * M.screw_gear(p.motor.lead) * p.motor.efficiency * p.motor.kt * p.motor.current_limit
+            # current limit gives at the nut (G eta kt I_max; the current half of
+            # servo_speed_bound at share 0.9): the law's force there comes from the noisy encoders
+            # (Table 3.3), and a servo voltage asking for more hits the clip
+            f_max = 0.9 * G * p.motor.efficiency * p.motor.kt * p.motor.current_limit
             F_restart = jnp.clip(F_restart, -f_max, f_max)
         v_restart = bumpless_velocity_command(p, F_restart, meas.nutd)
         integ = M.IntegratorState(qd_cmd=jnp.where(restart, v_restart.astype(state.integ.qd_cmd.dtype),
                                                    state.integ.qd_cmd))
-        G = M.screw_gear(p.motor.lead)
         integ, w_cmd = M.acceleration_integrator().update(integ, qdd, G, h)
         F_raw = jnp.where(jnp.isfinite(out.force), out.force, state.F_prev)
         a = h / (config.spring_ff_T + h)
