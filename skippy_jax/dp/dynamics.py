@@ -19,6 +19,7 @@ they jit, vmap over designs and differentiate. Thesis equations:
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -62,6 +63,7 @@ class DPControllerModel(NamedTuple):
     bal: Balance
 
 
+@functools.partial(jax.jit, static_argnums=0, static_argnames="contact")
 def dp_controller_model(tree: DPModel, p: Params, qbar, qbard, *, contact: str = "rolling",
                         mx: mjx.Model | None = None) -> DPControllerModel:
     """H_G, C_G and the balance quantities of a double pendulum at (q1, q2, q1d, q2d).

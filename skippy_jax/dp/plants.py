@@ -21,6 +21,7 @@ actuated joint's torque (N m) for this step.
 
 from __future__ import annotations
 
+import functools
 from typing import Callable, NamedTuple
 
 import jax
@@ -178,6 +179,7 @@ def mjx_init(plant: DPModel, p: Params, q1=0.0, q2=0.0, q1d=0.0, q2d=0.0) -> mjx
     return mjx.forward(mx, d)
 
 
+@functools.partial(jax.jit, static_argnums=0)
 def mjx_step(plant: DPModel, p: Params, d: mjx.Data, tau2) -> mjx.Data:
     """One MJX step of the plant with the joint-2 torque ``tau2`` (N m)."""
     mx = apply_params(plant, p)

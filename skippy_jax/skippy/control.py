@@ -364,6 +364,7 @@ class SkippyControlOutput(NamedTuple):
     L_rates: jax.Array  # (3,): L's coefficients of (q4', q10', q5') (7.5; q5''s 0 without q5d)
 
 
+@jax.jit
 def control_law(mx_tree: mjx.Model, pc: Params, y, yd, q5, u, *, cx_bias=0.0,
                 lam23=None, lam4=None, q5d=None, mx: mjx.Model | None = None) -> SkippyControlOutput:
     """The balance controller of Sec. 7.4 at the measured state (eqs. 7.1-7.6, 4.16-4.18, 4.22).

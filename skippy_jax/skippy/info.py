@@ -94,6 +94,7 @@ def apply_tree_params(mx, p: Params):
         opt=mx.opt.replace(gravity=grav, timestep=jnp.asarray(p.sim.dt, mx.opt.timestep.dtype)))
 
 
+@jax.jit
 def skippy_controller_model(mx_tree, p: Params, q, qd, *, mx=None) -> SkippyControllerModel:
     """H_G, C_G and the balance quantities at a full (10,) configuration (made consistent first).
 

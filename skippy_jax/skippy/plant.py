@@ -574,6 +574,7 @@ def _connect_jdotv(plant: SkippyPlant, mx: mjx.Model, d: mjx.Data) -> mjx.Data:
     return d.tree_replace({"_impl.efc_aref": aref})
 
 
+@functools.partial(jax.jit, static_argnums=0)
 def skippy_step(plant: SkippyPlant, p: Params, d: mjx.Data, voltage, nut_force=None) -> mjx.Data:
     """One physics step of ``p.sim.dt``: main-motor voltage (V) to ``ctrl``, springs to
     ``qfrc_applied``, forward dynamics, integration. MJX's ``step`` with one stage inserted.
