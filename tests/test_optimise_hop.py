@@ -89,7 +89,7 @@ def test_hop_reaches_the_target_within_1_percent(problem, vg):
     shortened push reaches its target take-off velocity 0.6 m/s within 1 % (measured: see the
     output; the start's 0.617 m/s is 2.9 % off), within the hard limits (the battery, the 30 A
     driver limit, the hip stops with their 2 mm margin, the toe down through the push), with a
-    lower objective than the start's. Not asserted: ``toe_height_10ms`` (the toe 2 mm up 10 ms
+    lower objective than the start's. Not asserted: ``toe_height_lift`` (the toe 2 mm up 10 ms
     after the push, a quadratic penalty that asks for a lift-off right after the push): on this
     0.12 s push at 0.6 m/s the optimum's toe is still on the ground then (measured -0.06 mm); on
     the full push the sweeps' optima reach 1.1-2.0 mm (README)."""
@@ -103,7 +103,7 @@ def test_hop_reaches_the_target_within_1_percent(problem, vg):
           f"v per step {[round(h['metrics']['v_takeoff'], 4) for h in res.history]}")
     assert abs(v - 0.6) / 0.6 < 0.01, v
     for c in problem.constraints:
-        if c.name != "toe_height_10ms":
+        if c.name != "toe_height_lift":
             assert c.ok(res.constraints[c.name]), (c.name, res.constraints[c.name], c.limit)
     assert res.objective < res.objective_initial and min(hist) == res.objective
 
@@ -191,3 +191,46 @@ def test_choose_landing_prefers_a_landing_whose_neighbours_also_land():
     assert nb.tolist() == [0, 2, 0] and i == 2  # a tie on neighbours: the smaller bounce
     i, _ = choose_landing([False, False], [0.0, 0.0], (2,))
     assert i is None
+
+
+def test_the_lift_check_follows_the_springs():
+    """The hop objective checks the toe's lift-off 10 ms after the push with rigid links and 60 ms
+    after it with the main springs (OH.T_LIFT's comment: the shipped main-springs hop, which lands
+    and re-balances, lifts 38 ms after its push), in a window that contains the check; a check
+    outside the window is refused before anything is built or compiled."""
+    from skippy_jax.params import ParamError
+
+    p = skippy_jax.load("models/skippy2d.toml")
+    _, _, t_after, t_lift = OH._push_setup(p, {})
+    assert (t_after, t_lift) == (OH.T_AFTER, OH.T_LIFT) == (0.03, 0.01)
+    _, _, t_after, t_lift = OH._push_setup(p.set("springs.main_enabled", True), {})
+    assert (t_after, t_lift) == (OH.T_AFTER_MAIN_SPRINGS, OH.T_LIFT_MAIN_SPRINGS) == (0.06, 0.06)
+    assert OH._push_setup(p, {"t_lift": 0.05})[2:] == (0.05, 0.05)  # the window grows to hold the check
+    with pytest.raises(ParamError, match=r"t_lift = 0.05 s .* t_after = 0.03 s"):
+        OH._push_setup(p, {"t_lift": 0.05, "t_after": 0.03})
+
+
+@pytest.mark.parametrize("vary", [(), ("hop.profile[2]", "hop.profile[9]")])
+def test_main_springs_design_holds_the_main_springs_profile(vary):
+    """With ``--set springs.main_enabled=true`` the hop objective varies
+    ``hop.profile_main_springs`` (the profile the main-springs hop runs), whether ``--vary`` names
+    it or the rigid ``hop.profile`` (the natural default): the runner's variables carry the main
+    springs' key and start values, and the written design.toml holds the optimised values there,
+    the rigid profile as the source file has it. (Until 2026-12-21 the runner wrote them into
+    ``hop.profile`` and verified the unchanged main-springs profile: a main-springs design's
+    ``verified`` was the shipped hop's, digit for digit.) Compiles nothing: the design text is the
+    source file rewritten and loaded back."""
+    from skippy_jax.optimise import run as R
+
+    prep = R.prepare("models/skippy2d.toml", "hop", vary=list(vary), overrides={"springs.main_enabled": True})
+    keys = [v.key for v in prep.variables]
+    prof_ms = np.asarray(prep.p.hop.profile_main_springs, float)
+    idx = [2, 9] if vary else list(range(prof_ms.size))
+    assert keys == [f"hop.profile_main_springs[{i}]" for i in idx], keys
+    assert [v.init for v in prep.variables] == prof_ms[idx].tolist()
+    x = prof_ms[idx] + 0.5
+    text, loaded = R.design_text(prep, x, "# test\n")
+    np.testing.assert_array_equal(np.asarray(loaded.hop.profile_main_springs, float)[idx], x)
+    np.testing.assert_array_equal(np.asarray(loaded.hop.profile, float),
+                                  np.asarray(skippy_jax.load("models/skippy2d.toml").hop.profile, float))
+    assert bool(loaded.springs.main_enabled)

@@ -121,6 +121,11 @@ class ObjectiveSpec:
     # the option names (of ObjectiveSpec.build's options) it takes; a given option outside it is refused
     # (None: every option is passed through and the objective decides)
     accepts: tuple[str, ...] | None = None
+    # map_variables(p, variables) -> variables: the objective's own renaming of the parsed --vary
+    # keys for this model, applied by the runner before anything is built, so that the design
+    # written and verified holds the values under the keys the objective evaluated (the hop: the
+    # profile samples under hop.profile_main_springs when the main springs are on)
+    map_variables: Callable[[Params, tuple[Variable, ...]], tuple[Variable, ...]] | None = None
 
 
 OBJECTIVES: dict[str, ObjectiveSpec] = {}

@@ -10,7 +10,7 @@ objectives read
 
 * the take-off: the CoM's vertical velocity at the push's end (``v_takeoff``, what
   ``skippy simulate`` reports; the lift-off follows within the window, checked by
-  ``toe_10ms``);
+  ``toe_lift``: 10 ms after it, with the main springs 60 ms, :data:`T_LIFT`);
 * the landing's start: the CoM's horizontal velocity and the angular momentum about the CoM
   after the push (both conserved in flight), and the CoM's offset from the toe at the predicted
   touchdown (:class:`PushFeatures` ``cx_td``: ballistic flight of the CoM, the robot turning as a
@@ -70,7 +70,7 @@ class PushFeatures(NamedTuple):
     apex: jax.Array  # m: ballistic apex of the CoM above its standing height (from the window's end)
     toe_max_push: jax.Array  # m: highest toe point over the push (< 0: in contact throughout)
     toe_pen: jax.Array  # m^2 s: integral of max(0, toe + margin)^2 over the push
-    toe_10ms: jax.Array  # m: toe height 10 ms after the push's end
+    toe_lift: jax.Array  # m: toe height t_lift after the push's end (10 ms; main springs 60 ms)
     i_max: jax.Array  # A: largest |current| the driver must supply over the push
     i_pen: jax.Array  # A^2 s: integral of max(0, |i| - current_limit)^2 over the push
     q10_lo: jax.Array  # m: lowest hip q10 over the push and the window
@@ -80,9 +80,11 @@ class PushFeatures(NamedTuple):
 
 
 def push_features(plant: SP.SkippyPlant, p: Params, profile, d0, t_push: float, t_after: float = 0.03,
-                  toe_margin: float = 1.5e-4) -> PushFeatures:
+                  toe_margin: float = 1.5e-4, t_lift: float = 0.01) -> PushFeatures:
     """The push from ``d0``: ``profile`` (K,) V over ``t_push`` s then 0 V for ``t_after`` s
     (both static, whole ms), at the plant's step, each 1 ms checkpointed (``jax.checkpoint``).
+    ``toe_lift`` is the toe's height ``t_lift`` s (static, whole ms, within the window) after the
+    push's end.
 
     The predicted touchdown: from the state at the window's end (in flight), the CoM flies
     ballistically and the robot turns as a rigid body at omega = L / I_c (I_c its inertia about
@@ -146,7 +148,8 @@ def push_features(plant: SP.SkippyPlant, p: Params, profile, d0, t_push: float, 
     z0 = SC.plant_com(plant, p, d0.qpos, d0.qvel)[0][1]
     apex = com[1] + jnp.maximum(vz, 0.0) ** 2 / (2 * g) - z0
     return PushFeatures(v_takeoff=vz_end, vx_after=vcom[0], L_after=L, cx_td=cx_td, t_flight=T, apex=apex,
-                        toe_max_push=tmax, toe_pen=tpen, toe_10ms=toe[min(n_push + 9, n_all - 1)],
+                        toe_max_push=tmax, toe_pen=tpen,
+                        toe_lift=toe[min(n_push + int(round(t_lift / 1e-3)) - 1, n_all - 1)],
                         i_max=imax, i_pen=ipen, q10_lo=jnp.min(q10), q10_hi=jnp.max(q10),
                         energy=energy, work=work)
 
@@ -179,7 +182,18 @@ LANDING_WEIGHTS = {"vx": 1.0, "L": 1.0, "cx": 1.0, "capture": 1.0, "prox": 0.0}
 # about one toppling time constant: Skippy's Tc is 0.2-0.3 s at the reference, `skippy info`)
 T_CAPTURE = 0.2
 Q10_MARGIN = 2e-3  # m: the hip kept this far inside its stops through the push
-LIFT_HEIGHT = 2e-3  # m: the toe this high 10 ms after the push (lift-off right after it)
+LIFT_HEIGHT = 2e-3  # m: the toe this high T_LIFT after the push (lift-off right after it)
+# s: when the toe must be LIFT_HEIGHT up after the push's end, and the window after it (the
+# push_features ``t_lift``, ``t_after``). With rigid links the toe leaves within 10 ms. With the
+# main springs in series the robot's CoM keeps rising on the released springs with the toe down:
+# the shipped main-springs hop (it lands and re-balances) has its toe 0.2 mm *in* the ground 10 ms
+# after the push and lifts 38 ms after it (2.5 mm up at 55 ms; measured, skippy simulate's hop).
+# A 10 ms check then penalised that hop by 48 (W_PENALTY (2.2 mm / 1 mm)^2), far above the
+# proximity to it, so the optimiser moved the push to kick the toe off early.
+T_LIFT = 0.01
+T_LIFT_MAIN_SPRINGS = 0.06
+T_AFTER = 0.03
+T_AFTER_MAIN_SPRINGS = 0.06
 
 
 def _hop_constraints(p: Params) -> tuple[core.Constraint, ...]:
@@ -187,20 +201,24 @@ def _hop_constraints(p: Params) -> tuple[core.Constraint, ...]:
     return (core.Constraint("max_abs_voltage", float(np.asarray(m.battery)), "V"),
             core.Constraint("max_current", float(np.asarray(m.current_limit)), "A"),
             core.Constraint("toe_height_push", 0.0, "m"),
-            core.Constraint("toe_height_10ms", LIFT_HEIGHT, "m", ">="),
+            core.Constraint("toe_height_lift", LIFT_HEIGHT, "m", ">="),
             core.Constraint("q10_low", float(np.asarray(k.q10_min)) + Q10_MARGIN, "m", ">="),
             core.Constraint("q10_high", float(np.asarray(k.q10_max)) - Q10_MARGIN, "m"))
 
 
-HOP_CONSTRAINTS = ("max_abs_voltage", "max_current", "toe_height_push", "toe_height_10ms", "q10_low", "q10_high")
+HOP_CONSTRAINTS = ("max_abs_voltage", "max_current", "toe_height_push", "toe_height_lift", "q10_low", "q10_high")
 
 
-def hop_terms(f: PushFeatures, p: Params, profile, t_push: float, v_target=None, weights=None, anchor=None):
+def hop_terms(f: PushFeatures, p: Params, profile, t_push: float, v_target=None, weights=None, anchor=None,
+              aims=None):
     """(objective, metrics, constraints) of one push's features (:data:`SCALES`): the squared
     scaled misses of the take-off velocity (when ``v_target`` is given), of vx, L and the predicted
     touchdown offset, the constraints' quadratic penalties (``W_PENALTY``) and a weak smoothness
     term on the profile. ``weights``: multipliers of the terms by name (``v``, ``vx``, ``L``,
-    ``cx``, ``capture``, ``pen``, ``smooth``; traced values allowed).
+    ``cx``, ``capture``, ``pen``, ``smooth``; traced values allowed). ``aims``: the values the
+    landing's-start terms aim at, ``{"vx", "L", "cx"}`` (m/s, kg m^2/s, m; default 0 each; the
+    capture's aim follows as cx + vx T_CAPTURE): :func:`build_hop` holds them at a hop that
+    lands (:data:`HOLD_WEIGHTS`).
 
     Measured on the shipped rigid profile (it lands and re-balances): vx 0.165 m/s, L 0.25 kg
     m^2/s, predicted cx_td -1.9 cm (capture +1.4 cm); an optimum of vx, L and cx_td alone (scales
@@ -213,14 +231,16 @@ def hop_terms(f: PushFeatures, p: Params, profile, t_push: float, v_target=None,
     k = p.kine
     relu = lambda x: jnp.maximum(0.0, x)  # noqa: E731
     pen = (f.toe_pen / t_push / S["toe"] ** 2
-           + (relu(LIFT_HEIGHT - f.toe_10ms) / S["lift"]) ** 2
+           + (relu(LIFT_HEIGHT - f.toe_lift) / S["lift"]) ** 2
            + f.i_pen / t_push / S["i"] ** 2
            + (relu(k.q10_min + Q10_MARGIN - f.q10_lo) / S["q10"]) ** 2
            + (relu(f.q10_hi - (k.q10_max - Q10_MARGIN)) / S["q10"]) ** 2
            + jnp.sum((relu(jnp.abs(profile) - p.motor.battery) / 0.1) ** 2))
-    J = (w["vx"] * (f.vx_after / S["vx"]) ** 2 + w["L"] * (f.L_after / S["L"]) ** 2
-         + w["cx"] * (f.cx_td / S["cx"]) ** 2 + w["pen"] * W_PENALTY * pen
-         + w["capture"] * ((f.cx_td + f.vx_after * T_CAPTURE) / S["capture"]) ** 2
+    a = {"vx": 0.0, "L": 0.0, "cx": 0.0, **(aims or {})}
+    cap_aim = a["cx"] + a["vx"] * T_CAPTURE
+    J = (w["vx"] * ((f.vx_after - a["vx"]) / S["vx"]) ** 2 + w["L"] * ((f.L_after - a["L"]) / S["L"]) ** 2
+         + w["cx"] * ((f.cx_td - a["cx"]) / S["cx"]) ** 2 + w["pen"] * W_PENALTY * pen
+         + w["capture"] * ((f.cx_td + f.vx_after * T_CAPTURE - cap_aim) / S["capture"]) ** 2
          + (0.0 if anchor is None else w["prox"] * jnp.mean(((profile - anchor) / S["prox"]) ** 2))
          + w["smooth"] * jnp.mean((jnp.diff(profile) / S["smooth"]) ** 2))
     metrics = {"v_takeoff": f.v_takeoff, "vx_after": f.vx_after, "L_after": f.L_after, "cx_touchdown_pred": f.cx_td,
@@ -230,7 +250,7 @@ def hop_terms(f: PushFeatures, p: Params, profile, t_push: float, v_target=None,
         J = J + w["v"] * (e / S["v"]) ** 2
         metrics["v_takeoff_rel_error"] = jnp.abs(e)
     cons = {"max_abs_voltage": jnp.max(jnp.abs(profile)), "max_current": f.i_max,
-            "toe_height_push": f.toe_max_push, "toe_height_10ms": f.toe_10ms, "q10_low": f.q10_lo,
+            "toe_height_push": f.toe_max_push, "toe_height_lift": f.toe_lift, "q10_low": f.q10_lo,
             "q10_high": f.q10_hi}
     return J, metrics, cons
 
@@ -457,28 +477,36 @@ def _landing_repair(v_target, tol: float = 0.01):
 
 
 def _push_setup(p: Params, options):
+    """(plant, t_push, t_after, t_lift): the window and the lift check by the springs (T_LIFT's
+    comment), ``options`` ``t_after`` / ``t_lift`` (s) override them."""
     t_push = round(float(np.asarray(p.hop.t_push)), 6)
-    t_after = float(options.get("t_after", 0.03))
-    return SP.build_skippy_plant(p), t_push, t_after
+    ms = bool(np.asarray(p.springs.main_enabled))
+    t_lift = float(options.get("t_lift", T_LIFT_MAIN_SPRINGS if ms else T_LIFT))
+    t_after = float(options.get("t_after", max(T_AFTER_MAIN_SPRINGS if ms else T_AFTER, t_lift)))
+    if not 1e-3 <= t_lift <= t_after:
+        from skippy_jax.params import ParamError
+        raise ParamError(f"t_lift = {t_lift!r} s is out of range: must be >= 0.001 s and <= the window "
+                         f"t_after = {t_after!r} s")
+    return SP.build_skippy_plant(p), t_push, t_after, t_lift
 
 
 def hop_evaluate(p: Params, variables, options):
-    """``evaluate(x, v_target, weights=None, anchor=None) -> Evaluation`` of the ``hop`` objective
-    with the target, the terms' weights (:func:`hop_terms`) and the proximity term's anchor
-    profile (V, (K,); default the model's) traced
+    """``evaluate(x, v_target, weights=None, anchor=None, aims=None) -> Evaluation`` of the ``hop``
+    objective with the target, the terms' weights and aims (:func:`hop_terms`) and the proximity
+    term's anchor profile (V, (K,); default the model's) traced
     (``variables`` already mapped: :func:`build_hop`): one compile serves every target (a sweep
     of targets, or targets batched by ``jax.vmap``)."""
-    plant, t_push, t_after = _push_setup(p, options)
+    plant, t_push, t_after, t_lift = _push_setup(p, options)
     key = profile_key(p).split(".")[1]
 
-    def evaluate(x, v_target, weights=None, anchor=None):
+    def evaluate(x, v_target, weights=None, anchor=None, aims=None):
         px = core.with_values(p, variables, x)
         prof = getattr(px.hop, key)
         if anchor is None:  # the model's profile
             anchor = jnp.asarray(getattr(p.hop, key))
         ref = SC.reference_state(plant, px, px.hop.q10_ref)
-        f = push_features(plant, px, prof, ref.d, t_push, t_after)
-        J, met, cons = hop_terms(f, px, prof, t_push, v_target, weights, anchor)
+        f = push_features(plant, px, prof, ref.d, t_push, t_after, t_lift=t_lift)
+        J, met, cons = hop_terms(f, px, prof, t_push, v_target, weights, anchor, aims)
         return core.Evaluation(objective=J, metrics=met, constraints=cons)
 
     return evaluate
@@ -496,7 +524,9 @@ def build_hop(p: Params, variables, targets, options) -> core.Problem:
     :func:`skippy_jax.optimise.cem.search_profile` with ``landing_gains=True``).
     ``options``: ``t_after`` (s, the window after the push, default 0.03), ``weights`` (the
     terms' multipliers over :data:`DEFAULT_WEIGHTS`, :func:`hop_terms`; :data:`LANDING_WEIGHTS`
-    turns the landing's-start terms on), ``robust``/``seed`` (:func:`_maybe_robust`)."""
+    turns the landing's-start terms on), ``hold_landing`` (default: with the main springs) the
+    landing's-start terms held at the model's own hop (:data:`HOLD_WEIGHTS`, :func:`landing_aims`),
+    ``t_lift`` (:data:`T_LIFT`), ``robust``/``seed`` (:func:`_maybe_robust`)."""
     from skippy_jax.params import ParamError
 
     variables = _remap_profile(p, variables)
@@ -511,15 +541,48 @@ def build_hop(p: Params, variables, targets, options) -> core.Problem:
         raise ParamError(f"--target v_takeoff={v_target!r} m/s is out of range: must be >= 0.05 and <= 3 m/s")
     ev = hop_evaluate(p, variables, options)
     t_push = round(float(np.asarray(p.hop.t_push)), 6)
-    t_after = float(options.get("t_after", 0.03))
-    weights = {**DEFAULT_WEIGHTS, **(options.get("weights") or {})}
-    prob = core.Problem(name="hop", variables=variables, evaluate=lambda x: ev(x, v_target, weights),
+    _, _, t_after, t_lift = _push_setup(p, options)
+    hold = bool(options.get("hold_landing", bool(np.asarray(p.springs.main_enabled))))
+    aims = landing_aims(p, options) if hold else None
+    weights = {**(HOLD_WEIGHTS if hold else DEFAULT_WEIGHTS), **(options.get("weights") or {})}
+    prob = core.Problem(name="hop", variables=variables, evaluate=lambda x: ev(x, v_target, weights, None, aims),
                         constraints=_hop_constraints(p),
                         verify=lambda pd: verify_hop(pd, v_target), grad_mode="forward",
                         repair=_landing_repair(v_target) if options.get("landing_search", True) else None,
-                        notes=f"take-off {v_target} m/s through the push (t_push {t_push} s, window {t_after} s)",
+                        notes=f"take-off {v_target} m/s through the push (t_push {t_push} s, window {t_after} s, "
+                              f"the toe up {LIFT_HEIGHT * 1e3:g} mm {t_lift * 1e3:g} ms after it)"
+                              + ("" if aims is None else ", the landing's start held at the model's hop ("
+                                 + ", ".join(f"{k} {v:.4g}" for k, v in aims.items()) + ")"),
                         lr=HOP_ADAM_LR)
     return _maybe_robust(prob, p, options)
+
+
+# With the main springs the hop has no foot placement (``hop.flight_gain_main_springs`` = 0: the
+# series springs take the nut's motion in flight), so where the toe lands is the push's alone, and
+# the re-balance window is narrow: the first main-springs optimum (15 L-BFGS steps at 1.0 m/s, the
+# proximity term only, 2026-12-21) moved no sample by more than 0.6 V from the shipped profile,
+# took off at 0.998 m/s, and fell (L after the push 0.15 -> 0.37 kg m^2/s, the CoM 36 mm behind
+# the toe at the touchdown against the shipped hop's 12.6 mm), and none of 60 searched landings
+# re-balanced. The hop objective with the main springs therefore holds the landing's start (vx,
+# L, the predicted touchdown offset and the capture) at the model's own hop, the one that lands:
+HOLD_WEIGHTS = {"vx": 1.0, "L": 1.0, "cx": 1.0, "capture": 1.0, "prox": 1.0}
+
+
+def landing_aims(p: Params, options=None) -> dict:
+    """``{"vx", "L", "cx"}`` (m/s, kg m^2/s, m) of the model's own push (its profile from its
+    equilibrium, :func:`push_features`, one forward compile): the aims of the held landing's-start
+    terms (:data:`HOLD_WEIGHTS`)."""
+    plant, t_push, t_after, t_lift = _push_setup(p, options or {})
+    prof = jnp.asarray(getattr(p.hop, profile_key(p).split(".")[1]))
+
+    @jax.jit
+    def run(prof):
+        ref = SC.reference_state(plant, p, p.hop.q10_ref)
+        f = push_features(plant, p, prof, ref.d, t_push, t_after, t_lift=t_lift)
+        return f.vx_after, f.L_after, f.cx_td
+
+    vx, L, cx = (float(v) for v in run(prof))
+    return {"vx": vx, "L": L, "cx": cx}
 
 
 # Adam's learning rate on the hop objective: the runner's 0.05 (5 % of a sample's range a step) overshoots
@@ -759,7 +822,7 @@ def build_hop_height(p: Params, variables, targets, options) -> core.Problem:
     variables = tuple(dataclasses.replace(v, lo=v.lo if np.isfinite(v.lo) else hb[v.key][0],
                                           hi=v.hi if np.isfinite(v.hi) else hb[v.key][1])
                       if v.key in hb else v for v in _remap_profile(p, variables))
-    plant, t_push, t_after = _push_setup(p, options)
+    plant, t_push, t_after, t_lift = _push_setup(p, options)
     key = profile_key(p).split(".")[1]
     weights = dict(options.get("weights") or {})
     w_h = float(weights.pop("height", 1.0))
@@ -768,7 +831,7 @@ def build_hop_height(p: Params, variables, targets, options) -> core.Problem:
         px = core.with_values(p, variables, x)
         prof = getattr(px.hop, key)
         ref = SC.reference_state(plant, px, px.hop.q10_ref)
-        f = push_features(plant, px, prof, ref.d, t_push, t_after)
+        f = push_features(plant, px, prof, ref.d, t_push, t_after, t_lift=t_lift)
         J, met, cons = hop_terms(f, px, prof, t_push, None, weights)
         met["hop_height"] = f.apex
         met["landing_and_limits"] = J  # the objective less its height reward (pareto() keeps it whole)
@@ -946,11 +1009,11 @@ def _pareto_along(p: Params, objectives, along, options, variables, steps):
 
 core.register(core.ObjectiveSpec(
     name="hop", kinds=("skippy2d",), natural_vary=("hop.profile",), default_targets={"v_takeoff": 1.0},
-    build=build_hop, doc="take-off at --target v_takeoff=V (m/s) through the push, landing-ready, within the "
+    build=build_hop, map_variables=_remap_profile, doc="take-off at --target v_takeoff=V (m/s) through the push, landing-ready, within the "
                          "battery, the 30 A driver limit, the hip stops and toe contact; verify: the whole hop"))
 core.register(core.ObjectiveSpec(
     name="hop_height", kinds=("skippy2d",), natural_vary=("hop.profile",) + HEIGHT_KEYS, default_targets={},
-    build=build_hop_height, doc="the highest hop within the same limits, with the springs and the ankle mounts "
+    build=build_hop_height, map_variables=_remap_profile, doc="the highest hop within the same limits, with the springs and the ankle mounts "
                                 "(use a model with springs.main_enabled = true for the main springs to act)"))
 core.register(core.ObjectiveSpec(
     name="balance_margin", kinds=("skippy2d",), natural_vary=("kine.p8x", "kine.p8y", "kine.p9x", "kine.p9y"),

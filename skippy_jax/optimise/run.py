@@ -312,6 +312,8 @@ def prepare(model: str, objective: str, *, vary: Sequence[str] = (), targets: Se
         vary = spec.default_vary(p) if spec.default_vary else spec.natural_vary
         vary = tuple(k for k in vary if split_key(k)[0] in SCHEMAS[p.kind])
     variables = parse_vary(p, vary, spec, src)
+    if spec.map_variables is not None:
+        variables = tuple(spec.map_variables(p, variables))
     if opts.get("along") is not None:
         opts["along"] = parse_along(p, opts["along"], spec, src, variables)
     tg = parse_targets(targets, spec)
@@ -862,6 +864,8 @@ def run_optimise(prep: Prepared, out: str | Path, *, optimizer: str = "adam", st
     spec = prep.spec
     options = {**prep.options, "seed": seed}
     problem = spec.build(prep.p, prep.variables, prep.targets, options)
+    # the design is written (and verified) under the keys the problem evaluated
+    prep = dataclasses.replace(prep, variables=tuple(problem.variables))
     res = optimise(problem, optimizer=optimizer, steps=steps, n_starts=n_starts, seed=seed, progress=progress,
                    desc=f"skippy optimise {prep.p.machine} --objective {spec.name}")
     improved = bool(res.objective < res.objective_initial)
