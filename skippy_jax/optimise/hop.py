@@ -33,7 +33,11 @@ profile: the landings are tuned on the 1 m/s hop, and another take-off lands har
 
 Measured (README "Co-design"): with the foot placement, the settled start and the landing search,
 the rigid hop takes off within 1 % of its target and re-balances from 0.6 to 1.2 m/s; at 1.4 m/s
-the driver's 30 A binds in the push (1.04 % short) and no landing of the grid re-balances.
+the driver's 30 A binds in the push (1.04 % short) and no landing of the grid re-balances (from
+crouched starts, 35 and 30 mm, 1.3 and 1.4 m/s re-balance). With the main springs (the lift-off
+checked at 60 ms, the landing's start held at the model's hop: :data:`HOLD_WEIGHTS`) 1.0 and
+0.8 m/s re-balance with their own landings, 1.2 m/s after the landing search; their ``v_takeoff`` is the CoM's vz at the push's end,
+and at 0.8 m/s the toe stays down after it and lifts off at 0.45 m/s.
 """
 
 from __future__ import annotations
