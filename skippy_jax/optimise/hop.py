@@ -36,8 +36,9 @@ the rigid hop takes off within 1 % of its target and re-balances from 0.6 to 1.2
 the driver's 30 A binds in the push (1.04 % short) and no landing of the grid re-balances (from
 crouched starts, 35 and 30 mm, 1.3 and 1.4 m/s re-balance). With the main springs (the lift-off
 checked at 60 ms, the landing's start held at the model's hop: :data:`HOLD_WEIGHTS`) 1.0 and
-0.8 m/s re-balance with their own landings, 1.2 m/s after the landing search; their ``v_takeoff`` is the CoM's vz at the push's end,
-and at 0.8 m/s the toe stays down after it and lifts off at 0.45 m/s.
+0.8 m/s re-balance with their own landings, 1.2 m/s after the landing search, 0.6 m/s falls;
+their ``v_takeoff`` is the CoM's vz at the push's end, and at 0.6-0.8 m/s the toe stays down
+after it and lifts off at 0.40-0.45 m/s.
 """
 
 from __future__ import annotations
@@ -544,8 +545,7 @@ def build_hop(p: Params, variables, targets, options) -> core.Problem:
     if not (0.05 <= v_target <= 3.0):
         raise ParamError(f"--target v_takeoff={v_target!r} m/s is out of range: must be >= 0.05 and <= 3 m/s")
     ev = hop_evaluate(p, variables, options)
-    t_push = round(float(np.asarray(p.hop.t_push)), 6)
-    _, _, t_after, t_lift = _push_setup(p, options)
+    _, t_push, t_after, t_lift = _push_setup(p, options)
     hold = bool(options.get("hold_landing", bool(np.asarray(p.springs.main_enabled))))
     aims = landing_aims(p, options) if hold else None
     weights = {**(HOLD_WEIGHTS if hold else DEFAULT_WEIGHTS), **(options.get("weights") or {})}
@@ -569,7 +569,7 @@ def build_hop(p: Params, variables, targets, options) -> core.Problem:
 # the toe at the touchdown against the shipped hop's 12.6 mm), and none of 60 searched landings
 # re-balanced. The hop objective with the main springs therefore holds the landing's start (vx,
 # L, the predicted touchdown offset and the capture) at the model's own hop, the one that lands:
-HOLD_WEIGHTS = {"vx": 1.0, "L": 1.0, "cx": 1.0, "capture": 1.0, "prox": 1.0}
+HOLD_WEIGHTS = {**LANDING_WEIGHTS, "prox": 1.0}
 
 
 def landing_aims(p: Params, options=None) -> dict:

@@ -864,8 +864,6 @@ def run_optimise(prep: Prepared, out: str | Path, *, optimizer: str = "adam", st
     spec = prep.spec
     options = {**prep.options, "seed": seed}
     problem = spec.build(prep.p, prep.variables, prep.targets, options)
-    # the design is written (and verified) under the keys the problem evaluated
-    prep = dataclasses.replace(prep, variables=tuple(problem.variables))
     res = optimise(problem, optimizer=optimizer, steps=steps, n_starts=n_starts, seed=seed, progress=progress,
                    desc=f"skippy optimise {prep.p.machine} --objective {spec.name}")
     improved = bool(res.objective < res.objective_initial)
