@@ -192,6 +192,20 @@ def test_runner_on_a_bounded_quadratic(optimizer, mode):
     assert res.objective < 1.0 + 5e-3  # 4 (0 + 0.5)^2 = 1 at the bound
 
 
+def test_runner_logs_one_line_a_step_when_not_on_a_terminal(capsys):
+    """``progress="log"`` (the CLI's choice when stderr is not a terminal: a batch job's log, a
+    pipe): one plain line a step on stderr, with the step count and the objective, no tqdm
+    carriage returns; stdout stays clean for the result's JSON. The quadratic problem above (its
+    compile shared: 3 starts, Adam)."""
+    res = R.optimise(_QUAD["reverse"], optimizer="adam", steps=5, n_starts=3, seed=1, progress="log")
+    out, err = capsys.readouterr()
+    lines = [ln for ln in err.splitlines() if ln.startswith("skippy optimise: step ")]
+    assert len(lines) == len(res.history) == 5, err
+    assert lines[0].startswith("skippy optimise: step 1/5 objective ") and "\r" not in err
+    assert f"objective {res.history[-1]['objective']:.6g}" in lines[-1]
+    assert out == ""
+
+
 def test_runner_repairs_a_design_that_fails_its_rerun(tmp_path, monkeypatch):
     """``Problem.repair`` (the hop's landing search): when the optimised design fails its
     full-fidelity rerun, the runner asks the repair for values, writes them into design.toml beside

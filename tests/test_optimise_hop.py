@@ -196,7 +196,8 @@ def test_choose_landing_prefers_a_landing_whose_neighbours_also_land():
 def test_the_lift_check_follows_the_springs():
     """The hop objective checks the toe's lift-off 10 ms after the push with rigid links and 60 ms
     after it with the main springs (OH.T_LIFT's comment: the shipped main-springs hop, which lands
-    and re-balances, lifts 38 ms after its push), in a window that contains the check; a check
+    and re-balances, lifts 38 ms after its push), in a window that contains the check (100 ms with
+    the main springs: the lift-off velocity is read in it, and lower hops lift later); a check
     outside the window is refused before anything is built or compiled."""
     from skippy_jax.params import ParamError
 
@@ -204,7 +205,7 @@ def test_the_lift_check_follows_the_springs():
     _, _, t_after, t_lift = OH._push_setup(p, {})
     assert (t_after, t_lift) == (OH.T_AFTER, OH.T_LIFT) == (0.03, 0.01)
     _, _, t_after, t_lift = OH._push_setup(p.set("springs.main_enabled", True), {})
-    assert (t_after, t_lift) == (OH.T_AFTER_MAIN_SPRINGS, OH.T_LIFT_MAIN_SPRINGS) == (0.06, 0.06)
+    assert (t_after, t_lift) == (OH.T_AFTER_MAIN_SPRINGS, OH.T_LIFT_MAIN_SPRINGS) == (0.1, 0.06)
     assert OH._push_setup(p, {"t_lift": 0.05})[2:] == (0.05, 0.05)  # the window grows to hold the check
     with pytest.raises(ParamError, match=r"t_lift = 0.05 s .* t_after = 0.03 s"):
         OH._push_setup(p, {"t_lift": 0.05, "t_after": 0.03})
@@ -234,3 +235,94 @@ def test_main_springs_design_holds_the_main_springs_profile(vary):
     np.testing.assert_array_equal(np.asarray(loaded.hop.profile, float),
                                   np.asarray(skippy_jax.load("models/skippy2d.toml").hop.profile, float))
     assert bool(loaded.springs.main_enabled)
+
+
+def _crossing(toe, vz, dt=1e-3):
+    """The reference: vz linearly interpolated where the toe first crosses 0 upwards (the event
+    test's height) between two samples."""
+    k = int(np.argmax((toe[:-1] <= 0) & (toe[1:] > 0)))
+    a = -toe[k] / (toe[k + 1] - toe[k])
+    return vz[k] + a * (vz[k + 1] - vz[k])
+
+
+def test_soft_liftoff_reads_the_first_crossing_and_the_recontact():
+    """OH.soft_liftoff (the smooth lift-off velocity of the hop objective's ``v_liftoff`` target)
+    against the crossing read by linear interpolation, on synthetic 1 ms samples shaped like the
+    main-springs hop's (measured, README: the toe 0.2 mm in the ground under load, unloading to 0,
+    then leaving at 0.06-0.3 mm per ms; vz rising on the springs, then falling at g):
+
+    * a clean lift-off, at several crossing instants within a sample: within 0.004 m/s of the
+      interpolated crossing (the sigmoid's 0.02 mm width over a toe rising 0.06 mm a ms spreads
+      the weight over about a sample, in which vz changes by g dt = 0.0098 m/s: 0.4 % of 1 m/s,
+      the push's accuracy against the whole hop, 0.4 %: OH.LIFTOFF_H's comment);
+    * a stumble (the toe up 1.3 mm, then back 0.6 mm in the ground for 15 ms, then up for good,
+      the shape of the 0.8 m/s design of 2026-12-21): the first lift's velocity, not the last's,
+      and a recontact penalty (0.6 mm for 15 ms: about (0.5 mm)^2 x 15 ms), where the clean lift
+      has none (< 1e-11 m^2 s: the sigmoid's tail);
+    * never lifting: the lowest toe after the lift is the last toe (in the ground), so the
+      constraint fails;
+    * its forward-mode derivative in the crossing instant (jax.jvp, what the hop's gradient uses)
+      against central differences of the same function (h = 1e-9 s, float64: agreement to 1e-5),
+      and near -g (vz falling at g, the crossing later by dt reads vz lower by g dt; within 10 %:
+      the interpolation's ripple within a sample)."""
+    g, dt = 9.81, 1e-3
+    t = np.arange(80) * dt
+
+    def clean(t0):
+        vz = np.where(t < t0, 1.0 + 2.0 * t * (t0 - t) / t0**2 * 0.06, 1.0 - g * (t - t0))
+        toe = np.where(t < t0, -2e-4 * np.clip(1 - t / t0, 0, None) ** 0.7, 6e-2 * (t - t0) + 0.5 * 30 * (t - t0) ** 2)
+        return toe, vz
+
+    for t0 in (0.0382, 0.0385, 0.0389):
+        toe, vz = clean(t0)
+        v, rec, after = (float(x) for x in OH.soft_liftoff(jnp.asarray(toe), jnp.asarray(vz)))
+        assert abs(v - _crossing(toe, vz)) < 4e-3, (t0, v, _crossing(toe, vz))
+        assert rec < 1e-11 and after >= 0.0
+    toe, vz = clean(0.0385)
+    stumble = toe.copy()
+    stumble[48:63] = -6e-4
+    stumble[63:] = 1e-3 + 5e-2 * (t[63:] - t[63])
+    v1, rec1, after1 = (float(x) for x in OH.soft_liftoff(jnp.asarray(stumble), jnp.asarray(vz)))
+    assert abs(v1 - _crossing(toe, vz)) < 4e-3  # the first lift's velocity
+    assert 3e-9 < rec1 < 6e-9 and after1 == pytest.approx(-6e-4)
+    never = np.full(80, -2e-4)
+    _, _, after0 = OH.soft_liftoff(jnp.asarray(never), jnp.asarray(vz))
+    assert float(after0) == pytest.approx(-2e-4)
+
+    def v_of(t0):
+        tj = jnp.asarray(t)
+        vz = 1.0 - g * tj  # the crossing later by dt: vz lower by g dt
+        toe = jnp.where(tj < t0, -2e-4 * (t0 - tj) / t0, 6e-2 * (tj - t0))
+        return OH.soft_liftoff(toe, vz)[0]
+
+    t0 = 0.0386
+    _, dv = jax.jvp(v_of, (jnp.asarray(t0),), (jnp.asarray(1.0),))
+    h = 1e-9
+    fd = (float(v_of(t0 + h)) - float(v_of(t0 - h))) / (2 * h)
+    assert float(dv) == pytest.approx(fd, rel=1e-5, abs=1e-6)
+    assert float(dv) == pytest.approx(-g, rel=0.1)  # d vz / d t at the crossing (within the interpolation's ripple)
+
+
+def test_the_hop_target_follows_the_springs_and_takes_one_metric():
+    """The hop objective's take-off target: ``v_takeoff`` (the CoM's vz at the push's end) with
+    rigid links, ``v_liftoff`` (where the toe leaves the ground) with the main springs, whose toe
+    leaves 20-80 ms after the push (OH.push_features); either may be named; both at once, or one
+    out of range, are refused before anything compiles (nothing is built here)."""
+    from skippy_jax.optimise import run as R
+    from skippy_jax.params import ParamError
+
+    assert R.prepare("models/skippy2d.toml", "hop").targets == {"v_takeoff": 1.0}
+    ms = {"springs.main_enabled": True}
+    assert R.prepare("models/skippy2d.toml", "hop", overrides=ms).targets == {"v_liftoff": 1.0}
+    assert R.prepare("models/skippy2d.toml", "hop", overrides=ms, targets=["v_takeoff=0.8"]).targets == {"v_takeoff": 0.8}
+    assert R.prepare("models/skippy2d.toml", "hop", targets=["v_liftoff=1.2"]).targets == {"v_liftoff": 1.2}
+    with pytest.raises(ParamError, match="takes one target"):
+        R.prepare("models/skippy2d.toml", "hop", targets=["v_liftoff=1.2", "v_takeoff=1.0"])
+    with pytest.raises(ParamError, match=r"v_liftoff = 4 m/s .* <= 3 m/s"):
+        R.prepare("models/skippy2d.toml", "hop", targets=["v_liftoff=4"])
+    p = skippy_jax.load("models/skippy2d.toml", **ms)
+    assert OH.hop_target(p, {}) == ("v_liftoff", 1.0)
+    with pytest.raises(ParamError, match=r"v_liftoff=0.01 m/s is out of range"):
+        OH.hop_target(p, {"v_liftoff": 0.01})
+    names = [c.name for c in OH._hop_constraints(p, "v_liftoff")]
+    assert "toe_height_after_lift" in names and "toe_height_after_lift" not in [c.name for c in OH._hop_constraints(p)]

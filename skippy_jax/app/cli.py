@@ -374,7 +374,7 @@ def cmd_optimise(args) -> int:
         return 0
     R.run_optimise(prep, args.out, optimizer=args.optimizer, steps=args.steps, n_starts=args.starts,
                    seed=args.seed, argv=args.argv,
-                   progress=progress.enabled(args.quiet))
+                   progress=progress.enabled(args.quiet) or ("log" if not args.quiet else False))
     return 0
 
 
@@ -473,7 +473,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--along", default=None, metavar="KEY=LO:HI[:N]",
                     help="with --pareto: the epsilon-constraint front, KEY held at N values from LO to HI "
                          "(default 5), the first objective optimised at each (else weighted sums)")
-    sp.add_argument("--quiet", action="store_true", help="no progress bar")
+    sp.add_argument("--quiet", action="store_true", help="no progress on stderr (a bar on a terminal, otherwise one line a step)")
     sp.add_argument("--out", required=True)
     sp.set_defaults(func=cmd_optimise)
 

@@ -126,6 +126,10 @@ class ObjectiveSpec:
     # written and verified holds the values under the keys the objective evaluated (the hop: the
     # profile samples under hop.profile_main_springs when the main springs are on)
     map_variables: Callable[[Params, tuple[Variable, ...]], tuple[Variable, ...]] | None = None
+    # default_targets_for(p) -> {metric: value}: the defaults for this model (None: default_targets)
+    default_targets_for: Callable[[Params], Mapping[str, float]] | None = None
+    # True: one --target at most, and a given one replaces the defaults (the hop: v_takeoff or v_liftoff)
+    one_target: bool = False
 
 
 OBJECTIVES: dict[str, ObjectiveSpec] = {}

@@ -76,12 +76,38 @@ class PushFeatures(NamedTuple):
     toe_max_push: jax.Array  # m: highest toe point over the push (< 0: in contact throughout)
     toe_pen: jax.Array  # m^2 s: integral of max(0, toe + margin)^2 over the push
     toe_lift: jax.Array  # m: toe height t_lift after the push's end (10 ms; main springs 60 ms)
+    v_liftoff: jax.Array  # m/s: CoM vz where the toe first leaves the ground after the push (smooth: see push_features)
+    recontact_pen: jax.Array  # m^2 s: the toe back in the ground after that lift (push_features)
+    toe_after_lift: jax.Array  # m: the lowest toe after the lift (sigma's running max past 1/2; the last toe if none)
     i_max: jax.Array  # A: largest |current| the driver must supply over the push
     i_pen: jax.Array  # A^2 s: integral of max(0, |i| - current_limit)^2 over the push
     q10_lo: jax.Array  # m: lowest hip q10 over the push and the window
     q10_hi: jax.Array  # m: highest
     energy: jax.Array  # J: electrical energy drawn from the battery over the push (V i dt)
     work: jax.Array  # J: mechanical work on the nut over the push
+
+
+# m: the soft lift-off test of push_features' v_liftoff: the toe crossing this height, over this
+# width. The event test's 0 (the toe leaves the ground); under load the toe is 0.2 mm in the
+# ground (MJX's soft contact) and it leaves at 0.06-0.08 mm per ms (the 1.0 m/s main-springs
+# design), so the crossing spans about one 1 ms sample. Measured against the whole hop's event
+# vz_liftoff (run_hop, which starts from the balanced robot, not the static equilibrium): a
+# crossing at 0.1 +- 0.05 mm read 2.5 % low (vz falls 1 % a ms in flight); at 0 +- 0.02 mm,
+# 1.0019 against 1.0059 m/s (the 1.0 m/s main-springs design) and 1.1675 against 1.1658 (1.2).
+LIFTOFF_H = 0.0
+LIFTOFF_S = 2e-5
+
+
+def soft_liftoff(toe, vz, dt: float = 1e-3):
+    """(v_liftoff m/s, recontact_pen m^2 s, toe_after_lift m) from samples ``dt`` apart of the toe's
+    height (m) and the CoM's vz (m/s), the first one in contact: :func:`push_features`'s
+    docstring. Smooth in the samples (a sigmoid, its running maximum, sums)."""
+    lifted = jax.lax.cummax(jax.nn.sigmoid((toe - LIFTOFF_H) / LIFTOFF_S))
+    rise = jnp.diff(lifted)
+    v_lo = jnp.sum(rise * 0.5 * (vz[:-1] + vz[1:])) / jnp.maximum(jnp.sum(rise), 1e-3)
+    recontact = jnp.sum(lifted * jnp.maximum(0.0, -toe) ** 2) * dt
+    toe_after = jnp.min(jnp.where(lifted > 0.5, toe, toe[-1]))
+    return v_lo, recontact, toe_after
 
 
 def push_features(plant: SP.SkippyPlant, p: Params, profile, d0, t_push: float, t_after: float = 0.03,
@@ -96,7 +122,21 @@ def push_features(plant: SP.SkippyPlant, p: Params, profile, d0, t_push: float, 
     the CoM then); the toe meets the ground after T with z_toe + vz T - g T^2 / 2 = 0, and
     ``cx_td`` is then -(R(omega T) (toe - CoM))_x. An approximation (the legs move in flight: the
     motor is at 0 V, the springs ring): a guide for the landing, which ``verify`` checks.
-    The current: i = (V - kt G q10'_nut) / R with V the applied (clipped) voltage."""
+    The current: i = (V - kt G q10'_nut) / R with V the applied (clipped) voltage.
+
+    ``v_liftoff``: the CoM's vz where the toe first leaves the ground, smooth in the profile:
+    over the 1 ms samples from the push's last on, sigma_k = sigmoid((toe_k - LIFTOFF_H) /
+    LIFTOFF_S) and its running maximum M_k (the first lift: a toe that comes down again does not
+    lift off twice); each interval's mean vz is weighed by its rise of M, normalised by the whole
+    rise (floored at 1e-3: a toe that never leaves gives a small number the ``toe_lift``
+    constraint penalises). ``recontact_pen`` = sum_k M_k max(0, -toe_k)^2 1 ms: the toe back in
+    the ground after that lift (a stumble: the CoM's momentum goes back into the ground).
+    The event-based ``vz_liftoff`` of :func:`skippy_jax.skippy.hop.hop_metrics` is vz at the first
+    control period with the toe above 0 after the last one in contact before the toe is 2 mm up
+    (the same as this when the lift-off is clean). With the main springs the toe leaves 20-80 ms
+    after the push while the CoM still rises on the released springs (measured on the 1.0 m/s
+    design: vz 0.9985 at the push's end, 1.061 at 20 ms, 1.006 at the lift-off, 38 ms), so the
+    lift-off, not the push's end, is the take-off that sets the hop."""
     dt = float(np.asarray(p.sim.dt))
     n_chunk = int(round(1e-3 / dt))
     n_push = int(round(t_push / 1e-3))
@@ -152,9 +192,12 @@ def push_features(plant: SP.SkippyPlant, p: Params, profile, d0, t_push: float, 
     cx_td = -rx
     z0 = SC.plant_com(plant, p, d0.qpos, d0.qvel)[0][1]
     apex = com[1] + jnp.maximum(vz, 0.0) ** 2 / (2 * g) - z0
+    # the smooth lift-off velocity (docstring)
+    v_lo, recontact, toe_after = soft_liftoff(toe[n_push - 1:], vzs[n_push - 1:])
     return PushFeatures(v_takeoff=vz_end, vx_after=vcom[0], L_after=L, cx_td=cx_td, t_flight=T, apex=apex,
                         toe_max_push=tmax, toe_pen=tpen,
-                        toe_lift=toe[min(n_push + int(round(t_lift / 1e-3)) - 1, n_all - 1)],
+                        toe_lift=toe[min(n_push + int(round(t_lift / 1e-3)) - 1, n_all - 1)], v_liftoff=v_lo,
+                        recontact_pen=recontact, toe_after_lift=toe_after,
                         i_max=imax, i_pen=ipen, q10_lo=jnp.min(q10), q10_hi=jnp.max(q10),
                         energy=energy, work=work)
 
@@ -198,12 +241,39 @@ LIFT_HEIGHT = 2e-3  # m: the toe this high T_LIFT after the push (lift-off right
 T_LIFT = 0.01
 T_LIFT_MAIN_SPRINGS = 0.06
 T_AFTER = 0.03
-T_AFTER_MAIN_SPRINGS = 0.06
+T_AFTER_MAIN_SPRINGS = 0.1
+# s: the recontact penalty's time scale (hop_terms with target v_liftoff): a toe 0.1 mm in the
+# ground for this long after the lift weighs as much as the toe 0.1 mm up through the push
+RECONTACT_T = 0.1
+# the hop's take-off velocities a --target may name, and the default by the springs: with rigid
+# links the toe leaves within 10 ms of the push's end and the two agree within 1 %; with the main
+# springs the CoM keeps rising on the released springs and the toe leaves 20-80 ms later
+# (push_features' docstring), so the lift-off is the take-off
+HOP_TARGETS = ("v_takeoff", "v_liftoff")
 
 
-def _hop_constraints(p: Params) -> tuple[core.Constraint, ...]:
+def hop_target(p: Params, targets) -> tuple[str, float]:
+    """(metric, m/s) of the hop's take-off target: the one of :data:`HOP_TARGETS` in ``targets``
+    (ParamError for both), default ``v_liftoff`` 1.0 with the main springs, ``v_takeoff`` 1.0
+    without."""
+    from skippy_jax.params import ParamError
+
+    given = [k for k in HOP_TARGETS if k in targets]
+    if len(given) > 1:
+        raise ParamError(f"--target: give one of {', '.join(HOP_TARGETS)}, not both "
+                         f"({', '.join(f'{k}={targets[k]:g}' for k in given)})")
+    name = given[0] if given else ("v_liftoff" if bool(np.asarray(p.springs.main_enabled)) else "v_takeoff")
+    v = float(targets.get(name, 1.0))
+    if not (0.05 <= v <= 3.0):
+        raise ParamError(f"--target {name}={v!r} m/s is out of range: must be >= 0.05 and <= 3 m/s")
+    return name, v
+
+
+def _hop_constraints(p: Params, target: str = "v_takeoff") -> tuple[core.Constraint, ...]:
     m, k = p.motor, p.kine
-    return (core.Constraint("max_abs_voltage", float(np.asarray(m.battery)), "V"),
+    # with the lift-off as the target, the toe must stay up after it (hop_terms' recontact)
+    after = (core.Constraint("toe_height_after_lift", 0.0, "m", ">="),) if target == "v_liftoff" else ()
+    return after + (core.Constraint("max_abs_voltage", float(np.asarray(m.battery)), "V"),
             core.Constraint("max_current", float(np.asarray(m.current_limit)), "A"),
             core.Constraint("toe_height_push", 0.0, "m"),
             core.Constraint("toe_height_lift", LIFT_HEIGHT, "m", ">="),
@@ -212,10 +282,11 @@ def _hop_constraints(p: Params) -> tuple[core.Constraint, ...]:
 
 
 HOP_CONSTRAINTS = ("max_abs_voltage", "max_current", "toe_height_push", "toe_height_lift", "q10_low", "q10_high")
+# and with --target v_liftoff: "toe_height_after_lift"
 
 
 def hop_terms(f: PushFeatures, p: Params, profile, t_push: float, v_target=None, weights=None, anchor=None,
-              aims=None):
+              aims=None, target: str = "v_takeoff"):
     """(objective, metrics, constraints) of one push's features (:data:`SCALES`): the squared
     scaled misses of the take-off velocity (when ``v_target`` is given), of vx, L and the predicted
     touchdown offset, the constraints' quadratic penalties (``W_PENALTY``) and a weak smoothness
@@ -223,7 +294,10 @@ def hop_terms(f: PushFeatures, p: Params, profile, t_push: float, v_target=None,
     ``cx``, ``capture``, ``pen``, ``smooth``; traced values allowed). ``aims``: the values the
     landing's-start terms aim at, ``{"vx", "L", "cx"}`` (m/s, kg m^2/s, m; default 0 each; the
     capture's aim follows as cx + vx T_CAPTURE): :func:`build_hop` holds them at a hop that
-    lands (:data:`HOLD_WEIGHTS`).
+    lands (:data:`HOLD_WEIGHTS`). ``target``: which velocity ``v_target`` is for,
+    ``"v_takeoff"`` (the CoM's vz at the push's end) or ``"v_liftoff"`` (where the toe first
+    leaves the ground, :func:`push_features`; then the toe back in the ground after that lift is
+    penalised too, over :data:`RECONTACT_T`, and reported as the constraint ``toe_height_after_lift``).
 
     Measured on the shipped rigid profile (it lands and re-balances): vx 0.165 m/s, L 0.25 kg
     m^2/s, predicted cx_td -1.9 cm (capture +1.4 cm); an optimum of vx, L and cx_td alone (scales
@@ -241,6 +315,8 @@ def hop_terms(f: PushFeatures, p: Params, profile, t_push: float, v_target=None,
            + (relu(k.q10_min + Q10_MARGIN - f.q10_lo) / S["q10"]) ** 2
            + (relu(f.q10_hi - (k.q10_max - Q10_MARGIN)) / S["q10"]) ** 2
            + jnp.sum((relu(jnp.abs(profile) - p.motor.battery) / 0.1) ** 2))
+    if target == "v_liftoff":
+        pen = pen + f.recontact_pen / RECONTACT_T / S["toe"] ** 2
     a = {"vx": 0.0, "L": 0.0, "cx": 0.0, **(aims or {})}
     cap_aim = a["cx"] + a["vx"] * T_CAPTURE
     J = (w["vx"] * ((f.vx_after - a["vx"]) / S["vx"]) ** 2 + w["L"] * ((f.L_after - a["L"]) / S["L"]) ** 2
@@ -249,12 +325,13 @@ def hop_terms(f: PushFeatures, p: Params, profile, t_push: float, v_target=None,
          + (0.0 if anchor is None else w["prox"] * jnp.mean(((profile - anchor) / S["prox"]) ** 2))
          + w["smooth"] * jnp.mean((jnp.diff(profile) / S["smooth"]) ** 2))
     metrics = {"v_takeoff": f.v_takeoff, "vx_after": f.vx_after, "L_after": f.L_after, "cx_touchdown_pred": f.cx_td,
-               "capture_pred": f.cx_td + f.vx_after * T_CAPTURE, "apex_pred": f.apex, "energy_push": f.energy, "work_push": f.work, "penalty": pen}
+               "capture_pred": f.cx_td + f.vx_after * T_CAPTURE, "apex_pred": f.apex, "energy_push": f.energy, "work_push": f.work, "penalty": pen,
+               "v_liftoff": f.v_liftoff}
     if v_target is not None:
-        e = (f.v_takeoff - v_target) / v_target
+        e = ((f.v_liftoff if target == "v_liftoff" else f.v_takeoff) - v_target) / v_target
         J = J + w["v"] * (e / S["v"]) ** 2
-        metrics["v_takeoff_rel_error"] = jnp.abs(e)
-    cons = {"max_abs_voltage": jnp.max(jnp.abs(profile)), "max_current": f.i_max,
+        metrics[f"{target}_rel_error"] = jnp.abs(e)
+    cons = {**({"toe_height_after_lift": f.toe_after_lift} if target == "v_liftoff" else {}),"max_abs_voltage": jnp.max(jnp.abs(profile)), "max_current": f.i_max,
             "toe_height_push": f.toe_max_push, "toe_height_lift": f.toe_lift, "q10_low": f.q10_lo,
             "q10_high": f.q10_hi}
     return J, metrics, cons
@@ -318,13 +395,15 @@ def _floats(m) -> dict:
     return out
 
 
-def verify_hop(p: Params, v_target: float | None = None, tol: float = 0.01) -> dict:
+def verify_hop(p: Params, v_target: float | None = None, tol: float = 0.01, target: str = "v_takeoff") -> dict:
     """The whole hop of design ``p`` at full fidelity (:func:`skippy_jax.app.skippy_run.run_hop`:
     its profile and landing gains, 6 s, 5 ms IMU latency, the CoM observer): ``skippy simulate``'s
     metrics plus ``q10_min``/``q10_max`` (m, the hip over the run), ``v_takeoff_rel_error``
     (with ``v_target``), ``within_limits`` (the loop's: not diverged, the commanded voltage within
     the battery, the driver's current limit, the hip stops) and ``ok``: re-balanced, no fall,
-    within the limits, and (with ``v_target``) the take-off within ``tol`` of it. (Until
+    within the limits, and (with ``v_target``) the take-off within ``tol`` of it (``target``
+    ``v_takeoff``: the CoM's vz at the push's end; ``v_liftoff``: the event ``vz_liftoff``,
+    where the toe left the ground; then ``v_liftoff_rel_error``). (Until
     2026-12-18 ``within_limits`` here was the hip stops alone, which reported a hop that
     commanded 26.9 kV after a fall as within its limits.)"""
     from skippy_jax.app import skippy_run as K
@@ -340,15 +419,18 @@ def verify_hop(p: Params, v_target: float | None = None, tol: float = 0.01) -> d
     # current limit, the hip stops) and the stops over the whole run
     within = within and bool(m.within_limits)
     ok = bool(m.rebalanced) and not bool(m.fell) and within
+    v_got = float(m.vz_liftoff if target == "v_liftoff" else m.v_takeoff)
     if v_target is not None:
-        e = abs(float(m.v_takeoff) - v_target) / v_target
-        out["v_takeoff_rel_error"] = e
+        e = abs(v_got - v_target) / v_target
+        e = e if np.isfinite(e) else float("inf")  # no lift-off: a miss, never a NaN
+        out[f"{target}_rel_error"] = e
         ok = ok and e <= tol
     out["within_limits"] = bool(within)
     out["ok"] = bool(ok)
+    what = "vz_liftoff" if target == "v_liftoff" else "v_takeoff"
     out["ok_means"] = ("re-balanced, did not fall, within the limits (battery, driver current, hip stops)"
-                       + (f", v_takeoff within {tol:.0%} of {v_target:g} m/s" if v_target is not None else "")
-                       + (f" (v_takeoff {float(m.v_takeoff):.4g} m/s)" if v_target is not None else ""))
+                       + (f", {what} within {tol:.0%} of {v_target:g} m/s" if v_target is not None else "")
+                       + (f" ({what} {v_got:.4g} m/s)" if v_target is not None else ""))
     return out
 
 
@@ -470,11 +552,11 @@ def search_landing(p: Params, grid: dict | None = None, log=None) -> dict:
     return out
 
 
-def _landing_repair(v_target, tol: float = 0.01):
+def _landing_repair(v_target, tol: float = 0.01, target: str = "v_takeoff"):
     """The hop's repair (:attr:`core.Problem.repair`): when the take-off met its target (within
     ``tol``) but the whole hop did not land and re-balance, :func:`search_landing` for this design."""
     def repair(pd: Params, verified: dict):
-        e = verified.get("v_takeoff_rel_error")
+        e = verified.get(f"{target}_rel_error")
         if verified.get("ok") or (v_target is not None and (e is None or e > tol)):
             return None
         return search_landing(pd, log=print)
@@ -504,6 +586,8 @@ def hop_evaluate(p: Params, variables, options):
     plant, t_push, t_after, t_lift = _push_setup(p, options)
     key = profile_key(p).split(".")[1]
 
+    target = options.get("target_metric", "v_takeoff")
+
     def evaluate(x, v_target, weights=None, anchor=None, aims=None):
         px = core.with_values(p, variables, x)
         prof = getattr(px.hop, key)
@@ -511,7 +595,7 @@ def hop_evaluate(p: Params, variables, options):
             anchor = jnp.asarray(getattr(p.hop, key))
         ref = SC.reference_state(plant, px, px.hop.q10_ref)
         f = push_features(plant, px, prof, ref.d, t_push, t_after, t_lift=t_lift)
-        J, met, cons = hop_terms(f, px, prof, t_push, v_target, weights, anchor, aims)
+        J, met, cons = hop_terms(f, px, prof, t_push, v_target, weights, anchor, aims, target)
         return core.Evaluation(objective=J, metrics=met, constraints=cons)
 
     return evaluate
@@ -541,19 +625,18 @@ def build_hop(p: Params, variables, targets, options) -> core.Problem:
         raise ParamError(f"--vary {bad[0]}: the landing gains do not act during the push, the hop "
                          f"objective's gradient path (when the whole hop does not land, skippy optimise searches them on "
                          f"whole hops: optimise.hop.search_landing; or the CEM: optimise.cem)")
-    v_target = float(targets.get("v_takeoff", 1.0))
-    if not (0.05 <= v_target <= 3.0):
-        raise ParamError(f"--target v_takeoff={v_target!r} m/s is out of range: must be >= 0.05 and <= 3 m/s")
+    target, v_target = hop_target(p, targets)
+    options = {**options, "target_metric": target}
     ev = hop_evaluate(p, variables, options)
     _, t_push, t_after, t_lift = _push_setup(p, options)
     hold = bool(options.get("hold_landing", bool(np.asarray(p.springs.main_enabled))))
     aims = landing_aims(p, options) if hold else None
     weights = {**(HOLD_WEIGHTS if hold else DEFAULT_WEIGHTS), **(options.get("weights") or {})}
     prob = core.Problem(name="hop", variables=variables, evaluate=lambda x: ev(x, v_target, weights, None, aims),
-                        constraints=_hop_constraints(p),
-                        verify=lambda pd: verify_hop(pd, v_target), grad_mode="forward",
-                        repair=_landing_repair(v_target) if options.get("landing_search", True) else None,
-                        notes=f"take-off {v_target} m/s through the push (t_push {t_push} s, window {t_after} s, "
+                        constraints=_hop_constraints(p, target),
+                        verify=lambda pd: verify_hop(pd, v_target, target=target), grad_mode="forward",
+                        repair=_landing_repair(v_target, target=target) if options.get("landing_search", True) else None,
+                        notes=f"{target} {v_target} m/s through the push (t_push {t_push} s, window {t_after} s, "
                               f"the toe up {LIFT_HEIGHT * 1e3:g} mm {t_lift * 1e3:g} ms after it)"
                               + ("" if aims is None else ", the landing's start held at the model's hop ("
                                  + ", ".join(f"{k} {v:.4g}" for k, v in aims.items()) + ")"),
@@ -1013,8 +1096,12 @@ def _pareto_along(p: Params, objectives, along, options, variables, steps):
 
 core.register(core.ObjectiveSpec(
     name="hop", kinds=("skippy2d",), natural_vary=("hop.profile",), default_targets={"v_takeoff": 1.0},
-    build=build_hop, map_variables=_remap_profile, doc="take-off at --target v_takeoff=V (m/s) through the push, landing-ready, within the "
-                         "battery, the 30 A driver limit, the hip stops and toe contact; verify: the whole hop"))
+    default_targets_for=lambda p: dict([hop_target(p, {})]), one_target=True,
+    target_ranges={k: (0.0, 3.0, "m/s") for k in HOP_TARGETS},
+    build=build_hop, map_variables=_remap_profile,
+    doc="take-off at --target v_takeoff=V (m/s, the CoM's vz at the push's end) or v_liftoff=V (where the toe "
+        "leaves the ground; the default with the main springs) through the push, landing-ready, within the "
+        "battery, the 30 A driver limit, the hip stops and toe contact; verify: the whole hop"))
 core.register(core.ObjectiveSpec(
     name="hop_height", kinds=("skippy2d",), natural_vary=("hop.profile",) + HEIGHT_KEYS, default_targets={},
     build=build_hop_height, map_variables=_remap_profile, doc="the highest hop within the same limits, with the springs and the ankle mounts "

@@ -237,10 +237,13 @@ def validated_values_of(src: Mapping, overrides: Mapping):
     return validated_values(src["raw"], {**src.get("overrides", {}), **overrides}, src.get("path", "<model>"))
 
 
-def parse_targets(items: Sequence[str], spec: ObjectiveSpec) -> dict[str, float]:
-    """``--target METRIC=VALUE`` merged over the objective's defaults (ParamError on bad input)."""
-    out = dict(spec.default_targets)
-    known = set(spec.default_targets) | set(spec.target_ranges)
+def parse_targets(items: Sequence[str], spec: ObjectiveSpec, p: Params | None = None) -> dict[str, float]:
+    """``--target METRIC=VALUE`` merged over the objective's defaults (those for model ``p``:
+    ``spec.default_targets_for``); with ``spec.one_target`` a given target replaces the defaults
+    and at most one may be given (ParamError on bad input)."""
+    defaults = dict(spec.default_targets_for(p) if (spec.default_targets_for and p is not None) else spec.default_targets)
+    out = {} if (spec.one_target and items) else dict(defaults)
+    known = set(spec.default_targets) | set(defaults) | set(spec.target_ranges)
     for item in items or []:
         name, eq, val = item.partition("=")
         name = name.strip()
@@ -258,6 +261,9 @@ def parse_targets(items: Sequence[str], spec: ObjectiveSpec) -> dict[str, float]
                 raise ParamError(f"--target {name} = {float(v):g} {unit} is outside what objective {spec.name!r} "
                                  f"can measure: must be > {lo:g} and <= {hi:g} {unit}")
         out[name] = float(v)
+    if spec.one_target and len(out) > 1:
+        raise ParamError(f"--target: objective {spec.name!r} takes one target, got "
+                         + ", ".join(f"{k}={v:g}" for k, v in out.items()))
     return out
 
 
@@ -316,7 +322,7 @@ def prepare(model: str, objective: str, *, vary: Sequence[str] = (), targets: Se
         variables = tuple(spec.map_variables(p, variables))
     if opts.get("along") is not None:
         opts["along"] = parse_along(p, opts["along"], spec, src, variables)
-    tg = parse_targets(targets, spec)
+    tg = parse_targets(targets, spec, p)
     if spec.check is not None:
         spec.check(p, variables, tg, opts)
     return Prepared(spec=spec, p=p, variables=variables, targets=tg, options=opts, source=str(path),
@@ -526,9 +532,11 @@ def _tree_row(tree, i) -> dict:
 
 
 def optimise(problem: Problem, *, optimizer: str = "adam", steps: int = 50, n_starts: int = 1, seed: int = 0,
-             lr: float | None = None, rtol: float = RTOL, gtol: float = GTOL, progress: bool = False,
+             lr: float | None = None, rtol: float = RTOL, gtol: float = GTOL, progress: bool | str = False,
              desc: str = "skippy optimise") -> Result:
-    """Minimise ``problem.evaluate`` over its bounded variables (module docstring)."""
+    """Minimise ``problem.evaluate`` over its bounded variables (module docstring). ``progress``:
+    True a tqdm bar on stderr (a terminal), ``"log"`` one plain line a step on stderr (a log
+    file or a batch job's output: a bar's carriage returns would pile up there), False nothing."""
     from tqdm import tqdm
 
     if optimizer not in ("adam", "lbfgs"):
@@ -545,7 +553,8 @@ def optimise(problem: Problem, *, optimizer: str = "adam", steps: int = 50, n_st
     lo_j, hi_j = jnp.asarray(lo), jnp.asarray(hi)
     history, best_f, best, n_eval = [], [], None, 0
     stopped = f"--steps {steps} reached"
-    bar = tqdm(total=steps, desc=desc, file=sys.stderr, disable=not progress, unit="step", leave=True)
+    bar = tqdm(total=steps, desc=desc, file=sys.stderr, disable=progress is not True, unit="step", leave=True)
+    t_start = time.perf_counter()
     bar.set_postfix_str("step 1 compiles (XLA), later steps reuse it")
     obj0 = None
 
@@ -565,6 +574,9 @@ def optimise(problem: Problem, *, optimizer: str = "adam", steps: int = 50, n_st
         best_f.append(row["objective"])
         bar.update(1)
         bar.set_postfix_str(f"objective {row['objective']:.6g} (best {best['objective']:.6g})")
+        if progress == "log":
+            print(f"{desc}: step {k + 1}/{steps} objective {row['objective']:.6g} (best {best['objective']:.6g}) "
+                  f"{time.perf_counter() - t_start:.0f} s", file=sys.stderr, flush=True)
         if row["grad_norm"] < gtol:
             return "converged: gradient norm %.2g < %g" % (row["grad_norm"], gtol)
         if _converged(best_f, rtol):
@@ -857,7 +869,7 @@ def _move_into_place(tmp: Path, out: Path):
 
 
 def run_optimise(prep: Prepared, out: str | Path, *, optimizer: str = "adam", steps: int = 50, n_starts: int = 1,
-                 seed: int = 0, argv: Sequence[str] | None = None, progress: bool = False,
+                 seed: int = 0, argv: Sequence[str] | None = None, progress: bool | str = False,
                  log=print) -> dict:
     """Build the problem, optimise, write and verify the design, write every output into ``out``
     (through a temporary folder). Returns metrics.json's dict."""
