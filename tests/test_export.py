@@ -186,6 +186,47 @@ def test_golden_kinematics_rows(trees):
     assert consistent.sum() >= 150
 
 
+def test_golden_spring_feedforward_follows_its_formula(trees):
+    """The series-elastic feed-forward's golden rows (skippy.control.spring_feedforward, the
+    balance controller's own step, forced on: the exported design has rigid links, so its header
+    says SKIPPY_CTRL_SPRING_FF 0 and skippy_ff.c returns 0, which `make test` checks) against the
+    closed form of its docstring, from the exported constants: nothing fed for N_HOLD periods
+    after the start and the landing's restart, nor in the flight; elsewhere dw = G (F_k - F_k-1)
+    / (h k(L_k)) with F the low-passed force F_k = F_k-1 + alpha (F_law - F_k-1), k the springs'
+    stiffness (physics.springs, float64: 1e-12 relative for F, 1e-9 for dw, a difference of
+    nearby forces, ~1e-4 of them). The stiffness table's
+    samples against physics.springs.stiffness at their own lengths (the header's float32
+    rounding: 1e-7)."""
+    from skippy_jax.physics import springs as sp
+    from skippy_jax.skippy import plant as SP
+    import skippy_jax as sj
+
+    doc = json.loads((trees["skippy2d"] / "skippy_design.json").read_text())
+    c = {k: v["value"] for k, v in doc["constants"].items()}
+    d = np.loadtxt(trees["skippy2d"] / "golden" / "spring_ff.csv", delimiter=",", skiprows=1)
+    F_law, L, active, restart, F, dw = d[:, 0], d[:, 1], d[:, 2] > 0.5, d[:, 3] > 0.5, d[:, 5], d[:, 6]
+    # the inputs are float32 values written in their shortest float32 form: back to those exactly
+    F_law, L = (x.astype(np.float32).astype(np.float64) for x in (F_law, L))
+    assert c["SKIPPY_CTRL_SPRING_FF"] == 0 and c["SKIPPY_CTRL_SPRING_FF_N_HOLD"] == 20
+    h, nh = c["SKIPPY_SIM_CONTROL_DT"], c["SKIPPY_CTRL_SPRING_FF_N_HOLD"]
+    k_r = int(np.flatnonzero(restart)[0])
+    held = np.zeros(len(dw), bool)
+    held[:nh] = True
+    held[k_r:k_r + nh] = True
+    fed = active & ~held
+    assert np.all(dw[~fed] == 0.0) and np.all(dw[fed] != 0.0) and (~active).sum() == 50
+    alpha = h / (c["SKIPPY_CTRL_SPRING_FF_T"] + h)
+    np.testing.assert_allclose(F[1:][fed[1:]], (F[:-1] + alpha * (F_law[1:] - F[:-1]))[fed[1:]], rtol=1e-12)
+    np.testing.assert_array_equal(F[held], F_law[held])
+    p = sj.load(str(trees["design"]))
+    k = np.asarray(sp.stiffness(SP.main_spring(p), L))
+    np.testing.assert_allclose(dw[1:][fed[1:]], (c["SKIPPY_CTRL_GEAR"] * np.diff(F) / (h * k[1:]))[fed[1:]], rtol=1e-9)
+    Lg = np.linspace(c["SKIPPY_CTRL_SPRING_K_LO"], c["SKIPPY_CTRL_SPRING_K_HI"], len(doc["arrays"]["SKIPPY_CTRL_SPRING_K"]["value"]))
+    np.testing.assert_allclose(doc["arrays"]["SKIPPY_CTRL_SPRING_K"]["value"], np.asarray(sp.stiffness(SP.main_spring(p), Lg)),
+                               rtol=1e-6)
+    assert 0 < c["SKIPPY_CTRL_SPRING_K_TABLE_ERR"] < 2e-3
+
+
 def test_golden_hop_phases_follow_the_schedule(trees):
     """The phase machine's golden phases (skippy_loop's own phase_step and phase_after_period on scripted signals) switch where the
     schedule says, computed here from the exported times: balance until t_balance, the push for

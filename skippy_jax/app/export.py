@@ -62,7 +62,7 @@ __all__ = ["export", "c_float", "Constant", "design_constants", "hop_phase_refer
 
 FIRMWARE_DIR = Path(__file__).resolve().parent / "firmware"
 _COMMON_C = ("skippy_filters",)
-_SKIPPY_C = ("skippy_kin", "skippy_hop", "skippy_calib")
+_SKIPPY_C = ("skippy_kin", "skippy_hop", "skippy_calib", "skippy_ff")
 _DP_C = ("skippy_dp",)
 _MARK = "skippy_design.json"  # an earlier export: the one kind of existing --out replaced
 
@@ -524,6 +524,108 @@ def _tree_export(p) -> tuple[list[Constant], dict]:
     return consts, arrays
 
 
+# the main springs' stiffness table of skippy_ff.c: SPRING_K_N samples over [SPRING_K_LO, SPRING_K_HI] L_R
+# (past them the firmware holds the end value). 257 samples over 0.3-1.1 L_R interpolate Table 7.2's
+# spring to 1.0e-3 (relative, measured; 129: 3.9e-3; over the spring's whole valid range, 0-1.16 L_R,
+# the stiffness spans 3e4-4e8 N/m and no table of this size holds it); the export measures the
+# error of the design's own table (SKIPPY_CTRL_SPRING_K_TABLE_ERR) and test_golden.c's tolerance follows it
+SPRING_K_N = 257
+SPRING_K_LO, SPRING_K_HI = 0.3, 1.1
+
+
+def _spring_ff_export(p, ctx) -> tuple[list[Constant], dict]:
+    """The series-elastic feed-forward's constants and the main springs' stiffness table for
+    skippy_ff.c (skippy.control.spring_feedforward, BalanceConfig.spring_ff_*)."""
+    import jax
+    import jax.numpy as jnp
+
+    from skippy_jax.physics import springs as sp
+    from skippy_jax.skippy import control as SC
+    from skippy_jax.skippy import plant as SP
+
+    bc = ctx.cfg.balance
+    spring = SP.main_spring(p)
+    LR = _num(spring.L_R)
+    lo, hi = SPRING_K_LO * LR, SPRING_K_HI * LR
+    k_of = jax.jit(jax.vmap(lambda L: sp.stiffness(spring, L)))
+    Lg = np.linspace(lo, hi, SPRING_K_N)
+    kg = _f32(np.asarray(k_of(jnp.asarray(Lg))))
+    Lf = np.linspace(lo, hi, 16 * (SPRING_K_N - 1) + 1)
+    kf = np.asarray(k_of(jnp.asarray(Lf)))
+    err = float(np.max(np.abs(np.interp(Lf, Lg, kg) - kf) / np.abs(kf)))
+    h = bc.control_dt
+    # the controller's hold: its age is the float64 sum of h per active period since the (re)start
+    age, n_hold = 0.0, 0
+    while age < bc.spring_ff_start:
+        age, n_hold = age + h, n_hold + 1
+    src = "skippy_jax.skippy.control.spring_feedforward (BalanceConfig.spring_ff_*)"
+    on = int(bool(bc.spring_feedforward) and bool(np.asarray(p.springs.main_enabled)))
+    C = [Constant("SKIPPY_CTRL_SPRING_FF", on, "", src,
+                  "1: the series-elastic feed-forward is on (the main springs enabled and BalanceConfig.spring_feedforward)"),
+         Constant("SKIPPY_CTRL_SPRING_FF_T", bc.spring_ff_T, "s", src, "the law's nut force low-pass time constant"),
+         Constant("SKIPPY_CTRL_SPRING_FF_ALPHA", h / (bc.spring_ff_T + h), "", src,
+                  "the low-pass's step: F += alpha (F_law - F), alpha = h / (T + h)"),
+         Constant("SKIPPY_CTRL_SPRING_FF_N_HOLD", n_hold, "periods", src,
+                  f"no feed-forward (the force followed unfiltered) for this many periods after a (re)start "
+                  f"(spring_ff_start = {bc.spring_ff_start:g} s)"),
+         Constant("SKIPPY_CTRL_SPRING_K_LO", lo, "m", "skippy_jax.app.export.SPRING_K_LO x springs.main_L_R",
+                  "the stiffness table's first length"),
+         Constant("SKIPPY_CTRL_SPRING_K_HI", hi, "m", "skippy_jax.app.export.SPRING_K_HI x springs.main_L_R",
+                  "the stiffness table's last length"),
+         Constant("SKIPPY_CTRL_SPRING_K_TABLE_ERR", err, "", "measured at export: 16 points per table step",
+                  "the table's largest relative interpolation error against skippy_jax.physics.springs.stiffness")]
+    arrays = {"SKIPPY_CTRL_SPRING_K": {"value": [float(x) for x in kg], "unit": "N/m",
+                                       "source": "skippy_jax.physics.springs.stiffness(skippy.plant.main_spring(model))",
+                                       "doc": f"the main springs' stiffness at {SPRING_K_N} lengths from SPRING_K_LO to SPRING_K_HI"}}
+    ctx.spring = (spring, lo, hi)
+    return C, arrays
+
+
+def _golden_spring_ff(p, ctx):
+    """skippy_spring_ff_step against skippy.control.spring_feedforward (the balance controller's
+    own step, in a lax.scan with the controller's age update), on scripted signals: 1.2 s of a
+    law force ~ 400 N with a 3 Hz swing, a step and 1 kHz noise (Table 3.3's encoder noise makes
+    it chatter), the springs' length swinging over 0.55-1.0 L_R, a 50 ms flight (inactive) and a
+    landing's restart; and skippy_spring_stiffness against physics.springs.stiffness at random
+    lengths over the table's range."""
+    import jax
+    import jax.numpy as jnp
+
+    from skippy_jax.physics import springs as sp
+    from skippy_jax.skippy import control as SC
+
+    spring, lo, hi = ctx.spring
+    bc = ctx.cfg.balance
+    h = bc.control_dt
+    rng = np.random.default_rng(12)
+    n = 1200
+    t = np.arange(n) * h
+    LR = _num(spring.L_R)
+    F = _f32(400 + 80 * np.sin(2 * np.pi * 3 * t) + 150 * (t >= 0.3) + 10 * rng.standard_normal(n))
+    L = _f32(LR * (0.775 + 0.225 * np.sin(2 * np.pi * 1.1 * t)))
+    active = ((t < 0.6) | (t >= 0.65)).astype(float)
+    restart = (np.abs(t - 0.65) < h / 2).astype(float)
+    # the stiffness check at random lengths (including the table's ends)
+    Lk = _f32(np.concatenate([[lo, hi], rng.uniform(lo, hi, n - 2)]))
+    cfg = dataclasses.replace(bc, spring_feedforward=True)
+    f64 = lambda x: jnp.asarray(np.asarray(x, float), jnp.float64)  # noqa: E731
+
+    @jax.jit
+    def run(F, L, active, restart, Lk):
+        def period(c, x):
+            F_prev, age = c
+            Fl, Ll, a, r = x
+            Fn, dw = SC.spring_feedforward(p, cfg, F_prev, age, Fl, Ll, r > 0.5, a > 0.5)
+            return (Fn, jnp.where(a > 0.5, age + h, 0.0)), (Fn, dw)
+
+        _, (Fs, dws) = jax.lax.scan(period, (F[0], jnp.zeros((), jnp.float64)), (F, L, active, restart))
+        return Fs, dws, jax.vmap(lambda x: sp.stiffness(spring, x))(Lk)
+
+    Fs, dws, ks = (np.asarray(x) for x in run(*map(f64, (F, L, active, restart, Lk))))
+    cols = ["F_law", "L", "active", "restart", "L_k", "F", "dw", "k"]
+    return cols, np.column_stack([F, L, active, restart, Lk, Fs, dws, ks])
+
+
 def _golden_imu_calibration(p, ctx):
     """skippy_imu_calibration against HopConfig.imu_calibration's own route
     (skippy.hop.settled_imu_correction: Newton on the settled CoM observer's fixed point of the
@@ -803,7 +905,8 @@ def export(model, out, overrides: dict | None = None) -> dict:
     consts = consts + derived
     if p.kind == "skippy2d":
         tc, ta = _tree_export(p)
-        consts, arrays = consts + tc, {**arrays, **ta}
+        fc, fa = _spring_ff_export(p, ctx)
+        consts, arrays = consts + tc + fc, {**arrays, **ta, **fa}
     names = [c.name for c in consts] + list(arrays)
     if len(set(names)) != len(names):
         dup = sorted({n for n in names if names.count(n) > 1})
@@ -814,6 +917,7 @@ def export(model, out, overrides: dict | None = None) -> dict:
         golden["hop_voltage"] = (_golden_hop_voltage(p, ctx), 1)
         golden["hop_phase"] = (_golden_hop_phase(p, ctx), 6)
         golden["imu_calibration"] = (_golden_imu_calibration(p, ctx), 3)
+        golden["spring_ff"] = (_golden_spring_ff(p, ctx), 5)
     else:
         golden["dp_control"] = (_golden_dp_control(ctx), 6)
     for name, ((cols, data), _) in golden.items():

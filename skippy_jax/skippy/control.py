@@ -277,6 +277,30 @@ def servo_speed_bound(p: Params, w_meas, share: float = FLIGHT_VOLTAGE_MARGIN):
     return (v_lo + kp * w_meas) / (kp + ke), (v_hi + kp * w_meas) / (kp + ke)
 
 
+def spring_feedforward(p: Params, config: BalanceConfig, F_prev, age, F_law, spring_length, restart, active):
+    """(F, dw) of the series-elastic feed-forward (``BalanceConfig.spring_feedforward``), one
+    controller period: ``F`` (N) the law's nut force low-passed (first order, ``spring_ff_T``;
+    a non-finite ``F_law`` keeps ``F_prev``; at a (re)start and while ``age`` (s since it) <
+    ``spring_ff_start`` it follows ``F_law`` unfiltered: the plant's start transient, a landing's
+    restart), ``dw`` (rad/s) the motor speed added to the servo's command, G (F - F_prev) / (h
+    k(L)): the nut ahead of the hip by the springs' change of deflection, k the main springs'
+    stiffness at the measured length ``spring_length`` (m), 0 while held or inactive; None with
+    rigid links (``spring_length`` None) or the feed-forward off. The balance controller's own
+    step (:func:`balance_controller`); the firmware's ``skippy_spring_ff_step`` (``skippy
+    export``, golden-tested against this)."""
+    h = config.control_dt
+    F_raw = jnp.where(jnp.isfinite(F_law), F_law, F_prev)
+    a = h / (config.spring_ff_T + h)
+    hold = restart | (age < config.spring_ff_start)
+    F = jnp.where(hold, F_raw, F_prev + a * (F_raw - F_prev))
+    if not config.spring_feedforward or spring_length is None:
+        return F, None
+    G = M.screw_gear(p.motor.lead)
+    k = sp.stiffness(SP.main_spring(p), spring_length)
+    dF = jnp.where(active & jnp.logical_not(hold), F - F_prev, 0.0)
+    return F, G * dF / (h * k)
+
+
 def servo_stiffness(p: Params) -> jax.Array:
     """k_s (N/(m/s)): nut force per nut-velocity error of the velocity servo driving the DC motor,
     eta kt G^2 (Kp + ke) / R (unsaturated; 6113 N/(m/s) nominal)."""
@@ -612,16 +636,9 @@ def balance_controller(mx_tree: mjx.Model, config: BalanceConfig = BalanceConfig
         integ = M.IntegratorState(qd_cmd=jnp.where(restart, v_restart.astype(state.integ.qd_cmd.dtype),
                                                    state.integ.qd_cmd))
         integ, w_cmd = M.acceleration_integrator().update(integ, qdd, G, h)
-        F_raw = jnp.where(jnp.isfinite(out.force), out.force, state.F_prev)
-        a = h / (config.spring_ff_T + h)
-        # the low-passed force; at a (re)start and for spring_ff_start after it, it follows the
-        # law's force without feeding forward (the plant's start transient, a landing's restart)
-        hold = restart | (state.age < config.spring_ff_start)
-        F = jnp.where(hold, F_raw, state.F_prev + a * (F_raw - state.F_prev))
-        if config.spring_feedforward and meas.spring_length is not None:
-            k = sp.stiffness(SP.main_spring(p), meas.spring_length)
-            dF = jnp.where(active & jnp.logical_not(hold), F - state.F_prev, 0.0)
-            w_cmd = w_cmd + G * dF / (h * k)
+        F, dw = spring_feedforward(p, config, state.F_prev, state.age, out.force, meas.spring_length, restart, active)
+        if dw is not None:
+            w_cmd = w_cmd + dw
         integ = M.IntegratorState(qd_cmd=jnp.where(active, integ.qd_cmd, state.integ.qd_cmd))
         age = jnp.where(active, state.age + h, jnp.zeros_like(state.age))
         new = ControllerState(delay=sd, observer=so, cxo=cxo_new.astype(state.cxo.dtype),

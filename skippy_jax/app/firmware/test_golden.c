@@ -20,6 +20,7 @@
 #endif
 #ifdef SKIPPY_KIND_SKIPPY2D
 #include "skippy_calib.h"
+#include "skippy_ff.h"
 #include "skippy_hop.h"
 #include "skippy_kin.h"
 #endif
@@ -81,6 +82,15 @@
  * (3 steps, converged to ~1e-12). */
 #define CALIB_COM_ATOL 1e-5
 #define CALIB_DQ_ATOL 3e-5
+/* Spring feed-forward: the low-passed force (|F| < 1000 N in the golden rows) remembers each step's
+ * float32 rounding for ~T/h steps, as the first-order filters above: 4 eps T/h of 1000 N (0.038 N
+ * at T = 80 ms). Its difference dF = alpha (F_law - F_prev) then carries alpha times that, plus
+ * the subtraction's rounding (2 eps |F|); dw = G dF / (h k(L)) scales it by G / (h k) (3.1e4 at
+ * k = 1e5 N/m). The stiffness table interpolates to SKIPPY_CTRL_SPRING_K_TABLE_ERR (measured at
+ * export on 16 points per step; random lengths may fall a little beyond those: 1.5x), which is
+ * also dw's relative tolerance. */
+#define FF_F_ATOL (4.0 * FLT_EPS32 * SKIPPY_CTRL_SPRING_FF_T / SKIPPY_SIM_CONTROL_DT * 1000.0)
+#define FF_K_RTOL (1.5 * SKIPPY_CTRL_SPRING_K_TABLE_ERR + 1e-6)
 #endif
 #ifdef SKIPPY_KIND_DOUBLE_PENDULUM
 /* DP balance law: H_G, C_G in closed form against MJX's (float64). D = H01 H12 - H11 H02 is a
@@ -333,6 +343,39 @@ static int test_imu_calibration(void)
     return report(&kv) | report(&kd) | report(&kc);
 }
 
+/* ---- spring feed-forward ---------------------------------------------------------------------- */
+
+static int test_spring_ff(void)
+{
+    csv_t c;
+    check_t kf, kw, kk;
+    double v[MAX_COLS];
+    skippy_spring_ff_state_t s;
+    int first = 1;
+    float dw, k;
+    double dw_atol;
+    if (csv_open(&c, "spring_ff")) return 1;
+    check_init(&kf, "spring_ff low-passed force");
+    check_init(&kw, "spring_ff dw");
+    check_init(&kk, "spring_ff stiffness table");
+    /* F_law, L, active, restart, L_k, F, dw, k */
+    while (csv_row(&c, v)) {
+        if (first) {
+            skippy_spring_ff_init(&s, (float)v[0]);
+            first = 0;
+        }
+        dw = skippy_spring_ff_step(&s, (float)v[0], (float)v[1], v[3] > 0.5, v[2] > 0.5);
+        check(&kf, skippy_spring_ff_force(&s), v[5], FF_F_ATOL, 0.0);
+        k = skippy_spring_stiffness((float)v[1]);
+        dw_atol = SKIPPY_CTRL_GEAR * SKIPPY_CTRL_SPRING_FF_ALPHA * (FF_F_ATOL + 2.0 * FLT_EPS32 * 1000.0)
+                  / (SKIPPY_SIM_CONTROL_DT * k);
+        check(&kw, dw, SKIPPY_CTRL_SPRING_FF ? v[6] : 0.0, dw_atol, FF_K_RTOL);
+        check(&kk, skippy_spring_stiffness((float)v[4]), v[7], 0.0, FF_K_RTOL);
+    }
+    fclose(c.f);
+    return report(&kf) | report(&kw) | report(&kk);
+}
+
 /* ---- hop ------------------------------------------------------------------------------------- */
 
 static int test_hop_voltage(void)
@@ -439,6 +482,7 @@ int main(void)
     bad |= test_hop_voltage();
     bad |= test_hop_phase();
     bad |= test_imu_calibration();
+    bad |= test_spring_ff();
 #endif
 #ifdef SKIPPY_KIND_DOUBLE_PENDULUM
     bad |= test_dp_control();
