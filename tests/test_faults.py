@@ -219,6 +219,20 @@ def test_skippy_measurement_faults():
     seen, fs = F.skippy_sensor_faults(f, fs, m, (z(0.001), z(-0.002), z(0.0)), 0.0, jnp.zeros(2), True, 1e-3, lead)
     assert float(seen.q4 + seen.q5 + seen.q67) == pytest.approx(0.6 + 0.01, abs=1e-15)
     assert float(seen.q5) == pytest.approx(0.201) and float(seen.q67) == pytest.approx(0.298)
+    # with the firmware's 4-bar the hip's error reaches q10_hip: n67 / (dq67/dq10), against the
+    # 4-bar's own inverse (kinematics.q10_at_hip, Newton to machine precision) at q67 + n67
+    # (first order in 2 mrad: the curvature's share, measured, is < 1e-3 of it)
+    from skippy_jax.skippy import kinematics as K
+
+    kine = sj.load("models/skippy2d.toml").kine
+    q67 = K.hip_angle(z(0.048), kine)
+    mk = m._replace(q67=q67)
+    fk = F.skippy_fault_state(f, mk, jnp.zeros(2), 1e-3)
+    seen_k, _ = F.skippy_sensor_faults(f, fk, mk, (z(0.0), z(-0.002), z(0.0)), 0.0, jnp.zeros(2), True, 1e-3, lead,
+                                       kine=kine)
+    exact = float(K.q10_at_hip(q67 - 0.002, kine)) - 0.048
+    assert float(seen_k.q10_hip) - 0.048 == pytest.approx(exact, rel=1e-3) and abs(exact) > 5e-5
+    assert float(seen.q10_hip) == 0.048  # without the 4-bar (the DP-style call): the true q10
     # a shock: the velocity jumps by 128 g over one period; the next measurement moves but is held
     v = jnp.array([0.0, 128.0 * F.G0 * 1e-3])
     m2 = m._replace(q5=z(0.25), q67=z(0.35), q10_hip=z(0.05), nut=z(0.048 + lead / 2))

@@ -236,14 +236,17 @@ class FaultState(NamedTuple):
 
 
 def skippy_sensor_faults(f: Faults, fs: FaultState, meas, fx, t, vcom, growing, dt: float, lead,
-                         counts: int = 4096):
+                         counts: int = 4096, kine=None):
     """Ch. 3's faults on Skippy's measurement (:class:`skippy_jax.skippy.control.Measurement`, the
     true one from ``measure``) for the controller period at ``t`` (s):
 
     * the IMU (the torso's absolute angle q4 + q5 + q67 and its rate) delayed by the extra latency,
       plus the offset and the drift (``growing``: the hop is under way);
     * the AksIM-2 absolute encoders (ankle q5, hip q67; q10_hip through the 4-bar) with the
-      band-limited position error on q5 and q67, all held (with their rates) for Table 3.2's
+      band-limited position error on q5 and q67 (with ``kine``, the firmware's 4-bar, the hip's
+      error reaches q10_hip too, to first order: n67 / (dq67/dq10) at the hip's q10, the loop
+      kinematics' G[5, 4] + G[6, 4]: 16.8 rad/m at the reference, so 0.0073 rad RMS is 0.44 mm), all held
+      (with their rates) for Table 3.2's
       duration at the peak acceleration: the CoM's over the last period, |v(t) - v(t - dt)| / dt,
       or a knock (``knock_g`` at ``knock_t``), whichever is larger;
     * the motor encoder's nut travel (q10, nut) behind by the missed counts (``lead`` m per turn).
@@ -260,7 +263,14 @@ def skippy_sensor_faults(f: Faults, fs: FaultState, meas, fx, t, vcom, growing, 
     accel = jnp.sqrt(jnp.sum((vcom - fs.v_prev) ** 2)) / dt / G0
     knock = jnp.where(jnp.abs(t - f.knock_t) < 0.5 * dt, f.knock_g, 0.0)  # the period nearest knock_t
     dur = crc_error_duration(jnp.maximum(accel, knock), f.crc_scale)
-    fresh = (meas.q5 + n5, meas.q67 + n67, meas.q10_hip, meas.q5d, meas.q67d, meas.q10d_hip)
+    n10 = 0.0
+    if kine is not None:
+        from skippy_jax.skippy.kinematics import hopper_gq_checked
+
+        zq = jnp.zeros(10, meas.q10_hip.dtype)
+        G = hopper_gq_checked(zq.at[9].set(meas.q10_hip), zq, kine)[2]
+        n10 = n67 / (G[5, 4] + G[6, 4])
+    fresh = (meas.q5 + n5, meas.q67 + n67, meas.q10_hip + n10, meas.q5d, meas.q67d, meas.q10d_hip)
     enc, held, until = hold_step(fs.held, fs.hold_until, fresh, t, dur)
     q5, q67, q10h, q5d, q67d, q10dh = enc
     turns = (meas.nut - fs.prev) / lead

@@ -588,7 +588,7 @@ def skippy_loop(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
             growing = ((t >= t_b - 1e-9) & ~c.phase.on) if config.push else \
                 ((t >= faults.drift_t0) & (t < faults.drift_t1))
             seen, fstate = FL.skippy_sensor_faults(faults, c.fstate, meas, xs[2], t, vc, growing, h,
-                                                   pc_.motor.lead)
+                                                   pc_.motor.lead, kine=pc_.kine)
         if calibrate:
             seen = seen._replace(q4=seen.q4 - dq4)  # the firmware's calibration, fixed for the run
         ps, ph = phase_step(config, c.phase, t, meas.toe_z, seen.q5, seen.q5d, seen.q10_hip, u_k, q_ref,
