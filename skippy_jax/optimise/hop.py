@@ -10,7 +10,10 @@ objectives read
 
 * the take-off: the CoM's vertical velocity at the push's end (``v_takeoff``, what
   ``skippy simulate`` reports; the lift-off follows within the window, checked by
-  ``toe_lift``: 10 ms after it, with the main springs 60 ms, :data:`T_LIFT`);
+  ``toe_lift``: 10 ms after it, with the main springs 60 ms, :data:`T_LIFT`), or, the default
+  with the main springs, where the toe first leaves the ground (``v_liftoff``,
+  :func:`soft_liftoff`: with the springs in series the CoM keeps rising after the push and the
+  toe leaves 20-80 ms later; :func:`hop_target`);
 * the landing's start: the CoM's horizontal velocity and the angular momentum about the CoM
   after the push (both conserved in flight), and the CoM's offset from the toe at the predicted
   touchdown (:class:`PushFeatures` ``cx_td``: ballistic flight of the CoM, the robot turning as a
@@ -38,7 +41,9 @@ crouched starts, 35 and 30 mm, 1.3 and 1.4 m/s re-balance). With the main spring
 checked at 60 ms, the landing's start held at the model's hop: :data:`HOLD_WEIGHTS`) 1.0 and
 0.8 m/s re-balance with their own landings, 1.2 m/s after the landing search, 0.6 m/s falls;
 their ``v_takeoff`` is the CoM's vz at the push's end, and at 0.6-0.8 m/s the toe stays down
-after it and lifts off at 0.40-0.45 m/s.
+after it and lifts off at 0.40-0.45 m/s. With the lift-off as the target (``v_liftoff``, the
+default with the main springs since 2026-12-21): 1.0 m/s lifts off at 1.0012 and re-balances,
+1.2 at 1.2031 and re-balances after the landing search, 0.8 falls short (0.73 m/s) and falls.
 """
 
 from __future__ import annotations
