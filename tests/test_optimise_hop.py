@@ -326,3 +326,20 @@ def test_the_hop_target_follows_the_springs_and_takes_one_metric():
         OH.hop_target(p, {"v_liftoff": 0.01})
     names = [c.name for c in OH._hop_constraints(p, "v_liftoff")]
     assert "toe_height_after_lift" in names and "toe_height_after_lift" not in [c.name for c in OH._hop_constraints(p)]
+
+
+def test_hop_failures_say_what_failed():
+    """The terminal's warning for a design that fails its rerun names what failed
+    (OH.hop_failures on verify_hop's metrics; these are the 1.4 m/s main-springs run's of
+    2026-12-21 and synthetic variations, no compile): a fall, the limits broken by name, the
+    take-off's miss; nothing for a hop that passes."""
+    out = {"fell": True, "rebalanced": False, "within_limits": False, "current_within_limit": False,
+           "voltage_within_battery": False, "q10_within_stops": True, "vz_liftoff": 1.3934, "v_liftoff_rel_error": 0.0047}
+    assert OH.hop_failures(out, 1.4, 0.01, "v_liftoff") == ["fell", "limits broken: the driver's current, the battery voltage"]
+    miss = {"fell": False, "rebalanced": True, "within_limits": True, "vz_liftoff": 0.7325, "v_liftoff_rel_error": 0.0844}
+    assert OH.hop_failures(miss, 0.8, 0.01, "v_liftoff") == ["vz_liftoff 0.7325 m/s, 8.4% from 0.8 m/s"]
+    none = {"fell": False, "rebalanced": True, "within_limits": True, "vz_liftoff": float("nan"),
+            "v_liftoff_rel_error": float("inf")}
+    assert OH.hop_failures(none, 0.8, 0.01, "v_liftoff") == ["vz_liftoff none, the target 0.8 m/s"]
+    ok = {"fell": False, "rebalanced": True, "within_limits": True, "v_takeoff": 0.9985, "v_takeoff_rel_error": 0.0015}
+    assert OH.hop_failures(ok, 1.0) == [] and OH.hop_failures({**ok, "rebalanced": False}) == ["not re-balanced"]

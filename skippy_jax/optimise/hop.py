@@ -400,6 +400,32 @@ def _floats(m) -> dict:
     return out
 
 
+def hop_failures(out: dict, v_target: float | None = None, tol: float = 0.01, target: str = "v_takeoff") -> list[str]:
+    """What failed in a whole hop's metrics (:func:`verify_hop`'s ``out``), in words, for the
+    terminal's warning and ``verified.failed``: "fell" or "not re-balanced", "limits broken: ..."
+    (the driver's current, the battery voltage, the hip stops, or "diverged"), and the take-off's
+    miss of ``v_target`` beyond ``tol``. Empty for a hop that passes."""
+    failed = []
+    if out.get("fell"):
+        failed.append("fell")
+    elif not out.get("rebalanced"):
+        failed.append("not re-balanced")
+    broke = [name for name, flag in (("the driver's current", "current_within_limit"),
+                                     ("the battery voltage", "voltage_within_battery"),
+                                     ("the hip stops", "q10_within_stops")) if not out.get(flag, True)]
+    if not out.get("within_limits", True) and not broke:
+        broke = ["diverged" if out.get("diverged") else "the hip stops"]
+    if broke:
+        failed.append("limits broken: " + ", ".join(broke))
+    e = out.get(f"{target}_rel_error")
+    if v_target is not None and e is not None and not e <= tol:
+        what = "vz_liftoff" if target == "v_liftoff" else "v_takeoff"
+        got = out.get(what)
+        failed.append(f"{what} " + (f"{got:.4g} m/s, " if got is not None and np.isfinite(got) else "none, ")
+                      + (f"{e:.1%} from {v_target:g} m/s" if np.isfinite(e) else f"the target {v_target:g} m/s"))
+    return failed
+
+
 def verify_hop(p: Params, v_target: float | None = None, tol: float = 0.01, target: str = "v_takeoff") -> dict:
     """The whole hop of design ``p`` at full fidelity (:func:`skippy_jax.app.skippy_run.run_hop`:
     its profile and landing gains, 6 s, 5 ms IMU latency, the CoM observer): ``skippy simulate``'s
@@ -433,6 +459,7 @@ def verify_hop(p: Params, v_target: float | None = None, tol: float = 0.01, targ
     out["within_limits"] = bool(within)
     out["ok"] = bool(ok)
     what = "vz_liftoff" if target == "v_liftoff" else "v_takeoff"
+    out["failed"] = hop_failures(out, v_target, tol, target)
     out["ok_means"] = ("re-balanced, did not fall, within the limits (battery, driver current, hip stops)"
                        + (f", {what} within {tol:.0%} of {v_target:g} m/s" if v_target is not None else "")
                        + (f" ({what} {v_got:.4g} m/s)" if v_target is not None else ""))

@@ -949,8 +949,11 @@ def run_optimise(prep: Prepared, out: str | Path, *, optimizer: str = "adam", st
               f"(metrics.json: improved = false)", file=sys.stderr)
     if not verified.get("ok"):
         why = verified.get("ok_means", verified.get("error", ""))
-        print(f"warning: the design failed its full-fidelity rerun ({why}"
-              f"); metrics.json: verified.ok = false", file=sys.stderr)
+        failed = verified.get("failed")
+        print(f"warning: the design failed its full-fidelity rerun"
+              + (f": {'; '.join(failed)}" if failed else "")
+              + (f" (ok means: {why})" if why else "")
+              + "; metrics.json: verified.ok = false", file=sys.stderr)
     log(f"wrote {out}/design.toml, metrics.json, history.csv, convergence.png"
         + "".join(f", {n}" for n in problem.files))
     if "simulate" in verified:
