@@ -374,7 +374,7 @@ def cmd_optimise(args) -> int:
         return 0
     R.run_optimise(prep, args.out, optimizer=args.optimizer, steps=args.steps, n_starts=args.starts,
                    seed=args.seed, argv=args.argv,
-                   progress=progress.enabled(args.quiet) or ("log" if not args.quiet else False))
+                   progress=False if args.quiet else (progress.enabled(False) or "log"))
     return 0
 
 

@@ -3,25 +3,18 @@
 
 #include "skippy_ff.h"
 #include "skippy_design.h"
+#include "skippy_filters.h"
 
 float skippy_spring_stiffness(float L)
 {
     const float step = (SKIPPY_CTRL_SPRING_K_HI - SKIPPY_CTRL_SPRING_K_LO) / (float)(SKIPPY_CTRL_SPRING_K_LEN - 1);
-    float x, w;
-    int i;
     if (!(L > SKIPPY_CTRL_SPRING_K_LO)) {
         return SKIPPY_CTRL_SPRING_K[0];
     }
     if (!(L < SKIPPY_CTRL_SPRING_K_HI)) {
         return SKIPPY_CTRL_SPRING_K[SKIPPY_CTRL_SPRING_K_LEN - 1];
     }
-    x = (L - SKIPPY_CTRL_SPRING_K_LO) / step;
-    i = (int)x; /* x >= 0: truncation is floor */
-    if (i > SKIPPY_CTRL_SPRING_K_LEN - 2) {
-        i = SKIPPY_CTRL_SPRING_K_LEN - 2;
-    }
-    w = x - (float)i;
-    return (1.0f - w) * SKIPPY_CTRL_SPRING_K[i] + w * SKIPPY_CTRL_SPRING_K[i + 1];
+    return skippy_table_lerp(SKIPPY_CTRL_SPRING_K, SKIPPY_CTRL_SPRING_K_LEN, (L - SKIPPY_CTRL_SPRING_K_LO) / step);
 }
 
 void skippy_spring_ff_init(skippy_spring_ff_state_t *s, float F_law)

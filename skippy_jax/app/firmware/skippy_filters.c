@@ -66,3 +66,16 @@ float skippy_leaning_input(float qf, float dqf, float ddqf)
 {
     return qf + SKIPPY_CTRL_ALPHA1 * dqf + SKIPPY_CTRL_ALPHA2 * ddqf;
 }
+
+float skippy_table_lerp(const float *y, int n, float x)
+{
+    float w;
+    int i;
+    x = x < 0.0f ? 0.0f : (x > (float)(n - 1) ? (float)(n - 1) : x);
+    i = (int)x; /* x >= 0: truncation is floor */
+    if (i > n - 2) {
+        i = n - 2;
+    }
+    w = x - (float)i;
+    return (1.0f - w) * y[i] + w * y[i + 1];
+}

@@ -70,6 +70,11 @@ float skippy_response_step(skippy_response_t *f, float x);
  * q_c + alpha1 dq_c + alpha2 ddq_c once gives the same u, as filters.leaning_input does). */
 float skippy_leaning_input(float qf, float dqf, float ddqf);
 
+/* Linear interpolation in a table y[0..n-1] (n >= 2) of uniformly spaced samples, at x in samples
+ * (clamped to [0, n-1]): the hop's voltage profile (skippy_hop.c) and the springs' stiffness
+ * table (skippy_ff.c). */
+float skippy_table_lerp(const float *y, int n, float x);
+
 #ifdef __cplusplus
 }
 #endif

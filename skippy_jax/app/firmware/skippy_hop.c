@@ -1,6 +1,7 @@
 /* skippy_hop.c: see skippy_hop.h. Every number is skippy_design.h's. */
 #include "skippy_hop.h"
 #include "skippy_design.h"
+#include "skippy_filters.h"
 
 #ifndef SKIPPY_HOP_REENGAGE_TIME
 #define SKIPPY_HOP_REENGAGE_TIME 0
@@ -16,19 +17,10 @@
 
 float skippy_hop_voltage(float t)
 {
-    float x, w;
-    int i;
     if (!(t >= 0.0f && t < SKIPPY_HOP_T_PUSH)) {
         return 0.0f;
     }
-    x = t / SKIPPY_HOP_T_PUSH;
-    x = (x < 0.0f ? 0.0f : (x > 1.0f ? 1.0f : x)) * (float)(PROFILE_LEN - 1);
-    i = (int)x; /* x >= 0: truncation is floor */
-    if (i > PROFILE_LEN - 2) {
-        i = PROFILE_LEN - 2;
-    }
-    w = x - (float)i;
-    return (1.0f - w) * PROFILE[i] + w * PROFILE[i + 1];
+    return skippy_table_lerp(PROFILE, PROFILE_LEN, t / SKIPPY_HOP_T_PUSH * (float)(PROFILE_LEN - 1));
 }
 
 void skippy_hop_init(skippy_hop_state_t *s, float q5_standing)
