@@ -4,8 +4,10 @@ groups (``skippy robustness`` runs those too: 10x the rollouts, a GPU job). The 
 present), with ``each=False``: the nominal trial and "all" only. Writes OUT/{metrics.json,trials.csv,
 outcomes.png}.
 
-    python -m experiments.robustness_all_only OUT [--main-springs] [--trials 200] [--seed 0] [--t-total S] [--set KEY=VALUE]... [--hop FIELD=VALUE]...
+    python -m experiments.robustness_all_only OUT [--main-springs] [--trials 200] [--seed 0] [--t-total S] [--set KEY=VALUE]... [--hop FIELD=VALUE]... [--fault NAME=VALUE]...
 
+``--fault``: one fault's bound instead of the thesis's (e.g. ``com=0.004``; the other faults keep
+theirs; the same keys, so the same trials' draws scaled).
 ``--t-total``: the hop's run (hop.t_total, default the model's 6 s), where "re-balanced" is judged.
 ``--hop``: a :class:`skippy_jax.skippy.hop.HopConfig` field (e.g. ``imu_calibration=true``).
 """
@@ -29,6 +31,8 @@ def main():
                     help="a model value, e.g. hop.t_land=0.1 (repeatable)")
     ap.add_argument("--hop", action="append", default=[], metavar="FIELD=VALUE",
                     help="a HopConfig field, e.g. imu_calibration=true (repeatable)")
+    ap.add_argument("--fault", action="append", default=[], metavar="NAME=VALUE",
+                    help="one fault's bound instead of the thesis's, e.g. com=0.004 (repeatable)")
     a = ap.parse_args()
     import jax
 
@@ -41,6 +45,8 @@ def main():
         kw[k] = parse_value(v)  # the CLI's --set parser (bools, numbers, lists)
     p = skippy_jax.load("models/skippy2d.toml", **kw)
     faults = R.parse_faults(None, p.kind)  # the thesis's set for skippy2d (the CLI's default)
+    if a.fault:
+        faults = {**faults, **R.parse_faults(a.fault, p.kind)}
     hop = {}
     for kv in a.hop:
         k, v = kv.split("=", 1)
