@@ -121,10 +121,10 @@ def test_default_hop_takes_off_at_1m_s_rises_5cm_lands_and_rebalances(hop_run):
       located within one 1 ms control period, ~1 mm of rise) and within 4-6 cm;
     * a real flight (0.15-0.25 s; 2 v / g = 0.20 s), a touchdown and a re-engagement;
     * the landing phase (hop module doc) absorbs the impact: the toe's highest point after the
-      touchdown below 5 mm (measured 3.7 mm with the shipped landing, 0.1 s at yield gain 0.2: a
-      brief toe lift, the price of a landing chosen for the faults (README, Robustness); the
-      earlier 0.2 s at 0.1 kept the toe down, -0.04 mm, but lost the hops on a softer ankle
-      spring), where the thesis's controller straight back on lets the ankle return it (the toe
+      touchdown below 5 mm (measured 0.10 mm with the shipped landing, 0.15 s at yield gain 0.2
+      and damping 0.02, chosen under the thesis's faults (README, Robustness); 3.7 mm with the
+      0.1 s / 0.01 landing before it; the 0.2 s at 0.1 before that kept the toe down, -0.04 mm,
+      but lost the hops on a softer ankle spring), where the thesis's controller straight back on lets the ankle return it (the toe
       up to 7.7 cm);
     * balanced again: no fall, toe on the ground over the last 0.5 s, CoM within 5 mm of the
       toe and q10 within 5 mm of 0.048 m at the end (6 s);
@@ -157,17 +157,17 @@ def test_default_hop_takes_off_at_1m_s_rises_5cm_lands_and_rebalances(hop_run):
 def test_landing_yield_is_what_removes_the_bounce(hop_runs, p):
     """The same hop with the landing gains at 0 (the servo holding the nut still for the landing
     phase, then the controller): the ankle returns the impact and the toe leaves the ground again
-    (measured: see the output), against 3.7 mm with the yield (previous test). During the
+    (measured: 3.09 cm, see the output), against 0.10 mm with the yield (previous test). During the
     yielding phase (4) the hip folds (q10 falls from the flight's ~83 mm by more than 5 mm,
-    measured 7.1 mm in the 0.1 s; the 0.2 s / 0.1 landing folded 15 mm) and
-    stays above its fold stop (0), and the yield phase lasts t_land = 0.1 s (100 control periods)
+    measured 15.3 mm in the 0.15 s; the 0.1 s / 0.01 landing folded 7.1 mm) and
+    stays above its fold stop (0), and the yield phase lasts t_land = 0.15 s (150 control periods)
     from the touchdown (0.3 s, 300 periods, for the third element: the traced duration acts)."""
     tr, m = hop_runs
     assert float(m.max_toe_after_landing[1]) > 1e-2, float(m.max_toe_after_landing[1])
     assert float(m.max_toe_after_landing[0]) < 5e-3
     ph, q10 = tr.phase[0], tr.q10[0]
     land = ph == 4
-    assert int(land.sum()) == 100, int(land.sum())
+    assert int(land.sum()) == 150, int(land.sum())
     k_td = int(np.argmax(land))
     assert abs(tr.t[0][k_td] - float(m.t_touchdown[0])) < 1.5e-3
     assert q10[land][-1] < q10[land][0] - 0.005, (q10[land][0], q10[land][-1])

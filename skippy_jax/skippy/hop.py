@@ -63,7 +63,9 @@ shorter and stiffer, t_land = 0.1 s at k_y = 0.2: a 3.7 mm toe lift on the nomin
 re-balances the softer ankle springs the 0.2 s landing lost, and with the IMU calibration
 (:attr:`HopConfig.imu_calibration`) 182 of 200 hops under all the thesis's faults judged at 10 s
 (164 at 6 s; with the IMU latency compensated, ``control.imu_latency_compensation``, 182-190 of
-200 at 6 s: README, Robustness). Tried and dropped: the same yield
+200 at 6 s: README, Robustness). Since 2026-12-21 (ninth session) t_land = 0.15 s with k_d = 0.02,
+chosen by scoring landings under all the thesis's faults on common trials
+(``experiments.robust_landing``): 198 and 195 of 200 on two sets of draws it did not see. Tried and dropped: the same yield
 added to the controller's command with the controller on at the touchdown (every gain fell with
 the main springs), and the controller switched off during a bounce (the rigid hop without the
 landing phase then fell: the controller left on through the bounce catches it).
