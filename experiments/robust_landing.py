@@ -10,6 +10,7 @@ limits, not diverged), so candidates are compared pairwise on the same trials.
 
     python -m experiments.robust_landing OUT.json [--trials 100] [--seed 1] [--main-springs]
         [--cand t_land,yield_gain,yield_damping,flight_gain,flight_cx]...   (default: a one-at-a-time set)
+        [--fault NAME=VALUE]...   (default: the thesis's set, as `skippy robustness`; given: only these)
 
 The trial keys are ``fold_in(PRNGKey(seed), 1 + i)``: with seed 0 the "all" group of
 ``experiments.robustness_all_only`` (element 0 is its nominal trial), so a seed other than 0
@@ -32,6 +33,8 @@ def main():
     ap.add_argument("--main-springs", action="store_true")
     ap.add_argument("--cand", action="append", default=[],
                     help="t_land,yield_gain,yield_damping,flight_gain,flight_cx (repeatable)")
+    ap.add_argument("--fault", action="append", default=[], metavar="NAME=VALUE",
+                    help="only these faults, e.g. mass=0.01 (repeatable; default: the thesis's set)")
     a = ap.parse_args()
     import jax
     import jax.numpy as jnp
@@ -45,7 +48,7 @@ def main():
     from skippy_jax.skippy import hop as H
 
     p = skippy_jax.load("models/skippy2d.toml", **({"springs.main_enabled": True} if a.main_springs else {}))
-    faults = R.parse_faults(None, p.kind)
+    faults = R.parse_faults(a.fault or None, p.kind)
     bc = SC.BalanceConfig.from_params(p, imu_latency=0.005, observer_delay=float(np.asarray(p.hop.observer_delay)))
     cfg = H.HopConfig.from_params(p, balance=bc)
     ship = (cfg.t_land, cfg.yield_gain, cfg.yield_damping, cfg.flight_gain, cfg.flight_cx)
