@@ -427,14 +427,14 @@ def build_parser() -> argparse.ArgumentParser:
                     help="skippy2d hop: the landing phase after the touchdown: the servo yields the hip "
                          "by the ankle's deflection for --t-land, then the controller (default with "
                          "--reengage touchdown), or none (the controller at once; the only choice with time)")
-    sp.add_argument("--t-land", type=float, default=None, metavar="S", help="skippy2d hop: landing phase, s (default: the model's hop.t_land, 0.2; "
-                    "main springs hop.t_land_main_springs, 0.25)")
+    sp.add_argument("--t-land", type=float, default=None, metavar="S", help="skippy2d hop: landing phase, s (default: the model's hop.t_land, 0.15; "
+                    "main springs hop.t_land_main_springs, 0.15)")
     sp.add_argument("--yield-gain", type=float, default=None, metavar="M_S_PER_RAD",
                     help="skippy2d hop: landing nut speed per rad of ankle deflection, (m/s)/rad (default: the "
-                         "model's hop.yield_gain, 0.1; main springs hop.yield_gain_main_springs, 0.0631)")
+                         "model's hop.yield_gain, 0.2; main springs hop.yield_gain_main_springs, 0.0631)")
     sp.add_argument("--yield-damping", type=float, default=None, metavar="M_S_PER_RAD_S",
                     help="skippy2d hop: landing nut speed per ankle rate, (m/s)/(rad/s) (default: the model's "
-                         "hop.yield_damping, 0.01; main springs hop.yield_damping_main_springs, 0.0185)")
+                         "hop.yield_damping, 0.02; main springs hop.yield_damping_main_springs, 0.0185)")
     sp.add_argument("--ankle-rate", choices=("measured", "zero"), default=None,
                     help="skippy2d: the balance law's ankle rate q5': the AksIM-2's (default) or 0 as in "
                          "eq. 7.1 (unstable on Table 7.2's ankle spring: see skippy_control)")
