@@ -72,15 +72,9 @@ def main():
         tr, _ = H.skippy_loop(plant, tree.obj, pp, prof, u=jnp.full((N,), q_ref), q_ref=q_ref, config=cfg,
                               faults=fz, p_ctrl=p, yield_gain=lv[1], yield_damping=lv[2],
                               flight=(lv[3], lv[4]), t_land=lv[0])
-        finite = jnp.all(jnp.isfinite(tr.com)) & jnp.all(jnp.isfinite(tr.q4)) & jnp.all(jnp.isfinite(tr.voltage))
-        res = jnp.max(jnp.where(jnp.isfinite(tr.residual), tr.residual, jnp.inf))
-        diverged = ~finite | (res > cfg.balance.residual_limit)
-        v_out = jnp.where(tr.phase == 1, 0.0, jnp.where(jnp.isfinite(tr.voltage_cmd), tr.voltage_cmd, jnp.inf))
         m = H.hop_metrics(tr, pp, q_ref, cfg)
-        within = (jnp.max(v_out) < batt) & m.current_within_limit & m.q10_within_stops
-        landed = jnp.isfinite(m.t_touchdown)
-        ok = landed & m.rebalanced & within & ~diverged
-        return ok, m.fell & ~diverged, ~within, m.cx_touchdown, m.max_toe_after_landing
+        fl = R.hop_flags(jnp, tr, m, cfg, batt)  # as skippy robustness judges a hop
+        return fl["success"], fl["fell"], fl["limit_broken"], m.cx_touchdown, m.max_toe_after_landing
 
     base = jax.random.PRNGKey(a.seed)
     tk = jax.vmap(lambda i: jax.random.fold_in(base, i))(1 + jnp.arange(T))

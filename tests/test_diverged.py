@@ -88,11 +88,15 @@ def test_skippy_hop_and_balance_flags():
     1 mm residual_limit) is a constraint violation: diverged; 30 V commanded on a 24 V battery,
     q10 = 0.2 m (past kine.q10_max = 0.12 m) and a motor current at the driver's 30 A
     (motor.current_limit) break a limit without diverging. In the metrics
-    JSON (app.skippy_run.write_outputs' conversion) the NaN-carrying metrics are null. No
-    tolerance: flags."""
+    JSON (app.skippy_run.write_outputs' conversion) the NaN-carrying metrics are null; and
+    ``skippy robustness``'s own judge of a hop (app.robustness.hop_flags) agrees with those flags.
+    No tolerance: flags."""
     import jax
 
+    import jax.numpy as jnp
+
     import skippy_jax as sj
+    from skippy_jax.app import robustness as RB
     from skippy_jax.skippy import control as SC
     from skippy_jax.skippy import hop as H
 
@@ -121,6 +125,14 @@ def test_skippy_hop_and_balance_flags():
             assert got == want, (name, type(m).__name__, got)
         if want[0]:
             assert not bool(hm(tr).rebalanced) and not bool(bm(tr).balanced), name
+        # skippy robustness's judge of a hop (app.robustness.hop_flags, computed from the
+        # trajectory on its own) agrees with the metrics' flags: diverged the same, and a limit
+        # broken or diverged exactly where within_limits is false; never a success then
+        fl = {k: bool(v) for k, v in RB.hop_flags(jnp, tr, hm(tr), cfg, p.motor.battery).items()}
+        assert fl["diverged"] == want[0], (name, fl)
+        assert (fl["limit_broken"] or fl["diverged"]) == (not want[1]), (name, fl)
+        if not want[1]:
+            assert not fl["success"], (name, fl)
     from skippy_jax.app.skippy_run import _py
 
     m = bm(_hop_rows(p, cfg, q4=(3000, np.nan)))

@@ -257,6 +257,31 @@ def _dp_element(p: Params, command, plant_kind: str, observer: bool):
     return element, info
 
 
+def _loop_checks(jnp, tr, cfg, battery):
+    """(diverged, the servo's voltage within the battery) of one Skippy closed-loop trajectory
+    ``tr``: a non-finite state or a loop residual past ``cfg.balance.residual_limit``; the voltage
+    commanded outside the open-loop push (phase 1) below ``battery``."""
+    finite = jnp.all(jnp.isfinite(tr.com)) & jnp.all(jnp.isfinite(tr.q4)) & jnp.all(jnp.isfinite(tr.voltage))
+    res = jnp.max(jnp.where(jnp.isfinite(tr.residual), tr.residual, jnp.inf))
+    diverged = ~finite | (res > cfg.balance.residual_limit)
+    v_out = jnp.where(tr.phase == 1, 0.0, jnp.where(jnp.isfinite(tr.voltage_cmd), tr.voltage_cmd, jnp.inf))
+    return diverged, jnp.max(v_out) < battery
+
+
+def hop_flags(jnp, tr, m, cfg, battery) -> dict:
+    """A hop's outcome as ``skippy robustness`` judges it, from its trajectory ``tr`` and
+    :class:`skippy.hop.HopMetrics` ``m``: success = landed, re-balanced, within the limits (the
+    servo's voltage outside the push, the driver's current: its clip never acted, the hip's stops)
+    and not diverged; and the failure modes (fell, limit_broken, diverged, no_touchdown,
+    not_rebalanced). Traced (inside the vmapped element)."""
+    diverged, within = _loop_checks(jnp, tr, cfg, battery)
+    within = within & m.current_within_limit & m.q10_within_stops
+    landed = jnp.isfinite(m.t_touchdown)
+    ok = landed & m.rebalanced & within & ~diverged
+    return {"success": ok, "fell": m.fell & ~diverged, "limit_broken": ~within, "diverged": diverged,
+            "no_touchdown": ~landed, "not_rebalanced": landed & ~m.rebalanced & ~m.fell}
+
+
 def _skippy_element(p: Params, command: str, duration: float | None, hop: dict | None = None):
     """(element function, info) for Skippy's hop or balance on the MJX plant (motor mode)."""
     import jax
@@ -290,23 +315,13 @@ def _skippy_element(p: Params, command: str, duration: float | None, hop: dict |
         pp = F.perturb_params(p, fz)
         tr, ref = H.skippy_loop(plant, tree.obj, pp, prof, u=jnp.full((N,), q_ref), q_ref=q_ref, config=cfg,
                               faults=fz, p_ctrl=p)
-        finite = jnp.all(jnp.isfinite(tr.com)) & jnp.all(jnp.isfinite(tr.q4)) & jnp.all(jnp.isfinite(tr.voltage))
-        res = jnp.max(jnp.where(jnp.isfinite(tr.residual), tr.residual, jnp.inf))
-        diverged = ~finite | (res > cfg.balance.residual_limit)
-        v_out = jnp.where(tr.phase == 1, 0.0, jnp.where(jnp.isfinite(tr.voltage_cmd), tr.voltage_cmd, jnp.inf))
-        within = jnp.max(v_out) < batt
         if cfg.push:
             m = H.hop_metrics(tr, pp, q_ref, cfg)
-            # within limits: the servo's voltage (outside the open-loop push), the driver's current
-            # (its clip never acted) and the hip's stops (HopMetrics' flags)
-            within = within & m.current_within_limit & m.q10_within_stops
-            landed = jnp.isfinite(m.t_touchdown)
-            ok = landed & m.rebalanced & within & ~diverged
-            flags = {"success": ok, "fell": m.fell & ~diverged, "limit_broken": ~within, "diverged": diverged,
-                     "no_touchdown": ~landed, "not_rebalanced": landed & ~m.rebalanced & ~m.fell}
+            flags = hop_flags(jnp, tr, m, cfg, batt)
             vals = {"apex_measured": jnp.where(jnp.isfinite(m.apex_measured), m.apex_measured, -1.0),
                     "max_abs_voltage_cmd": m.max_abs_voltage_cmd}
         else:
+            diverged, within = _loop_checks(jnp, tr, cfg, batt)
             q4_ref = ref.q4
             fell = jnp.max(jnp.abs(jnp.where(jnp.isfinite(tr.q4), tr.q4 - q4_ref, jnp.inf))) >= cfg.balance.fall_angle
             on_ground = jnp.max(jnp.where(jnp.isfinite(tr.toe_z), tr.toe_z, jnp.inf)) < 1e-3
