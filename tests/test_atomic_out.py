@@ -128,3 +128,46 @@ def test_swallowed_interrupt_is_not_moved_into_place(tmp_path):
     finally:
         _signal.signal(_signal.SIGINT, old)
         outdir._INTERRUPTED[0] = False
+
+
+_GC_CHILD = """
+import gc, signal, sys, time
+from skippy_jax.app import outdir
+outdir.install_sigint()
+fired = []
+def cb(phase, info):  # a SIGINT taken inside a garbage-collector callback, as JAX's _xla_gc_callback once did
+    if phase == "start" and not fired:
+        fired.append(1)
+        signal.raise_signal(signal.SIGINT)
+        for _ in range(3):
+            pass
+gc.callbacks.append(cb)
+class Bad:
+    def __del__(self):
+        raise ValueError("an unrelated unraisable error")
+try:
+    gc.collect()
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 10:
+        time.sleep(0.01)
+    print("not interrupted")
+except KeyboardInterrupt:
+    print("interrupted in the main code")
+outdir._INTERRUPTED[0] = False
+Bad() and None
+"""
+
+
+def test_sigint_in_a_gc_callback_is_redelivered_quietly():
+    """The cause of a failure of test_sigint_leaves_nothing (once, full suite on 2 cores): the SIGINT
+    landed in JAX's garbage-collector callback, where ``KeyboardInterrupt`` cannot propagate, and
+    Python printed "Exception ignored ... Traceback". Reproduced deterministically in a child: a gc
+    callback takes a SIGINT. After outdir.install_sigint the interrupt must reach the main code
+    (well inside the 10 s loop) with nothing on stderr about it, while an unrelated unraisable
+    error (a ``__del__`` raising, after the interrupt is cleared) still reaches Python's hook."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT), JAX_PLATFORMS="cpu")
+    r = subprocess.run([sys.executable, "-c", _LAUNCH, "-c", _GC_CHILD], cwd=ROOT, env=env,
+                       capture_output=True, text=True, timeout=120)
+    assert r.stdout.strip() == "interrupted in the main code", (r.stdout, r.stderr)
+    assert "KeyboardInterrupt" not in r.stderr and "_on_sigint" not in r.stderr, r.stderr
+    assert "an unrelated unraisable error" in r.stderr, r.stderr

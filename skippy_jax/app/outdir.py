@@ -19,15 +19,27 @@ so the exception alone may never reach the command. :func:`install_sigint` (call
 therefore also records the interrupt, and every move into place (:func:`staged`, export's and
 optimise's own staging) calls :func:`raise_if_interrupted` first: an interrupted run is never
 renamed into place, whatever swallowed the exception.
+
+A SIGINT can also arrive while the garbage collector runs one of its callbacks (JAX registers
+``_xla_gc_callback``): the ``KeyboardInterrupt`` raised there cannot propagate, and Python reports
+it through ``sys.unraisablehook`` ("Exception ignored in ... Traceback" on stderr; seen once in the
+full suite on 2 cores, tests/test_atomic_out.py). :func:`install_sigint` therefore also installs an
+unraisable hook that, for a ``KeyboardInterrupt`` after a recorded SIGINT, prints nothing and
+delivers the interrupt again to the main thread (``_thread.interrupt_main`` from a timer thread
+50 ms later, so that it lands after the callback and the collection have returned): the command stops there as for any
+other interrupt. Every other unraisable exception goes to the previous hook unchanged.
 """
 
 from __future__ import annotations
 
+import _thread
 import contextlib
 import os
 import signal
 import shutil
+import sys
 import tempfile
+import threading
 from pathlib import Path
 
 from skippy_jax.params import ParamError
@@ -45,12 +57,40 @@ def _on_sigint(signum, frame):
     raise KeyboardInterrupt
 
 
+def _redeliver():
+    _thread.interrupt_main(signal.SIGINT)
+
+
+def _unraisable(u):
+    """``sys.unraisablehook`` of :func:`install_sigint` (module doc): a ``KeyboardInterrupt`` that
+    could not propagate (a garbage-collector callback) after a recorded SIGINT is delivered again,
+    silently; anything else goes to the hook that was there before."""
+    if _INTERRUPTED[0] and u.exc_type is not None and issubclass(u.exc_type, KeyboardInterrupt):
+        for _ in range(3):  # a SIGINT landing in here (a second one) is taken as the same interrupt
+            try:
+                t = threading.Timer(0.05, _redeliver)  # after the callback and the collection are over
+                t.daemon = True
+                t.start()
+                return
+            except KeyboardInterrupt:
+                continue
+        return
+    (_PREV_HOOK[0] or sys.__unraisablehook__)(u)
+
+
+_PREV_HOOK = [None]
+
+
 def install_sigint() -> None:
-    """Record SIGINT as well as raising ``KeyboardInterrupt`` (module doc). Only where SIGINT has
-    Python's default handler: a run started with SIGINT ignored (``cmd &`` in a script) keeps it ignored."""
+    """Record SIGINT as well as raising ``KeyboardInterrupt``, and re-deliver one that a
+    garbage-collector callback swallowed (module doc). Only where SIGINT has Python's default
+    handler: a run started with SIGINT ignored (``cmd &`` in a script) keeps it ignored."""
     _INTERRUPTED[0] = False
     if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
         signal.signal(signal.SIGINT, _on_sigint)
+        if sys.unraisablehook is not _unraisable:
+            _PREV_HOOK[0] = sys.unraisablehook
+            sys.unraisablehook = _unraisable
 
 
 def raise_if_interrupted() -> None:
