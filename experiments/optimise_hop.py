@@ -47,6 +47,7 @@ def main(argv=None):
     ap.add_argument("--cem-elite", type=int, default=8)
     ap.add_argument("--cem-iters", type=int, default=4)
     ap.add_argument("--cem-std", type=float, default=2.0)
+    ap.add_argument("--cem-only", action="store_true", help="the CEM alone, no gradient (implies --cem)")
     ap.add_argument("--no-verify", action="store_true")
     ap.add_argument("--landing-search", action="store_true",
                     help="where the verified hop does not re-balance: optimise.hop.search_landing, then verify again")
@@ -100,23 +101,26 @@ def main(argv=None):
         def log(k, val, x):
             print(f"  v={vt} step {k}: objective {val:.4g} ({time.time() - t0:.0f} s)", flush=True)
 
-        arg = jnp.asarray([vt] + wvec + list(x0))  # the proximity term's anchor: the start
-        x, hist = OH.minimise(prob, x0, steps=a.steps, step=step, log=log, arg=arg)
-        t_opt = time.time() - t0
-        x = np.round(x, 3)
-        e = value(jnp.asarray(x), arg)
-        r = {"target": vt, "weights": dict(zip(wnames, wvec)), "main_springs": a.main_springs, "steps": len(hist), "seconds": t_opt,
-             "objective": [hist[0], hist[-1]], "x": x.tolist(),
-             "metrics": {k: float(v) for k, v in e.metrics.items()},
-             "constraints": {k: float(v) for k, v in e.constraints.items()}, "device": device}
-        if not a.no_verify:
-            t1 = time.time()
-            pd = core.with_values(p, prob.variables, x)
-            r["verified"] = OH.verify_hop(pd, vt)
-            r["verify_seconds"] = time.time() - t1
-            if a.landing_search and not r["verified"]["ok"]:
-                _search_landing(r, pd, lambda q: OH.verify_hop(q, vt))
-        if a.cem:
+        if a.cem_only:  # the CEM alone (its GPU timing without the gradient's in the same call)
+            r = {"target": vt, "main_springs": a.main_springs, "device": device}
+        else:
+            arg = jnp.asarray([vt] + wvec + list(x0))  # the proximity term's anchor: the start
+            x, hist = OH.minimise(prob, x0, steps=a.steps, step=step, log=log, arg=arg)
+            t_opt = time.time() - t0
+            x = np.round(x, 3)
+            e = value(jnp.asarray(x), arg)
+            r = {"target": vt, "weights": dict(zip(wnames, wvec)), "main_springs": a.main_springs, "steps": len(hist), "seconds": t_opt,
+                 "objective": [hist[0], hist[-1]], "x": x.tolist(),
+                 "metrics": {k: float(v) for k, v in e.metrics.items()},
+                 "constraints": {k: float(v) for k, v in e.constraints.items()}, "device": device}
+            if not a.no_verify:
+                t1 = time.time()
+                pd = core.with_values(p, prob.variables, x)
+                r["verified"] = OH.verify_hop(pd, vt)
+                r["verify_seconds"] = time.time() - t1
+                if a.landing_search and not r["verified"]["ok"]:
+                    _search_landing(r, pd, lambda q: OH.verify_hop(q, vt))
+        if a.cem or a.cem_only:
             bc = H.HopConfig.from_params(p).balance
             cfg = H.HopConfig.from_params(p, balance=bc)
             plant, tree = K._models(p)

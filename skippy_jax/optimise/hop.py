@@ -647,7 +647,8 @@ def build_hop(p: Params, variables, targets, options) -> core.Problem:
     terms' multipliers over :data:`DEFAULT_WEIGHTS`, :func:`hop_terms`; :data:`LANDING_WEIGHTS`
     turns the landing's-start terms on), ``hold_landing`` (default: with the main springs) the
     landing's-start terms held at the model's own hop (:data:`HOLD_WEIGHTS`, :func:`landing_aims`),
-    ``t_lift`` (:data:`T_LIFT`), ``robust``/``seed`` (:func:`_maybe_robust`)."""
+    ``aims`` ({"vx", "L", "cx"}: m/s, kg m^2/s, m) replacing some of those held values (e.g. the
+    touchdown moved inside the landing's window: ``experiments.robust_window``), ``t_lift`` (:data:`T_LIFT`), ``robust``/``seed`` (:func:`_maybe_robust`)."""
     from skippy_jax.params import ParamError
 
     variables = _remap_profile(p, variables)
@@ -662,7 +663,7 @@ def build_hop(p: Params, variables, targets, options) -> core.Problem:
     ev = hop_evaluate(p, variables, options)
     _, t_push, t_after, t_lift = _push_setup(p, options)
     hold = bool(options.get("hold_landing", bool(np.asarray(p.springs.main_enabled))))
-    aims = landing_aims(p, options) if hold else None
+    aims = {**landing_aims(p, options), **(options.get("aims") or {})} if hold else None
     weights = {**(HOLD_WEIGHTS if hold else DEFAULT_WEIGHTS), **(options.get("weights") or {})}
     prob = core.Problem(name="hop", variables=variables, evaluate=lambda x: ev(x, v_target, weights, None, aims),
                         constraints=_hop_constraints(p, target),
@@ -775,13 +776,17 @@ def robust_draws(p: Params, n: int, seed: int = 0, options=None) -> dict:
     return {"latency": lat, "offset": off, "dv": dv, "gain": gain}
 
 
-def verify_robust(p: Params, n: int = 200, seed: int = 0, options=None) -> dict:
+def verify_robust(p: Params, n: int = 200, seed: int = 0, options=None, trials: bool = False) -> dict:
     """The re-balance rate of ``n`` perturbed whole hops of design ``p`` (:func:`robust_draws`:
     IMU latency U(4, 5.6) ms rounded to the 1 ms controller period, the CoM-estimate offset
     U(-5, 5) mm, N(0, 0.2 V) on every profile sample, the landing gains scaled by U(0.8, 1.2)):
     one vmapped :func:`skippy.hop.hop_rollout` per distinct latency (the latency is static: one
     compile each). Returns ``rebalance_rate``, ``n``, ``rebalanced`` (count), ``fell``, the rate per
-    latency, and ``ok`` (rate >= 0.95)."""
+    latency, and ``ok`` (rate >= 0.95); with ``trials`` also ``trials``: per hop (numpy, (n,)
+    each) its draws (``latency`` s, ``offset`` m, ``gain``, ``dv`` (n, K) V) and the whole hop's
+    ``rebalanced``, ``fell``, ``cx_touchdown`` (m), ``vx_liftoff``, ``vz_liftoff`` (m/s) and
+    ``max_toe_after_landing`` (m), for finding what the failures have in common
+    (``experiments.robust_window``)."""
     from skippy_jax.app import skippy_run as K
 
     dr = robust_draws(p, n, seed, options)
@@ -793,6 +798,8 @@ def verify_robust(p: Params, n: int = 200, seed: int = 0, options=None) -> dict:
     reb = np.zeros(n, bool)
     fell = np.zeros(n, bool)
     per = {}
+    keep = ("cx_touchdown", "vx_liftoff", "vz_liftoff", "max_toe_after_landing")
+    rows = {k: np.full(n, np.nan) for k in keep}
     ref = SC.reference_state(plant, p, q_ref)  # the start, compiled on its own (no derivative)
     for lat in np.unique(dr["latency"]):
         sel = np.flatnonzero(dr["latency"] == lat)
@@ -805,10 +812,15 @@ def verify_robust(p: Params, n: int = 200, seed: int = 0, options=None) -> dict:
                 jnp.asarray(dr["gain"][sel]), ref)
         reb[sel] = np.asarray(m.rebalanced)
         fell[sel] = np.asarray(m.fell)
+        for k in keep:
+            rows[k][sel] = np.asarray(getattr(m, k))
         per[f"{lat * 1e3:.0f}ms"] = {"n": int(sel.size), "rebalanced": int(reb[sel].sum())}
     rate = float(reb.mean())
-    return {"rebalance_rate": rate, "n": int(n), "rebalanced": int(reb.sum()), "fell": int(fell.sum()),
-            "nominal_rebalanced": bool(reb[0]), "per_latency": per, "ok": bool(rate >= 0.95)}
+    out = {"rebalance_rate": rate, "n": int(n), "rebalanced": int(reb.sum()), "fell": int(fell.sum()),
+           "nominal_rebalanced": bool(reb[0]), "per_latency": per, "ok": bool(rate >= 0.95)}
+    if trials:
+        out["trials"] = {**dr, "rebalanced": reb, "fell": fell, **rows}
+    return out
 
 
 # --------------------------------------------------------------------------------------------
