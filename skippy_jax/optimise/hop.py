@@ -651,6 +651,11 @@ def build_hop(p: Params, variables, targets, options) -> core.Problem:
     touchdown moved inside the landing's window: ``experiments.robust_window``), ``t_lift`` (:data:`T_LIFT`), ``robust``/``seed`` (:func:`_maybe_robust`)."""
     from skippy_jax.params import ParamError
 
+    bad_aims = sorted(set(options.get("aims") or {}) - {"vx", "L", "cx"})
+    if bad_aims:
+        raise ParamError(f"options aims {bad_aims[0]!r} is unknown: must be among 'vx' (m/s), 'L' (kg m^2/s), 'cx' (m)")
+    if options.get("aims") and not bool(options.get("hold_landing", bool(np.asarray(p.springs.main_enabled)))):
+        raise ParamError("options aims need the landing's start held (hold_landing = True; the default with the main springs)")
     variables = _remap_profile(p, variables)
     bad = [v.key for v in variables if core.split_key(v.key)[0] in _landing_keys(p) | {
         "hop.yield_gain", "hop.yield_damping", "hop.t_land"}]
