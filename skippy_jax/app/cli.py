@@ -21,7 +21,7 @@ import os
 import sys
 from pathlib import Path
 
-from skippy_jax.params import ParamError, load, parse_value
+from skippy_jax.params import ParamError, load, parse_value, shipped_section
 
 
 def _overrides(pairs: list[str] | None) -> dict:
@@ -378,6 +378,10 @@ def cmd_optimise(args) -> int:
     return 0
 
 
+# the shipped skippy2d hop's landing defaults, for the help text (read from the model file: never stale)
+_HOP = shipped_section("skippy2d", "hop")
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="skippy", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -427,14 +431,16 @@ def build_parser() -> argparse.ArgumentParser:
                     help="skippy2d hop: the landing phase after the touchdown: the servo yields the hip "
                          "by the ankle's deflection for --t-land, then the controller (default with "
                          "--reengage touchdown), or none (the controller at once; the only choice with time)")
-    sp.add_argument("--t-land", type=float, default=None, metavar="S", help="skippy2d hop: landing phase, s (default: the model's hop.t_land, 0.15; "
-                    "main springs hop.t_land_main_springs, 0.15)")
+    sp.add_argument("--t-land", type=float, default=None, metavar="S", help="skippy2d hop: landing phase, s (default: the model's hop.t_land, "
+                    f"{_HOP['t_land']:g}; main springs hop.t_land_main_springs, {_HOP['t_land_main_springs']:g})")
     sp.add_argument("--yield-gain", type=float, default=None, metavar="M_S_PER_RAD",
                     help="skippy2d hop: landing nut speed per rad of ankle deflection, (m/s)/rad (default: the "
-                         "model's hop.yield_gain, 0.2; main springs hop.yield_gain_main_springs, 0.0631)")
+                         f"model's hop.yield_gain, {_HOP['yield_gain']:g}; main springs hop.yield_gain_main_springs, "
+                         f"{_HOP['yield_gain_main_springs']:g})")
     sp.add_argument("--yield-damping", type=float, default=None, metavar="M_S_PER_RAD_S",
                     help="skippy2d hop: landing nut speed per ankle rate, (m/s)/(rad/s) (default: the model's "
-                         "hop.yield_damping, 0.02; main springs hop.yield_damping_main_springs, 0.0185)")
+                         f"hop.yield_damping, {_HOP['yield_damping']:g}; main springs hop.yield_damping_main_springs, "
+                         f"{_HOP['yield_damping_main_springs']:g})")
     sp.add_argument("--ankle-rate", choices=("measured", "zero"), default=None,
                     help="skippy2d: the balance law's ankle rate q5': the AksIM-2's (default) or 0 as in "
                          "eq. 7.1 (unstable on Table 7.2's ankle spring: see skippy_control)")

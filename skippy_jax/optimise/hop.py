@@ -654,7 +654,8 @@ def build_hop(p: Params, variables, targets, options) -> core.Problem:
     bad_aims = sorted(set(options.get("aims") or {}) - {"vx", "L", "cx"})
     if bad_aims:
         raise ParamError(f"options aims {bad_aims[0]!r} is unknown: must be among 'vx' (m/s), 'L' (kg m^2/s), 'cx' (m)")
-    if options.get("aims") and not bool(options.get("hold_landing", bool(np.asarray(p.springs.main_enabled)))):
+    hold = bool(options.get("hold_landing", bool(np.asarray(p.springs.main_enabled))))
+    if options.get("aims") and not hold:
         raise ParamError("options aims need the landing's start held (hold_landing = True; the default with the main springs)")
     variables = _remap_profile(p, variables)
     bad = [v.key for v in variables if core.split_key(v.key)[0] in _landing_keys(p) | {
@@ -667,7 +668,6 @@ def build_hop(p: Params, variables, targets, options) -> core.Problem:
     options = {**options, "target_metric": target}
     ev = hop_evaluate(p, variables, options)
     _, t_push, t_after, t_lift = _push_setup(p, options)
-    hold = bool(options.get("hold_landing", bool(np.asarray(p.springs.main_enabled))))
     aims = {**landing_aims(p, options), **(options.get("aims") or {})} if hold else None
     weights = {**(HOLD_WEIGHTS if hold else DEFAULT_WEIGHTS), **(options.get("weights") or {})}
     prob = core.Problem(name="hop", variables=variables, evaluate=lambda x: ev(x, v_target, weights, None, aims),
