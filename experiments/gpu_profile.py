@@ -1,0 +1,292 @@
+"""Issue 13: where the Skippy hop's GPU time goes (``jax.profiler``), and what XLA's options and
+the inner scans' unrolling change, each variant in its own process (XLA reads its flags once).
+
+    python3 -m experiments.gpu_profile --out DIR [--variants base,cmdbuf,...] [--quick]
+
+The driver measures the MuJoCo C anchor (``mujoco.rollout`` of the skippy2d plant MJCF on all host
+threads, as ``skippy bench``) in the same call, then runs one worker per variant with its
+``XLA_FLAGS``; each worker times, as ``skippy bench`` does (compile apart from run):
+
+- ``push``: one push forward (``push_rollout``, batch 1, the default profile): the latency case;
+- ``plant``: the plant step alone, open loop, scanned at the hop's batch;
+- ``hop``: the whole hop (``hop_rollout``) at the hop's batch.
+
+The ``profile`` worker also records ``jax.profiler`` traces of the push and of a short hop and
+reads them back (``*.trace.json.gz``): GPU kernels per plant step, their mean length, the GPU's busy
+fraction of the wall time, the host-device copies (a ``while`` loop's condition) and the kernels
+that take the time. Writes ``DIR/<variant>.json`` and ``DIR/summary.md``.
+"""
+from __future__ import annotations
+
+import argparse
+import collections
+import glob
+import gzip
+import json
+import os
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+CMDBUF = "FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL"
+VARIANTS = {
+    # name: (extra XLA_FLAGS, unroll the short inner scans (<= 5 steps: the plant's substeps))
+    "base": ("", False),
+    "profile": ("", False),
+    "unroll": ("", True),
+    "cmdbuf": (f"--xla_gpu_enable_command_buffer={CMDBUF}", False),
+    "cmdbuf_unroll": (f"--xla_gpu_enable_command_buffer={CMDBUF}", True),
+    "autotune0": ("--xla_gpu_autotune_level=0", False),
+}
+
+
+def _unroll_inner_scans():
+    """``lax.scan`` of <= 5 steps (the plant's substeps in a control period, a push's 1 ms chunk)
+    fully unrolled; longer scans as they are."""
+    import jax
+
+    scan = jax.lax.scan
+
+    def patched(f, init, xs=None, length=None, **kw):
+        n = length
+        if n is None and xs is not None:
+            n = jax.tree_util.tree_leaves(xs)[0].shape[0]
+        if n is not None and n <= 5 and "unroll" not in kw:
+            kw["unroll"] = True
+        return scan(f, init, xs, length, **kw)
+
+    jax.lax.scan = patched
+
+
+def _compile(fn, *args):
+    import jax
+
+    t0 = time.perf_counter()
+    c = jax.jit(fn).lower(*args).compile()
+    return c, time.perf_counter() - t0
+
+
+def _run(c, *args, repeats=1):
+    import jax
+
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(c(*args))  # the first call: the time when repeats = 0
+    best = time.perf_counter() - t0 if repeats == 0 else float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(c(*args))
+        best = min(best, time.perf_counter() - t0)
+    return out, best
+
+
+def trace_summary(log_dir: str, steps: int, top: int = 15) -> dict:
+    """The GPU side of a ``jax.profiler`` trace: kernels per step, busy fraction, the top kernels."""
+    fs = sorted(glob.glob(f"{log_dir}/plugins/profile/*/*.trace.json.gz"), key=os.path.getmtime)
+    if not fs:
+        return {"error": f"no trace under {log_dir}"}
+    ev = json.load(gzip.open(fs[-1]))["traceEvents"]
+    names = {e["pid"]: e["args"]["name"] for e in ev if e.get("ph") == "M" and e.get("name") == "process_name"}
+    gpu = {pid for pid, n in names.items() if "GPU" in n or "/device:" in n}
+    xs = [e for e in ev if e.get("ph") == "X" and e.get("pid") in gpu]
+    if not xs:
+        return {"error": "no GPU events", "processes": sorted(names.values())}
+    memcpy = [e for e in xs if "memcpy" in e["name"].lower() or "memset" in e["name"].lower()]
+    kern = [e for e in xs if e not in memcpy]
+    t0 = min(e["ts"] for e in xs)
+    t1 = max(e["ts"] + e.get("dur", 0) for e in xs)
+    iv = sorted((e["ts"], e["ts"] + e.get("dur", 0)) for e in xs)
+    busy, cur_s, cur_e = 0.0, None, None
+    for s, e in iv:
+        if cur_e is None or s > cur_e:
+            if cur_e is not None:
+                busy += cur_e - cur_s
+            cur_s, cur_e = s, e
+        else:
+            cur_e = max(cur_e, e)
+    busy += cur_e - cur_s
+    by = collections.defaultdict(lambda: [0, 0.0])
+    for e in kern:
+        k = re.sub(r"[._]?\d+$", "", e["name"])
+        by[k][0] += 1
+        by[k][1] += e.get("dur", 0)
+    tot = sum(v[1] for v in by.values()) or 1.0
+    rows = sorted(by.items(), key=lambda kv: -kv[1][1])[:top]
+    return {"span_ms": (t1 - t0) / 1e3, "busy_fraction": busy / max(t1 - t0, 1e-9),
+            "kernels": len(kern), "kernels_per_step": len(kern) / steps,
+            "mean_kernel_us": sum(e.get("dur", 0) for e in kern) / max(len(kern), 1),
+            "memcpy": len(memcpy), "memcpy_per_step": len(memcpy) / steps,
+            "top": [{"kernel": k, "count": v[0], "per_step": v[0] / steps, "ms": v[1] / 1e3,
+                     "share": v[1] / tot} for k, v in rows]}
+
+
+def worker(name: str, out: Path, quick: bool):
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    jax.config.update("jax_enable_x64", True)
+    if VARIANTS[name][1]:
+        _unroll_inner_scans()
+    import skippy_jax as sj
+    from skippy_jax.skippy import control as SC
+    from skippy_jax.skippy import hop as H
+    from skippy_jax.skippy import plant as SP
+
+    res = {"variant": name, "xla_flags": os.environ.get("XLA_FLAGS", ""), "unroll": VARIANTS[name][1],
+           "device": str(jax.devices()[0].device_kind), "jax": jax.__version__}
+    p = sj.load("models/skippy2d.toml")
+    p = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64), p)
+    plant = SP.build_skippy_plant(p)
+    tree = SC.build_controller_tree(p)
+    ref = SC.reference_state(plant, p, SC.REFERENCE_Q10)
+    prof = jnp.asarray(H.DEFAULT_PROFILE)
+    d0 = ref.d
+    B = 2 if quick else 16384
+    t_push = 0.02 if quick else H.DEFAULT_T_PUSH
+    n_push = int(round(t_push / float(p.sim.dt)))
+
+    def log(k, v):
+        res[k] = v
+        print(name, k, json.dumps(v)[:400], flush=True)
+
+    # one push, batch 1
+    vz = lambda x: H.push_rollout(plant, p, x, d0, t_push, 0.0).vcom[1]  # noqa: E731
+    c, tc = _compile(vz, prof)
+    v, tr = _run(c, prof, repeats=3)
+    log("push", {"steps": n_push, "compile_s": tc, "run_s": tr, "us_per_step": 1e6 * tr / n_push,
+                 "v": float(v)})
+    if name == "profile":
+        d = str(out / "trace_push")
+        with jax.profiler.trace(d):
+            jax.block_until_ready(c(prof))
+        log("push_trace", trace_summary(d, n_push))
+
+    # the plant step alone at the hop's batch
+    n_pl = 50 if quick else 2000
+    scales = 1.0 + 0.01 * jnp.linspace(-1.0, 1.0, B)
+
+    def plant_only(s):
+        return jax.lax.scan(lambda d, _: (SP.skippy_step(plant, p, d, s * ref.voltage), None), d0, None,
+                            length=n_pl)[0].qpos
+
+    c, tc = _compile(jax.vmap(plant_only), scales)
+    q, tr = _run(c, scales)
+    log("plant", {"batch": B, "steps": n_pl, "compile_s": tc, "run_s": tr, "steps_per_s": B * n_pl / tr,
+                  "finite": bool(np.all(np.isfinite(np.asarray(q))))})
+    if name == "profile":
+        d = str(out / "trace_plant")
+        with jax.profiler.trace(d):
+            jax.block_until_ready(c(scales))
+        log("plant_trace", trace_summary(d, n_pl))
+
+    # the whole hop at the hop's batch (the bench's: 2 s)
+    total = 1.0 if quick else (0.5 if name == "profile" else 2.0)
+    cfg = H.HopConfig(t_total=total)
+    n_hop = int(round(cfg.t_total / cfg.balance.control_dt)) * cfg.balance.substeps
+    hop = jax.vmap(lambda s: H.hop_rollout(plant, tree, p, s * prof, config=cfg, ref=ref)[1].v_takeoff)
+    c, tc = _compile(hop, scales)
+    vt, tr = _run(c, scales, repeats=0)
+    log("hop", {"batch": B, "t_total": total, "steps": n_hop, "compile_s": tc, "run_s": tr,
+                "steps_per_s": B * n_hop / tr, "hops_per_s": B / tr,
+                "v_takeoff_mean": float(np.nanmean(np.asarray(vt)))})
+    if name == "profile":
+        d = str(out / "trace_hop")
+        with jax.profiler.trace(d):
+            jax.block_until_ready(c(scales))
+        log("hop_trace", trace_summary(d, n_hop))
+    (out / f"{name}.json").write_text(json.dumps(res, indent=1))
+
+
+def anchor(quick: bool) -> dict:
+    """MuJoCo C on all host threads on the same MJCF (the bench's anchor), on the CPU."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    jax.config.update("jax_enable_x64", True)
+    import skippy_jax as sj
+    from skippy_jax.app.bench import mujoco_c_case
+    from skippy_jax.skippy import control as SC
+    from skippy_jax.skippy import plant as SP
+
+    p = sj.load("models/skippy2d.toml")
+    p = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64), p)
+    plant = SP.build_skippy_plant(p)
+    ref = SC.reference_state(plant, p, SC.REFERENCE_Q10)
+    B, n = (16, 200) if quick else (4096, 1000)
+    u = float(ref.voltage) * (1.0 + 1e-3 * np.linspace(-1.0, 1.0, B))[:, None]
+    return mujoco_c_case("skippy", "MuJoCo C rollout, skippy2d plant MJCF", plant.mj,
+                         np.tile(np.asarray(ref.d.qpos), (B, 1)), np.tile(np.asarray(ref.d.qvel), (B, 1)), u, n, 1)
+
+
+def summary(out: Path, anc: dict, names) -> str:
+    c = anc["steps_per_s"]
+    L = [f"MuJoCo C anchor (same call): {c:.3g} steps/s ({anc.get('threads')} threads, batch {anc['batch']})", "",
+         "| variant | XLA flags / unroll | push compile (s) | push run (s) | us/step | plant steps/s | "
+         "plant x C | hop compile (s) | hop run (s) | hop steps/s | hop x C |", "|" + " --- |" * 11]
+    for n in names:
+        f = out / f"{n}.json"
+        if not f.exists():
+            L.append(f"| {n} | failed (see log) |" + " |" * 9)
+            continue
+        r = json.loads(f.read_text())
+        pu, pl, h = r.get("push", {}), r.get("plant", {}), r.get("hop", {})
+        L.append(f"| {n} | {r['xla_flags'] or '-'} / {r['unroll']} | {pu.get('compile_s', 0):.1f} | "
+                 f"{pu.get('run_s', 0):.3f} | {pu.get('us_per_step', 0):.0f} | {pl.get('steps_per_s', 0):.3g} | "
+                 f"{pl.get('steps_per_s', 0) / c:.1f} | {h.get('compile_s', 0):.1f} | {h.get('run_s', 0):.2f} | "
+                 f"{h.get('steps_per_s', 0):.3g} | {h.get('steps_per_s', 0) / c:.1f} |")
+        for k in ("push_trace", "plant_trace", "hop_trace"):
+            if k in r:
+                t = r[k]
+                if "error" in t:
+                    L.append(f"\n{k}: {t}")
+                    continue
+                L += ["", f"**{k}** ({n}): {t['kernels_per_step']:.1f} kernels per plant step, mean "
+                      f"{t['mean_kernel_us']:.2f} us, GPU busy {100 * t['busy_fraction']:.0f} % of "
+                      f"{t['span_ms']:.1f} ms, {t['memcpy_per_step']:.2f} copies per step", "",
+                      "| kernel | per step | ms | share |", "| --- | --- | --- | --- |"]
+                L += [f"| {x['kernel']} | {x['per_step']:.2f} | {x['ms']:.2f} | {100 * x['share']:.1f} % |"
+                      for x in t["top"]]
+    return "\n".join(L) + "\n"
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--variants", default="base,profile,cmdbuf,unroll")
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--worker")
+    ap.add_argument("--timeout", type=float, default=300.0, help="s per worker")
+    a = ap.parse_args(argv)
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    if a.worker:
+        return worker(a.worker, out, a.quick)
+    names = [n for n in a.variants.split(",") if n]
+    bad = [n for n in names if n not in VARIANTS]
+    if bad:
+        ap.error(f"--variants: unknown {bad}; known: {sorted(VARIANTS)}")
+    env0 = dict(os.environ)
+    os.environ["JAX_PLATFORMS"] = "cpu"  # the driver leaves the GPU to the workers
+    anc = anchor(a.quick)
+    print("anchor", json.dumps(anc), flush=True)
+    (out / "anchor.json").write_text(json.dumps(anc, indent=1))
+    for n in names:
+        env = dict(env0)
+        env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " " + VARIANTS[n][0]).strip()
+        t0 = time.perf_counter()
+        try:
+            r = subprocess.run([sys.executable, "-m", "experiments.gpu_profile", "--out", str(out), "--worker", n]
+                               + (["--quick"] if a.quick else []), env=env, timeout=a.timeout)
+            print(f"worker {n}: rc {r.returncode}, {time.perf_counter() - t0:.0f} s", flush=True)
+        except subprocess.TimeoutExpired:
+            print(f"worker {n}: timed out after {a.timeout:.0f} s", flush=True)
+        md = summary(out, anc, names)
+        (out / "summary.md").write_text(md)
+    print(md)
+
+
+if __name__ == "__main__":
+    main()
