@@ -39,6 +39,9 @@ VARIANTS = {
     "cmdbuf": (f"--xla_gpu_enable_command_buffer={CMDBUF}", False),
     "cmdbuf_unroll": (f"--xla_gpu_enable_command_buffer={CMDBUF}", True),
     "autotune0": ("--xla_gpu_autotune_level=0", False),
+    # float32 (README "Float32 Skippy": the hop's events and metrics hold in float32 on the CPU)
+    "f32": ("", False),
+    "f32_cmdbuf": (f"--xla_gpu_enable_command_buffer={CMDBUF}", False),
 }
 
 
@@ -89,7 +92,12 @@ def trace_summary(log_dir: str, steps: int, top: int = 15) -> dict:
     ev = json.load(gzip.open(fs[-1]))["traceEvents"]
     names = {e["pid"]: e["args"]["name"] for e in ev if e.get("ph") == "M" and e.get("name") == "process_name"}
     gpu = {pid for pid, n in names.items() if "GPU" in n or "/device:" in n}
-    xs = [e for e in ev if e.get("ph") == "X" and e.get("pid") in gpu]
+    threads = {(e["pid"], e["tid"]): e["args"]["name"] for e in ev
+               if e.get("ph") == "M" and e.get("name") == "thread_name" and e.get("pid") in gpu}
+    # the streams' kernels and copies; the derived lines ("XLA Ops", "XLA Modules", "Steps") repeat them
+    streams = {k for k, n in threads.items() if n.lower().startswith("stream")}
+    xs = [e for e in ev if e.get("ph") == "X" and e.get("pid") in gpu
+          and (not streams or (e["pid"], e.get("tid")) in streams)]
     if not xs:
         return {"error": "no GPU events", "processes": sorted(names.values())}
     memcpy = [e for e in xs if "memcpy" in e["name"].lower() or "memset" in e["name"].lower()]
@@ -113,7 +121,7 @@ def trace_summary(log_dir: str, steps: int, top: int = 15) -> dict:
         by[k][1] += e.get("dur", 0)
     tot = sum(v[1] for v in by.values()) or 1.0
     rows = sorted(by.items(), key=lambda kv: -kv[1][1])[:top]
-    return {"span_ms": (t1 - t0) / 1e3, "busy_fraction": busy / max(t1 - t0, 1e-9),
+    return {"threads": sorted(set(threads.values())), "span_ms": (t1 - t0) / 1e3, "busy_fraction": busy / max(t1 - t0, 1e-9),
             "kernels": len(kern), "kernels_per_step": len(kern) / steps,
             "mean_kernel_us": sum(e.get("dur", 0) for e in kern) / max(len(kern), 1),
             "memcpy": len(memcpy), "memcpy_per_step": len(memcpy) / steps,
@@ -121,12 +129,33 @@ def trace_summary(log_dir: str, steps: int, top: int = 15) -> dict:
                      "share": v[1] / tot} for k, v in rows]}
 
 
+def _trace(fn, args, out: Path, tag: str, steps: int) -> dict:
+    """One call of ``fn`` under ``jax.profiler.trace``; the raw trace copied flat to
+    ``out/trace_<tag>.json.gz``, its GPU summary returned."""
+    import shutil
+
+    import jax
+
+    d = out / f"trace_{tag}"
+    t0 = time.perf_counter()
+    with jax.profiler.trace(str(d)):
+        jax.block_until_ready(fn(*args))
+    t1 = time.perf_counter()
+    fs = sorted(glob.glob(f"{d}/plugins/profile/*/*.trace.json.gz"), key=os.path.getmtime)
+    if fs:
+        shutil.copy(fs[-1], out / f"trace_{tag}.json.gz")
+    r = trace_summary(str(d), steps)
+    shutil.rmtree(d, ignore_errors=True)
+    return {**r, "trace_s": t1 - t0, "parse_s": time.perf_counter() - t1}
+
+
 def worker(name: str, out: Path, quick: bool):
     import jax
     import jax.numpy as jnp
     import numpy as np
 
-    jax.config.update("jax_enable_x64", True)
+    f32 = name.startswith("f32")
+    jax.config.update("jax_enable_x64", not f32)
     if VARIANTS[name][1]:
         _unroll_inner_scans()
     import skippy_jax as sj
@@ -135,9 +164,10 @@ def worker(name: str, out: Path, quick: bool):
     from skippy_jax.skippy import plant as SP
 
     res = {"variant": name, "xla_flags": os.environ.get("XLA_FLAGS", ""), "unroll": VARIANTS[name][1],
-           "device": str(jax.devices()[0].device_kind), "jax": jax.__version__}
+           "device": str(jax.devices()[0].device_kind), "jax": jax.__version__,
+           "dtype": "float32" if f32 else "float64"}
     p = sj.load("models/skippy2d.toml")
-    p = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64), p)
+    p = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32 if f32 else jnp.float64), p)
     plant = SP.build_skippy_plant(p)
     tree = SC.build_controller_tree(p)
     ref = SC.reference_state(plant, p, SC.REFERENCE_Q10)
@@ -157,11 +187,12 @@ def worker(name: str, out: Path, quick: bool):
     v, tr = _run(c, prof, repeats=3)
     log("push", {"steps": n_push, "compile_s": tc, "run_s": tr, "us_per_step": 1e6 * tr / n_push,
                  "v": float(v)})
-    if name == "profile":
-        d = str(out / "trace_push")
-        with jax.profiler.trace(d):
-            jax.block_until_ready(c(prof))
-        log("push_trace", trace_summary(d, n_push))
+    if name == "profile":  # a short push (120 steps): the trace of every step of the whole one is large
+        t_s = 0.024
+        n_s = int(round(t_s / float(p.sim.dt)))
+        cs, _ = _compile(lambda x: H.push_rollout(plant, p, x, d0, t_s, 0.0).vcom[1], prof)
+        _run(cs, prof)
+        log("push_trace", _trace(cs, (prof,), out, "push", n_s))
 
     # the plant step alone at the hop's batch
     n_pl = 50 if quick else 2000
@@ -175,14 +206,19 @@ def worker(name: str, out: Path, quick: bool):
     q, tr = _run(c, scales)
     log("plant", {"batch": B, "steps": n_pl, "compile_s": tc, "run_s": tr, "steps_per_s": B * n_pl / tr,
                   "finite": bool(np.all(np.isfinite(np.asarray(q))))})
-    if name == "profile":
-        d = str(out / "trace_plant")
-        with jax.profiler.trace(d):
-            jax.block_until_ready(c(scales))
-        log("plant_trace", trace_summary(d, n_pl))
+    if name == "profile":  # 50 steps of the same batch
+        n_s = 50
+
+        def plant_short(s):
+            return jax.lax.scan(lambda d, _: (SP.skippy_step(plant, p, d, s * ref.voltage), None), d0, None,
+                                length=n_s)[0].qpos
+
+        cs, _ = _compile(jax.vmap(plant_short), scales)
+        _run(cs, scales)
+        log("plant_trace", _trace(cs, (scales,), out, "plant", n_s))
 
     # the whole hop at the hop's batch (the bench's: 2 s)
-    total = 1.0 if quick else (0.5 if name == "profile" else 2.0)
+    total = 0.2 if name == "profile" else (1.0 if quick else 2.0)
     cfg = H.HopConfig(t_total=total)
     n_hop = int(round(cfg.t_total / cfg.balance.control_dt)) * cfg.balance.substeps
     hop = jax.vmap(lambda s: H.hop_rollout(plant, tree, p, s * prof, config=cfg, ref=ref)[1].v_takeoff)
@@ -191,11 +227,8 @@ def worker(name: str, out: Path, quick: bool):
     log("hop", {"batch": B, "t_total": total, "steps": n_hop, "compile_s": tc, "run_s": tr,
                 "steps_per_s": B * n_hop / tr, "hops_per_s": B / tr,
                 "v_takeoff_mean": float(np.nanmean(np.asarray(vt)))})
-    if name == "profile":
-        d = str(out / "trace_hop")
-        with jax.profiler.trace(d):
-            jax.block_until_ready(c(scales))
-        log("hop_trace", trace_summary(d, n_hop))
+    if name == "profile":  # the profile worker's hop is 0.2 s: the balance before the push (most of a hop is balance)
+        log("hop_trace", _trace(c, (scales,), out, "hop", n_hop))
     (out / f"{name}.json").write_text(json.dumps(res, indent=1))
 
 
@@ -233,7 +266,7 @@ def summary(out: Path, anc: dict, names) -> str:
             continue
         r = json.loads(f.read_text())
         pu, pl, h = r.get("push", {}), r.get("plant", {}), r.get("hop", {})
-        L.append(f"| {n} | {r['xla_flags'] or '-'} / {r['unroll']} | {pu.get('compile_s', 0):.1f} | "
+        L.append(f"| {n} ({r.get('dtype', 'float64')}, hop {h.get('t_total', 0):g} s) | {r['xla_flags'] or '-'} / {r['unroll']} | {pu.get('compile_s', 0):.1f} | "
                  f"{pu.get('run_s', 0):.3f} | {pu.get('us_per_step', 0):.0f} | {pl.get('steps_per_s', 0):.3g} | "
                  f"{pl.get('steps_per_s', 0) / c:.1f} | {h.get('compile_s', 0):.1f} | {h.get('run_s', 0):.2f} | "
                  f"{h.get('steps_per_s', 0):.3g} | {h.get('steps_per_s', 0) / c:.1f} |")
