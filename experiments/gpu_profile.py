@@ -218,7 +218,7 @@ def worker(name: str, out: Path, quick: bool):
         log("plant_trace", _trace(cs, (scales,), out, "plant", n_s))
 
     # the whole hop at the hop's batch (the bench's: 2 s)
-    total = 0.2 if name == "profile" else (1.0 if quick else 2.0)
+    total = 1.0 if quick or name == "profile" else 2.0  # HopConfig's shortest hop is 1 s
     cfg = H.HopConfig(t_total=total)
     n_hop = int(round(cfg.t_total / cfg.balance.control_dt)) * cfg.balance.substeps
     hop = jax.vmap(lambda s: H.hop_rollout(plant, tree, p, s * prof, config=cfg, ref=ref)[1].v_takeoff)
@@ -227,7 +227,7 @@ def worker(name: str, out: Path, quick: bool):
     log("hop", {"batch": B, "t_total": total, "steps": n_hop, "compile_s": tc, "run_s": tr,
                 "steps_per_s": B * n_hop / tr, "hops_per_s": B / tr,
                 "v_takeoff_mean": float(np.nanmean(np.asarray(vt)))})
-    if name == "profile":  # the profile worker's hop is 0.2 s: the balance before the push (most of a hop is balance)
+    if name == "profile":  # the profile worker's hop is 1 s (a large trace)
         log("hop_trace", _trace(c, (scales,), out, "hop", n_hop))
     (out / f"{name}.json").write_text(json.dumps(res, indent=1))
 

@@ -54,7 +54,8 @@ def search_profile(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, mean, s
                    n_samples: int = 256, n_elite: int = 16, iters: int = 8, seed: int = 0,
                    config: HopConfig = HopConfig(), bound: float | None = None,
                    v_target: float = 1.0, log=None, score=hop_score, landing_gains: bool = False,
-                   perturb: int = 0, perturb_V: float = 0.2, perturb_gain: float = 0.2):
+                   perturb: int = 0, perturb_V: float = 0.2, perturb_gain: float = 0.2,
+                   common: bool = False, keep_start: bool = False):
     """The cross-entropy method over push profiles scored on the whole hop (:func:`hop_score`):
     each iteration samples ``n_samples`` profiles from N(mean, std) (V, clipped to +-``bound``,
     default 98 % of the battery), runs them as one vmapped :func:`hop_rollout`, and refits mean
@@ -67,7 +68,11 @@ def search_profile(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, mean, s
     ``perturb`` > 0: a robust search; each candidate is also run ``perturb`` times with N(0,
     ``perturb_V``) V added to every sample and its gains scaled by U(1 -+ ``perturb_gain``), and
     its cost is the mean over the 1 + ``perturb`` hops (the metrics reported are the unperturbed
-    hop's)."""
+    hop's). ``common``: the same ``perturb`` perturbations for every candidate of an iteration
+    (common random numbers, drawn anew each iteration: candidates are compared on the same draws,
+    so a few copies rank them). ``keep_start``: the first iteration evaluates ``mean`` itself as
+    its first candidate (later ones keep the best so far there), so the result is never worse
+    than the start on the search's own score."""
     bound = 0.98 * float(np.asarray(p.motor.battery)) if bound is None else bound
     mean, std = np.asarray(mean, float), np.asarray(std, float)
     n_g = 2 if landing_gains else 0
@@ -95,12 +100,18 @@ def search_profile(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, mean, s
         X[:, K:] = np.round(np.maximum(X[:, K:], 0.0), 4)
         if best_x is not None:
             X[0] = best_x  # elitism: the best so far stays in the population
+        elif keep_start:
+            X[0, :K] = np.round(np.clip(mean[:K], -bound, bound), 2)
+            X[0, K:] = np.round(np.maximum(mean[K:], 0.0), 4)
         R = 1 + perturb
         Xp = np.repeat(X, R, axis=0)
         if perturb:
             sel = np.arange(Xp.shape[0]) % R != 0
-            Xp[sel, :K] = np.clip(Xp[sel, :K] + perturb_V * rng.standard_normal((sel.sum(), K)), -bound, bound)
-            Xp[sel, K:] *= 1.0 + perturb_gain * rng.uniform(-1.0, 1.0, (sel.sum(), n_g))
+            n_d = 1 if common else n_samples  # candidates with draws of their own
+            dv = perturb_V * rng.standard_normal((n_d * perturb, K))
+            dg = 1.0 + perturb_gain * rng.uniform(-1.0, 1.0, (n_d * perturb, n_g))
+            Xp[sel, :K] = np.clip(Xp[sel, :K] + np.tile(dv, (n_samples // n_d, 1)), -bound, bound)
+            Xp[sel, K:] *= np.tile(dg, (n_samples // n_d, 1))
         mp = run(jnp.asarray(Xp))
         cp = np.asarray(score(mp, v_target))
         cp = np.where(np.isfinite(cp), cp, 10.0).reshape(-1, R)
