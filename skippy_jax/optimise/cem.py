@@ -17,7 +17,7 @@ from skippy_jax.skippy import plant as SP
 from skippy_jax.skippy.hop import HopConfig, HopMetrics, hop_rollout
 from skippy_jax._compat import mjx
 
-__all__ = ["hop_score", "landing_score", "search_profile"]
+__all__ = ["hop_score", "landing_score", "perturbed", "population", "search_profile"]
 
 
 def _velocity_miss(m: HopMetrics, v_target):
@@ -48,6 +48,42 @@ def landing_score(m: HopMetrics, v_target: float = 1.0):
     miss = _velocity_miss(m, v_target)
     cxt = jnp.where(jnp.isfinite(m.cx_touchdown), jnp.abs(m.cx_touchdown), 0.1)
     return hop_score(m, v_target) + 19.0 * miss + 10.0 * cxt
+
+
+def population(rng: np.random.Generator, mean, std, n_samples: int, K: int, bound: float, best_x=None,
+               keep_start: bool = False) -> np.ndarray:
+    """One CEM iteration's candidates, (n_samples, mean.size): N(mean, std), the first K entries
+    (the profile, V) rounded to 0.01 V within +-``bound``, the rest (landing gains) >= 0 to 1e-4;
+    the first candidate is ``best_x`` when given (elitism), else with ``keep_start`` ``mean``
+    itself (rounded and bounded the same way)."""
+    X = mean + std * rng.standard_normal((n_samples, mean.size))
+    X[:, :K] = np.round(np.clip(X[:, :K], -bound, bound), 2)
+    X[:, K:] = np.round(np.maximum(X[:, K:], 0.0), 4)
+    if best_x is not None:
+        X[0] = best_x  # elitism: the best so far stays in the population
+    elif keep_start:
+        X[0, :K] = np.round(np.clip(mean[:K], -bound, bound), 2)
+        X[0, K:] = np.round(np.maximum(mean[K:], 0.0), 4)
+    return X
+
+
+def perturbed(rng: np.random.Generator, X, perturb: int, K: int, bound: float, perturb_V: float,
+              perturb_gain: float, common: bool = False) -> np.ndarray:
+    """Every candidate of ``X`` (n, K + n_g) followed by ``perturb`` perturbed copies, (n (1 +
+    perturb), K + n_g): N(0, ``perturb_V``) V on every profile sample (within +-``bound``), the
+    gains scaled by U(1 -+ ``perturb_gain``). ``common``: the same ``perturb`` draws for every
+    candidate, in the same order (common random numbers); else each candidate its own."""
+    n, n_g = X.shape[0], X.shape[1] - K
+    R = 1 + perturb
+    Xp = np.repeat(X, R, axis=0)
+    if perturb:
+        sel = np.arange(Xp.shape[0]) % R != 0
+        n_d = 1 if common else n  # candidates with draws of their own
+        dv = perturb_V * rng.standard_normal((n_d * perturb, K))
+        dg = 1.0 + perturb_gain * rng.uniform(-1.0, 1.0, (n_d * perturb, n_g))
+        Xp[sel, :K] = np.clip(Xp[sel, :K] + np.tile(dv, (n // n_d, 1)), -bound, bound)
+        Xp[sel, K:] *= np.tile(dg, (n // n_d, 1))
+    return Xp
 
 
 def search_profile(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, mean, std, *,
@@ -95,23 +131,9 @@ def search_profile(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, mean, s
     rng = np.random.default_rng(seed)
     best_x, best_c, best_m, hist = None, np.inf, None, []
     for i in range(iters):
-        X = mean + std * rng.standard_normal((n_samples, mean.size))
-        X[:, :K] = np.round(np.clip(X[:, :K], -bound, bound), 2)
-        X[:, K:] = np.round(np.maximum(X[:, K:], 0.0), 4)
-        if best_x is not None:
-            X[0] = best_x  # elitism: the best so far stays in the population
-        elif keep_start:
-            X[0, :K] = np.round(np.clip(mean[:K], -bound, bound), 2)
-            X[0, K:] = np.round(np.maximum(mean[K:], 0.0), 4)
+        X = population(rng, mean, std, n_samples, K, bound, best_x, keep_start)
         R = 1 + perturb
-        Xp = np.repeat(X, R, axis=0)
-        if perturb:
-            sel = np.arange(Xp.shape[0]) % R != 0
-            n_d = 1 if common else n_samples  # candidates with draws of their own
-            dv = perturb_V * rng.standard_normal((n_d * perturb, K))
-            dg = 1.0 + perturb_gain * rng.uniform(-1.0, 1.0, (n_d * perturb, n_g))
-            Xp[sel, :K] = np.clip(Xp[sel, :K] + np.tile(dv, (n_samples // n_d, 1)), -bound, bound)
-            Xp[sel, K:] *= np.tile(dg, (n_samples // n_d, 1))
+        Xp = perturbed(rng, X, perturb, K, bound, perturb_V, perturb_gain, common)
         mp = run(jnp.asarray(Xp))
         cp = np.asarray(score(mp, v_target))
         cp = np.where(np.isfinite(cp), cp, 10.0).reshape(-1, R)
