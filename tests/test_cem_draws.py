@@ -72,3 +72,58 @@ def test_keep_start_puts_the_start_first_and_elitism_wins():
     np.testing.assert_array_equal(X[0], best)
     X = cem.population(np.random.default_rng(0), mean, std, 6, K, BOUND)
     assert not np.array_equal(X[0], [6.12, -7.0, BOUND, 10.0])
+
+
+def test_skippy_optimise_cem_writes_the_search_and_its_verify(tmp_path, monkeypatch):
+    """``skippy optimise --optimizer cem`` (run.run_optimise) around a stand-in search: what it
+    hands the search (the model's profile as the start, kept in the population; --robust 3 as 2
+    common perturbed copies per candidate; the model's hop as verify runs it), and what it writes
+    from what the search reports: history.csv a row per iteration, objective_initial the start's
+    score (the first iteration's candidate 0), design.toml with the search's profile, metrics.json
+    with the verify (``verify_robust`` with --robust: a stand-in too; the real search and verify
+    run whole 6 s hops, minutes of compile on 2 cores: the README's GPU run measures them)."""
+    import collections
+    import csv
+    import json
+
+    import skippy_jax
+    from skippy_jax.optimise import hop as OH
+    from skippy_jax.optimise import run as R
+
+    M = collections.namedtuple("M", "v_takeoff rebalanced")
+    seen = {}
+
+    def search(plant, tree, p, mean, std, *, n_samples, n_elite, iters, seed, config, log, score, v_target,
+               perturb, perturb_V, perturb_gain, common, keep_start, costs):
+        seen.update(mean=mean.copy(), n=n_samples, perturb=perturb, common=common, keep=keep_start,
+                    v=v_target, t_total=config.t_total, t_land=config.t_land, dv=perturb_V)
+        x = mean.copy()
+        for i in range(iters):
+            costs.append(np.linspace(1.0, 2.0, n_samples) / (i + 2) if i else np.linspace(1.0, 2.0, n_samples))
+            x = x + 0.01
+            log(i, float(costs[-1].min()), M(1.0, True), x)
+        return x, M(1.0, True), [float(c.min()) for c in costs]
+
+    monkeypatch.setattr(cem, "search_profile", search)
+    monkeypatch.setattr(OH, "verify_robust", lambda p, n=200, seed=0, options=None: {
+        "ok": True, "rebalance_rate": 1.0, "n": n, "profile": np.asarray(p.hop.profile).tolist()})
+    monkeypatch.setattr(OH, "verify_hop", lambda p, v_target=None, tol=0.01, target="v_takeoff": {"ok": True})
+    prep = R.prepare("models/skippy2d.toml", "hop", options={"robust": 3})
+    out = tmp_path / "cem"
+    md = R.run_optimise(prep, out, optimizer="cem", steps=3, cem_samples=8, log=lambda *a: None)
+    p0 = skippy_jax.load("models/skippy2d.toml")
+    np.testing.assert_array_equal(seen["mean"], np.asarray(p0.hop.profile))
+    assert (seen["n"], seen["perturb"], seen["common"], seen["keep"], seen["v"]) == (8, 2, True, True, 1.0)
+    assert seen["t_total"] == float(np.asarray(p0.hop.t_total)) and seen["t_land"] == float(np.asarray(p0.hop.t_land))
+    assert seen["dv"] == OH.ROBUST["dv"]
+    assert md["optimizer"] == "cem" and md["cem_samples"] == 8 and md["robust_copies"] == 3
+    assert md["objective_initial"] == 1.0 and md["objective"] == 1.0 / 4 and md["improved"] is True
+    assert md["steps"] == 3 and md["evaluations"] == 3 * 8 * 3
+    want = np.round(np.asarray(p0.hop.profile) + 0.03, 10)
+    assert md["verified"]["ok"] is True and np.allclose(md["verified"]["profile"], want)
+    pd = skippy_jax.load(out / "design.toml")
+    np.testing.assert_allclose(np.asarray(pd.hop.profile), want, atol=1e-12)
+    rows = list(csv.DictReader(open(out / "history.csv")))
+    assert [float(r["objective"]) for r in rows] == [1.0, 1.0 / 3, 1.0 / 4]  # each iteration's best
+    assert json.loads((out / "metrics.json").read_text())["optimizer"] == "cem"
+    assert (out / "convergence.png").stat().st_size > 0

@@ -351,7 +351,7 @@ def cmd_optimise(args) -> int:
     from skippy_jax.optimise import run as R
 
     for flag, v, lo, hi in (("--steps", args.steps, 1, 100000), ("--starts", args.starts, 1, 4096),
-                            ("--robust", args.robust, 0, 10000)):
+                            ("--robust", args.robust, 0, 10000), ("--cem-samples", args.cem_samples, 4, 4096)):
         if not (lo <= v <= hi):
             raise ParamError(f"{flag} = {v} is out of range: must be >= {lo} and <= {hi}")
     if args.max_torque is not None and not (0 < args.max_torque <= 50):
@@ -367,13 +367,16 @@ def cmd_optimise(args) -> int:
                "along": args.along, "max_torque": args.max_torque, "actuation": args.actuation}
     prep = R.prepare(args.model, args.objective, vary=args.vary or (), targets=args.target or (),
                      overrides=_overrides(args.set), options=options)
+    if pareto is not None and args.optimizer == "cem":
+        raise ParamError("--pareto runs its batched L-BFGS; --optimizer cem is for the hop objective alone")
+    R.check_cem(prep, args.optimizer, args.starts)
     from skippy_jax.app import progress
 
     if pareto is not None:
         R.run_pareto(prep, args.out, steps=args.steps, argv=args.argv)
         return 0
     R.run_optimise(prep, args.out, optimizer=args.optimizer, steps=args.steps, n_starts=args.starts,
-                   seed=args.seed, argv=args.argv,
+                   seed=args.seed, argv=args.argv, cem_samples=args.cem_samples,
                    progress=False if args.quiet else (progress.enabled(False) or "log"))
     return 0
 
@@ -470,7 +473,12 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--actuation", choices=("torque", "motor"), default=None, help="tracking: default torque")
     sp.add_argument("--max-torque", type=float, default=None, metavar="NM",
                     help="tracking, torque mode: the joint-torque limit, N m (default: actuator.slip_torque)")
-    sp.add_argument("--optimizer", choices=("adam", "lbfgs"), default="adam")
+    sp.add_argument("--optimizer", choices=("adam", "lbfgs", "cem"), default="adam",
+                    help="adam, lbfgs (optax, by gradient through the push); cem: the hop objective's cross-entropy "
+                         "search over whole hops (landing included; with --robust N each candidate is scored over N "
+                         "perturbed hops; --steps its iterations)")
+    sp.add_argument("--cem-samples", type=int, default=32, metavar="N",
+                    help="--optimizer cem: candidates per iteration, one vmapped call of N x max(1, --robust) hops")
     sp.add_argument("--steps", type=int, default=50, help="most optimiser steps (it stops on convergence)")
     sp.add_argument("--starts", type=int, default=1, help="starts, one vmapped call (start 0: the model's values)")
     sp.add_argument("--seed", type=int, default=0)

@@ -91,7 +91,7 @@ def search_profile(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, mean, s
                    config: HopConfig = HopConfig(), bound: float | None = None,
                    v_target: float = 1.0, log=None, score=hop_score, landing_gains: bool = False,
                    perturb: int = 0, perturb_V: float = 0.2, perturb_gain: float = 0.2,
-                   common: bool = False, keep_start: bool = False):
+                   common: bool = False, keep_start: bool = False, costs: list | None = None):
     """The cross-entropy method over push profiles scored on the whole hop (:func:`hop_score`):
     each iteration samples ``n_samples`` profiles from N(mean, std) (V, clipped to +-``bound``,
     default 98 % of the battery), runs them as one vmapped :func:`hop_rollout`, and refits mean
@@ -108,7 +108,9 @@ def search_profile(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, mean, s
     (common random numbers, drawn anew each iteration: candidates are compared on the same draws,
     so a few copies rank them). ``keep_start``: the first iteration evaluates ``mean`` itself as
     its first candidate (later ones keep the best so far there), so the result is never worse
-    than the start on the search's own score."""
+    than the start on the search's own score. ``costs``: a list that gets each iteration's cost
+    per candidate ((n_samples,) numpy; with ``keep_start`` the first iteration's [0] is the
+    start's)."""
     bound = 0.98 * float(np.asarray(p.motor.battery)) if bound is None else bound
     mean, std = np.asarray(mean, float), np.asarray(std, float)
     n_g = 2 if landing_gains else 0
@@ -138,6 +140,8 @@ def search_profile(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, mean, s
         cp = np.asarray(score(mp, v_target))
         cp = np.where(np.isfinite(cp), cp, 10.0).reshape(-1, R)
         c = cp.mean(1)
+        if costs is not None:
+            costs.append(c.copy())
         m = jax.tree_util.tree_map(lambda a: np.asarray(a)[::R], mp)
         order = np.argsort(c)
         elite = X[order[:n_elite]]

@@ -1,8 +1,8 @@
 """The generic runner of ``skippy optimise``: parse the choices, optimise with optax, verify, write.
 
     skippy optimise MODEL --objective NAME [--vary KEY[=LO:HI]]... [--target METRIC=VALUE]...
-        [--set KEY=VALUE]... [--command CMD] [--plant ideal|mjx] [--optimizer adam|lbfgs]
-        [--steps N] [--starts M] [--seed S] [--robust N] [--pareto A,B [--along KEY=LO:HI[:N]]] --out DIR
+        [--set KEY=VALUE]... [--command CMD] [--plant ideal|mjx] [--optimizer adam|lbfgs|cem]
+        [--steps N] [--cem-samples N] [--starts M] [--seed S] [--robust N] [--pareto A,B [--along KEY=LO:HI[:N]]] --out DIR
 
 What it owns (the objectives own the physics, :mod:`skippy_jax.optimise.core` the contract):
 
@@ -540,7 +540,7 @@ def optimise(problem: Problem, *, optimizer: str = "adam", steps: int = 50, n_st
     from tqdm import tqdm
 
     if optimizer not in ("adam", "lbfgs"):
-        raise ParamError(f"--optimizer {optimizer!r} is unknown: must be 'adam' or 'lbfgs'")
+        raise ParamError(f"--optimizer {optimizer!r} is unknown: must be 'adam' or 'lbfgs' ('cem': run_optimise)")
     t0 = time.perf_counter()
     lo, hi = _bounds(problem.variables)
     X0 = starts(problem.variables, n_starts, seed)
@@ -624,6 +624,91 @@ def optimise(problem: Problem, *, optimizer: str = "adam", steps: int = 50, n_st
                   metrics=best["metrics"], constraints=best["constraints"], steps=len(history),
                   evaluations=n_eval, stopped=stopped, history=history, seconds=time.perf_counter() - t0,
                   best_start=best["start"])
+
+
+# the CEM's defaults (``--optimizer cem``): candidates per iteration, the initial std of every
+# sample (V: a local search around the model's profile, as the gradient's start 0 is the model's)
+CEM_SAMPLES = 32
+CEM_STD = 0.3
+
+
+def check_cem(prep, optimizer: str, n_starts: int = 1):
+    """``--optimizer cem`` is the hop objective's whole-hop search over the profile: refused for
+    other objectives, other varied keys, a subset of the samples or ``--starts`` (ParamError, before
+    anything compiles)."""
+    if optimizer != "cem":
+        return
+    if prep.spec.name != "hop":
+        raise ParamError(f"--optimizer cem is the hop objective's search over whole hops (skippy2d); "
+                         f"--objective {prep.spec.name} takes adam or lbfgs")
+    from skippy_jax.optimise import hop as OH
+
+    key = OH.profile_key(prep.p)
+    K = np.asarray(getattr(prep.p.hop, key.split(".")[1])).size
+    heads = {core.split_key(v.key)[0] for v in prep.variables}
+    if heads - {"hop.profile", "hop.profile_main_springs"} or len(prep.variables) != K:
+        raise ParamError(f"--optimizer cem varies the whole profile ({key}, {K} samples) and nothing else; "
+                         f"--vary {', '.join(v.key for v in prep.variables)} takes adam or lbfgs")
+    if n_starts != 1:
+        raise ParamError(f"--starts {n_starts}: --optimizer cem has no starts (--cem-samples sets its population)")
+
+
+def cem_optimise(problem: Problem, prep, *, steps: int = 8, samples: int = CEM_SAMPLES, std: float = CEM_STD,
+                 robust: int = 0, seed: int = 0, progress: bool | str = False,
+                 desc: str = "skippy optimise") -> Result:
+    """The cross-entropy search over whole hops (:func:`skippy_jax.optimise.cem.search_profile`,
+    scored by :func:`~skippy_jax.optimise.cem.hop_score` at the problem's target) from the model's
+    profile: ``steps`` iterations of ``samples`` candidates, each a whole hop as ``verify`` runs it
+    (the model's landing, foot placement and braking current, 5 ms IMU latency); with ``robust`` =
+    N > 1 each candidate also runs N - 1 perturbed copies (the same copies for every candidate of
+    an iteration: profile noise N(0, ``ROBUST["dv"]``) V, landing gains x U(1 -+ ``ROBUST["gain"]``))
+    and its score is the mean. The model's profile is the first iteration's first candidate, so
+    the result is never worse than the start on this score. A :class:`Result` like
+    :func:`optimise`'s: ``objective`` the best (mean) score, ``evaluations`` the whole hops run."""
+    from tqdm import tqdm
+
+    from skippy_jax.app import skippy_run as K
+    from skippy_jax.optimise import cem
+    from skippy_jax.optimise import hop as OH
+    from skippy_jax.skippy import control as SC
+    from skippy_jax.skippy import hop as H
+
+    t0 = time.perf_counter()
+    p = prep.p
+    _, v_target = OH.hop_target(p, prep.targets)
+    bc = SC.BalanceConfig.from_params(p, imu_latency=5e-3, observer_delay=float(np.asarray(p.hop.observer_delay)))
+    cfg = H.HopConfig.from_params(p, balance=bc)
+    plant, tree = K._models(p)
+    mean = np.asarray([v.init for v in problem.variables], float)
+    history, costs = [], []
+    bar = tqdm(total=steps, desc=desc, file=sys.stderr, disable=progress is not True, unit="iter", leave=True)
+    bar.set_postfix_str("iteration 1 compiles (XLA), later ones reuse it")
+
+    def log(i, c, m, x):
+        met = {k: float(np.asarray(v)) for k, v in m._asdict().items()}
+        history.append({"step": i, "objective": float(c), "x": np.asarray(x, float).copy(), "start": 0,
+                        "metrics": met, "constraints": {}, "objectives": costs[-1].tolist(),
+                        "grad_norm": float("nan")})
+        bar.update(1)
+        bar.set_postfix_str(f"best mean score {c:.4g}")
+        if progress == "log":
+            print(f"{desc}: iteration {i + 1}/{steps} best mean score {c:.6g} ({samples} candidates x "
+                  f"{max(robust, 1)} hops) {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+
+    try:
+        x, m, _ = cem.search_profile(plant, tree.obj, p, mean, np.full(mean.shape, std), n_samples=samples,
+                                     n_elite=max(2, samples // 8), iters=steps, seed=seed, config=cfg, log=log,
+                                     score=cem.hop_score, v_target=v_target, perturb=max(robust - 1, 0),
+                                     perturb_V=OH.ROBUST["dv"], perturb_gain=OH.ROBUST["gain"], common=True,
+                                     keep_start=True, costs=costs)
+    finally:
+        bar.close()
+    best = min(history, key=lambda r: r["objective"])
+    return Result(x=np.asarray(x, float), objective=best["objective"], objective_initial=float(costs[0][0]),
+                  metrics=best["metrics"], constraints={}, steps=len(history),
+                  evaluations=int(len(history) * samples * max(robust, 1)),
+                  stopped=f"--steps {steps} iterations", history=history, seconds=time.perf_counter() - t0,
+                  best_start=0)
 
 
 def _converged(cur_f, rtol) -> bool:
@@ -823,7 +908,7 @@ def write_history(path: Path, problem: Problem, res: Result):
                         *[repr(r["metrics"].get(k, float("nan"))) for k in mkeys], r["start"], repr(r["grad_norm"])])
 
 
-def plot_convergence(path: Path, problem: Problem, res: Result, title: str):
+def plot_convergence(path: Path, problem: Problem, res: Result, title: str, cem: bool = False):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -833,10 +918,16 @@ def plot_convergence(path: Path, problem: Problem, res: Result, title: str):
     ax, bx = fig.add_subplot(121), fig.add_subplot(122)
     steps = [r["step"] for r in res.history]
     F = np.array([r["objectives"] for r in res.history])
-    for s in range(F.shape[1]):
-        ax.plot(steps, F[:, s], lw=0.8, alpha=0.6, label=f"start {s}" if F.shape[1] <= 8 else None)
-    ax.plot(steps, [r["objective"] for r in res.history], "k", lw=1.6, label="best start")
-    ax.set_xlabel("step")
+    if cem:  # a new population every iteration: its candidates as points, the best so far as the line
+        for k, row in zip(steps, F):
+            ax.plot(np.full(row.shape, k), row, ".", ms=3, alpha=0.5, color="C0",
+                    label="candidates (mean score)" if k == steps[0] else None)
+        ax.plot(steps, [r["objective"] for r in res.history], "k", lw=1.6, label="best so far")
+    else:
+        for s in range(F.shape[1]):
+            ax.plot(steps, F[:, s], lw=0.8, alpha=0.6, label=f"start {s}" if F.shape[1] <= 8 else None)
+        ax.plot(steps, [r["objective"] for r in res.history], "k", lw=1.6, label="best start")
+    ax.set_xlabel("iteration" if cem else "step")
     ax.set_ylabel(f"objective ({problem.name}" + (f", {problem.unit})" if problem.unit else ")"))
     if np.all(F[np.isfinite(F)] > 0):
         ax.set_yscale("log")
@@ -849,7 +940,7 @@ def plot_convergence(path: Path, problem: Problem, res: Result, title: str):
             bx.plot(steps, (X[:, j] - lo[j]) / (hi[j] - lo[j]), label=f"{v.key} [{lo[j]:g}, {hi[j]:g}] {v.unit}")
         else:
             bx.plot(steps, X[:, j], label=f"{v.key} ({v.unit})")
-    bx.set_xlabel("step")
+    bx.set_xlabel("iteration (the best so far)" if cem else "step")
     bx.set_ylabel("value within its bounds (0 = LO, 1 = HI)")
     bx.grid(alpha=0.3)
     bx.legend(fontsize=7)
@@ -870,14 +961,21 @@ def _move_into_place(tmp: Path, out: Path):
 
 def run_optimise(prep: Prepared, out: str | Path, *, optimizer: str = "adam", steps: int = 50, n_starts: int = 1,
                  seed: int = 0, argv: Sequence[str] | None = None, progress: bool | str = False,
-                 log=print) -> dict:
+                 log=print, cem_samples: int = CEM_SAMPLES) -> dict:
     """Build the problem, optimise, write and verify the design, write every output into ``out``
-    (through a temporary folder). Returns metrics.json's dict."""
+    (through a temporary folder). Returns metrics.json's dict. ``optimizer`` ``"cem"``: the hop
+    objective's whole-hop search (:func:`cem_optimise`, ``cem_samples`` candidates per step)."""
     spec = prep.spec
     options = {**prep.options, "seed": seed}
+    check_cem(prep, optimizer, n_starts)
     problem = spec.build(prep.p, prep.variables, prep.targets, options)
-    res = optimise(problem, optimizer=optimizer, steps=steps, n_starts=n_starts, seed=seed, progress=progress,
-                   desc=f"skippy optimise {prep.p.machine} --objective {spec.name}")
+    desc = f"skippy optimise {prep.p.machine} --objective {spec.name}"
+    if optimizer == "cem":
+        res = cem_optimise(problem, prep, steps=steps, samples=cem_samples, robust=int(options.get("robust") or 0),
+                           seed=seed, progress=progress, desc=desc)
+    else:
+        res = optimise(problem, optimizer=optimizer, steps=steps, n_starts=n_starts, seed=seed, progress=progress,
+                       desc=desc)
     improved = bool(res.objective < res.objective_initial)
     cmdline = "skippy " + " ".join(argv) if argv is not None else "(python API)"
     now = _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat()
@@ -887,7 +985,8 @@ def run_optimise(prep: Prepared, out: str | Path, *, optimizer: str = "adam", st
         f"# source model: {prep.source}\n",
         f"# objective: {spec.name}: {problem.notes}\n",
         f"# objective {res.objective_initial:.6g} -> {res.objective:.6g} after {res.steps} steps "
-        f"({optimizer}, {n_starts} start(s), {res.stopped})\n",
+        f"({optimizer}, " + (f"{cem_samples} candidates" if optimizer == "cem" else f"{n_starts} start(s)")
+        + f", {res.stopped})\n",
         f"# command line: {cmdline}\n",
         *[f"# optimised: {v.key} = {vals[v.key]!r} {v.unit} (was {v.init!r}; bounds {v.lo:g} to {v.hi:g})\n"
           for v in problem.variables],
@@ -918,6 +1017,7 @@ def run_optimise(prep: Prepared, out: str | Path, *, optimizer: str = "adam", st
         "objective_initial": res.objective_initial,
         "improved": improved, "steps": res.steps, "stopped": res.stopped, "seconds": res.seconds,
         "device": device_name(), "optimizer": optimizer, "starts": n_starts, "seed": seed,
+        **({"cem_samples": cem_samples, "robust_copies": int(options.get("robust") or 0)} if optimizer == "cem" else {}),
         "best_start": res.best_start, "evaluations": res.evaluations, "grad_mode": problem.grad_mode,
         "values": vals, "values_initial": {v.key: v.init for v in problem.variables},
         "bounds": {v.key: [v.lo, v.hi] for v in problem.variables}, "units": {v.key: v.unit for v in problem.variables},
@@ -933,7 +1033,9 @@ def run_optimise(prep: Prepared, out: str | Path, *, optimizer: str = "adam", st
         (tmp / "design.toml").write_text(text)
         write_history(tmp / "history.csv", problem, res)
         plot_convergence(tmp / "convergence.png", problem, res,
-                         f"{prep.p.machine}: {spec.name}, {optimizer}, {n_starts} start(s)")
+                         f"{prep.p.machine}: {spec.name}, {optimizer}, "
+                         + (f"{cem_samples} candidates" if optimizer == "cem" else f"{n_starts} start(s)"),
+                         cem=optimizer == "cem")
         (tmp / "metrics.json").write_text(json.dumps(_jsonable(md), indent=2))
         for name, body in problem.files.items():
             (tmp / name).write_text(body)
