@@ -235,7 +235,8 @@ def test_with_the_main_springs_balance_takeoff_and_landing(p):
       motor current below 10 A (the feed-forward held for BalanceConfig.spring_ff_start = 20 ms
       after the start: without the hold the plant's start transient drew 29.5 A, measured);
     * the take-off: the smooth metric and the lift-off velocity within 5 % of 1.0 m/s (measured
-      1.006 and 1.013 m/s), a 4-6 cm rise consistent with the lift-off velocity (v^2/2g within
+      0.9982 and 0.9935 m/s with the profile searched under noise on 2026-12-21; 1.006 and 1.013 m/s
+      with the one before), a 4-6 cm rise consistent with the lift-off velocity (v^2/2g within
       3 mm), a real flight;
     * the motor current below the driver's 30 A throughout: the flight's braking current (the
       shorted motor, at 0 V, brakes the nut the released springs drive) bounded by the driver at
@@ -244,8 +245,10 @@ def test_with_the_main_springs_balance_takeoff_and_landing(p):
       re-balanced by 6 s (the CoM within 5 mm of the toe, q10 within 5 mm of 0.048 m), loops
       closed (< 1e-4 m) throughout.
 
-    Not asserted, stated in the README: this landing is fragile. Perturbed by N(0, 0.2 V) on every
-    sample and +-20 % on the gains, 5 of 12 hops re-balanced (the rigid hop: 9 of 12)."""
+    Not asserted, stated in the README: its robustness. The profile shipped until 2026-12-21 was
+    fragile (perturbed by N(0, 0.2 V) on every sample and +-20 % on the gains, 5 of 12 hops
+    re-balanced); the one shipped since was searched on whole hops under that noise
+    (experiments.robust_cem) and re-balances 200 of optimise.hop.verify_robust's 200."""
     pm = p.set("springs.main_enabled", True)
     plant = SP.build_skippy_plant(pm)
     assert plant.main_springs

@@ -25,8 +25,8 @@ from skippy_jax.skippy import info as SI
 # the rigid-links profile: tune_profile then search_profile (skippy2d.toml [hop] recipe), V
 PROFILE = [7.93, 2.9, 8.82, 11.58, 16.23, 14.35, 14.39, 3.38, 0.17, 6.63, 14.15]
 # the main-springs profile, searched with its landing gains (seed 7), V
-PROFILE_MAIN = [6.16, -6.5, 12.32, 10.5, 14.07, 14.05, 10.02, 2.05, -0.43, 16.04, 22.19]
-HOP = dict(t_push=0.24, t_off=0.20, t_land=0.15, t_land_main_springs=0.15, yield_gain=0.2,
+PROFILE_MAIN = [5.04, -7.88, 10.72, 9.66, 15.0, 14.29, 10.55, 4.09, -1.86, 15.6, 22.81]
+HOP = dict(t_push=0.24, t_off=0.20, t_land=0.15, t_land_main_springs=0.1, yield_gain=0.2,
            yield_damping=0.02, yield_gain_main_springs=0.0631, yield_damping_main_springs=0.0185,
            t_total=6.0, q10_ref=0.048, observer_delay=0.3,  # s, (m/s)/rad, (m/s)/(rad/s), m
            # the foot placement in flight (1/s, m): rigid links from the F25 grid and the Monte Carlo (README),
@@ -53,7 +53,7 @@ def test_hop_numbers_bit_identical():
     assert shipped_section("skippy2d", "hop") == {"profile": PROFILE, "profile_main_springs": PROFILE_MAIN, **HOP}
     assert H.DEFAULT_PROFILE.tolist() == PROFILE and H.DEFAULT_PROFILE_MAIN_SPRINGS.tolist() == PROFILE_MAIN
     assert H.DEFAULT_T_PUSH == 0.24 and (H.DEFAULT_YIELD_GAIN, H.DEFAULT_YIELD_DAMPING) == (0.2, 0.02)
-    assert H.DEFAULT_YIELD_MAIN_SPRINGS == (0.0631, 0.0185, 0.15) and H.DEFAULT_FLIGHT_MAIN_SPRINGS == (0.0, 0.0)
+    assert H.DEFAULT_YIELD_MAIN_SPRINGS == (0.0631, 0.0185, 0.1) and H.DEFAULT_FLIGHT_MAIN_SPRINGS == (0.0, 0.0)
     assert SC.REFERENCE_Q10 == SI.REFERENCE_Q10 == 0.048
     c = H.HopConfig()
     assert (c.t_push, c.t_off, c.t_land, c.yield_gain, c.yield_damping, c.t_total, c.balance.observer_delay,
@@ -62,7 +62,7 @@ def test_hop_numbers_bit_identical():
     assert H.HopConfig.from_params(p) == c
     assert K.default_profile(p).tolist() == PROFILE and K.default_landing(p) == (0.2, 0.02, 0.15)
     pm = p.replace(springs=p.springs.replace(main_enabled=True))
-    assert K.default_profile(pm).tolist() == PROFILE_MAIN and K.default_landing(pm) == (0.0631, 0.0185, 0.15)
+    assert K.default_profile(pm).tolist() == PROFILE_MAIN and K.default_landing(pm) == (0.0631, 0.0185, 0.1)
 
 
 def test_load_override_reaches_hopconfig():
