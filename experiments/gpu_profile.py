@@ -35,6 +35,7 @@ VARIANTS = {
     # name: (extra XLA_FLAGS, unroll the short inner scans (<= 5 steps: the plant's substeps))
     "base": ("", False),
     "profile": ("", False),
+    "hop_profile": ("", False),  # only the hop (1 s) and its trace
     "unroll": ("", True),
     "cmdbuf": (f"--xla_gpu_enable_command_buffer={CMDBUF}", False),
     "cmdbuf_unroll": (f"--xla_gpu_enable_command_buffer={CMDBUF}", True),
@@ -181,10 +182,11 @@ def worker(name: str, out: Path, quick: bool):
         res[k] = v
         print(name, k, json.dumps(v)[:400], flush=True)
 
+    only_hop = name == "hop_profile"
     # one push, batch 1
     vz = lambda x: H.push_rollout(plant, p, x, d0, t_push, 0.0).vcom[1]  # noqa: E731
-    c, tc = _compile(vz, prof)
-    v, tr = _run(c, prof, repeats=3)
+    c, tc = _compile(vz, prof) if not only_hop else (None, 0.0)
+    v, tr = _run(c, prof, repeats=3) if not only_hop else (jnp.nan, 1.0)
     log("push", {"steps": n_push, "compile_s": tc, "run_s": tr, "us_per_step": 1e6 * tr / n_push,
                  "v": float(v)})
     if name == "profile":  # a short push (120 steps): the trace of every step of the whole one is large
@@ -202,8 +204,8 @@ def worker(name: str, out: Path, quick: bool):
         return jax.lax.scan(lambda d, _: (SP.skippy_step(plant, p, d, s * ref.voltage), None), d0, None,
                             length=n_pl)[0].qpos
 
-    c, tc = _compile(jax.vmap(plant_only), scales)
-    q, tr = _run(c, scales)
+    c, tc = _compile(jax.vmap(plant_only), scales) if not only_hop else (None, 0.0)
+    q, tr = _run(c, scales) if not only_hop else (jnp.zeros(1), 1.0)
     log("plant", {"batch": B, "steps": n_pl, "compile_s": tc, "run_s": tr, "steps_per_s": B * n_pl / tr,
                   "finite": bool(np.all(np.isfinite(np.asarray(q))))})
     if name == "profile":  # 50 steps of the same batch
@@ -218,7 +220,7 @@ def worker(name: str, out: Path, quick: bool):
         log("plant_trace", _trace(cs, (scales,), out, "plant", n_s))
 
     # the whole hop at the hop's batch (the bench's: 2 s)
-    total = 1.0 if quick or name == "profile" else 2.0  # HopConfig's shortest hop is 1 s
+    total = 1.0 if quick or name in ("profile", "hop_profile") else 2.0  # HopConfig's shortest hop is 1 s
     cfg = H.HopConfig(t_total=total)
     n_hop = int(round(cfg.t_total / cfg.balance.control_dt)) * cfg.balance.substeps
     hop = jax.vmap(lambda s: H.hop_rollout(plant, tree, p, s * prof, config=cfg, ref=ref)[1].v_takeoff)
@@ -227,7 +229,7 @@ def worker(name: str, out: Path, quick: bool):
     log("hop", {"batch": B, "t_total": total, "steps": n_hop, "compile_s": tc, "run_s": tr,
                 "steps_per_s": B * n_hop / tr, "hops_per_s": B / tr,
                 "v_takeoff_mean": float(np.nanmean(np.asarray(vt)))})
-    if name == "profile":  # the profile worker's hop is 1 s (a large trace)
+    if name in ("profile", "hop_profile"):  # the profile worker's hop is 1 s (a large trace)
         log("hop_trace", _trace(c, (scales,), out, "hop", n_hop))
     (out / f"{name}.json").write_text(json.dumps(res, indent=1))
 
