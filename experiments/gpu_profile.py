@@ -185,10 +185,11 @@ def worker(name: str, out: Path, quick: bool):
     only_hop = name == "hop_profile"
     # one push, batch 1
     vz = lambda x: H.push_rollout(plant, p, x, d0, t_push, 0.0).vcom[1]  # noqa: E731
-    c, tc = _compile(vz, prof) if not only_hop else (None, 0.0)
-    v, tr = _run(c, prof, repeats=3) if not only_hop else (jnp.nan, 1.0)
-    log("push", {"steps": n_push, "compile_s": tc, "run_s": tr, "us_per_step": 1e6 * tr / n_push,
-                 "v": float(v)})
+    if not only_hop:  # hop_profile measures the hop alone (nothing logged for the others)
+        c, tc = _compile(vz, prof)
+        v, tr = _run(c, prof, repeats=3)
+        log("push", {"steps": n_push, "compile_s": tc, "run_s": tr, "us_per_step": 1e6 * tr / n_push,
+                     "v": float(v)})
     if name == "profile":  # a short push (120 steps): the trace of every step of the whole one is large
         t_s = 0.024
         n_s = int(round(t_s / float(p.sim.dt)))
@@ -204,10 +205,11 @@ def worker(name: str, out: Path, quick: bool):
         return jax.lax.scan(lambda d, _: (SP.skippy_step(plant, p, d, s * ref.voltage), None), d0, None,
                             length=n_pl)[0].qpos
 
-    c, tc = _compile(jax.vmap(plant_only), scales) if not only_hop else (None, 0.0)
-    q, tr = _run(c, scales) if not only_hop else (jnp.zeros(1), 1.0)
-    log("plant", {"batch": B, "steps": n_pl, "compile_s": tc, "run_s": tr, "steps_per_s": B * n_pl / tr,
-                  "finite": bool(np.all(np.isfinite(np.asarray(q))))})
+    if not only_hop:
+        c, tc = _compile(jax.vmap(plant_only), scales)
+        q, tr = _run(c, scales)
+        log("plant", {"batch": B, "steps": n_pl, "compile_s": tc, "run_s": tr, "steps_per_s": B * n_pl / tr,
+                      "finite": bool(np.all(np.isfinite(np.asarray(q))))})
     if name == "profile":  # 50 steps of the same batch
         n_s = 50
 
