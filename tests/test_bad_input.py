@@ -198,6 +198,8 @@ CLI = [
                                      "--vary", "springs.ankle_F25"], ["--optimizer cem", "hop.profile", "springs.ankle_F25"]),
     ("cem with starts", ["optimise", SK, "--objective", "hop", "--optimizer", "cem", "--starts", "2"],
      ["--starts 2", "--cem-samples"]),
+    ("--cem-samples without cem", ["optimise", SK, "--objective", "hop", "--cem-samples", "16"],
+     ["--cem-samples 16", "--optimizer cem"]),
     ("out of range: --cem-samples", ["optimise", SK, "--objective", "hop", "--optimizer", "cem", "--cem-samples", "2"],
      ["--cem-samples", "2", ">= 4"]),
     ("unknown --set key", ["info", DP, "--set", "contact.raduis=0.04"], ["contact.raduis", "unknown key"]),

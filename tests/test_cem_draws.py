@@ -92,6 +92,7 @@ def test_skippy_optimise_cem_writes_the_search_and_its_verify(tmp_path, monkeypa
 
     M = collections.namedtuple("M", "v_takeoff rebalanced")
     seen = {}
+    flat = False
 
     def search(plant, tree, p, mean, std, *, n_samples, n_elite, iters, seed, config, log, score, v_target,
                perturb, perturb_V, perturb_gain, common, keep_start, costs):
@@ -99,9 +100,13 @@ def test_skippy_optimise_cem_writes_the_search_and_its_verify(tmp_path, monkeypa
                     v=v_target, t_total=config.t_total, t_land=config.t_land, dv=perturb_V)
         x = mean.copy()
         for i in range(iters):
-            costs.append(np.linspace(1.0, 2.0, n_samples) / (i + 2) if i else np.linspace(1.0, 2.0, n_samples))
+            if flat:  # no progress after the first iteration
+                costs.append(np.linspace(0.5, 2.0, n_samples) if i else np.linspace(1.0, 2.0, n_samples))
+            else:
+                costs.append(np.linspace(1.0, 2.0, n_samples) / (i + 2) if i else np.linspace(1.0, 2.0, n_samples))
             x = x + 0.01
-            log(i, float(costs[-1].min()), M(1.0, True), x)
+            if log(i, float(costs[-1].min()), M(1.0, True), x) is True:
+                break
         return x, M(1.0, True), [float(c.min()) for c in costs]
 
     monkeypatch.setattr(cem, "search_profile", search)
@@ -127,3 +132,9 @@ def test_skippy_optimise_cem_writes_the_search_and_its_verify(tmp_path, monkeypa
     assert [float(r["objective"]) for r in rows] == [1.0, 1.0 / 3, 1.0 / 4]  # each iteration's best
     assert json.loads((out / "metrics.json").read_text())["optimizer"] == "cem"
     assert (out / "convergence.png").stat().st_size > 0
+    assert md["stopped"] == "--steps 3 iterations"
+    # a search that stops improving: stopped after CEM_PATIENCE iterations without progress
+    flat = True
+    md = R.run_optimise(prep, tmp_path / "flat", optimizer="cem", steps=20, cem_samples=8, log=lambda *a: None)
+    assert md["steps"] == 2 + R.CEM_PATIENCE and md["stopped"].startswith("converged")
+    assert md["objective"] == 0.5 and md["objective_initial"] == 1.0

@@ -350,6 +350,13 @@ def cmd_optimise(args) -> int:
     jax.config.update("jax_enable_x64", True)  # the application's choice: gradients through long rollouts
     from skippy_jax.optimise import run as R
 
+    cem = args.optimizer == "cem"
+    if args.cem_samples is not None and not cem:
+        raise ParamError(f"--cem-samples {args.cem_samples}: only with --optimizer cem (its candidates per iteration)")
+    if args.steps is None:
+        args.steps = R.CEM_STEPS if cem else 50
+    if args.cem_samples is None:
+        args.cem_samples = R.CEM_SAMPLES
     for flag, v, lo, hi in (("--steps", args.steps, 1, 100000), ("--starts", args.starts, 1, 4096),
                             ("--robust", args.robust, 0, 10000), ("--cem-samples", args.cem_samples, 4, 4096)):
         if not (lo <= v <= hi):
@@ -474,12 +481,14 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--max-torque", type=float, default=None, metavar="NM",
                     help="tracking, torque mode: the joint-torque limit, N m (default: actuator.slip_torque)")
     sp.add_argument("--optimizer", choices=("adam", "lbfgs", "cem"), default="adam",
-                    help="adam, lbfgs (optax, by gradient through the push); cem: the hop objective's cross-entropy "
-                         "search over whole hops (landing included; with --robust N each candidate is scored over N "
-                         "perturbed hops; --steps its iterations)")
-    sp.add_argument("--cem-samples", type=int, default=32, metavar="N",
-                    help="--optimizer cem: candidates per iteration, one vmapped call of N x max(1, --robust) hops")
-    sp.add_argument("--steps", type=int, default=50, help="most optimiser steps (it stops on convergence)")
+                    help="adam, lbfgs: optax, by gradient; cem: the hop objective's cross-entropy search over whole "
+                         "hops (landing included; with --robust N each candidate is scored over N perturbed hops; "
+                         "--steps its iterations)")
+    sp.add_argument("--cem-samples", type=int, default=None, metavar="N",
+                    help="--optimizer cem: candidates per iteration, one vmapped call of N x max(1, --robust) hops "
+                         "(default 32)")
+    sp.add_argument("--steps", type=int, default=None,
+                    help="most optimiser steps, or CEM iterations (it stops on convergence; default 50, cem 8)")
     sp.add_argument("--starts", type=int, default=1, help="starts, one vmapped call (start 0: the model's values)")
     sp.add_argument("--seed", type=int, default=0)
     sp.add_argument("--robust", type=int, default=0, metavar="N", help="average over N perturbed copies")

@@ -96,7 +96,7 @@ def search_profile(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, mean, s
     each iteration samples ``n_samples`` profiles from N(mean, std) (V, clipped to +-``bound``,
     default 98 % of the battery), runs them as one vmapped :func:`hop_rollout`, and refits mean
     and std to the ``n_elite`` best. ``mean`` and ``std`` (K,) V; ``log(i, best_cost, metrics, best_x)``
-    is called after each iteration; ``score(metrics, v_target)`` the cost (:func:`hop_score`,
+    is called after each iteration (returning True stops the search there); ``score(metrics, v_target)`` the cost (:func:`hop_score`,
     :func:`landing_score`). ``landing_gains``: the last two entries of ``mean`` and ``std`` are
     the landing phase's ``yield_gain`` ((m/s)/rad) and ``yield_damping`` ((m/s)/(rad/s)), searched
     with the profile (clipped at >= 0; ``config.landing`` must not be "none"). Returns (best
@@ -150,6 +150,6 @@ def search_profile(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, mean, s
             best_c, best_x = float(c[order[0]]), X[order[0]].copy()
             best_m = jax.tree_util.tree_map(lambda a: np.asarray(a)[order[0]], m)
         hist.append(best_c)
-        if log is not None:
-            log(i, best_c, best_m, best_x)
+        if log is not None and log(i, best_c, best_m, best_x) is True:
+            break  # the caller's stop (e.g. converged)
     return best_x, best_m, hist

@@ -630,6 +630,10 @@ def optimise(problem: Problem, *, optimizer: str = "adam", steps: int = 50, n_st
 # sample (V: a local search around the model's profile, as the gradient's start 0 is the model's)
 CEM_SAMPLES = 32
 CEM_STD = 0.3
+CEM_STEPS = 8  # the default --steps with --optimizer cem (each iteration: samples x copies whole hops)
+# it stops when the best score has improved by less than CEM_RTOL (relative) over CEM_PATIENCE iterations
+CEM_PATIENCE = 3
+CEM_RTOL = 1e-3
 
 
 def check_cem(prep, optimizer: str, n_starts: int = 1):
@@ -662,7 +666,8 @@ def cem_optimise(problem: Problem, prep, *, steps: int = 8, samples: int = CEM_S
     (the model's landing, foot placement and braking current, 5 ms IMU latency); with ``robust`` =
     N > 1 each candidate also runs N - 1 perturbed copies (the same copies for every candidate of
     an iteration: profile noise N(0, ``ROBUST["dv"]``) V, landing gains x U(1 -+ ``ROBUST["gain"]``))
-    and its score is the mean. The model's profile is the first iteration's first candidate, so
+    and its score is the mean. It stops early when the best score has improved by less than
+    ``CEM_RTOL`` (relative) over ``CEM_PATIENCE`` iterations. The model's profile is the first iteration's first candidate, so
     the result is never worse than the start on this score. A :class:`Result` like
     :func:`optimise`'s: ``objective`` the best (mean) score, ``evaluations`` the whole hops run."""
     from tqdm import tqdm
@@ -681,10 +686,12 @@ def cem_optimise(problem: Problem, prep, *, steps: int = 8, samples: int = CEM_S
     plant, tree = K._models(p)
     mean = np.asarray([v.init for v in problem.variables], float)
     history, costs = [], []
+    stopped = f"--steps {steps} iterations"
     bar = tqdm(total=steps, desc=desc, file=sys.stderr, disable=progress is not True, unit="iter", leave=True)
     bar.set_postfix_str("iteration 1 compiles (XLA), later ones reuse it")
 
     def log(i, c, m, x):
+        nonlocal stopped
         met = {k: float(np.asarray(v)) for k, v in m._asdict().items()}
         history.append({"step": i, "objective": float(c), "x": np.asarray(x, float).copy(), "start": 0,
                         "metrics": met, "constraints": {}, "objectives": costs[-1].tolist(),
@@ -694,6 +701,12 @@ def cem_optimise(problem: Problem, prep, *, steps: int = 8, samples: int = CEM_S
         if progress == "log":
             print(f"{desc}: iteration {i + 1}/{steps} best mean score {c:.6g} ({samples} candidates x "
                   f"{max(robust, 1)} hops) {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+        best = [r["objective"] for r in history]
+        if len(best) > CEM_PATIENCE and best[-1] >= best[-1 - CEM_PATIENCE] * (1.0 - CEM_RTOL):
+            stopped = (f"converged: the best score improved by less than {CEM_RTOL:g} (relative) over "
+                       f"{CEM_PATIENCE} iterations")
+            return True
+        return None
 
     try:
         x, m, _ = cem.search_profile(plant, tree.obj, p, mean, np.full(mean.shape, std), n_samples=samples,
@@ -707,7 +720,7 @@ def cem_optimise(problem: Problem, prep, *, steps: int = 8, samples: int = CEM_S
     return Result(x=np.asarray(x, float), objective=best["objective"], objective_initial=float(costs[0][0]),
                   metrics=best["metrics"], constraints={}, steps=len(history),
                   evaluations=int(len(history) * samples * max(robust, 1)),
-                  stopped=f"--steps {steps} iterations", history=history, seconds=time.perf_counter() - t0,
+                  stopped=stopped, history=history, seconds=time.perf_counter() - t0,
                   best_start=0)
 
 
