@@ -941,7 +941,8 @@ def plot_convergence(path: Path, problem: Problem, res: Result, title: str, cem:
             ax.plot(steps, F[:, s], lw=0.8, alpha=0.6, label=f"start {s}" if F.shape[1] <= 8 else None)
         ax.plot(steps, [r["objective"] for r in res.history], "k", lw=1.6, label="best start")
     ax.set_xlabel("iteration" if cem else "step")
-    ax.set_ylabel(f"objective ({problem.name}" + (f", {problem.unit})" if problem.unit else ")"))
+    ax.set_ylabel("hop_score (whole hops; the mean over the copies)" if cem else
+                  f"objective ({problem.name}" + (f", {problem.unit})" if problem.unit else ")"))
     if np.all(F[np.isfinite(F)] > 0):
         ax.set_yscale("log")
     ax.grid(alpha=0.3)
