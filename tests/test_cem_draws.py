@@ -126,6 +126,9 @@ def test_skippy_optimise_cem_writes_the_search_and_its_verify(tmp_path, monkeypa
     assert md["steps"] == 3 and md["evaluations"] == 3 * 8 * 3
     want = np.round(np.asarray(p0.hop.profile) + 0.03, 10)
     assert md["verified"]["ok"] is True and np.allclose(md["verified"]["profile"], want)
+    head = (out / "design.toml").read_text().splitlines()[:4]
+    assert "cem over whole hops: hop_score at v_takeoff 1 m/s" in head[2] and "the mean over 3 hops" in head[2]
+    assert "(cem, 8 candidates, --steps 3 iterations)" in head[3]
     pd = skippy_jax.load(out / "design.toml")
     np.testing.assert_allclose(np.asarray(pd.hop.profile), want, atol=1e-12)
     rows = list(csv.DictReader(open(out / "history.csv")))

@@ -990,6 +990,17 @@ def run_optimise(prep: Prepared, out: str | Path, *, optimizer: str = "adam", st
     else:
         res = optimise(problem, optimizer=optimizer, steps=steps, n_starts=n_starts, seed=seed, progress=progress,
                        desc=desc)
+    if optimizer == "cem":  # the search's own score, not the push's objective
+        from skippy_jax.optimise import hop as OH
+
+        metric, v = OH.hop_target(prep.p, prep.targets)
+        n_rob = int(options.get("robust") or 0)
+        problem = dataclasses.replace(problem, notes=(
+            f"cem over whole hops: hop_score at {metric} {v:g} m/s (the take-off's miss, not re-balanced, a fall, "
+            f"the final CoM offset, the bounce)" + (f"; the mean over {n_rob} hops per candidate, the nominal and "
+                                                    f"{n_rob - 1} with N(0, {OH.ROBUST['dv']:g} V) on every sample and "
+                                                    f"the landing gains x U(1 -+ {OH.ROBUST['gain']:g})"
+                                                    if n_rob > 1 else "")))
     improved = bool(res.objective < res.objective_initial)
     cmdline = "skippy " + " ".join(argv) if argv is not None else "(python API)"
     now = _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat()
