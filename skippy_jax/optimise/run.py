@@ -2,7 +2,8 @@
 
     skippy optimise MODEL --objective NAME [--vary KEY[=LO:HI]]... [--target METRIC=VALUE]...
         [--set KEY=VALUE]... [--command CMD] [--plant ideal|mjx] [--optimizer adam|lbfgs|cem]
-        [--steps N] [--cem-samples N] [--starts M] [--seed S] [--robust N] [--pareto A,B [--along KEY=LO:HI[:N]]] --out DIR
+        [--steps N] [--cem-samples N] [--starts M] [--seed S] [--robust N]
+        [--pareto A,B [--along KEY=LO:HI[:N]]] --out DIR
 
 What it owns (the objectives own the physics, :mod:`skippy_jax.optimise.core` the contract):
 
@@ -667,8 +668,8 @@ def cem_optimise(problem: Problem, prep, *, steps: int = 8, samples: int = CEM_S
     N > 1 each candidate also runs N - 1 perturbed copies (the same copies for every candidate of
     an iteration: profile noise N(0, ``ROBUST["dv"]``) V, landing gains x U(1 -+ ``ROBUST["gain"]``))
     and its score is the mean. It stops early when the best score has improved by less than
-    ``CEM_RTOL`` (relative) over ``CEM_PATIENCE`` iterations. The model's profile is the first iteration's first candidate, so
-    the result is never worse than the start on this score. A :class:`Result` like
+    ``CEM_RTOL`` (relative) over ``CEM_PATIENCE`` iterations. The model's profile is the first
+    iteration's first candidate, so the result is never worse than the start on this score. A :class:`Result` like
     :func:`optimise`'s: ``objective`` the best (mean) score, ``evaluations`` the whole hops run."""
     from tqdm import tqdm
 
