@@ -141,3 +141,26 @@ def test_skippy_optimise_cem_writes_the_search_and_its_verify(tmp_path, monkeypa
     md = R.run_optimise(prep, tmp_path / "flat", optimizer="cem", steps=20, cem_samples=8, log=lambda *a: None)
     assert md["steps"] == 2 + R.CEM_PATIENCE and md["stopped"].startswith("converged")
     assert md["objective"] == 0.5 and md["objective_initial"] == 1.0
+
+
+def test_target_score_moves_the_velocity_term_onto_the_target():
+    """cem.target_score(target) against hop_score by hand: the same penalties, the two velocity
+    distances replaced by twice the target metric's (no lift-off: vz 0, as hop_score counts it)."""
+    import collections
+
+    import jax.numpy as jnp
+    import pytest
+
+    F = collections.namedtuple("F", "vz_liftoff v_takeoff rebalanced fell final_cx max_toe_after_landing")
+    m = F(jnp.array([1.4166, jnp.nan]), jnp.array([1.3823, 1.2]), jnp.array([True, False]), jnp.array([False, True]),
+          jnp.array([1e-3, jnp.nan]), jnp.array([-3e-5, 2e-3]))
+    base = np.asarray(cem.hop_score(m, 1.4))
+    vlo = np.array([1.4166, 0.0])
+    vto = np.array([1.3823, 1.2])
+    miss = np.abs(vlo - 1.4) + np.abs(vto - 1.4)
+    np.testing.assert_allclose(np.asarray(cem.target_score("v_liftoff")(m, 1.4)),
+                               base - miss + 2 * np.abs(vlo - 1.4), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(cem.target_score("v_takeoff")(m, 1.4)),
+                               base - miss + 2 * np.abs(vto - 1.4), rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match="v_apex"):
+        cem.target_score("v_apex")

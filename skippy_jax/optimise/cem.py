@@ -17,7 +17,7 @@ from skippy_jax.skippy import plant as SP
 from skippy_jax.skippy.hop import HopConfig, HopMetrics, hop_rollout
 from skippy_jax._compat import mjx
 
-__all__ = ["hop_score", "landing_score", "perturbed", "population", "search_profile"]
+__all__ = ["hop_score", "landing_score", "perturbed", "population", "search_profile", "target_score"]
 
 
 def _velocity_miss(m: HopMetrics, v_target):
@@ -39,6 +39,23 @@ def hop_score(m: HopMetrics, v_target: float = 1.0):
     bounce = jnp.where(jnp.isfinite(m.max_toe_after_landing), m.max_toe_after_landing, 1.0)
     return (miss + 1.0 * ~m.rebalanced + 1.0 * m.fell + 2.0 * ~jnp.isfinite(m.vz_liftoff)
             + 10.0 * jnp.minimum(cx, 0.1) + jnp.clip(bounce / 5e-3, 0.0, 1.0))
+
+
+def target_score(target: str = "v_takeoff"):
+    """:func:`hop_score` with its velocity term on the one metric a target names (``"v_takeoff"``:
+    the CoM's vz at the push's end; ``"v_liftoff"``: at the lift-off event), twice its distance from
+    ``v_target`` (so that the term weighs as the two distances of :func:`hop_score` do): the score
+    of ``skippy optimise --optimizer cem``, whose verify judges that metric alone. A no-lift-off hop
+    counts vz 0, as in :func:`hop_score`."""
+    if target not in ("v_takeoff", "v_liftoff"):
+        raise ValueError(f"target_score: target {target!r} must be 'v_takeoff' or 'v_liftoff'")
+
+    def score(m: HopMetrics, v_target: float = 1.0):
+        v = m.vz_liftoff if target == "v_liftoff" else m.v_takeoff
+        v = jnp.where(jnp.isfinite(v), v, 0.0)
+        return hop_score(m, v_target) - _velocity_miss(m, v_target) + 2.0 * jnp.abs(v - v_target)
+
+    return score
 
 
 def landing_score(m: HopMetrics, v_target: float = 1.0):

@@ -662,7 +662,8 @@ def cem_optimise(problem: Problem, prep, *, steps: int = 8, samples: int = CEM_S
                  robust: int = 0, seed: int = 0, progress: bool | str = False,
                  desc: str = "skippy optimise") -> Result:
     """The cross-entropy search over whole hops (:func:`skippy_jax.optimise.cem.search_profile`,
-    scored by :func:`~skippy_jax.optimise.cem.hop_score` at the problem's target) from the model's
+    scored by :func:`~skippy_jax.optimise.cem.target_score`: ``hop_score`` with its velocity term on
+    the target's metric, ``v_takeoff`` or ``v_liftoff``, the one the verify judges) from the model's
     profile: ``steps`` iterations of ``samples`` candidates, each a whole hop as ``verify`` runs it
     (the model's landing, foot placement and braking current, 5 ms IMU latency); with ``robust`` =
     N > 1 each candidate also runs N - 1 perturbed copies (the same copies for every candidate of
@@ -681,7 +682,7 @@ def cem_optimise(problem: Problem, prep, *, steps: int = 8, samples: int = CEM_S
 
     t0 = time.perf_counter()
     p = prep.p
-    _, v_target = OH.hop_target(p, prep.targets)
+    target, v_target = OH.hop_target(p, prep.targets)
     bc = SC.BalanceConfig.from_params(p, imu_latency=5e-3, observer_delay=float(np.asarray(p.hop.observer_delay)))
     cfg = H.HopConfig.from_params(p, balance=bc)
     plant, tree = K._models(p)
@@ -712,7 +713,8 @@ def cem_optimise(problem: Problem, prep, *, steps: int = 8, samples: int = CEM_S
     try:
         x, m, _ = cem.search_profile(plant, tree.obj, p, mean, np.full(mean.shape, std), n_samples=samples,
                                      n_elite=max(2, samples // 8), iters=steps, seed=seed, config=cfg, log=log,
-                                     score=cem.hop_score, v_target=v_target, perturb=max(robust - 1, 0),
+                                     score=cem.target_score(target), v_target=v_target,
+                                     perturb=max(robust - 1, 0),
                                      perturb_V=OH.ROBUST["dv"], perturb_gain=OH.ROBUST["gain"], common=True,
                                      keep_start=True, costs=costs)
     finally:
@@ -997,7 +999,7 @@ def run_optimise(prep: Prepared, out: str | Path, *, optimizer: str = "adam", st
         metric, v = OH.hop_target(prep.p, prep.targets)
         n_rob = int(options.get("robust") or 0)
         problem = dataclasses.replace(problem, notes=(
-            f"cem over whole hops: hop_score at {metric} {v:g} m/s (the take-off's miss, not re-balanced, a fall, "
+            f"cem over whole hops: hop_score at {metric} {v:g} m/s (the {metric} miss, not re-balanced, a fall, "
             f"the final CoM offset, the bounce)" + (f"; the mean over {n_rob} hops per candidate, the nominal and "
                                                     f"{n_rob - 1} with N(0, {OH.ROBUST['dv']:g} V) on every sample and "
                                                     f"the landing gains x U(1 -+ {OH.ROBUST['gain']:g})"
