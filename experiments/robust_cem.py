@@ -12,7 +12,11 @@ it is static, one compile per value).
     python3 -m experiments.robust_cem OUT.json [--rigid] [--start V,V,...] [--t-land 0.1]
         [--samples 32] [--copies 32] [--elite 6] [--iters 6] [--std 0.25] [--seed 3] [--gains]
 
-Meant for the GPU (each iteration is one vmapped call of samples x copies 6 s hops).
+Meant for the GPU (each iteration is one vmapped call of samples x copies 6 s hops). The product's
+path to the same search is ``skippy optimise skippy2d --objective hop --optimizer cem --robust N``
+(``optimise.run.cem_optimise``: the target's own metric in the score, std 0.3 V); this script is the
+recorded provenance of the shipped main-springs profile (``hop_score``, std 0.25 V) and adds the
+window table of its ``verify_robust``.
 """
 from __future__ import annotations
 

@@ -374,9 +374,8 @@ def cmd_optimise(args) -> int:
                "along": args.along, "max_torque": args.max_torque, "actuation": args.actuation}
     prep = R.prepare(args.model, args.objective, vary=args.vary or (), targets=args.target or (),
                      overrides=_overrides(args.set), options=options)
-    if pareto is not None and args.optimizer == "cem":
+    if pareto is not None and cem:
         raise ParamError("--pareto runs its batched L-BFGS; --optimizer cem is for the hop objective alone")
-    R.check_cem(prep, args.optimizer, args.starts)
     from skippy_jax.app import progress
 
     if pareto is not None:

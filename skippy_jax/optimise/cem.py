@@ -112,9 +112,10 @@ def search_profile(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, mean, s
     """The cross-entropy method over push profiles scored on the whole hop (:func:`hop_score`):
     each iteration samples ``n_samples`` profiles from N(mean, std) (V, clipped to +-``bound``,
     default 98 % of the battery), runs them as one vmapped :func:`hop_rollout`, and refits mean
-    and std to the ``n_elite`` best. ``mean`` and ``std`` (K,) V; ``log(i, best_cost, metrics, best_x)``
-    is called after each iteration (returning True stops the search there); ``score(metrics, v_target)`` the cost (:func:`hop_score`,
-    :func:`landing_score`). ``landing_gains``: the last two entries of ``mean`` and ``std`` are
+    and std to the ``n_elite`` best. ``mean`` and ``std`` (K,) V; ``log(i, best_cost, metrics,
+    best_x)`` is called after each iteration (returning True stops the search there);
+    ``score(metrics, v_target)`` the cost (:func:`hop_score`, :func:`landing_score`,
+    :func:`target_score`). ``landing_gains``: the last two entries of ``mean`` and ``std`` are
     the landing phase's ``yield_gain`` ((m/s)/rad) and ``yield_damping`` ((m/s)/(rad/s)), searched
     with the profile (clipped at >= 0; ``config.landing`` must not be "none"). Returns (best
     vector, profile samples rounded to 0.01 V, its HopMetrics, the best cost per iteration).

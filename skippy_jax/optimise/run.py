@@ -658,7 +658,7 @@ def check_cem(prep, optimizer: str, n_starts: int = 1):
         raise ParamError(f"--starts {n_starts}: --optimizer cem has no starts (--cem-samples sets its population)")
 
 
-def cem_optimise(problem: Problem, prep, *, steps: int = 8, samples: int = CEM_SAMPLES, std: float = CEM_STD,
+def cem_optimise(problem: Problem, prep, *, steps: int = CEM_STEPS, samples: int = CEM_SAMPLES, std: float = CEM_STD,
                  robust: int = 0, seed: int = 0, progress: bool | str = False,
                  desc: str = "skippy optimise") -> Result:
     """The cross-entropy search over whole hops (:func:`skippy_jax.optimise.cem.search_profile`,
