@@ -43,6 +43,11 @@ VARIANTS = {
     # float32 (README "Float32 Skippy": the hop's events and metrics hold in float32 on the CPU)
     "f32": ("", False),
     "f32_cmdbuf": (f"--xla_gpu_enable_command_buffer={CMDBUF}", False),
+    # the plant's step in closed planar form (build_skippy_plant(p, step="planar"))
+    "planar": ("", False),
+    "planar_profile": ("", False),
+    "planar_f32": ("", False),
+    "planar_cmdbuf": (f"--xla_gpu_enable_command_buffer={CMDBUF}", False),
 }
 
 
@@ -155,7 +160,8 @@ def worker(name: str, out: Path, quick: bool):
     import jax.numpy as jnp
     import numpy as np
 
-    f32 = name.startswith("f32")
+    f32 = "f32" in name
+    step = "planar" if name.startswith("planar") else "mjx"
     jax.config.update("jax_enable_x64", not f32)
     if VARIANTS[name][1]:
         _unroll_inner_scans()
@@ -166,10 +172,10 @@ def worker(name: str, out: Path, quick: bool):
 
     res = {"variant": name, "xla_flags": os.environ.get("XLA_FLAGS", ""), "unroll": VARIANTS[name][1],
            "device": str(jax.devices()[0].device_kind), "jax": jax.__version__,
-           "dtype": "float32" if f32 else "float64"}
+           "dtype": "float32" if f32 else "float64", "step": step}
     p = sj.load("models/skippy2d.toml")
     p = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32 if f32 else jnp.float64), p)
-    plant = SP.build_skippy_plant(p)
+    plant = SP.build_skippy_plant(p, step=step)
     tree = SC.build_controller_tree(p)
     ref = SC.reference_state(plant, p, SC.REFERENCE_Q10)
     prof = jnp.asarray(H.DEFAULT_PROFILE)
@@ -190,7 +196,7 @@ def worker(name: str, out: Path, quick: bool):
         v, tr = _run(c, prof, repeats=3)
         log("push", {"steps": n_push, "compile_s": tc, "run_s": tr, "us_per_step": 1e6 * tr / n_push,
                      "v": float(v)})
-    if name == "profile":  # a short push (120 steps): the trace of every step of the whole one is large
+    if name in ("profile", "planar_profile"):  # a short push (120 steps): the trace of every step of the whole one is large
         t_s = 0.024
         n_s = int(round(t_s / float(p.sim.dt)))
         cs, _ = _compile(lambda x: H.push_rollout(plant, p, x, d0, t_s, 0.0).vcom[1], prof)
@@ -210,7 +216,7 @@ def worker(name: str, out: Path, quick: bool):
         q, tr = _run(c, scales)
         log("plant", {"batch": B, "steps": n_pl, "compile_s": tc, "run_s": tr, "steps_per_s": B * n_pl / tr,
                       "finite": bool(np.all(np.isfinite(np.asarray(q))))})
-    if name == "profile":  # 50 steps of the same batch
+    if name in ("profile", "planar_profile"):  # 50 steps of the same batch
         n_s = 50
 
         def plant_short(s):
@@ -222,7 +228,7 @@ def worker(name: str, out: Path, quick: bool):
         log("plant_trace", _trace(cs, (scales,), out, "plant", n_s))
 
     # the whole hop at the hop's batch (the bench's: 2 s)
-    total = 1.0 if quick or name in ("profile", "hop_profile") else 2.0  # HopConfig's shortest hop is 1 s
+    total = 1.0 if quick or name in ("profile", "hop_profile", "planar_profile") else 2.0  # HopConfig's shortest hop is 1 s
     cfg = H.HopConfig(t_total=total)
     n_hop = int(round(cfg.t_total / cfg.balance.control_dt)) * cfg.balance.substeps
     hop = jax.vmap(lambda s: H.hop_rollout(plant, tree, p, s * prof, config=cfg, ref=ref)[1].v_takeoff)
@@ -231,7 +237,7 @@ def worker(name: str, out: Path, quick: bool):
     log("hop", {"batch": B, "t_total": total, "steps": n_hop, "compile_s": tc, "run_s": tr,
                 "steps_per_s": B * n_hop / tr, "hops_per_s": B / tr,
                 "v_takeoff_mean": float(np.nanmean(np.asarray(vt)))})
-    if name in ("profile", "hop_profile"):  # the profile worker's hop is 1 s (a large trace)
+    if name in ("profile", "hop_profile", "planar_profile"):  # the profile worker's hop is 1 s (a large trace)
         log("hop_trace", _trace(c, (scales,), out, "hop", n_hop))
     (out / f"{name}.json").write_text(json.dumps(res, indent=1))
 

@@ -382,6 +382,85 @@ def test_main_springs_plant_loads_and_steps():
     assert abs(float(dT.qpos[plant.qpos["qs"]]) - qs0) < 2e-4
     print(f"main springs: static compression qs = {qs0 * 1e3:.3f} mm, "
           f"max loop residual over 0.1 s {float(np.max(res)):.2e} m")
+    # the planar step (skippy.planar) on the main-springs plant: 0.28 s at 24 V (the push rod
+    # slides, the springs compress, the robot leaves the ground at ~0.23 s) equals the MJX step to
+    # 1e-9 m and 1e-6 m/s (the same algorithm in another operation order; measured ~1e-14 m)
+    planar = _rollout(SP.build_skippy_plant(p, step="planar"))
+    dm, rm, qm = _rollout(plant)(p, d0, 24.0, 1400)
+    dp_, rp, qp_ = planar(p, d0, 24.0, 1400)
+    assert float(dm.qpos[plant.qpos["z"]]) > float(d0.qpos[plant.qpos["z"]]) + 0.02  # in flight
+    np.testing.assert_allclose(np.asarray(dp_.qpos), np.asarray(dm.qpos), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(np.asarray(dp_.qvel), np.asarray(dm.qvel), rtol=0, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(rp), np.asarray(rm), rtol=0, atol=1e-9)
+    print(f"main springs, planar against MJX after 1400 steps at 24 V: "
+          f"{np.max(np.abs(np.asarray(dp_.qpos - dm.qpos))):.1e} m, {np.max(np.abs(np.asarray(dp_.qvel - dm.qvel))):.1e} m/s")
+
+
+# --------------------------------------------------------------------------------------------
+# The planar step (build_skippy_plant(p, step="planar")): the same model in closed planar form
+# --------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def planar_rollout(p):
+    return _rollout(SP.build_skippy_plant(p, step="planar"))
+
+
+def test_planar_step_equals_the_mjx_step_through_a_hop(plant, p, d_hold, rollout, planar_rollout):
+    """skippy.planar's step against skippy_step (mjx.step) on the same plant, through a crude
+    open-loop hop: 24 V for 0.12 s (the nut runs out, the toe leaves the ground at ~0.22 s: the
+    contact rows switch off), then 0 V (the shorted motor) for 0.52 s (the flight, the touchdown's
+    impact at ~0.59 s, the landing: contact rows on again); and, apart, 24 V for 0.28 s from the
+    start (the 4-bar slams into its stretch stop: the q7 limit row). Both compute MJX's algorithm
+    (the same constraint rows, warm start, Newton iteration and line search) in float64 with
+    different kinematics code (3-D quaternion chains and MJX's Jacobians against planar closed
+    form and forward-mode derivatives), so they agree to round-off, amplified by the impacts:
+    tolerance 1e-9 m in qpos, 1e-6 m/s in qvel (measured ~1e-14 m and ~1e-11 m/s). The loop
+    residuals, the largest qpos seen and the motor force agree as well."""
+    z = plant.qpos["z"]
+    r = float(SP._design(p).r)
+    runs = []
+    for roll in (rollout, planar_rollout):
+        a = roll(p, d_hold, 24.0, 600)
+        b = roll(p, a[0], 0.0, 2600)
+        c = roll(p, d_hold, 24.0, 1400)
+        runs.append((a, b, c))
+    (am, bm, cm), _ = runs
+    assert float(bm[2][z]) > r + 0.05 and float(bm[0].qpos[z]) < r + 1e-3  # flew, and landed
+    q7_stop = float(np.pi / 2 - p.kine.bar4_Bmin)
+    assert float(cm[2][plant.qpos["q7"]]) > q7_stop - 1e-3  # on the stretch stop
+    for (dm, rm, qm), (dp_, rp, qp_) in zip(*runs):
+        np.testing.assert_allclose(np.asarray(dp_.qpos), np.asarray(dm.qpos), rtol=0, atol=1e-9)
+        np.testing.assert_allclose(np.asarray(dp_.qvel), np.asarray(dm.qvel), rtol=0, atol=1e-6)
+        np.testing.assert_allclose(np.asarray(qp_), np.asarray(qm), rtol=0, atol=1e-9)
+        np.testing.assert_allclose(np.asarray(rp), np.asarray(rm), rtol=0, atol=1e-9)
+        np.testing.assert_allclose(np.asarray(dp_.actuator_force), np.asarray(dm.actuator_force), rtol=1e-6, atol=1e-6)
+        print(f"planar against MJX: {np.max(np.abs(np.asarray(dp_.qpos - dm.qpos))):.1e} m, "
+              f"{np.max(np.abs(np.asarray(dp_.qvel - dm.qvel))):.1e} m/s")
+
+
+def test_planar_step_equals_one_mujoco_c_step(plant, p, d_hold, planar_rollout):
+    """One planar step from a moving state (20 steps at 8 V from rest) against one MuJoCo C step
+    with the spring forces computed by MuJoCo C (mj_jacSite): 1e-6 in qpos and qvel, as the MJX
+    step's test above (measured ~1e-12), an independent check of the planar kinematics, Jacobians
+    and velocity-product terms. Bad ``step`` / integrator combinations are refused by name."""
+    mj = plant.mj
+    d0, _, _ = planar_rollout(p, d_hold, 8.0, 20)
+    d1, _, _ = planar_rollout(p, d0, 8.0, 1)
+    c = mujoco.MjData(mj)
+    c.qpos[:], c.qvel[:] = np.asarray(d0.qpos), np.asarray(d0.qvel)
+    c.qacc_warmstart[:] = np.asarray(d0.qacc_warmstart)
+    c.ctrl[0] = 8.0
+    c.qfrc_applied[:] = _c_spring_forces(mj, p, c)
+    mujoco.mj_step(mj, c)
+    assert np.max(np.abs(np.asarray(d0.qvel))) > 1e-3
+    np.testing.assert_allclose(np.asarray(d1.qpos), c.qpos, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(d1.qvel), c.qvel, rtol=0, atol=1e-6)
+    print(f"planar against MuJoCo C, one step: {np.max(np.abs(np.asarray(d1.qvel) - c.qvel)):.1e} m/s")
+    with pytest.raises(ValueError, match=r"step = 'fast' is not allowed: one of 'mjx', 'planar'"):
+        SP.build_skippy_plant(p, step="fast")
+    with pytest.raises(ValueError, match=r"integrator = 'implicitfast' is not allowed with step = 'planar'"):
+        SP.build_skippy_plant(p, step="planar", integrator="implicitfast")
 
 
 def test_xml_errors():

@@ -406,78 +406,85 @@ def skippy_group(sz: dict, log) -> tuple[dict, dict]:
                                     mj, *starts(sz["sk_mjx_batch"]), sz["sk_mjx_steps"], R, default_solver=default)
         log(key, out[key])
 
+    # the whole hop, the plant alone and the push with each of skippy_step's implementations:
+    # "mjx" (mjx.step) and "planar" (skippy.planar: the same model and solver in closed planar form)
+    plant_mjx = plant
+    for impl, sfx in (("mjx", ""), ("planar", "_planar")):
+        plant = plant_mjx if impl == "mjx" else SP.build_skippy_plant(p, step="planar")
+        what = "" if impl == "mjx" else ", planar step"
+        f_step = flops(lambda d: SP.skippy_step(plant, p, d, ref.voltage), ref.d)
+        # the whole hop, batched over profile scalings +-1 %
+        cfg = H.HopConfig(t_total=sz["hop_total"])
+        n_hop = int(round(cfg.t_total / cfg.balance.control_dt))
+        B = sz["hop_batch"]
+        prof = jnp.asarray(H.DEFAULT_PROFILE)
+        scales = _sharded(1.0 + 0.01 * jnp.linspace(-1.0, 1.0, B))
+        ref = SC.reference_state(plant, p, SC.REFERENCE_Q10)  # the start, as skippy simulate computes it
+        res, tc, trun = timed(jax.vmap(lambda s: H.hop_rollout(plant, tree, p, s * prof, config=cfg, ref=ref)[1]), scales,
+                              repeats=sz["hop_repeats"])
+        out["ours_skippy_hop" + sfx] = case("skippy", f"ours: whole hop (hop_rollout, {cfg.t_total:g} s){what}", batch=B,
+                                      steps=n_hop * cfg.balance.substeps, dtype="float64", compile_s=tc, run_s=trun,
+                                      finite=_finite(res.v_takeoff), flops_per_step=f_step, flops_note="plant step only",
+                                      hops_per_s=B / trun)
+        log("ours_skippy_hop" + sfx, out["ours_skippy_hop" + sfx])
+
+        # our plant step alone at the hop's batch, open loop: the plant's share of the hop
+        n_pl = sz["plant_steps"]
+        d0 = ref.d
+
+        def plant_only(s):
+            v = s * ref.voltage
+            return jax.lax.scan(lambda d, _: (SP.skippy_step(plant, p, d, v), None), d0, None, length=n_pl)[0].qpos
+
+        res, tc, trun = timed(jax.vmap(plant_only), scales, repeats=R)
+        out["ours_skippy_plant" + sfx] = case("skippy", f"ours: plant step alone (skippy_step{what}), open loop, hop's batch",
+                                        batch=B, steps=n_pl, dtype="float64", compile_s=tc, run_s=trun,
+                                        finite=_finite(res), flops_per_step=f_step)
+        log("ours_skippy_plant" + sfx, out["ours_skippy_plant" + sfx])
+
+        # one push: forward, and d v_takeoff / d profile by reverse, forward mode and central FD
+        t_push = H.DEFAULT_T_PUSH if sz["t_push"] is None else sz["t_push"]
+        n_push = int(round(t_push / float(p.sim.dt)))
+
+        def vz(x):
+            return H.push_rollout(plant, p, x, d0, t_push, 0.0).vcom[1]
+
+        x = prof
+        v, tc, trun = timed(vz, x, repeats=R)
+        out["ours_push_forward" + sfx] = case("skippy", f"ours: one push (push_rollout, {n_push} steps, K = 11){what}", batch=1,
+                                        steps=n_push, dtype="float64", compile_s=tc, run_s=trun, finite=_finite(v),
+                                        flops_per_step=f_step)
+        log("ours_push_forward" + sfx, out["ours_push_forward" + sfx])
+        g_rev, tc, trun = timed(jax.grad(vz), x, repeats=R)
+        out["ours_grad_reverse" + sfx] = case("skippy", f"ours: d v / d profile, reverse mode (jax.grad, checkpointed){what}",
+                                        batch=1, steps=n_push, dtype="float64", compile_s=tc, run_s=trun,
+                                        finite=_finite(g_rev))
+        log("ours_grad_reverse" + sfx, out["ours_grad_reverse" + sfx])
+        g_fwd, tc, trun = timed(jax.jacfwd(vz), x, repeats=R)
+        out["ours_grad_forward" + sfx] = case("skippy", f"ours: d v / d profile, forward mode (jax.jacfwd, 11 tangents vmapped){what}",
+                                        batch=1, steps=n_push, dtype="float64", compile_s=tc, run_s=trun,
+                                        finite=_finite(g_fwd))
+        log("ours_grad_forward" + sfx, out["ours_grad_forward" + sfx])
+        h = 1e-4
+        E = jnp.eye(x.shape[0])
+        xs = _sharded(jnp.concatenate([x + h * E, x - h * E]))
+
+        def fd(xs):
+            f = jax.vmap(vz)(xs)
+            k = x.shape[0]
+            return (f[:k] - f[k:]) / (2 * h)
+
+        g_fd, tc, trun = timed(fd, xs, repeats=R)
+        out["ours_grad_fd" + sfx] = case("skippy", f"ours: d v / d profile, central differences (22 pushes vmapped){what}",
+                                   batch=1, steps=n_push, dtype="float64", compile_s=tc, run_s=trun,
+                                   finite=_finite(g_fd))
+        log("ours_grad_fd" + sfx, out["ours_grad_fd" + sfx])
+        g_rev, g_fwd, g_fd = (np.asarray(a) for a in (g_rev, g_fwd, g_fd))
+        scale = float(np.max(np.abs(g_fd))) or 1.0
+        out["ours_grad_forward" + sfx]["max_rel_diff_vs_reverse"] = float(np.max(np.abs(g_fwd - g_rev)) / scale)
+        out["ours_grad_fd" + sfx]["max_rel_diff_vs_reverse"] = float(np.max(np.abs(g_fd - g_rev)) / scale)
+    plant = plant_mjx
     f_step = flops(lambda d: SP.skippy_step(plant, p, d, ref.voltage), ref.d)
-
-    # the whole hop, batched over profile scalings +-1 %
-    cfg = H.HopConfig(t_total=sz["hop_total"])
-    n_hop = int(round(cfg.t_total / cfg.balance.control_dt))
-    B = sz["hop_batch"]
-    prof = jnp.asarray(H.DEFAULT_PROFILE)
-    scales = _sharded(1.0 + 0.01 * jnp.linspace(-1.0, 1.0, B))
-    ref = SC.reference_state(plant, p, SC.REFERENCE_Q10)  # the start, as skippy simulate computes it
-    res, tc, trun = timed(jax.vmap(lambda s: H.hop_rollout(plant, tree, p, s * prof, config=cfg, ref=ref)[1]), scales,
-                          repeats=sz["hop_repeats"])
-    out["ours_skippy_hop"] = case("skippy", f"ours: whole hop (hop_rollout, {cfg.t_total:g} s)", batch=B,
-                                  steps=n_hop * cfg.balance.substeps, dtype="float64", compile_s=tc, run_s=trun,
-                                  finite=_finite(res.v_takeoff), flops_per_step=f_step, flops_note="plant step only",
-                                  hops_per_s=B / trun)
-    log("ours_skippy_hop", out["ours_skippy_hop"])
-
-    # our plant step alone at the hop's batch, open loop: the plant's share of the hop
-    n_pl = sz["plant_steps"]
-    d0 = ref.d
-
-    def plant_only(s):
-        v = s * ref.voltage
-        return jax.lax.scan(lambda d, _: (SP.skippy_step(plant, p, d, v), None), d0, None, length=n_pl)[0].qpos
-
-    res, tc, trun = timed(jax.vmap(plant_only), scales, repeats=R)
-    out["ours_skippy_plant"] = case("skippy", "ours: plant step alone (skippy_step), open loop, hop's batch",
-                                    batch=B, steps=n_pl, dtype="float64", compile_s=tc, run_s=trun,
-                                    finite=_finite(res), flops_per_step=f_step)
-    log("ours_skippy_plant", out["ours_skippy_plant"])
-
-    # one push: forward, and d v_takeoff / d profile by reverse, forward mode and central FD
-    t_push = H.DEFAULT_T_PUSH if sz["t_push"] is None else sz["t_push"]
-    n_push = int(round(t_push / float(p.sim.dt)))
-
-    def vz(x):
-        return H.push_rollout(plant, p, x, d0, t_push, 0.0).vcom[1]
-
-    x = prof
-    v, tc, trun = timed(vz, x, repeats=R)
-    out["ours_push_forward"] = case("skippy", f"ours: one push (push_rollout, {n_push} steps, K = 11)", batch=1,
-                                    steps=n_push, dtype="float64", compile_s=tc, run_s=trun, finite=_finite(v),
-                                    flops_per_step=f_step)
-    log("ours_push_forward", out["ours_push_forward"])
-    g_rev, tc, trun = timed(jax.grad(vz), x, repeats=R)
-    out["ours_grad_reverse"] = case("skippy", "ours: d v / d profile, reverse mode (jax.grad, checkpointed)",
-                                    batch=1, steps=n_push, dtype="float64", compile_s=tc, run_s=trun,
-                                    finite=_finite(g_rev))
-    log("ours_grad_reverse", out["ours_grad_reverse"])
-    g_fwd, tc, trun = timed(jax.jacfwd(vz), x, repeats=R)
-    out["ours_grad_forward"] = case("skippy", "ours: d v / d profile, forward mode (jax.jacfwd, 11 tangents vmapped)",
-                                    batch=1, steps=n_push, dtype="float64", compile_s=tc, run_s=trun,
-                                    finite=_finite(g_fwd))
-    log("ours_grad_forward", out["ours_grad_forward"])
-    h = 1e-4
-    E = jnp.eye(x.shape[0])
-    xs = _sharded(jnp.concatenate([x + h * E, x - h * E]))
-
-    def fd(xs):
-        f = jax.vmap(vz)(xs)
-        k = x.shape[0]
-        return (f[:k] - f[k:]) / (2 * h)
-
-    g_fd, tc, trun = timed(fd, xs, repeats=R)
-    out["ours_grad_fd"] = case("skippy", "ours: d v / d profile, central differences (22 pushes vmapped)",
-                               batch=1, steps=n_push, dtype="float64", compile_s=tc, run_s=trun,
-                               finite=_finite(g_fd))
-    log("ours_grad_fd", out["ours_grad_fd"])
-    g_rev, g_fwd, g_fd = (np.asarray(a) for a in (g_rev, g_fwd, g_fd))
-    scale = float(np.max(np.abs(g_fd))) or 1.0
-    out["ours_grad_forward"]["max_rel_diff_vs_reverse"] = float(np.max(np.abs(g_fwd - g_rev)) / scale)
-    out["ours_grad_fd"]["max_rel_diff_vs_reverse"] = float(np.max(np.abs(g_fd - g_rev)) / scale)
     # balance: one vmapped call over CoM-estimate offsets
     bc = SC.BalanceConfig(imu_latency=0.005, observer=True)
     n_bal = int(round(sz["bal_duration"] / bc.control_dt))
@@ -553,8 +560,9 @@ def finish(res: dict) -> dict:
     for name, c in cases.items():
         a = cases.get(ANCHOR[c["group"]])
         c["x_mujoco_c"] = c["steps_per_s"] / a["steps_per_s"] if a else None
-        if name in GRADS and "ours_push_forward" in cases:
-            c["forward_passes"] = c["run_s"] / cases["ours_push_forward"]["run_s"]
+        fwd = "ours_push_forward" + ("_planar" if name.endswith("_planar") else "")
+        if name.removesuffix("_planar") in GRADS and fwd in cases:
+            c["forward_passes"] = c["run_s"] / cases[fwd]["run_s"]
         f = c.get("flops_per_step")
         c["flop_per_s"] = f * c["steps_per_s"] if f else None
         pk = peaks.get(c["dtype"]) if c["dtype"] in peaks else None

@@ -150,7 +150,7 @@ from skippy_jax._mjcf import num as _f, xz as _xyz  # MJCF numbers without float
 
 __all__ = [
     "R_MIN", "AUX_MASS", "AUX_ROG", "LOOP_TIMECONST", "SkippyPlant", "skippy_plant_xml",
-    "build_skippy_plant", "plant_model", "motor_constants", "ankle_spring", "main_spring",
+    "STEPS", "build_skippy_plant", "plant_model", "motor_constants", "ankle_spring", "main_spring",
     "ankle_length", "passive_forces", "skippy_step", "skippy_init", "static_equilibrium",
     "Equilibrium", "plant_qpos", "thesis_q", "loop_residual", "reflected_mass",
 ]
@@ -407,24 +407,39 @@ class SkippyPlant:
     eq: tuple  # (bar4, screw) equality ids
     integrator: str  # "Euler" or "implicitfast"
     xml: str = ""  # the MJCF it was compiled from: equality and hash (one jit per structure)
+    step: str = "mjx"  # skippy_step's implementation: "mjx" (mjx.step) or "planar" (skippy.planar)
 
     def __hash__(self):
-        return hash((self.xml, self.integrator, self.main_springs))
+        return hash((self.xml, self.integrator, self.main_springs, self.step))
 
     def __eq__(self, other):
         return isinstance(other, SkippyPlant) and (self is other or (
-            bool(self.xml) and (self.xml, self.integrator, self.main_springs)
-            == (other.xml, other.integrator, other.main_springs)))
+            bool(self.xml) and (self.xml, self.integrator, self.main_springs, self.step)
+            == (other.xml, other.integrator, other.main_springs, other.step)))
 
 
-def build_skippy_plant(p: Params, **kw) -> SkippyPlant:
-    """Compile :func:`skippy_plant_xml` (``kw`` go there) and put it on the device with MJX."""
+STEPS = ("mjx", "planar")  # skippy_step's implementations (build_skippy_plant's ``step``)
+
+
+def build_skippy_plant(p: Params, step: str = "mjx", **kw) -> SkippyPlant:
+    """Compile :func:`skippy_plant_xml` (``kw`` go there) and put it on the device with MJX.
+
+    ``step`` chooses :func:`skippy_step`'s implementation: ``"mjx"`` (``mjx.step`` with the
+    springs and the loops' J' qvel term) or ``"planar"`` (:func:`skippy_jax.skippy.planar.planar_step`:
+    the same model, MJX's solver and integrator, the kinematics in closed planar form; the same
+    result to round-off, fewer operations: README "GPU benchmarks"; Euler only).
+    """
+    if step not in STEPS:
+        raise ValueError(f"step = {step!r} is not allowed: one of {', '.join(map(repr, STEPS))}")
     integrator = kw.get("integrator", "Euler")
     if integrator not in ("Euler", "implicitfast"):
         raise ValueError(f"integrator = {integrator!r} is not allowed: one of 'Euler', 'implicitfast' "
                          "(RK4 would evaluate the spring forces at the first stage only)")
+    if step == "planar" and integrator != "Euler":
+        raise ValueError(f"integrator = {integrator!r} is not allowed with step = 'planar': 'Euler' only")
     xml = skippy_plant_xml(p, **kw)
-    return _build_cached(xml, integrator, bool(p.springs.main_enabled), bool(jax.config.jax_enable_x64))
+    plant = _build_cached(xml, integrator, bool(p.springs.main_enabled), bool(jax.config.jax_enable_x64))
+    return plant if step == "mjx" else dataclasses.replace(plant, step=step)
 
 
 @functools.lru_cache(maxsize=16)
@@ -585,7 +600,13 @@ def skippy_step(plant: SkippyPlant, p: Params, d: mjx.Data, voltage, nut_force=N
     model's integrator (Euler or implicitfast; RK4 would re-run ``forward`` without the springs).
     ``nut_force`` (N, traced; None: none) is added on the nut's dof q10 (the motor's extra
     friction of :func:`skippy_jax.signals.faults.friction_profile` through the screw).
+    With a plant built with ``step="planar"`` the step is :func:`skippy_jax.skippy.planar.planar_step`
+    (the same result to round-off).
     """
+    if plant.step == "planar":
+        from skippy_jax.skippy.planar import planar_step
+
+        return planar_step(plant, p, d, voltage, nut_force)
     mx = plant_model(plant, p)
     d = d.replace(ctrl=jnp.reshape(voltage, (1,)).astype(d.ctrl.dtype))
     d = mjx.fwd_position(mx, d)  # kinematics, CoM, inertia, contact, constraint rows
