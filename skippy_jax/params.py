@@ -297,6 +297,9 @@ _DP = {
 
 _SKIPPY = {
     **_COMMON,
+    "sim.plant_step": Spec("", type="str", choices=("mjx", "planar"), default="mjx",
+                           doc="the MJX plant's step: mjx.step, or the same model and solver in closed "
+                               "planar form (skippy_jax.skippy.planar: equal to round-off, faster on a GPU)"),
     "contact.radius": _nonneg("m", "toe radius rtoe (0 = knife edge)", default=0.0, hi=0.1),
     **{f"kine.{k}": _any("m") for k in (
         "p1x p1y p2x p2y p3x p3y p4x p4y p5x p5y p6x p6y p7x p7y p8x p8y p9x p9y".split())},

@@ -421,14 +421,17 @@ class SkippyPlant:
 STEPS = ("mjx", "planar")  # skippy_step's implementations (build_skippy_plant's ``step``)
 
 
-def build_skippy_plant(p: Params, step: str = "mjx", **kw) -> SkippyPlant:
+def build_skippy_plant(p: Params, step: str | None = None, **kw) -> SkippyPlant:
     """Compile :func:`skippy_plant_xml` (``kw`` go there) and put it on the device with MJX.
 
     ``step`` chooses :func:`skippy_step`'s implementation: ``"mjx"`` (``mjx.step`` with the
     springs and the loops' J' qvel term) or ``"planar"`` (:func:`skippy_jax.skippy.planar.planar_step`:
     the same model, MJX's solver and integrator, the kinematics in closed planar form; the same
-    result to round-off, fewer operations: README "GPU benchmarks"; Euler only).
+    result to round-off, fewer operations: README "GPU benchmarks"; Euler only). None: the model's
+    ``sim.plant_step`` (default "mjx"; ``--set sim.plant_step=planar`` on the command line).
     """
+    if step is None:
+        step = p.sim.plant_step
     if step not in STEPS:
         raise ValueError(f"step = {step!r} is not allowed: one of {', '.join(map(repr, STEPS))}")
     integrator = kw.get("integrator", "Euler")
