@@ -106,8 +106,9 @@ def trace_summary(log_dir: str, steps: int, top: int = 15) -> dict:
           and (not streams or (e["pid"], e.get("tid")) in streams)]
     if not xs:
         return {"error": "no GPU events", "processes": sorted(names.values())}
-    memcpy = [e for e in xs if "memcpy" in e["name"].lower() or "memset" in e["name"].lower()]
-    kern = [e for e in xs if e not in memcpy]
+    is_copy = [("memcpy" in e["name"].lower() or "memset" in e["name"].lower()) for e in xs]
+    memcpy = [e for e, c in zip(xs, is_copy) if c]
+    kern = [e for e, c in zip(xs, is_copy) if not c]  # one pass (``e not in memcpy`` was quadratic)
     t0 = min(e["ts"] for e in xs)
     t1 = max(e["ts"] + e.get("dur", 0) for e in xs)
     iv = sorted((e["ts"], e["ts"] + e.get("dur", 0)) for e in xs)

@@ -47,6 +47,7 @@ import numpy as np
 
 from skippy_jax.physics import springs as sp
 from mujoco.mjx._src import math as _mjmath
+from skippy_jax.physics.smallmat import mv, tmv
 
 __all__ = ["planar_step", "chol_solve", "kbi"]
 
@@ -206,16 +207,18 @@ def planar_step(plant, p, d, voltage, nut_force=None):
 
     # --- smooth dynamics
     arm = jnp.zeros(nv, dt_).at[i10].set(mc.armature.astype(dt_))
-    M = (jnp.einsum("b,bin,bim->nm", mass, Jc, Jc) + jnp.einsum("b,bn,bm->nm", inertia, Jt, Jt)
-         + jnp.diag(arm))
+    # products as broadcast sums (physics.smallmat: no GEMM kernels on a GPU)
+    mJc = mass[:, None, None] * Jc
+    M = (jnp.sum(mJc[:, :, :, None] * Jc[:, :, None, :], axis=(0, 1))
+         + jnp.sum((inertia[:, None] * Jt)[:, :, None] * Jt[:, None, :], axis=0) + jnp.diag(arm))
     up = jnp.stack([jnp.zeros((), dt_), g])
-    bias = jnp.einsum("b,bin,bi->n", mass, Jc, acc_c + up)
+    bias = jnp.sum(mJc * (acc_c + up)[:, :, None], axis=(0, 1))
 
     # springs (the laws of plant.passive_forces)
     s8, s9 = plant.site["P8"], plant.site["P9"]
     delta = sites[s8] - sites[s9]
     L = jnp.sqrt(jnp.maximum(delta @ delta, 1e-12))
-    w = (Js[s8] - Js[s9]).T @ (delta / L)
+    w = tmv(Js[s8] - Js[s9], delta / L)
     qf = sp.force(SP.ankle_spring(p), L, w @ qd) * w
     if plant.main_springs:
         ms = SP.main_spring(p)
@@ -246,7 +249,7 @@ def planar_step(plant, p, d, voltage, nut_force=None):
         kk, bb, imp = kbi(eq_solref[k], eq_solimp[k], jnp.sqrt(pos @ pos), h)
         r = jnp.maximum((iw0[sbody[a1]] + iw0[sbody[a2]]) * (1 - imp) / imp, _MINVAL)
         Jrows.append(J)
-        arefs.append(-bb * (J @ qd) - kk * imp * pos - jdotv)
+        arefs.append(-bb * mv(J, qd) - kk * imp * pos - jdotv)
         Ds.append(jnp.broadcast_to(1 / r, (2,)))
     ne = 4
     # q7 end stop (MJX _efc_limit_slide_hinge)
@@ -284,7 +287,7 @@ def planar_step(plant, p, d, voltage, nut_force=None):
     kk, bb, imp = kbi(solref_c, solimp_c, dist, h)
     r = jnp.maximum(iwc * (1 - imp) / imp, _MINVAL)
     Jrows.append(Jn)
-    arefs.append(-bb * (Jn @ qd) - kk * imp * dist * active)
+    arefs.append(-bb * mv(Jn, qd) - kk * imp * dist * active)
     Ds.append(jnp.broadcast_to(1 / r, (4,)))
     J = jnp.concatenate(Jrows).astype(dt_)
     aref = jnp.concatenate(arefs).astype(dt_)
@@ -315,11 +318,11 @@ def _solve(mx, M, J, aref, D, eqmask, qfrc_smooth, qacc_smooth, qacc_warm):
     eps = jnp.finfo(M.dtype).eps
 
     def constraint(qacc):
-        Ma = M @ qacc
-        Jaref = J @ qacc - aref
+        Ma = mv(M, qacc)
+        Jaref = mv(J, qacc) - aref
         active = (Jaref < 0) | eqmask
         efc_force = D * -Jaref * active
-        qfrc_c = J.T @ efc_force
+        qfrc_c = tmv(J, efc_force)
         gauss = 0.5 * jnp.dot(Ma - qfrc_smooth, qacc - qacc_smooth)
         cost = 0.5 * jnp.sum(D * Jaref * Jaref * active) + gauss
         return dict(qacc=qacc, Ma=Ma, Jaref=Jaref, active=active, qfrc_c=qfrc_c, gauss=gauss,
@@ -327,7 +330,7 @@ def _solve(mx, M, J, aref, D, eqmask, qfrc_smooth, qacc_smooth, qacc_warm):
 
     def gradient(c):
         grad = c["Ma"] - qfrc_smooth - c["qfrc_c"]
-        H = M + (J.T * (D * c["active"])) @ J
+        H = M + jnp.sum((J * (D * c["active"])[:, None])[:, :, None] * J[:, None, :], axis=0)
         H = (H + H.T) * 0.5
         return grad, chol_solve(H, grad)
 
@@ -342,10 +345,10 @@ def _solve(mx, M, J, aref, D, eqmask, qfrc_smooth, qacc_smooth, qacc_warm):
     def linesearch(c, search):
         smag = jnp.linalg.norm(search) * trace_m
         gtol = tol * ls_tol * smag
-        mv = M @ search
-        jv = J @ search
+        Ms = mv(M, search)
+        jv = mv(J, search)
         qg = jnp.stack([c["gauss"], jnp.dot(search, c["Ma"]) - jnp.dot(search, qfrc_smooth),
-                        0.5 * jnp.dot(search, mv)])
+                        0.5 * jnp.dot(search, Ms)])
         quad = (jnp.stack([0.5 * c["Jaref"] * c["Jaref"], jv * c["Jaref"], 0.5 * jv * jv]) * D).T
 
         def point(alpha):
