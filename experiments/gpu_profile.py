@@ -197,6 +197,11 @@ def worker(name: str, out: Path, quick: bool):
         v, tr = _run(c, prof, repeats=3)
         log("push", {"steps": n_push, "compile_s": tc, "run_s": tr, "us_per_step": 1e6 * tr / n_push,
                      "v": float(v)})
+    if name == "planar_profile":  # the optimiser's gradient: forward mode (11 tangents vmapped)
+        c, tc = _compile(jax.jacfwd(vz), prof)
+        g, tr = _run(c, prof, repeats=3)
+        log("grad_forward", {"compile_s": tc, "run_s": tr, "forward_passes": tr / res["push"]["run_s"],
+                             "finite": bool(np.all(np.isfinite(np.asarray(g))))})
     if name in ("profile", "planar_profile"):  # a short push (120 steps): the trace of every step of the whole one is large
         t_s = 0.024
         n_s = int(round(t_s / float(p.sim.dt)))

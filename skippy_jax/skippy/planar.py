@@ -246,7 +246,8 @@ def planar_step(plant, p, d, voltage, nut_force=None):
         pos = sites[a1] - sites[a2]
         J = Js[a1] - Js[a2]  # (2, nv)
         jdotv = acc_s[a1] - acc_s[a2]
-        kk, bb, imp = kbi(eq_solref[k], eq_solimp[k], jnp.sqrt(pos @ pos), h)
+        # MJX's norm (0 below ~1e-8, gradient-safe at 0: a plain sqrt gave NaN tangents when a loop closed exactly)
+        kk, bb, imp = kbi(eq_solref[k], eq_solimp[k], _mjmath.norm(pos), h)
         r = jnp.maximum((iw0[sbody[a1]] + iw0[sbody[a2]]) * (1 - imp) / imp, _MINVAL)
         Jrows.append(J)
         arefs.append(-bb * mv(J, qd) - kk * imp * pos - jdotv)
