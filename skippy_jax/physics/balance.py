@@ -69,9 +69,7 @@ def com(mx: mjx.Model, d: mjx.Data) -> jax.Array:
 
 def reduce(H, C, G, g):
     """H_G = G^T H G and C_G = G^T (C + H g) (eqs. 6.4-6.5, 7.3-7.4)."""
-    from skippy_jax.physics.smallmat import mm, mv, tmv  # no GEMM kernels on a GPU (smallmat's doc)
-
-    return mm(G.T, mm(H, G)), tmv(G, C + mv(H, g))
+    return G.T @ H @ G, G.T @ (C + H @ g)
 
 
 def contact_matrix(HG, m, r, alpha):

@@ -189,20 +189,18 @@ def tree_H_C(mx: mjx.Model, q: jax.Array, qd: jax.Array, st: Structure | None = 
     A = jnp.asarray(st.anc, dt)
     Mi = _inertias(mx, f.com, dt)
     J = A[:, :, None] * f.S[None, :, :]  # (body, joint, 3)
-    # products as broadcast sums (physics.smallmat: no GEMM kernels per period on a GPU)
-    JM = jnp.sum(J[:, :, :, None] * Mi[:, None, :, :], axis=2)  # (body, joint, 3): J Mi
-    H = jnp.sum(JM[:, :, None, :] * J[:, None, :, :], axis=(0, 3))
+    H = jnp.einsum("bjk,bkl,bml->jm", J, Mi, J)
     H = 0.5 * (H + H.T) + jnp.diag(mx.dof_armature.astype(dt))  # exactly symmetric, as MJX's qM
-    V = jnp.sum(J * qd[None, :, None], axis=1)  # body twists
+    V = jnp.einsum("bjk,j->bk", J, qd)  # body twists
     Sq = f.S * qd[:, None]
-    Vj = jnp.sum(jnp.asarray(st.janc, dt)[:, :, None] * Sq[None], axis=1)  # the twist right after joint j
+    Vj = jnp.asarray(st.janc, dt) @ Sq  # the twist of the frame right after joint j
     xi = _crm(Vj, Sq)  # S_j' qd_j: S_j moves with the frame before joint j (V x S = V_before x S)
     g = mx.opt.gravity.astype(dt)
     a0 = jnp.stack([jnp.zeros((), dt), -g[0], -g[2]])
-    a = jnp.sum(A[:, :, None] * xi[None], axis=1) + a0
-    MV = jnp.sum(Mi * V[:, None, :], axis=-1)
-    fb = jnp.sum(Mi * a[:, None, :], axis=-1) + _crf(V, MV)
-    C = jnp.sum(f.S * jnp.sum(A[:, :, None] * fb[:, None, :], axis=0), -1)
+    a = A @ xi + a0
+    MV = jnp.einsum("bkl,bl->bk", Mi, V)
+    fb = jnp.einsum("bkl,bl->bk", Mi, a) + _crf(V, MV)
+    C = jnp.sum(f.S * (A.T @ fb), -1)
     return H, C
 
 

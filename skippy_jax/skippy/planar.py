@@ -47,7 +47,6 @@ import numpy as np
 
 from skippy_jax.physics import springs as sp
 from mujoco.mjx._src import math as _mjmath
-from skippy_jax.physics.smallmat import mv, tmv
 
 __all__ = ["planar_step", "chol_solve", "kbi"]
 
@@ -207,18 +206,16 @@ def planar_step(plant, p, d, voltage, nut_force=None):
 
     # --- smooth dynamics
     arm = jnp.zeros(nv, dt_).at[i10].set(mc.armature.astype(dt_))
-    # products as broadcast sums (physics.smallmat: no GEMM kernels on a GPU)
-    mJc = mass[:, None, None] * Jc
-    M = (jnp.sum(mJc[:, :, :, None] * Jc[:, :, None, :], axis=(0, 1))
-         + jnp.sum((inertia[:, None] * Jt)[:, :, None] * Jt[:, None, :], axis=0) + jnp.diag(arm))
+    M = (jnp.einsum("b,bin,bim->nm", mass, Jc, Jc) + jnp.einsum("b,bn,bm->nm", inertia, Jt, Jt)
+         + jnp.diag(arm))
     up = jnp.stack([jnp.zeros((), dt_), g])
-    bias = jnp.sum(mJc * (acc_c + up)[:, :, None], axis=(0, 1))
+    bias = jnp.einsum("b,bin,bi->n", mass, Jc, acc_c + up)
 
     # springs (the laws of plant.passive_forces)
     s8, s9 = plant.site["P8"], plant.site["P9"]
     delta = sites[s8] - sites[s9]
     L = jnp.sqrt(jnp.maximum(delta @ delta, 1e-12))
-    w = tmv(Js[s8] - Js[s9], delta / L)
+    w = (Js[s8] - Js[s9]).T @ (delta / L)
     qf = sp.force(SP.ankle_spring(p), L, w @ qd) * w
     if plant.main_springs:
         ms = SP.main_spring(p)
@@ -246,11 +243,11 @@ def planar_step(plant, p, d, voltage, nut_force=None):
         pos = sites[a1] - sites[a2]
         J = Js[a1] - Js[a2]  # (2, nv)
         jdotv = acc_s[a1] - acc_s[a2]
-        # MJX's norm (0 below ~1e-8, gradient-safe at 0: a plain sqrt gave NaN tangents when a loop closed exactly)
+        # MJX's norm (0 below ~1e-8, gradient-safe at 0: a plain sqrt gave NaN forward-mode tangents when a loop closed exactly)
         kk, bb, imp = kbi(eq_solref[k], eq_solimp[k], _mjmath.norm(pos), h)
         r = jnp.maximum((iw0[sbody[a1]] + iw0[sbody[a2]]) * (1 - imp) / imp, _MINVAL)
         Jrows.append(J)
-        arefs.append(-bb * mv(J, qd) - kk * imp * pos - jdotv)
+        arefs.append(-bb * (J @ qd) - kk * imp * pos - jdotv)
         Ds.append(jnp.broadcast_to(1 / r, (2,)))
     ne = 4
     # q7 end stop (MJX _efc_limit_slide_hinge)
@@ -288,7 +285,7 @@ def planar_step(plant, p, d, voltage, nut_force=None):
     kk, bb, imp = kbi(solref_c, solimp_c, dist, h)
     r = jnp.maximum(iwc * (1 - imp) / imp, _MINVAL)
     Jrows.append(Jn)
-    arefs.append(-bb * mv(Jn, qd) - kk * imp * dist * active)
+    arefs.append(-bb * (Jn @ qd) - kk * imp * dist * active)
     Ds.append(jnp.broadcast_to(1 / r, (4,)))
     J = jnp.concatenate(Jrows).astype(dt_)
     aref = jnp.concatenate(arefs).astype(dt_)
@@ -319,11 +316,11 @@ def _solve(mx, M, J, aref, D, eqmask, qfrc_smooth, qacc_smooth, qacc_warm):
     eps = jnp.finfo(M.dtype).eps
 
     def constraint(qacc):
-        Ma = mv(M, qacc)
-        Jaref = mv(J, qacc) - aref
+        Ma = M @ qacc
+        Jaref = J @ qacc - aref
         active = (Jaref < 0) | eqmask
         efc_force = D * -Jaref * active
-        qfrc_c = tmv(J, efc_force)
+        qfrc_c = J.T @ efc_force
         gauss = 0.5 * jnp.dot(Ma - qfrc_smooth, qacc - qacc_smooth)
         cost = 0.5 * jnp.sum(D * Jaref * Jaref * active) + gauss
         return dict(qacc=qacc, Ma=Ma, Jaref=Jaref, active=active, qfrc_c=qfrc_c, gauss=gauss,
@@ -331,7 +328,7 @@ def _solve(mx, M, J, aref, D, eqmask, qfrc_smooth, qacc_smooth, qacc_warm):
 
     def gradient(c):
         grad = c["Ma"] - qfrc_smooth - c["qfrc_c"]
-        H = M + jnp.sum((J * (D * c["active"])[:, None])[:, :, None] * J[:, None, :], axis=0)
+        H = M + (J.T * (D * c["active"])) @ J
         H = (H + H.T) * 0.5
         return grad, chol_solve(H, grad)
 
@@ -346,10 +343,10 @@ def _solve(mx, M, J, aref, D, eqmask, qfrc_smooth, qacc_smooth, qacc_warm):
     def linesearch(c, search):
         smag = jnp.linalg.norm(search) * trace_m
         gtol = tol * ls_tol * smag
-        Ms = mv(M, search)
-        jv = mv(J, search)
+        mv = M @ search
+        jv = J @ search
         qg = jnp.stack([c["gauss"], jnp.dot(search, c["Ma"]) - jnp.dot(search, qfrc_smooth),
-                        0.5 * jnp.dot(search, Ms)])
+                        0.5 * jnp.dot(search, mv)])
         quad = (jnp.stack([0.5 * c["Jaref"] * c["Jaref"], jv * c["Jaref"], 0.5 * jv * jv]) * D).T
 
         def point(alpha):
