@@ -22,6 +22,8 @@ CASE_KEYS = {"group", "what", "batch", "steps", "dtype", "compile_s", "run_s", "
 DP_CASES = {"mujoco_c_dp", "mjx_dp_default", "mjx_dp_iter1", "ours_dp_ideal", "ours_dp_mjx"}  # --quick
 SKIPPY_CASES = {"mujoco_c_skippy", "mjx_skippy_iter1", "mjx_skippy_default", "ours_skippy_hop", "ours_skippy_plant",
                 "ours_skippy_balance", "ours_push_forward", "ours_grad_reverse", "ours_grad_forward", "ours_grad_fd"}
+SKIPPY_CASES |= {k + "_planar" for k in ("ours_skippy_hop", "ours_skippy_plant", "ours_push_forward", "ours_grad_reverse",
+                                         "ours_grad_forward", "ours_grad_fd")}  # the same cases on the planar step
 
 
 def _run(tmp_path, groups):
@@ -61,12 +63,13 @@ def test_bench_quick_dp_group(tmp_path):
                     reason="the skippy group compiles for 10-20 min on 2 cores; SKIPPY_BENCH_ALL=1 runs it")
 def test_bench_quick_skippy_group(tmp_path):
     """The skippy group (float64): anchors, balance, hop, plant alone, push and its gradient three
-    ways; reverse mode and forward mode agree (both exact derivatives: 1e-9 of the largest
+    ways, each on both plant steps (mjx.step and the planar step); reverse mode and forward mode agree (both exact derivatives: 1e-9 of the largest
     component), central differences within 1e-3 (h = 1e-4 V, as tests/test_hop.py measures)."""
     res, md = _run(tmp_path, "skippy")
     cases = _check(res, md, SKIPPY_CASES, "mujoco_c_skippy")
-    assert cases["ours_grad_forward"]["max_rel_diff_vs_reverse"] < 1e-9
-    assert cases["ours_grad_fd"]["max_rel_diff_vs_reverse"] < 1e-3
+    for sfx in ("", "_planar"):
+        assert cases["ours_grad_forward" + sfx]["max_rel_diff_vs_reverse"] < 1e-9
+        assert cases["ours_grad_fd" + sfx]["max_rel_diff_vs_reverse"] < 1e-3
     assert res["hop_breakdown"] and all(v["flops"] > 0 for v in res["hop_breakdown"].values())
 
 
