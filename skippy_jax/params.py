@@ -243,6 +243,10 @@ _COMMON = {
     "sim.control_dt": Spec("s", lo=1e-5, hi=0.1, default=1e-3, doc="balance controller period (1 kHz)"),
     "sim.servo_dt": Spec("s", lo=1e-6, hi=0.01, default=2e-4, doc="motor servo period (5 kHz)"),
     "sim.gravity": Spec("m/s^2", lo=0.0, lo_open=True, hi=100.0, default=9.81),
+    "sim.plant_step": Spec("", type="str", choices=("mjx", "planar"), default="mjx",
+                           doc="the MJX plant's step: mjx.step, or the same model and solver in closed "
+                               "planar form (skippy_jax.skippy.planar, skippy_jax.physics.mjx_planar: "
+                               "equal to round-off, faster on a GPU); the ideal plants ignore it"),
     "contact.slope": Spec("rad", lo=-math.pi / 3, hi=math.pi / 3, default=0.0,
                           doc="ground inclination alpha (Sec. 6.2); positive rises towards +x"),
     "contact.friction": Spec("1", lo=0.0, lo_open=True, hi=10.0, default=1.0, doc="Coulomb friction"),
@@ -297,9 +301,6 @@ _DP = {
 
 _SKIPPY = {
     **_COMMON,
-    "sim.plant_step": Spec("", type="str", choices=("mjx", "planar"), default="mjx",
-                           doc="the MJX plant's step: mjx.step, or the same model and solver in closed "
-                               "planar form (skippy_jax.skippy.planar: equal to round-off, faster on a GPU)"),
     "contact.radius": _nonneg("m", "toe radius rtoe (0 = knife edge)", default=0.0, hi=0.1),
     **{f"kine.{k}": _any("m") for k in (
         "p1x p1y p2x p2y p3x p3y p4x p4y p5x p5y p6x p6y p7x p7y p8x p8y p9x p9y".split())},

@@ -50,7 +50,8 @@ def test_ideal_energy_conservation(p, ideal):
 
 
 def test_mjx_matches_mujoco_c(p, mjxp):
-    """MJX and MuJoCo C step the same MJCF (float64) to the same state: 1e-5 after 100 steps.
+    """MJX and MuJoCo C step the same MJCF (float64) to the same state: 1e-5 after 100 steps;
+    the planar step (``sim.plant_step = "planar"``) equals MJX's to 1e-10.
 
     A torque sequence rocks the robot on its foot so contact forces and friction are exercised.
     Both run Newton with 1 iteration (the plant's gradient setting); differences are round-off in
@@ -69,6 +70,14 @@ def test_mjx_matches_mujoco_c(p, mjxp):
         mujoco.mj_step(m, d)
     assert np.max(np.abs(np.asarray(dT.qpos) - d.qpos)) < 1e-5
     assert np.max(np.abs(np.asarray(dT.qvel) - d.qvel)) < 1e-5
+    # the same rollout with sim.plant_step = "planar" (physics.mjx_planar.dp_step: MJX's rows and
+    # solver, the tree's H and C in closed form) equals the MJX one to round-off: 1e-10 (float64,
+    # measured ~1e-15 over 3000 steps of rocking and falling on a slope), so MuJoCo C too
+    pp = p.set("sim.plant_step", "planar")
+    dP, _ = jax.jit(lambda p, d, u: pl.open_loop_rollout(mjxp, p, d, u))(pp, d0, u)
+    np.testing.assert_allclose(np.asarray(dP.qpos), np.asarray(dT.qpos), rtol=0, atol=1e-10)
+    np.testing.assert_allclose(np.asarray(dP.qvel), np.asarray(dT.qvel), rtol=0, atol=1e-10)
+    assert np.max(np.abs(np.asarray(dP.qpos) - d.qpos)) < 1e-5
 
 
 def _metric(plant, p, r, u):

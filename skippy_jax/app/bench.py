@@ -339,12 +339,15 @@ def dp_group(sz: dict, log) -> dict:
     # before: the ideal plant with H, C from four MJX evaluations per RK4 step (the reference of
     # the closed form; same loop, same numbers to round-off)
     before = ideal._replace(step=_ideal_step_mjx)
-    kinds = [("ideal", ideal), ("ideal_mjx_HC", before), ("mjx", make_plant(p, "mjx"))]
-    if not sz["before"]:  # --quick: the before/after pair costs a long compile on a small CPU
-        kinds.pop(1)
+    mjx_plant = make_plant(p, "mjx")
+    kinds = [("ideal", ideal), ("ideal_mjx_HC", before), ("mjx", mjx_plant), ("mjx_planar", mjx_plant)]
+    if not sz["before"]:  # --quick: the before/after pair and the planar step cost long compiles on a small CPU
+        kinds = [kinds[0], kinds[2]]
     for kind, pl_ in kinds:
+        # "mjx_planar": the same MJX plant with sim.plant_step = "planar" (physics.mjx_planar.dp_step)
+        p_k = p.set("sim.plant_step", "planar") if kind == "mjx_planar" else p
 
-        def one(rr, pl_=pl_):
+        def one(rr, pl_=pl_, p=p_k):
             pp = p.set("contact.radius", rr)
             pc, ct = controller_params(pp, "rolling")
             tr = closed_loop(pl_, tree, pp, pc, ct, qc, dqc, ddqc, options=TORQUE)
@@ -353,11 +356,12 @@ def dp_group(sz: dict, log) -> dict:
         res, tc, trun = timed(jax.vmap(one), radii, repeats=R)
         # FLOPs per plant step: one plant step + one controller evaluation / 5 substeps
         s0 = jax.eval_shape(lambda pp: pl_.init(pp, 0.01, 0.0), p)  # the cost needs shapes only
-        f_step = flops(lambda s: pl_.step(pl_.model, p, s, jnp.asarray(0.1, dtype)), s0)
+        f_step = flops(lambda s: pl_.step(pl_.model, p_k, s, jnp.asarray(0.1, dtype)), s0)
         fps = None if f_step is None or f_law is None else f_step + f_law / 5
         key = f"ours_dp_{kind}"
         what = {"ideal": "ideal plant (closed-form H, C)", "ideal_mjx_HC": "ideal plant, H and C from MJX "
-                "(4 evaluations per RK4 step: before)", "mjx": "MJX plant"}[kind]
+                "(4 evaluations per RK4 step: before)", "mjx": "MJX plant",
+                "mjx_planar": "MJX plant, planar step (sim.plant_step = planar)"}[kind]
         out[key] = case("dp", f"ours: closed loop, {what}, rolling controller, torque mode", batch=B,
                         steps=qc.shape[0] * 5, dtype=dtype, compile_s=tc, run_s=trun, finite=_finite(res),
                         flops_per_step=fps, flops_plant_step=f_step, flops_controller=f_law)
@@ -366,6 +370,11 @@ def dp_group(sz: dict, log) -> dict:
         elif kind == "ideal_mjx_HC":  # the same loop to float32 round-off
             out[key]["max_abs_diff_vs_closed_form"] = float(max(
                 np.max(np.abs(np.asarray(a) - np.asarray(b))) for a, b in zip(res, res_cf)))
+        elif kind == "mjx":
+            res_mjx = res
+        elif kind == "mjx_planar":  # the same loop to float32 round-off
+            out[key]["max_abs_diff_vs_mjx_step"] = float(max(
+                np.max(np.abs(np.asarray(a) - np.asarray(b))) for a, b in zip(res, res_mjx)))
         log(key, out[key])
     return out
 

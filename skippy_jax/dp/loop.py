@@ -236,7 +236,7 @@ def plant_step(plant: pl.Plant, p: Params, s, tau2, arm=None):
     if plant.kind == "mjx":
         mx = with_armature(plant.model, p, arm)
         d = s.replace(ctrl=jnp.reshape(tau2, (1,)).astype(s.ctrl.dtype))
-        return mjx.step(mx, d)
+        return pl.mjx_or_planar_step(plant.model, p, mx, d)
     raise ValueError(f"plant kind {plant.kind!r} is unknown: must be 'ideal' or 'mjx'")
 
 

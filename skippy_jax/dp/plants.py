@@ -184,6 +184,18 @@ def mjx_step(plant: DPModel, p: Params, d: mjx.Data, tau2) -> mjx.Data:
     """One MJX step of the plant with the joint-2 torque ``tau2`` (N m)."""
     mx = apply_params(plant, p)
     d = d.replace(ctrl=jnp.reshape(tau2, (1,)).astype(d.ctrl.dtype))
+    return mjx_or_planar_step(plant, p, mx, d)
+
+
+def mjx_or_planar_step(plant: DPModel, p: Params, mx: mjx.Model, d: mjx.Data) -> mjx.Data:
+    """``mjx.step(mx, d)``, or with ``sim.plant_step = "planar"`` the same step in closed planar
+    form (:func:`skippy_jax.physics.mjx_planar.dp_step`: equal to round-off)."""
+    if p.sim.plant_step == "planar":
+        from skippy_jax.physics import mjx_planar
+
+        foot = None if plant.pinned else plant.foot_id
+        mjx_planar.check_dp_model(plant.mj, plant.ground_id, foot)
+        return mjx_planar.dp_step(plant.mj, mx, d, plant.ground_id, foot)
     return mjx.step(mx, d)
 
 
@@ -261,5 +273,5 @@ def open_loop_rollout(plant: Plant, p: Params, state0, torques, *, checkpoint: b
 
 
 __all__ = ["IdealState", "ideal_step", "ideal_init", "dp_energy", "mjx_init", "mjx_step",
-           "mjx_observe", "make_plant", "plant_from_model", "Plant", "open_loop_rollout", "dp_ideal_accel",
+           "mjx_observe", "mjx_or_planar_step", "make_plant", "plant_from_model", "Plant", "open_loop_rollout", "dp_ideal_accel",
            "dp_ideal_accel_mjx", "dp_reduced_H_C"]

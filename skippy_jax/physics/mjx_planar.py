@@ -1,0 +1,321 @@
+"""``mjx.step`` in closed planar form, and the pieces of MJX's constraint solver it shares.
+
+Both machine families' MJX plants are planar MJCF models: every body moves in MuJoCo's x-z
+plane, every hinge turns about +-y, every slide lies in the plane. For such a model the step can
+be computed with a small fraction of MJX's operations and no ``while`` loop, which is what a GPU
+needs (README "GPU benchmarks"): the tree's H and C in closed form (:func:`skippy_jax.physics.planar.tree_H_C`,
+tested against MJX's ``qM`` and ``qfrc_bias``), the constraint rows in the plane, and MJX's own
+solver on them, line for line:
+
+* :func:`kbi`: a row's stiffness, damping and impedance (MJX ``constraint._kbi``);
+* :func:`solve`: MJX's Newton solver for a pyramidal cone without friction loss: the warm start
+  (the cheaper of ``qacc_warmstart`` and the unconstrained acceleration), ``opt.iterations``
+  Newton steps, each with MJX's zoom line search (``ls_iterations`` evaluations under the same
+  gate, MJX's ``_while_loop_scan`` as selects);
+* :func:`chol_solve`: the small SPD solves as unrolled scalar Cholesky factorisations;
+* :func:`dp_step`: the double pendulums' contact plant (a sphere on a plane, a motor), one
+  ``mjx.step`` of it. Skippy's plant, with its loops and springs, is
+  :func:`skippy_jax.skippy.planar.planar_step`.
+
+Both are chosen with ``sim.plant_step = "planar"`` and equal ``mjx.step`` to round-off (tests).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco.mjx._src import math as _mjmath
+
+__all__ = ["kbi", "chol_solve", "solve", "dp_step", "check_dp_model"]
+
+_MINVAL = mujoco.mjMINVAL
+_MINIMP, _MAXIMP = mujoco.mjMINIMP, mujoco.mjMAXIMP
+
+
+def kbi(solref, solimp, pos, dt):
+    """Stiffness, damping and impedance of a constraint row (MJX's ``constraint._kbi``, REFSAFE
+    on: the time constant at least 2 dt)."""
+    timeconst, dampratio = solref[0], solref[1]
+    timeconst = jnp.maximum(timeconst, 2 * dt)
+    dmin, dmax, width, mid, power = (solimp[i] for i in range(5))
+    dmin = jnp.clip(dmin, _MINIMP, _MAXIMP)
+    dmax = jnp.clip(dmax, _MINIMP, _MAXIMP)
+    width = jnp.maximum(_MINVAL, width)
+    mid = jnp.clip(mid, _MINIMP, _MAXIMP)
+    power = jnp.maximum(1, power)
+    k = 1 / (dmax * dmax * timeconst * timeconst * dampratio * dampratio)
+    b = 2 / (dmax * timeconst)
+    k = jnp.where(solref[0] <= 0, -solref[0] / (dmax * dmax), k)
+    b = jnp.where(solref[1] <= 0, -solref[1] / dmax, b)
+    imp_x = jnp.abs(pos) / width
+    imp_a = (1.0 / jnp.power(mid, power - 1)) * jnp.power(imp_x, power)
+    imp_b = 1 - (1.0 / jnp.power(1 - mid, power - 1)) * jnp.power(1 - imp_x, power)
+    imp = dmin + jnp.where(imp_x < mid, imp_a, imp_b) * (dmax - dmin)
+    imp = jnp.clip(imp, dmin, dmax)
+    imp = jnp.where(imp_x > 1.0, dmax, imp)
+    return k, b, imp
+
+
+def chol_solve(A, b):
+    """x = A^-1 b for a small symmetric positive definite A (n, n), b (n,): the Cholesky
+    factorisation and the two triangular solves unrolled into scalar operations (n static), so
+    that under ``vmap`` they are elementwise over the batch and fuse (no batched LAPACK call)."""
+    n = A.shape[-1]
+    a = [[A[i, j] for j in range(n)] for i in range(n)]
+    L = [[None] * n for _ in range(n)]
+    inv = [None] * n
+    for j in range(n):
+        s = a[j][j]
+        for k in range(j):
+            s = s - L[j][k] * L[j][k]
+        d = jnp.sqrt(s)
+        inv[j] = 1.0 / d
+        L[j][j] = d
+        for i in range(j + 1, n):
+            s = a[i][j]
+            for k in range(j):
+                s = s - L[i][k] * L[j][k]
+            L[i][j] = s * inv[j]
+    y = [None] * n
+    for i in range(n):
+        s = b[i]
+        for k in range(i):
+            s = s - L[i][k] * y[k]
+        y[i] = s * inv[i]
+    x = [None] * n
+    for i in reversed(range(n)):
+        s = y[i]
+        for k in range(i + 1, n):
+            s = s - L[k][i] * x[k]
+        x[i] = s * inv[i]
+    return jnp.stack(x)
+
+
+def solve(mx, M, J, aref, D, eqmask, qfrc_smooth, qacc_smooth, qacc_warm):
+    """MJX's Newton solver (pyramidal cone, no friction loss): warm start, ``opt.iterations``
+    Newton steps each with MJX's zoom line search. Returns (qacc, qfrc_constraint)."""
+    opt = mx.opt
+    iters, ls_iters = int(opt.iterations), int(opt.ls_iterations)
+    tol, ls_tol = opt.tolerance, opt.ls_tolerance
+    trace_m = jnp.maximum(_MINVAL, jnp.trace(M))
+    eps = jnp.finfo(M.dtype).eps
+
+    def constraint(qacc):
+        Ma = M @ qacc
+        Jaref = J @ qacc - aref
+        active = (Jaref < 0) | eqmask
+        efc_force = D * -Jaref * active
+        qfrc_c = J.T @ efc_force
+        gauss = 0.5 * jnp.dot(Ma - qfrc_smooth, qacc - qacc_smooth)
+        cost = 0.5 * jnp.sum(D * Jaref * Jaref * active) + gauss
+        return dict(qacc=qacc, Ma=Ma, Jaref=Jaref, active=active, qfrc_c=qfrc_c, gauss=gauss,
+                    cost=cost)
+
+    def gradient(c):
+        grad = c["Ma"] - qfrc_smooth - c["qfrc_c"]
+        H = M + (J.T * (D * c["active"])) @ J
+        H = (H + H.T) * 0.5
+        return grad, chol_solve(H, grad)
+
+    warm = constraint(qacc_warm)
+    smth = constraint(qacc_smooth)
+    qacc0 = jnp.where(warm["cost"] < smth["cost"], qacc_warm, qacc_smooth)
+    c = constraint(qacc0)
+    grad, mgrad = gradient(c)
+    search = -mgrad
+    prev_cost = jnp.asarray(jnp.inf, M.dtype)
+
+    def linesearch(c, search):
+        smag = jnp.linalg.norm(search) * trace_m
+        gtol = tol * ls_tol * smag
+        mv = M @ search
+        jv = J @ search
+        qg = jnp.stack([c["gauss"], jnp.dot(search, c["Ma"]) - jnp.dot(search, qfrc_smooth),
+                        0.5 * jnp.dot(search, mv)])
+        quad = (jnp.stack([0.5 * c["Jaref"] * c["Jaref"], jv * c["Jaref"], 0.5 * jv * jv]) * D).T
+
+        def point(alpha):
+            x = c["Jaref"] + alpha * jv
+            act = (x < 0) | eqmask
+            qt = qg + jnp.sum(quad * act[:, None], axis=0)
+            cost = alpha * alpha * qt[2] + alpha * qt[1] + qt[0]
+            d0 = 2 * alpha * qt[2] + qt[1]
+            d1 = 2 * qt[2] + (qt[2] == 0) * _MINVAL
+            return (alpha, cost, d0, d1)
+
+        p0 = point(jnp.zeros((), M.dtype))
+        rows_0 = jnp.maximum(p0[1] - qg[0], 0.0)
+        rows_2 = jnp.maximum(0.5 * p0[3] - qg[2], 0.0)
+        dmag = 2.0 * jnp.sqrt(rows_0 * rows_2) + jnp.abs(qg[1])
+        gacc = jnp.maximum(gtol, 8 * eps * dmag)
+        sel = lambda cnd, a, b: tuple(jnp.where(cnd, x, y) for x, y in zip(a, b))  # noqa: E731
+
+        lo = point(p0[0] - p0[2] / p0[3])
+        lesser = lo[2] < p0[2]
+        hi = sel(lesser, p0, lo)
+        lo = sel(lesser, lo, p0)
+        swap = jnp.asarray(True)
+        it = 0
+
+        def cond(lo, hi, swap, it):
+            done = (it >= ls_iters) | ~swap
+            done = done | ((jnp.abs(lo[2]) < gacc) & (lo[1] < p0[1]))
+            done = done | ((jnp.abs(hi[2]) < gacc) & (hi[1] < p0[1]))
+            return ~done
+
+        def in_bracket(x, y):
+            return ((x < y) & (y < 0)) | ((x > y) & (y > 0))
+
+        go = cond(lo, hi, swap, it)
+        for it in range(ls_iters):  # MJX's _while_loop_scan: a gated fixed loop
+            lo_next = point(lo[0] - lo[2] / lo[3])
+            hi_next = point(hi[0] - hi[2] / hi[3])
+            mid = point(0.5 * (lo[0] + hi[0]))
+            nlo, nhi = lo, hi
+            s1 = in_bracket(nlo[2], lo_next[2])
+            nlo = sel(s1, lo_next, nlo)
+            s2 = in_bracket(nlo[2], mid[2])
+            nlo = sel(s2, mid, nlo)
+            s3 = in_bracket(nlo[2], hi_next[2])
+            nlo = sel(s3, hi_next, nlo)
+            s4 = in_bracket(nhi[2], hi_next[2]) | ((nhi[2] < 0) & (hi_next[2] > 0))
+            nhi = sel(s4, hi_next, nhi)
+            s5 = in_bracket(nhi[2], mid[2])
+            nhi = sel(s5, mid, nhi)
+            s6 = in_bracket(nhi[2], lo_next[2])
+            nhi = sel(s6, lo_next, nhi)
+            nswap = s1 | s2 | s3 | s4 | s5 | s6
+            cand = [lo_next, hi_next, mid]
+            conv = [(jnp.abs(cc[2]) < gacc) & (cc[1] < p0[1]) for cc in cand]
+            ccost = [jnp.where(cv, cc[1], jnp.inf) for cv, cc in zip(conv, cand)]
+            # argmin with the first minimum winning (jnp.argmin's tie rule)
+            b01 = ccost[1] < ccost[0]
+            best = sel(b01, cand[1], cand[0])
+            bcost = jnp.where(b01, ccost[1], ccost[0])
+            best = sel(ccost[2] < bcost, cand[2], best)
+            done = conv[0] | conv[1] | conv[2]
+            nlo = sel(done, best, nlo)
+            nhi = sel(done, best, nhi)
+            nswap = nswap & ~done
+            lo, hi, swap = sel(go, nlo, lo), sel(go, nhi, hi), jnp.where(go, nswap, swap)
+            go = go & cond(lo, hi, swap, it + 1)
+
+        improved = (lo[1] < p0[1]) | (hi[1] < p0[1])
+        alpha = jnp.where(lo[1] < hi[1], lo[0], hi[0])
+        return c["qacc"] + improved * search * alpha
+
+    go = jnp.asarray(True)
+    for k in range(iters):  # MJX: one unconditional iteration, or its while loop's gate
+        if iters > 1:
+            go = go & ((prev_cost - c["cost"]) / trace_m >= tol) & (jnp.linalg.norm(grad) / trace_m >= tol)
+        qacc = linesearch(c, search)
+        c_new = constraint(qacc)
+        cost_before = c["cost"]
+        c = jax.tree_util.tree_map(lambda a, b: jnp.where(go, a, b), c_new, c)
+        prev_cost = jnp.where(go, cost_before, prev_cost)
+        if k < iters - 1:
+            grad_n, mgrad_n = gradient(c)
+            grad = jnp.where(go, grad_n, grad)
+            search = jnp.where(go, -mgrad_n, search)
+    return c["qacc"], c["qfrc_c"]
+
+
+def check_dp_model(mj: mujoco.MjModel, ground: int, foot: int | None) -> None:
+    """Raise unless :func:`dp_step` computes exactly what ``mjx.step`` computes for ``mj``: Euler
+    with eulerdamp disabled, the Newton solver and a pyramidal cone, hinge and slide joints
+    without limits, damping, stiffness or friction loss, no equality constraints, ``motor`` /
+    ``general`` actuators on joints, and (``foot`` not None) the one contact, a sphere against
+    the ground plane with the same friction, solref and solimp on both geoms and no margin."""
+    bad = []
+    if mj.opt.integrator != mujoco.mjtIntegrator.mjINT_EULER or not mj.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_EULERDAMP:
+        bad.append("integrator must be Euler with eulerdamp disabled")
+    if mj.opt.solver != mujoco.mjtSolver.mjSOL_NEWTON or mj.opt.cone != mujoco.mjtCone.mjCONE_PYRAMIDAL:
+        bad.append("solver must be Newton with a pyramidal cone")
+    if mj.neq or np.any(mj.jnt_limited) or np.any(mj.dof_damping) or np.any(mj.jnt_stiffness) or np.any(mj.dof_frictionloss):
+        bad.append("no equality constraints, joint limits, damping, stiffness or friction loss")
+    if not np.all(np.isin(mj.jnt_type, (mujoco.mjtJoint.mjJNT_SLIDE, mujoco.mjtJoint.mjJNT_HINGE))):
+        bad.append("hinge and slide joints only")
+    if not np.all(mj.actuator_trntype == mujoco.mjtTrn.mjTRN_JOINT) or np.any(mj.actuator_dyntype) or np.any(mj.actuator_gaintype) or np.any(mj.actuator_biastype > 1):
+        bad.append("motor / general actuators on joints, no activation")
+    if foot is not None:
+        same = all(np.array_equal(a[ground], a[foot]) for a in (mj.geom_friction, mj.geom_solref, mj.geom_solimp))
+        if mj.geom_type[ground] != mujoco.mjtGeom.mjGEOM_PLANE or mj.geom_type[foot] != mujoco.mjtGeom.mjGEOM_SPHERE or not same:
+            bad.append("the contact must be a sphere on the plane, both geoms with the same friction, solref, solimp")
+        if np.any(mj.geom_margin[[ground, foot]]) or np.any(mj.geom_gap[[ground, foot]]) or mj.geom_condim[foot] != 3:
+            bad.append("no margin or gap, condim 3")
+    others = [g for g in range(mj.ngeom) if g not in (ground, foot)]
+    if np.any(mj.geom_contype[others]) or np.any(mj.geom_conaffinity[others]):
+        bad.append("no geom but the ground and the foot may collide")
+    if bad:
+        raise ValueError("sim.plant_step = 'planar' cannot step this model: " + "; ".join(bad))
+
+
+def dp_step(mj: mujoco.MjModel, mx, d, ground: int, foot: int | None):
+    """One ``mjx.step`` of a planar model checked by :func:`check_dp_model` (the double
+    pendulums' plant), in closed planar form: ``mx`` with its design fields set (traced), ``d``
+    with ``ctrl`` set. Writes qpos, qvel, qacc, qacc_warmstart, qacc_smooth, qfrc_actuator,
+    qfrc_bias, qfrc_smooth, qfrc_constraint, actuator_force, time (the rest keep their values)."""
+    from skippy_jax.physics import planar as PL
+
+    q, qd = d.qpos, d.qvel
+    dt_ = q.dtype
+    nv = q.shape[0]
+    h = jnp.asarray(mx.opt.timestep, dt_)
+    st = PL.structure(mx)
+    M, bias = PL.tree_H_C(mx, q, qd, st)
+    M, bias = M.astype(dt_), bias.astype(dt_)
+
+    # actuators (MJX fwd_actuation for gaintype fixed, biastype none/affine, joint transmission)
+    ctrl = d.ctrl.astype(dt_)
+    lo, hi = mx.actuator_ctrlrange[:, 0].astype(dt_), mx.actuator_ctrlrange[:, 1].astype(dt_)
+    ctrl_c = jnp.where(np.asarray(mj.actuator_ctrllimited, bool), jnp.clip(ctrl, lo, hi), ctrl)
+    dof = np.asarray(mj.jnt_dofadr)[np.asarray(mj.actuator_trnid)[:, 0]]
+    gear = mx.actuator_gear[:, 0].astype(dt_)
+    vel = gear * qd[dof]
+    bp = mx.actuator_biasprm.astype(dt_)
+    force = mx.actuator_gainprm[:, 0].astype(dt_) * ctrl_c + bp[:, 0] + bp[:, 1] * gear * q[dof] + bp[:, 2] * vel
+    flo, fhi = mx.actuator_forcerange[:, 0].astype(dt_), mx.actuator_forcerange[:, 1].astype(dt_)
+    force = jnp.where(np.asarray(mj.actuator_forcelimited, bool), jnp.clip(force, flo, fhi), force)
+    qfrc_act = jnp.zeros(nv, dt_).at[dof].add(gear * force)
+    qfrc_smooth = qfrc_act - bias + d.qfrc_applied.astype(dt_)
+    qacc_smooth = chol_solve(M, qfrc_smooth)
+
+    # the foot sphere on the ground plane (MJX plane_sphere, _efc_contact_pyramidal)
+    if foot is None:
+        J = jnp.zeros((0, nv), dt_)
+        aref = D = jnp.zeros(0, dt_)
+    else:
+        f = PL.frames(mx, q, st)
+        b = int(mj.geom_bodyid[foot])
+        xz = jnp.array([0, 2])
+        R = PL._rot(f.angle[b - 1])
+        centre = f.origin[b - 1] + R @ mx.geom_pos[foot][xz].astype(dt_)
+        n3 = _mjmath.quat_to_mat(mx.geom_quat[ground].astype(dt_))[:, 2]
+        n2 = n3[xz]
+        r = mx.geom_size[foot, 0].astype(dt_)
+        dist = (centre - mx.geom_pos[ground][xz].astype(dt_)) @ n2 - r
+        cpos = centre - n2 * (r + 0.5 * dist)
+        anc = jnp.asarray(st.anc[b - 1], dt_)
+        Jp = anc[None, :] * (f.S[:, 1:].T + PL._perp(cpos)[:, None] * f.S[:, 0][None, :])  # (2, nv)
+        frame = _mjmath.make_frame(n3)
+        diff = frame[:, 0:1] * Jp[0][None] + frame[:, 2:3] * Jp[1][None]
+        mu = mx.geom_friction[foot, 0].astype(dt_)
+        active = dist < 0
+        J = jnp.stack([diff[0] + mu * diff[1], diff[0] - mu * diff[1],
+                       diff[0] + mu * diff[2], diff[0] - mu * diff[2]]) * active
+        iw0 = mx.body_invweight0[:, 0].astype(dt_)
+        iw = (iw0[int(mj.geom_bodyid[ground])] + iw0[b]) * (1 + mu * mu) * 2 * mu * mu / mx.opt.impratio
+        kk, bb, imp = kbi(mx.geom_solref[foot].astype(dt_), mx.geom_solimp[foot].astype(dt_), dist, h)
+        rr = jnp.maximum(iw * (1 - imp) / imp, _MINVAL)
+        aref = -bb * (J @ qd) - kk * imp * dist * active
+        D = jnp.broadcast_to(1 / rr, (4,)).astype(dt_)
+    eqmask = jnp.zeros(J.shape[0], bool)
+    qacc, qfrc_c = solve(mx, M, J, aref.astype(dt_), D, eqmask, qfrc_smooth, qacc_smooth,
+                         d.qacc_warmstart.astype(dt_))
+    qvel = qd + qacc * h
+    qpos = q + qvel * h
+    return d.replace(qpos=qpos, qvel=qvel, qacc=qacc, qacc_warmstart=qacc, qacc_smooth=qacc_smooth,
+                     qfrc_actuator=qfrc_act, qfrc_bias=bias, qfrc_smooth=qfrc_smooth,
+                     qfrc_constraint=qfrc_c, actuator_force=force, time=d.time + h)
