@@ -327,8 +327,11 @@ def main(argv=None):
         env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " " + VARIANTS[n][0]).strip()
         t0 = time.perf_counter()
         try:
-            r = subprocess.run([sys.executable, "-m", "experiments.gpu_profile", "--out", str(out), "--worker", n]
-                               + (["--quick"] if a.quick else []), env=env, timeout=a.timeout)
+            with open(out / f"{n}.log", "w") as logf:  # kept under --out: a call cut by its limit still returns it
+                r = subprocess.run([sys.executable, "-m", "experiments.gpu_profile", "--out", str(out), "--worker", n]
+                                   + (["--quick"] if a.quick else []), env=env, timeout=a.timeout,
+                                   stdout=logf, stderr=subprocess.STDOUT)
+            print((out / f"{n}.log").read_text()[-3000:], flush=True)
             print(f"worker {n}: rc {r.returncode}, {time.perf_counter() - t0:.0f} s", flush=True)
         except subprocess.TimeoutExpired:
             print(f"worker {n}: timed out after {a.timeout:.0f} s", flush=True)

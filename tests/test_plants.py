@@ -191,3 +191,18 @@ def test_closed_form_H_C_equal_mjx_reduced():
         Hm, Cm, Hc, Cc, a, a_ref = (np.asarray(x) for x in jax.jit(jax.vmap(both, (None, 0, 0)))(p, y, yd))
         for got, ref in ((Hc, Hm), (Cc, Cm), (a, a_ref)):
             assert np.max(np.abs(got - ref)) <= 1e-12 * np.max(np.abs(ref)), (name, got - ref)
+
+
+def test_planar_step_refuses_models_it_does_not_model():
+    """physics.mjx_planar.check_dp_model: Skippy's plant MJCF (equality constraints, a joint
+    limit) is refused with a ValueError that names ``sim.plant_step`` and what is missing, before
+    anything is traced; the double pendulums' plants pass."""
+    from skippy_jax.physics import mjx_planar
+    from skippy_jax.skippy import plant as SP
+
+    sk = SP.build_skippy_plant(sj.load("models/skippy2d.toml"))
+    with pytest.raises(ValueError, match=r"sim.plant_step = 'planar' cannot step this model: .*no equality constraints, joint limits"):
+        mjx_planar.check_dp_model(sk.mj, sk.ground, sk.toe)
+    for name in ("rolling_dp", "rwp"):
+        m = pl.make_plant(sj.load(f"models/{name}.toml"), "mjx").model
+        mjx_planar.check_dp_model(m.mj, m.ground_id, None if m.pinned else m.foot_id)
