@@ -4,13 +4,14 @@
 (``mjx.step`` on the plant's MJCF with the springs, the motor and the loops' J' qvel term), for
 the same :class:`~skippy_jax.skippy.plant.SkippyPlant` and :class:`~skippy_jax.params.Params`,
 but written for the plane: every body moves in MuJoCo's x-z plane, every hinge turns about -y.
-Chosen with ``build_skippy_plant(p, step="planar")``; every rollout that takes a plant (the
+Chosen with ``build_skippy_plant(p, step="planar")`` or the model key ``sim.plant_step =
+"planar"``; every rollout that takes a plant (the
 balance, the hop, the push, the robustness runs) then uses it unchanged.
 
 What is the same as MJX (``iterations = 1`` as the product runs it, or more):
 
 * the smooth dynamics: the mass matrix M = sum_b m_b Jc_b' Jc_b + I_b Jt_b' Jt_b + armature, the
-  bias qfrc_bias = sum_b m_b Jc_b' (Jc_b' qvel + g) (in the plane there is no gyroscopic term),
+  bias qfrc_bias = sum_b m_b Jc_b' (Jc_b-dot qvel + g) (in the plane there is no gyroscopic term),
   the actuator (``ctrl`` clipped to the ctrlrange, force = gain V + bias gear q10', clipped to the
   forcerange), the springs (:func:`skippy_jax.skippy.plant.passive_forces`' laws);
 * the constraint rows: the two connects (their x and z rows; MJX's third, y row is identically
@@ -26,10 +27,11 @@ What is the same as MJX (``iterations = 1`` as the product runs it, or more):
 What is different: the kinematics are planar closed form (angles add, points are rotated 2-D
 offsets), the Jacobians and the velocity-product accelerations come from forward-mode derivatives
 of those points (``jax.jacfwd``, ``jax.jvp``), and the two 9x9 (10x10 with main springs) solves
-are Cholesky factorisations unrolled into scalar operations, so that XLA can fuse a step into a
-few kernels on a GPU instead of MJX's ~200 (README "GPU benchmarks"). ``tests/test_planar.py``
-compares it step by step with ``skippy_step`` (and so with MuJoCo C, which ``skippy_step`` is
-tested against).
+are Cholesky factorisations unrolled into scalar operations, with no ``while`` loop, so that XLA
+fuses a step into fewer kernels on a GPU (measured: 64-80 kernels per step against MJX's 128-220,
+no host round trip; README "GPU benchmarks"). The rows' impedance, the solver and the Cholesky
+solve are shared with the double pendulums' planar step (:mod:`skippy_jax.physics.mjx_planar`).
+``tests/test_skippy_plant.py`` compares it step by step with ``skippy_step`` and with MuJoCo C.
 
 Data fields written (the rest keep their previous values; nothing in this package reads them):
 ``qpos``, ``qvel``, ``qacc``, ``qacc_warmstart``, ``qacc_smooth``, ``qfrc_applied``,
