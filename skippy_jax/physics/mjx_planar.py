@@ -256,7 +256,9 @@ def dp_step(mj: mujoco.MjModel, mx, d, ground: int, foot: int | None):
     """One ``mjx.step`` of a planar model checked by :func:`check_dp_model` (the double
     pendulums' plant), in closed planar form: ``mx`` with its design fields set (traced), ``d``
     with ``ctrl`` set. Writes qpos, qvel, qacc, qacc_warmstart, qacc_smooth, qfrc_actuator,
-    qfrc_bias, qfrc_smooth, qfrc_constraint, actuator_force, time (the rest keep their values)."""
+    qfrc_bias, qfrc_smooth, qfrc_constraint, actuator_force, time (the rest keep their values).
+    ``qfrc_applied`` is applied; ``xfrc_applied`` (Cartesian body forces) is not: nothing in this
+    package sets it."""
     from skippy_jax.physics import planar as PL
 
     q, qd = d.qpos, d.qvel
