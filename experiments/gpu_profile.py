@@ -48,7 +48,54 @@ VARIANTS = {
     "planar_profile": ("", False),
     "planar_f32": ("", False),
     "planar_cmdbuf": (f"--xla_gpu_enable_command_buffer={CMDBUF}", False),
+    # the planar step with the controller's small products (the tree's H, C and G' H G) written as
+    # broadcast sums: the hop's trace has a third of its GPU time in batched GEMM kernels, most of
+    # them the controller's (an experiment only: _broadcast_sum_controller patches this worker)
+    "planar_ctrl_bsum": ("", False),
 }
+
+
+def _broadcast_sum_controller():
+    """Patch ``physics.planar.tree_H_C`` and ``dp.dynamics.reduce`` (what Skippy's controller
+    model calls) with the same products as multiplies and sums over the shared axis, so that XLA
+    emits no batched ``dot`` for them (the same mathematics; round-off differs)."""
+    import jax.numpy as jnp
+
+    from skippy_jax.dp import dynamics as dyn
+    from skippy_jax.physics import planar as PL
+
+    def tree_H_C(mx, q, qd, st=None):
+        st = PL.structure(mx) if st is None else st
+        f = PL.frames(mx, q, st)
+        dt = f.S.dtype
+        qd = jnp.asarray(qd, dt)
+        A = jnp.asarray(st.anc, dt)
+        Mi = PL._inertias(mx, f.com, dt)
+        J = A[:, :, None] * f.S[None, :, :]
+        JM = jnp.sum(J[:, :, :, None] * Mi[:, None, :, :], axis=2)
+        H = jnp.sum(JM[:, :, None, :] * J[:, None, :, :], axis=(0, 3))
+        H = 0.5 * (H + H.T) + jnp.diag(mx.dof_armature.astype(dt))
+        V = jnp.sum(J * qd[None, :, None], axis=1)
+        Sq = f.S * qd[:, None]
+        Vj = jnp.sum(jnp.asarray(st.janc, dt)[:, :, None] * Sq[None], axis=1)
+        xi = PL._crm(Vj, Sq)
+        g = mx.opt.gravity.astype(dt)
+        a0 = jnp.stack([jnp.zeros((), dt), -g[0], -g[2]])
+        a = jnp.sum(A[:, :, None] * xi[None], axis=1) + a0
+        MV = jnp.sum(Mi * V[:, None, :], axis=-1)
+        fb = jnp.sum(Mi * a[:, None, :], axis=-1) + PL._crf(V, MV)
+        C = jnp.sum(f.S * jnp.sum(A[:, :, None] * fb[:, None, :], axis=0), -1)
+        return H, C
+
+    def reduce(H, C, G, g):
+        HG = jnp.sum(H[:, :, None] * G[None, :, :], axis=1)
+        return (jnp.sum(G[:, :, None] * HG[:, None, :], axis=0),
+                jnp.sum(G * (C + jnp.sum(H * g[None, :], axis=1))[:, None], axis=0))
+
+    from skippy_jax.physics import balance as BAL
+
+    PL.tree_H_C = tree_H_C
+    dyn.reduce = BAL.reduce = reduce
 
 
 def _unroll_inner_scans():
@@ -166,6 +213,8 @@ def worker(name: str, out: Path, quick: bool):
     jax.config.update("jax_enable_x64", not f32)
     if VARIANTS[name][1]:
         _unroll_inner_scans()
+    if name == "planar_ctrl_bsum":
+        _broadcast_sum_controller()
     import skippy_jax as sj
     from skippy_jax.skippy import control as SC
     from skippy_jax.skippy import hop as H
