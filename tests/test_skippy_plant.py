@@ -99,6 +99,18 @@ def _c_spring_forces(mj, p, d):
     return qfrc
 
 
+def _c_step(mj, p, d0, V):
+    """One MuJoCo C step from the state of ``d0`` (qpos, qvel, the warm start) at ``V`` volts,
+    the spring forces computed by MuJoCo C (:func:`_c_spring_forces`)."""
+    c = mujoco.MjData(mj)
+    c.qpos[:], c.qvel[:] = np.asarray(d0.qpos), np.asarray(d0.qvel)
+    c.qacc_warmstart[:] = np.asarray(d0.qacc_warmstart)
+    c.ctrl[0] = V
+    c.qfrc_applied[:] = _c_spring_forces(mj, p, c)
+    mujoco.mj_step(mj, c)
+    return c
+
+
 def test_mjcf_loads_and_one_mjx_step_equals_mujoco_c(plant, p, d_hold, rollout):
     """The MJCF compiles in MuJoCo C and MJX; from a moving state (20 steps at 8 V from rest, so
     the motor's back-EMF, the ankle hysteresis and the contact all act), one MJX step equals one
@@ -111,12 +123,7 @@ def test_mjcf_loads_and_one_mjx_step_equals_mujoco_c(plant, p, d_hold, rollout):
     assert isinstance(plant.mx, mjx.Model)
     d0, _, _ = rollout(p, d_hold, 8.0, 20)
     d1, _, _ = rollout(p, d0, 8.0, 1)
-    c = mujoco.MjData(mj)
-    c.qpos[:], c.qvel[:] = np.asarray(d0.qpos), np.asarray(d0.qvel)
-    c.qacc_warmstart[:] = np.asarray(d0.qacc_warmstart)
-    c.ctrl[0] = 8.0
-    c.qfrc_applied[:] = _c_spring_forces(mj, p, c)
-    mujoco.mj_step(mj, c)
+    c = _c_step(mj, p, d0, 8.0)
     assert np.max(np.abs(np.asarray(d0.qvel))) > 1e-3  # it really moves
     np.testing.assert_allclose(np.asarray(d1.qpos), c.qpos, rtol=0, atol=1e-6)
     np.testing.assert_allclose(np.asarray(d1.qvel), c.qvel, rtol=0, atol=1e-6)
@@ -447,12 +454,7 @@ def test_planar_step_equals_one_mujoco_c_step(plant, p, d_hold, planar_rollout):
     mj = plant.mj
     d0, _, _ = planar_rollout(p, d_hold, 8.0, 20)
     d1, _, _ = planar_rollout(p, d0, 8.0, 1)
-    c = mujoco.MjData(mj)
-    c.qpos[:], c.qvel[:] = np.asarray(d0.qpos), np.asarray(d0.qvel)
-    c.qacc_warmstart[:] = np.asarray(d0.qacc_warmstart)
-    c.ctrl[0] = 8.0
-    c.qfrc_applied[:] = _c_spring_forces(mj, p, c)
-    mujoco.mj_step(mj, c)
+    c = _c_step(mj, p, d0, 8.0)
     assert np.max(np.abs(np.asarray(d0.qvel))) > 1e-3
     np.testing.assert_allclose(np.asarray(d1.qpos), c.qpos, rtol=0, atol=1e-6)
     np.testing.assert_allclose(np.asarray(d1.qvel), c.qvel, rtol=0, atol=1e-6)

@@ -418,10 +418,11 @@ def skippy_group(sz: dict, log) -> tuple[dict, dict]:
     # the whole hop, the plant alone and the push with each of skippy_step's implementations:
     # "mjx" (mjx.step) and "planar" (skippy.planar: the same model and solver in closed planar form)
     plant_mjx = plant
+    f_steps = {}
     for impl, sfx in (("mjx", ""), ("planar", "_planar")):
         plant = plant_mjx if impl == "mjx" else SP.build_skippy_plant(p, step="planar")
         what = "" if impl == "mjx" else ", planar step"
-        f_step = flops(lambda d: SP.skippy_step(plant, p, d, ref.voltage), ref.d)
+        f_step = f_steps[impl] = flops(lambda d: SP.skippy_step(plant, p, d, ref.voltage), ref.d)
         # the whole hop, batched over profile scalings +-1 %
         cfg = H.HopConfig(t_total=sz["hop_total"])
         n_hop = int(round(cfg.t_total / cfg.balance.control_dt))
@@ -492,8 +493,7 @@ def skippy_group(sz: dict, log) -> tuple[dict, dict]:
         scale = float(np.max(np.abs(g_fd))) or 1.0
         out["ours_grad_forward" + sfx]["max_rel_diff_vs_reverse"] = float(np.max(np.abs(g_fwd - g_rev)) / scale)
         out["ours_grad_fd" + sfx]["max_rel_diff_vs_reverse"] = float(np.max(np.abs(g_fd - g_rev)) / scale)
-    plant = plant_mjx
-    f_step = flops(lambda d: SP.skippy_step(plant, p, d, ref.voltage), ref.d)
+    plant, f_step = plant_mjx, f_steps["mjx"]
     # balance: one vmapped call over CoM-estimate offsets
     bc = SC.BalanceConfig(imu_latency=0.005, observer=True)
     n_bal = int(round(sz["bal_duration"] / bc.control_dt))

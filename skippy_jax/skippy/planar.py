@@ -59,48 +59,21 @@ def _rot(t):
     return jnp.stack([jnp.stack([c, -s]), jnp.stack([s, c])])
 
 
-def _points(plant, D, q):
+def _points(plant, p, D, q):
     """Planar kinematics at q: (com (nb, 2), angle (nb,), sites (nsite, 2) in MuJoCo's site
-    order, foot origin (2,)). The same chain as ``plant.planar_frames`` (tested against MuJoCo's
-    xpos), written on the design ``D`` already evaluated."""
+    order), from :func:`skippy_jax.skippy.plant.planar_frames` (tested against MuJoCo's xpos) and
+    the design ``D`` already evaluated."""
+    from skippy_jax.skippy import plant as SP
+
     dt = q.dtype
-    pos, rot = D.pos.astype(dt), D.rot.astype(dt)
-    o, th = [q[0:2]], [q[2]]
-    parent = {1: 0, 2: 1, 3: 2, 4: 3, 5: 3, 6: 5, 7: 6}
-    hinge = {1: 3, 2: 4, 3: 5, 4: 6, 5: 7}
-    nb = 8 if plant.main_springs else 7
-    R = [_rot(th[0])]
-    for i in range(1, nb):
-        j = parent[i]
-        oi = o[j] + R[j] @ pos[i]
-        ti = th[j] + rot[i]
-        if i in hinge:
-            ti = ti + q[hinge[i]]
-            Ri = _rot(ti)
-        else:  # slides along the body's own x: nut (q10) on the rocker, rod (qs) on the nut
-            Ri = _rot(ti)
-            oi = oi + Ri[:, 0] * q[8 if i == 6 else 9]
-        o.append(oi)
-        th.append(ti)
-        R.append(Ri)
-    com = jnp.stack([o[i] + R[i] @ D.com[i].astype(dt) for i in range(nb)])
-    sites = jnp.stack([o[b] + R[b] @ xy.astype(dt) for b, xy in _site_list(plant, D)])
-    return com, jnp.stack(th), sites, o[0]
-
-
-def _site_list(plant, D):
-    """(body index, body-frame xy) of every site in MuJoCo's site order (P5_nut on the push rod
-    with main springs, as the MJCF)."""
-    from skippy_jax.skippy.plant import _BODIES
-
-    names = sorted(plant.site, key=plant.site.get)
-    out = []
-    for nm in names:
-        body, xy = D.sites[nm]
-        if plant.main_springs and nm == "P5_nut":
-            body = "rod"
-        out.append((_BODIES.index(body), xy))
-    return out
+    o, th = SP.planar_frames(plant, p, q)
+    R = jax.vmap(_rot)(th)
+    nb = o.shape[0]
+    com = o + jnp.einsum("bij,bj->bi", R, D.com[:nb].astype(dt))
+    names = sorted(plant.site, key=plant.site.get)  # MuJoCo's site order
+    body = {nm: SP._BODIES.index(b) for nm, (b, _) in SP.plant_sites(D, plant.main_springs).items()}
+    sites = jnp.stack([o[body[nm]] + R[body[nm]] @ D.sites[nm][1].astype(dt) for nm in names])
+    return com, th, sites
 
 
 def _perp(v):
@@ -134,8 +107,7 @@ def planar_step(plant, p, d, voltage, nut_force=None):
 
     # --- kinematics, Jacobians and velocity-product accelerations (forward mode)
     def pts(qq):
-        com, th, sites, _ = _points(plant, D, qq)
-        return com, th, sites
+        return _points(plant, p, D, qq)
 
     (com, th, sites), vel = jax.jvp(pts, (q,), (qd,))
     acc = jax.jvp(lambda qq: jax.jvp(pts, (qq,), (qd,))[1], (q,), (qd,))[1]

@@ -255,6 +255,15 @@ def _design(p: Params) -> _Design:
                    q7_range=q7_range)
 
 
+def plant_sites(D: _Design, main_springs: bool) -> dict:
+    """The MJCF's sites: name -> (body, body-frame xy); the loop points of the tree, with the
+    screw's coupler point P5_nut on the push rod when the main springs are in."""
+    sites = dict(D.sites)
+    if main_springs:
+        sites["P5_nut"] = ("rod", sites["P5_nut"][1])
+    return sites
+
+
 # --------------------------------------------------------------------------------------------
 # MJCF
 # --------------------------------------------------------------------------------------------
@@ -290,9 +299,7 @@ def skippy_plant_xml(p: Params, *, iterations: int = 1, ls_iterations: int = 8,
     a = _f(p.contact.slope)
     mc = motor_constants(p)
     q7lo, q7hi = (_f(x) for x in np.asarray(D.q7_range))
-    sites = dict(D.sites)
-    if main:
-        sites["P5_nut"] = ("rod", sites["P5_nut"][1])
+    sites = plant_sites(D, main)
     by_body: dict[str, list[str]] = {}
     for name, (body, xy) in sites.items():
         by_body.setdefault(body, []).append(
