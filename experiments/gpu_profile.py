@@ -52,6 +52,10 @@ VARIANTS = {
     # broadcast sums: the hop's trace has a third of its GPU time in batched GEMM kernels, most of
     # them the controller's (an experiment only: _broadcast_sum_controller patches this worker)
     "planar_ctrl_bsum": ("", False),
+    # the planar step with the plant's 5 substeps unrolled (the push is launch-bound: fewer,
+    # larger kernels per 1 ms period), alone and with command buffers around the loops
+    "planar_unroll": ("", True),
+    "planar_cmdbuf_unroll": (f"--xla_gpu_enable_command_buffer={CMDBUF}", True),
 }
 
 
