@@ -30,6 +30,7 @@ import sys
 import time
 from pathlib import Path
 
+ELEMDOT = 100000
 CMDBUF = "FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL"
 VARIANTS = {
     # name: (extra XLA_FLAGS, unroll the short inner scans (<= 5 steps: the plant's substeps))
@@ -56,6 +57,15 @@ VARIANTS = {
     # larger kernels per 1 ms period), alone and with command buffers around the loops
     "planar_unroll": ("", True),
     "planar_cmdbuf_unroll": (f"--xla_gpu_enable_command_buffer={CMDBUF}", True),
+    # the hop's trace: 12 GEMM kernels per 1 ms period at ~85 us each (27 % of the hop), the small
+    # per-element products (9x9 and smaller) given to Triton GEMMs over the batch. XLA emits a dot
+    # as elementwise code below --xla_gpu_gemm_rewrite_size_threshold (default 100 elements of the
+    # two operands' non-batch dimensions); raised, every such product fuses with its neighbours
+    "planar_elemdot": (f"--xla_gpu_gemm_rewrite_size_threshold={ELEMDOT}", False),
+    "planar_elemdot_f32": (f"--xla_gpu_gemm_rewrite_size_threshold={ELEMDOT}", False),
+    "planar_elemdot_unroll": (f"--xla_gpu_gemm_rewrite_size_threshold={ELEMDOT}", True),
+    # the same products on cuBLAS instead of Triton
+    "planar_cublas": ("--xla_gpu_enable_triton_gemm=false", False),
 }
 
 
