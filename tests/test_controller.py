@@ -85,3 +85,28 @@ def test_derivatives_of_tracking_error_match_finite_differences():
     fdr = (f(x0 + jnp.asarray([0.0, hr])) - f(x0 - jnp.asarray([0.0, hr]))) / (2 * hr)
     assert abs(float(gl) - float(fdl)) <= 1e-2 * abs(float(fdl))
     assert abs(float(gr) - float(fdr)) <= 1e-2 * abs(float(fdr))
+
+
+def test_solve_law_equals_the_3x3_lu_solve():
+    """physics.balance.solve_law (the law's equations 4.22 / 6.27 in closed form: Cramer's rule on
+    the two rows without tau, then tau from the third) against ``numpy.linalg.solve`` (LAPACK's
+    pivoted LU) of the full 3x3 system A [tau, qdd_p, qdd_a] = b, on 200 random well-conditioned
+    contact matrices. Tolerance 1e-12 relative: both are exact up to a few float64 round-offs of a
+    system whose condition number stays below ~1e3 here (D bounded away from 0)."""
+    import numpy as np
+
+    from skippy_jax.physics.balance import solve_law
+
+    rng = np.random.default_rng(1)
+    worst = 0.0
+    for _ in range(200):
+        HX = rng.uniform(-1, 1, (3, 3))
+        HX = HX + HX.T
+        if abs(HX[0, 1] * HX[1, 2] - HX[1, 1] * HX[0, 2]) < 0.2:
+            continue
+        CG, Lddd, g = rng.uniform(-1, 1, 3), rng.uniform(-5, 5), 9.81
+        A = np.array([[0.0, HX[0, 1], HX[0, 2]], [0.0, HX[1, 1], HX[1, 2]], [-1.0, HX[2, 1], HX[2, 2]]])
+        ref = np.linalg.solve(A, np.array([-Lddd / g - CG[0], -CG[1], -CG[2]]))
+        got = np.array([float(v) for v in solve_law(jnp.asarray(HX), jnp.asarray(CG), Lddd, g)])
+        worst = max(worst, np.max(np.abs(got - ref)) / np.max(np.abs(ref)))
+    assert worst < 1e-12, worst

@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 
 from skippy_jax.dp import dynamics as dyn
-from skippy_jax.physics.balance import gains
+from skippy_jax.physics.balance import gains, solve_law
 from skippy_jax.dp.model import DPModel, apply_params, dp_geometry
 from skippy_jax.params import ParamError, Params
 
@@ -61,14 +61,12 @@ def control_law(tree: DPModel, ctrl_params: Params, y, yd, u, Tc_star, *, contac
     l23 = -1.0 / Tc_star if lam23 is None else lam23
     kdd, kd, kL, kq = gains(bal, l1, l23, l23, p.control.lambda4)
     Lddd = kdd * Ldd + kd * Ld + kL * L + kq * (y[1] - u)  # 4.16 / 6.24
-    A = jnp.array([[0.0, HX[0, 1], HX[0, 2]], [0.0, HX[1, 1], HX[1, 2]], [-1.0, HX[2, 1], HX[2, 2]]])
-    b = jnp.stack([-Lddd / g - CG[0], -CG[1], -CG[2]])
-    sol = jnp.linalg.solve(A, b)  # [tau2, q1dd, q2dd] (6.27)
+    tau, _, qdd = solve_law(HX, CG, Lddd, g)  # [tau2, q1dd, q2dd] (6.27)
     # the fall indicator: the CoM's angle about the contact point (q1 itself is the wheel's roll
     # angle on the stick-on-a-wheel, so it is no measure of falling)
     rg = geo.r
     lean = jnp.arctan2(cm.com[0] + rg * y[0] * jnp.cos(geo.alpha), cm.com[1] + rg * y[0] * jnp.sin(geo.alpha))
-    return ControlOutput(tau=sol[0], qdd=sol[2], L=L, Ld=Ld, Ldd=Ldd, D=bal.D, Tc=bal.Tc, cx=cx, lean=lean)
+    return ControlOutput(tau=tau, qdd=qdd, L=L, Ld=Ld, Ldd=Ldd, D=bal.D, Tc=bal.Tc, cx=cx, lean=lean)
 
 
 def controller_params(plant_params: Params, kind: str) -> tuple[Params, str]:

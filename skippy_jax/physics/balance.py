@@ -108,6 +108,25 @@ def balance_quantities(HX, m, gravity) -> Balance:
     return Balance(HX=HX, D=D, Y1=H01 / D, Y2=H11 / (gravity * D), Gv=Gv, Tc=Tc)
 
 
+def solve_law(HX, CG, Lddd, gravity):
+    """(tau, q_passive'', q_actuated'') from the law's three equations (4.22 / 6.27), in closed form.
+
+    The equations are A [tau, qdd_p, qdd_a] = b with A = [[0, H01, H02], [0, H11, H12],
+    [-1, H21, H22]] and b = [-Lddd / g - C0, -C1, -C2]. The first two rows do not involve tau, and
+    their determinant is D (6.23). So the accelerations are Cramer's rule on that 2x2 system, and
+    tau is the third row. This is what ``jnp.linalg.solve(A, b)`` returns, to round-off. It has
+    no pivoting and no batched LAPACK call: under ``vmap`` on a GPU, it is a few fused multiplies.
+    D = 0 (unable to balance, Sec. 6.1.5) gives infinities, as the LU solve did.
+    """
+    H01, H02, H11, H12 = HX[0, 1], HX[0, 2], HX[1, 1], HX[1, 2]
+    b0, b1 = -Lddd / gravity - CG[0], -CG[1]
+    D = H01 * H12 - H11 * H02
+    qdd_p = (b0 * H12 - H02 * b1) / D
+    qdd_a = (H01 * b1 - H11 * b0) / D
+    tau = HX[2, 1] * qdd_p + HX[2, 2] * qdd_a + CG[2]
+    return tau, qdd_p, qdd_a
+
+
 # --------------------------------------------------------------------------------------------
 # Pole placement (4.16-4.18)
 # --------------------------------------------------------------------------------------------

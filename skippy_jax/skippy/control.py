@@ -79,7 +79,7 @@ from skippy_jax.signals import faults as FLT
 from skippy_jax.physics import motor as M
 from skippy_jax.skippy import plant as SP
 from skippy_jax.physics import springs as sp
-from skippy_jax.physics.balance import gains, mass_center
+from skippy_jax.physics.balance import gains, mass_center, solve_law
 from skippy_jax.skippy.kinematics import hopper_gq_checked
 from skippy_jax.params import Params
 from skippy_jax.skippy.info import apply_tree_params, skippy_controller_model
@@ -421,10 +421,8 @@ def control_law(mx_tree: mjx.Model, pc: Params, y, yd, q5, u, *, cx_bias=0.0,
     l4 = pc.control.lambda4 if lam4 is None else lam4
     kdd, kd, kL, kq = gains(bal, -1.0 / bal.Tc, l23, l23, l4)
     Lddd = kdd * Ldd + kd * Ld + kL * L + kq * (y[1] - u)  # 4.16
-    A = jnp.array([[0.0, HX[0, 1], HX[0, 2]], [0.0, HX[1, 1], HX[1, 2]], [-1.0, HX[2, 1], HX[2, 2]]])
-    b = jnp.stack([-Lddd / g - CG[0], -CG[1], -CG[2]])
-    sol = jnp.linalg.solve(A, b)  # [tau10, q4'', q10''] (4.22 / 6.27)
-    return SkippyControlOutput(qdd=sol[2], force=sol[0], L=L, Ld=Ld, Ldd=Ldd, Lddd=Lddd,
+    force, _, qdd = solve_law(HX, CG, Lddd, g)  # [tau10, q4'', q10''] (4.22 / 6.27)
+    return SkippyControlOutput(qdd=qdd, force=force, L=L, Ld=Ld, Ldd=Ldd, Lddd=Lddd,
                                cx=cx_hat, m=m, D=bal.D, Tc=bal.Tc, valid=valid,
                                L_rates=jnp.stack([HX[1, 1], HX[1, 2], h5]))
 
