@@ -31,6 +31,7 @@ import time
 from pathlib import Path
 
 ELEMDOT = 100000
+GRAD_FORWARD = ("planar_profile", "planar_grad", "planar_elemdot_grad")  # variants that also time jax.jacfwd of the push
 CMDBUF = "FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL"
 VARIANTS = {
     # name: (extra XLA_FLAGS, unroll the short inner scans (<= 5 steps: the plant's substeps))
@@ -64,6 +65,8 @@ VARIANTS = {
     "planar_elemdot": (f"--xla_gpu_gemm_rewrite_size_threshold={ELEMDOT}", False),
     "planar_elemdot_f32": (f"--xla_gpu_gemm_rewrite_size_threshold={ELEMDOT}", False),
     "planar_elemdot_unroll": (f"--xla_gpu_gemm_rewrite_size_threshold={ELEMDOT}", True),
+    "planar_grad": ("", False),  # planar + the forward-mode gradient of the push (no traces)
+    "planar_elemdot_grad": (f"--xla_gpu_gemm_rewrite_size_threshold={ELEMDOT}", False),
     # the same products on cuBLAS instead of Triton
     "planar_cublas": ("--xla_gpu_enable_triton_gemm=false", False),
 }
@@ -260,7 +263,7 @@ def worker(name: str, out: Path, quick: bool):
         v, tr = _run(c, prof, repeats=3)
         log("push", {"steps": n_push, "compile_s": tc, "run_s": tr, "us_per_step": 1e6 * tr / n_push,
                      "v": float(v)})
-    if name == "planar_profile":  # the optimiser's gradient: forward mode (11 tangents vmapped)
+    if name in GRAD_FORWARD:  # the optimiser's gradient: forward mode (11 tangents vmapped)
         c, tc = _compile(jax.jacfwd(vz), prof)
         g, tr = _run(c, prof, repeats=3)
         log("grad_forward", {"compile_s": tc, "run_s": tr, "forward_passes": tr / res["push"]["run_s"],
