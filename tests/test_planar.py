@@ -7,7 +7,9 @@ against MJX's own smooth pipeline on the same model (``dp.dynamics.tree_H_C``: `
 pendulums' trees (idp, rolling_dp on a 0.3 rad slope with a 5 cm wheel: a slide along the slope,
 the wheel's). Both compute the same rigid-body mechanics in float64, one by 3D spatial algebra
 per tree level, one in the plane vectorised over the bodies, so they agree to round-off:
-tolerance 1e-12 relative to each quantity's largest entry (measured ~5e-16). MJX itself is
+tolerance 1e-12 relative to each quantity's largest entry (measured ~5e-16). The reduction
+``tree_reduced`` (G' H G and G' (C + H g) without forming H, what both controllers call) is
+checked the same way against MJX's H and C reduced in numpy by a random G and g. MJX itself is
 checked against Pinocchio in test_dynamics_pinocchio.py and test_skippy_tree.py.
 """
 
@@ -37,8 +39,15 @@ def _compare(mx, n, seed):
     q = jnp.asarray(rng.uniform(-1.0, 1.0, (20, n)))
     qd = jnp.asarray(rng.uniform(-2.0, 2.0, (20, n)))
     ref = jax.jit(jax.vmap(lambda q, qd: (*dy.tree_H_C(mx, q, qd)[:2], _mjx_com(mx, q))))(q, qd)
-    got = jax.jit(jax.vmap(lambda q, qd: (*PL.tree_H_C(mx, q, qd, st), PL.tree_com(mx, q, st))))(q, qd)
-    for name, a, b in zip(("H", "C", "com"), ref, got):
+    G = jnp.asarray(rng.standard_normal((n, 4)))  # a reduction to 4 columns, and its g, at random
+    g = jnp.asarray(rng.standard_normal(n))
+    got = jax.jit(jax.vmap(lambda q, qd: (*PL.tree_H_C(mx, q, qd, st), PL.tree_com(mx, q, st),
+                                          *PL.tree_reduced(mx, q, qd, G, g, st))))(q, qd)
+    # tree_reduced (G' H G, G' (C + H g) without forming H) against MJX's H and C reduced in numpy
+    H, C = np.asarray(ref[0]), np.asarray(ref[1])
+    Gn, gn = np.asarray(G), np.asarray(g)
+    ref = (*ref, np.einsum("jc,njk,kd->ncd", Gn, H, Gn), np.einsum("jc,nj->nc", Gn, C + H @ gn))
+    for name, a, b in zip(("H", "C", "com", "H_G", "C_G"), ref, got):
         a, b = np.asarray(a), np.asarray(b)
         err = np.max(np.abs(a - b)) / np.max(np.abs(a))
         assert err < 1e-12, (name, err)

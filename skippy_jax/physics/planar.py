@@ -204,6 +204,46 @@ def tree_H_C(mx: mjx.Model, q: jax.Array, qd: jax.Array, st: Structure | None = 
     return H, C
 
 
+def tree_reduced(mx: mjx.Model, q: jax.Array, qd: jax.Array, G: jax.Array, g: jax.Array,
+                 st: Structure | None = None):
+    """(H_G (k, k), C_G (k,)) = (G' H G, G' (C + H g)) of the planar tree (eqs. 6.4-6.5, 7.3-7.4)
+    without forming H.
+
+    The same as ``physics.balance.reduce(*tree_H_C(mx, q, qd), G, g)``, to round-off. H is
+    sum_b J_b' M_b J_b over the bodies, so G' H G = sum_b (J_b G)' M_b (J_b G): each body's
+    Jacobian is reduced to k columns first (for Skippy's tree, 10 joints to 3, about 6x fewer
+    products than the 10x10 H). Every product is written per body (the body a batch axis) and
+    summed after, so no matrix product is larger than 3x3 by 3xk. XLA emits products that small
+    as fused elementwise code, where the 10x10 H of :func:`tree_H_C` became a GEMM call of its
+    own under ``vmap`` on a GPU (README "GPU benchmarks").
+    """
+    st = structure(mx) if st is None else st
+    f = frames(mx, q, st)
+    dt = f.S.dtype
+    qd = jnp.asarray(qd, dt)
+    G = jnp.asarray(G, dt)
+    g = jnp.asarray(g, dt)
+    A = jnp.asarray(st.anc, dt)
+    Mi = _inertias(mx, f.com, dt)
+    J = A[:, :, None] * f.S[None, :, :]  # (body, joint, 3)
+    JG = jnp.einsum("bjk,jc->bck", J, G)  # (body, k, 3): each body's twist per independent rate
+    MJG = jnp.einsum("bkl,bcl->bck", Mi, JG)
+    arm = mx.dof_armature.astype(dt)
+    HG = jnp.sum(jnp.einsum("bck,bdk->bcd", JG, MJG), 0) + jnp.einsum("jc,j,jd->cd", G, arm, G)
+    HG = 0.5 * (HG + HG.T)
+    V = jnp.einsum("bjk,j->bk", J, qd)  # body twists
+    Sq = f.S * qd[:, None]
+    Vj = jnp.asarray(st.janc, dt) @ Sq
+    xi = _crm(Vj, Sq)
+    grav = mx.opt.gravity.astype(dt)
+    a0 = jnp.stack([jnp.zeros((), dt), -grav[0], -grav[2]])
+    a = A @ xi + a0 + jnp.einsum("bjk,j->bk", J, g)  # + J g: the H g term as an acceleration
+    MV = jnp.einsum("bkl,bl->bk", Mi, V)
+    fb = jnp.einsum("bkl,bl->bk", Mi, a) + _crf(V, MV)
+    CG = jnp.einsum("bck,bk->c", JG, fb) + G.T @ (arm * g)
+    return HG, CG
+
+
 def tree_com(mx: mjx.Model, q: jax.Array, st: Structure | None = None) -> jax.Array:
     """The tree's CoM (x, z) in the world frame (m) at ``q``."""
     f = frames(mx, q, st)

@@ -19,7 +19,8 @@ import numpy as np
 from skippy_jax.physics import balance as dyn
 from skippy_jax.skippy.kinematics import hopper_gq
 from skippy_jax.params import Params, shipped_section
-from skippy_jax.skippy.model import (BODIES, balanced_q, loop_points, skippy_H_C, skippy_tree_model, tree_com,
+from skippy_jax.physics.planar import tree_reduced
+from skippy_jax.skippy.model import (BODIES, balanced_q, loop_points, skippy_tree_model, tree_com,
                                      tree_geometry)
 from skippy_jax._compat import mjx
 
@@ -108,12 +109,13 @@ def skippy_controller_model(mx_tree, p: Params, q, qd, *, mx=None) -> SkippyCont
     rtoe = p.contact.radius
     q, qd, G, g = hopper_gq(q, qd, p.kine, rtoe=rtoe)
     Gc = G[:, jnp.array([0, 2, 4])]  # G's columns are the independents (1, 2, 4, 5, 10)
-    H, C = skippy_H_C(mx, q, qd)
-    HG, CG = dyn.reduce(H, C, Gc, g)
+    # G' H G and G' (C + H g) with the q5 column (p_x and L change by Gc' H G5 per unit q5', rows
+    # as HG's q1, q4) as a fourth: one reduction, without the 10x10 H (physics.planar.tree_reduced)
+    HG4, CG4 = tree_reduced(mx, q, qd, jnp.concatenate([Gc, G[:, 3:4]], 1), g)
+    HG, CG = HG4[:3, :3], CG4[:3]
     m = jnp.sum(mx.body_mass)
     HX = dyn.contact_matrix(HG, m, rtoe, jnp.zeros_like(rtoe))
-    G5 = G[:, 3]  # the q5 column: p_x and L change by these per unit q5' (rows as HG's q1, q4)
-    h5 = jnp.stack([Gc[:, 0] @ H @ G5, Gc[:, 1] @ H @ G5])
+    h5 = HG4[0:2, 3]
     return SkippyControllerModel(HG=HG, CG=CG, m=m, com=tree_com(mx, q),
                                  bal=dyn.balance_quantities(HX, m, p.sim.gravity), h5=h5)
 
