@@ -9,11 +9,13 @@ which must be set before JAX starts, so the 4-device runs are subprocesses. What
   different fusion of the partitioned program could add round-off);
 * ``skippy optimise --starts 4`` (the starts sharded) against one device: every step to 1e-12;
 * ``skippy robustness`` (its own sharded vmapped call, 25 rollouts padded to 28) on 4 devices
-  against 1 device, both in subprocesses with the same seed (the command's own dtype, float32):
-  the same outcome of every trial and the same group rates, its drawn sizes exactly (the same
-  PRNG draws), its metrics to 1e-3 relative (measured worst: 2e-4 on a small RMS error, 6e-5 on
-  the largest lean: float32 round-off of a differently fused partitioned program, carried through
-  300 closed-loop periods with encoder noise; a mixed-up element differs at 1e-2 or more).
+  against 1 device, both in subprocesses with the same seed, in float64 (``JAX_ENABLE_X64``: the
+  command's dtype is ``jnp.result_type(float)``): the same outcome of every trial and the same
+  group rates, its drawn sizes exactly (the same PRNG draws), its metrics to 1e-9 relative. The
+  partitioned program may fuse differently, and its round-off is carried through 300 closed-loop
+  periods with encoder noise: in float32 that reached 4.7e-3 relative on a small RMS error (a
+  run on 2026-12-22; 2e-4 before), which is why the comparison is made in float64, where the
+  same amplification leaves 1.7e-12 (measured); a mixed-up element differs at 1e-2 or more.
 """
 
 import csv
@@ -42,19 +44,22 @@ print(json.dumps({"n_dev": jax.local_device_count(), "sharded_over": len(x.shard
 '''
 
 
-def _env(n):
+def _env(n, x64=False):
     # this process's XLA flags (conftest: -O0, the classic emitters: cheap compiles, the same
     # numbers to round-off) with the device count replaced
     flags = [f for f in os.environ.get("XLA_FLAGS", "").split() if "device_count" not in f]
     env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONPATH=str(ROOT),
                XLA_FLAGS=" ".join([f"--xla_force_host_platform_device_count={n}", *flags]))
+    if x64:  # the commands' own dtype (jnp.result_type(float)) becomes float64
+        env["JAX_ENABLE_X64"] = "1"
     env.pop("SKIPPY_TEST_JAX_CACHE", None)
     return env
 
 
-def _python(code_or_args, n):
+def _python(code_or_args, n, x64=False):
     args = ["-c", code_or_args] if isinstance(code_or_args, str) else code_or_args
-    r = subprocess.run([sys.executable, *args], capture_output=True, text=True, env=_env(n), cwd=ROOT, timeout=600)
+    r = subprocess.run([sys.executable, *args], capture_output=True, text=True, env=_env(n, x64), cwd=ROOT,
+                       timeout=600)
     assert r.returncode == 0, r.stdout + r.stderr
     return r.stdout
 
@@ -86,9 +91,10 @@ def test_robustness_on_4_devices_equals_one_device(tmp_path):
             "--trials", "8", "--fault", "imu_offset=0.01", "--fault", "encoder_noise=0.0073", "--seed", "0",
             "--quiet"]
     for n in (1, 4):
-        _python(args + ["--out", str(tmp_path / f"d{n}")], n)
+        _python(args + ["--out", str(tmp_path / f"d{n}")], n, x64=True)
     a, b = _rows(tmp_path / "d1" / "trials.csv"), _rows(tmp_path / "d4" / "trials.csv")
     assert len(a) == len(b) == 1 + 3 * 8 and a[0].keys() == b[0].keys()
+    worst = 0.0
     for ra, rb in zip(a, b):
         for k in ra:
             try:
@@ -96,8 +102,11 @@ def test_robustness_on_4_devices_equals_one_device(tmp_path):
             except ValueError:
                 assert ra[k] == rb[k], k  # outcomes, group names
                 continue
-            tol = 0.0 if k.startswith("size_") or k == "element" else 1e-3
+            tol = 0.0 if k.startswith("size_") or k == "element" else 1e-9
             assert (np.isnan(x) and np.isnan(y)) or abs(x - y) <= tol * max(abs(x), abs(y), 1e-30), (k, x, y)
+            if not np.isnan(x):
+                worst = max(worst, abs(x - y) / max(abs(x), abs(y), 1e-30))
+    print(f"\nrobustness, 4 devices against 1 (float64): worst relative difference {worst:.1e}")
     ma = json.loads((tmp_path / "d1" / "metrics.json").read_text())
     mb = json.loads((tmp_path / "d4" / "metrics.json").read_text())
     assert ma["groups"] == mb["groups"]
