@@ -52,7 +52,9 @@ VARIANTS = {
     "planar_cmdbuf": (f"--xla_gpu_enable_command_buffer={CMDBUF}", False),
     # the planar step with the controller's small products (the tree's H, C and G' H G) written as
     # broadcast sums: the hop's trace has a third of its GPU time in batched GEMM kernels, most of
-    # them the controller's (an experiment only: _broadcast_sum_controller patches this worker)
+    # them the controller's (an experiment only: _broadcast_sum_controller patches this worker).
+    # Since 5f20ad4 both controllers call physics.planar.tree_reduced, whose products are per body
+    # already, and no longer tree_H_C or reduce: this variant now measures the same as "planar"
     "planar_ctrl_bsum": ("", False),
     # the planar step with the plant's 5 substeps unrolled (the push is launch-bound: fewer,
     # larger kernels per 1 ms period), alone and with command buffers around the loops
