@@ -182,6 +182,17 @@ def _inertias(mx: mjx.Model, com, dt):
 def tree_H_C(mx: mjx.Model, q: jax.Array, qd: jax.Array, st: Structure | None = None):
     """(H (n, n), C (n,)) of the planar tree at (q, qd): MJX's ``qM`` (with ``dof_armature``)
     and ``qfrc_bias`` (Coriolis, centrifugal and gravity) in closed form."""
+    f, A, Mi, J, V, a = _tree_parts(mx, q, qd, st)
+    H = jnp.einsum("bjk,bkl,bml->jm", J, Mi, J)
+    H = 0.5 * (H + H.T) + jnp.diag(mx.dof_armature.astype(f.S.dtype))  # exactly symmetric, as MJX's qM
+    C = jnp.sum(f.S * (A.T @ _body_forces(Mi, V, a)), -1)
+    return H, C
+
+
+def _tree_parts(mx: mjx.Model, q, qd, st):
+    """What :func:`tree_H_C` and :func:`tree_reduced` share: the frames, the ancestry matrix A,
+    the bodies' spatial inertias Mi (body, 3, 3), their Jacobians J (body, joint, 3), their
+    twists V (body, 3) and their velocity-product and gravity accelerations a (body, 3)."""
     st = structure(mx) if st is None else st
     f = frames(mx, q, st)
     dt = f.S.dtype
@@ -189,19 +200,18 @@ def tree_H_C(mx: mjx.Model, q: jax.Array, qd: jax.Array, st: Structure | None = 
     A = jnp.asarray(st.anc, dt)
     Mi = _inertias(mx, f.com, dt)
     J = A[:, :, None] * f.S[None, :, :]  # (body, joint, 3)
-    H = jnp.einsum("bjk,bkl,bml->jm", J, Mi, J)
-    H = 0.5 * (H + H.T) + jnp.diag(mx.dof_armature.astype(dt))  # exactly symmetric, as MJX's qM
     V = jnp.einsum("bjk,j->bk", J, qd)  # body twists
     Sq = f.S * qd[:, None]
     Vj = jnp.asarray(st.janc, dt) @ Sq  # the twist of the frame right after joint j
     xi = _crm(Vj, Sq)  # S_j' qd_j: S_j moves with the frame before joint j (V x S = V_before x S)
     g = mx.opt.gravity.astype(dt)
     a0 = jnp.stack([jnp.zeros((), dt), -g[0], -g[2]])
-    a = A @ xi + a0
-    MV = jnp.einsum("bkl,bl->bk", Mi, V)
-    fb = jnp.einsum("bkl,bl->bk", Mi, a) + _crf(V, MV)
-    C = jnp.sum(f.S * (A.T @ fb), -1)
-    return H, C
+    return f, A, Mi, J, V, A @ xi + a0
+
+
+def _body_forces(Mi, V, a):
+    """Each body's force for acceleration a and twist V: Mi a + V x* (Mi V)."""
+    return jnp.einsum("bkl,bl->bk", Mi, a) + _crf(V, jnp.einsum("bkl,bl->bk", Mi, V))
 
 
 def tree_reduced(mx: mjx.Model, q: jax.Array, qd: jax.Array, G: jax.Array, g: jax.Array,
@@ -217,30 +227,17 @@ def tree_reduced(mx: mjx.Model, q: jax.Array, qd: jax.Array, G: jax.Array, g: ja
     as fused elementwise code, where the 10x10 H of :func:`tree_H_C` became a GEMM call of its
     own under ``vmap`` on a GPU (README "GPU benchmarks").
     """
-    st = structure(mx) if st is None else st
-    f = frames(mx, q, st)
+    f, A, Mi, J, V, a = _tree_parts(mx, q, qd, st)
     dt = f.S.dtype
-    qd = jnp.asarray(qd, dt)
     G = jnp.asarray(G, dt)
     g = jnp.asarray(g, dt)
-    A = jnp.asarray(st.anc, dt)
-    Mi = _inertias(mx, f.com, dt)
-    J = A[:, :, None] * f.S[None, :, :]  # (body, joint, 3)
     JG = jnp.einsum("bjk,jc->bck", J, G)  # (body, k, 3): each body's twist per independent rate
     MJG = jnp.einsum("bkl,bcl->bck", Mi, JG)
     arm = mx.dof_armature.astype(dt)
     HG = jnp.sum(jnp.einsum("bck,bdk->bcd", JG, MJG), 0) + jnp.einsum("jc,j,jd->cd", G, arm, G)
     HG = 0.5 * (HG + HG.T)
-    V = jnp.einsum("bjk,j->bk", J, qd)  # body twists
-    Sq = f.S * qd[:, None]
-    Vj = jnp.asarray(st.janc, dt) @ Sq
-    xi = _crm(Vj, Sq)
-    grav = mx.opt.gravity.astype(dt)
-    a0 = jnp.stack([jnp.zeros((), dt), -grav[0], -grav[2]])
-    a = A @ xi + a0 + jnp.einsum("bjk,j->bk", J, g)  # + J g: the H g term as an acceleration
-    MV = jnp.einsum("bkl,bl->bk", Mi, V)
-    fb = jnp.einsum("bkl,bl->bk", Mi, a) + _crf(V, MV)
-    CG = jnp.einsum("bck,bk->c", JG, fb) + G.T @ (arm * g)
+    a = a + jnp.einsum("bjk,j->bk", J, g)  # + J g: the H g term as the bodies' acceleration
+    CG = jnp.einsum("bck,bk->c", JG, _body_forces(Mi, V, a)) + G.T @ (arm * g)
     return HG, CG
 
 
