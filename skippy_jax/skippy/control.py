@@ -646,6 +646,30 @@ def balance_controller(mx_tree: mjx.Model, config: BalanceConfig = BalanceConfig
     return filters.Filter(init, update)
 
 
+def batched_with(tree, *inputs):
+    """``tree`` with the same values, tied to ``inputs``: under ``vmap``, batched wherever any of
+    ``inputs`` is. For a ``lax.scan``'s initial carry: JAX's scan batching rule batches the body
+    once per pass and starts a new pass whenever a carry that started unbatched comes out batched
+    (a constant start state whose next value depends on a vmapped profile). The hop's scans took
+    three passes of the 1 kHz period and seven of the plant's substeps, about 70 % of the hop's
+    trace time (measured on the CPU). Tied, every carry is batched on the first pass; without a
+    ``vmap`` nothing changes. The tie is ``x + 0`` / ``x | False`` with the zero and the False
+    computed as ``any(a != a) & False`` over the inputs, which is exact, and NaN-safe."""
+    leaves = [jnp.asarray(a) for a in jax.tree_util.tree_leaves(inputs)]
+    leaves = [a for a in leaves if jnp.issubdtype(a.dtype, jnp.inexact)]
+    if not leaves:
+        return tree
+    no = jnp.any(jnp.stack([jnp.any(a != a) for a in leaves])) & False
+
+    def tie(x):
+        x = jnp.asarray(x)
+        if x.dtype == bool:
+            return x | no
+        return x + no.astype(x.dtype)
+
+    return jax.tree_util.tree_map(tie, tree)
+
+
 def motor_substeps(plant: SP.SkippyPlant, p: Params, d: mjx.Data, w_cmd, servo_on, v_ff, n: int,
                    faults=None, brake_current=None):
     """``n`` physics steps with the 5 kHz velocity servo (or a feed-forward voltage).
@@ -701,7 +725,8 @@ def motor_substeps(plant: SP.SkippyPlant, p: Params, d: mjx.Data, w_cmd, servo_o
 
     z = jnp.zeros((), dt)
     v_ff = jnp.broadcast_to(jnp.asarray(v_ff, dt), (n,))
-    (d, vsum, vmax, rmax, zmax, imax), _ = jax.lax.scan(sub, (d, z, z, z, jnp.asarray(-jnp.inf, dt), z), v_ff)
+    c0 = batched_with((d, z, z, z, jnp.asarray(-jnp.inf, dt), z), d.qpos, d.qvel, w_cmd, v_ff)
+    (d, vsum, vmax, rmax, zmax, imax), _ = jax.lax.scan(sub, c0, v_ff)
     return d, (vsum / n, vmax, rmax, zmax, imax)
 
 
