@@ -176,7 +176,7 @@ def push_features(plant: SP.SkippyPlant, p: Params, profile, d0, t_push: float, 
         return (d, ipen, imax, energy, work, tpen, tmax), (meas.toe_z, meas.q10_hip, vc[1])
 
     z = jnp.zeros((), dtype)
-    c0 = (d0, z, z, z, z, z, jnp.asarray(-jnp.inf, dtype))
+    c0 = SC.batched_with((d0, z, z, z, z, z, jnp.asarray(-jnp.inf, dtype)), profile, d0.qpos, d0.qvel, p)
     (d, ipen, imax, energy, work, tpen, tmax), (toe, q10, vzs) = jax.lax.scan(jax.checkpoint(chunk), c0, ts)
     com, vcom, L = H.plant_momentum(plant, p, d.qpos, d.qvel)
     vz_end = vzs[n_push - 1]

@@ -647,25 +647,29 @@ def balance_controller(mx_tree: mjx.Model, config: BalanceConfig = BalanceConfig
 
 
 def batched_with(tree, *inputs):
-    """``tree`` with the same values, tied to ``inputs``: under ``vmap``, batched wherever any of
-    ``inputs`` is. For a ``lax.scan``'s initial carry: JAX's scan batching rule batches the body
-    once per pass and starts a new pass whenever a carry that started unbatched comes out batched
-    (a constant start state whose next value depends on a vmapped profile). The hop's scans took
-    three passes of the 1 kHz period and seven of the plant's substeps, about 70 % of the hop's
-    trace time (measured on the CPU). Tied, every carry is batched on the first pass; without a
-    ``vmap`` nothing changes. The tie is ``x + 0`` / ``x | False`` with the zero and the False
-    computed as ``any(a != a) & False`` over the inputs, which is exact, and NaN-safe."""
+    """``tree`` with the same values, tied to ``inputs``: under ``vmap`` batched, and under
+    ``jvp`` / ``jacfwd`` carrying a tangent, wherever any of ``inputs`` does. For a ``lax.scan``'s
+    initial carry: JAX's scan batching rule (and its jvp rule) transforms the body once per pass
+    and starts a new pass whenever a carry that started unbatched (with a zero tangent) comes out
+    batched (with a tangent), as a constant start state does whose next value depends on a vmapped
+    profile. The hop's scans took three passes of the 1 kHz period and seven of the plant's
+    substeps (measured on the CPU). Tied, every carry is batched on the first pass; without a
+    transformation nothing changes. The tie adds ``0 * where(isfinite(a), a, 0)`` summed over the
+    inputs (exactly 0, also for infinite or NaN inputs; its tangent is 0) to the floats, and ORs
+    ``that != 0`` (False) into the booleans."""
     leaves = [jnp.asarray(a) for a in jax.tree_util.tree_leaves(inputs)]
     leaves = [a for a in leaves if jnp.issubdtype(a.dtype, jnp.inexact)]
     if not leaves:
         return tree
-    no = jnp.any(jnp.stack([jnp.any(a != a) for a in leaves])) & False
+    zero = sum(jnp.sum(0 * jnp.where(jnp.isfinite(a), a, 0)) for a in leaves)
 
     def tie(x):
         x = jnp.asarray(x)
+        if jnp.issubdtype(x.dtype, jnp.inexact):
+            return x + zero.astype(x.dtype)
         if x.dtype == bool:
-            return x | no
-        return x + no.astype(x.dtype)
+            return x | (zero != 0)
+        return x + (zero != 0).astype(x.dtype)
 
     return jax.tree_util.tree_map(tie, tree)
 
