@@ -729,7 +729,9 @@ def motor_substeps(plant: SP.SkippyPlant, p: Params, d: mjx.Data, w_cmd, servo_o
 
     z = jnp.zeros((), dt)
     v_ff = jnp.broadcast_to(jnp.asarray(v_ff, dt), (n,))
-    c0 = batched_with((d, z, z, z, jnp.asarray(-jnp.inf, dt), z), d.qpos, d.qvel, w_cmd, v_ff)
+    # the accumulators tied to the state (d itself is the hop's carry, tied once before its scan:
+    # this runs every period, so only the five scalars pay for it)
+    c0 = (d, *batched_with((z, z, z, jnp.asarray(-jnp.inf, dt), z), d.qpos, w_cmd, v_ff))
     (d, vsum, vmax, rmax, zmax, imax), _ = jax.lax.scan(sub, c0, v_ff)
     return d, (vsum / n, vmax, rmax, zmax, imax)
 

@@ -569,8 +569,7 @@ def skippy_loop(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
     c0 = _Carry(d=d0, ctrl=s0, phase=PhaseState(flying=f, on=f, t_on=z, q_on=q_ref, landed=f, t_td=z,
                                                  q5_s=meas0.q5), cx=z)
     # every carry batched on the scan's first pass under vmap (SC.batched_with: the trace's time)
-    c0 = SC.batched_with(c0, profile, u, d0.qpos, d0.qvel, p, pc_, cx_offset, ky, kd, kf, cxf, tl,
-                         faults, yield_gain)
+    c0 = SC.batched_with(c0, profile, u, d0.qpos, d0.qvel, p, pc_, cx_offset, ky, kd, kf, cxf, tl, faults)
     sub_t = jnp.arange(n_sub) * dt
     xs = (jnp.arange(N), u)
     if faults is not None:
