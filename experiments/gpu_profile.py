@@ -50,6 +50,7 @@ VARIANTS = {
     "planar_profile": ("", False),
     "planar_f32": ("", False),
     "planar_cmdbuf": (f"--xla_gpu_enable_command_buffer={CMDBUF}", False),
+    "planar_f32_cmdbuf": (f"--xla_gpu_enable_command_buffer={CMDBUF}", False),
     # the planar step with the controller's small products (the tree's H, C and G' H G) written as
     # broadcast sums: the hop's trace has a third of its GPU time in batched GEMM kernels, most of
     # them the controller's (an experiment only: _broadcast_sum_controller patches this worker).
@@ -222,7 +223,24 @@ def _trace(fn, args, out: Path, tag: str, steps: int) -> dict:
     return {**r, "trace_s": t1 - t0, "parse_s": time.perf_counter() - t1}
 
 
-def worker(name: str, out: Path, quick: bool):
+def parse_spec(spec: str):
+    """``name[@batch][:part,part]``: a variant at another batch than the hop's 16384 (plant and hop),
+    measuring only some of ``push``, ``plant``, ``hop``. Returns (name, batch or None, parts, tag):
+    ``tag`` names its files (``name_b65536_hop``)."""
+    m = re.fullmatch(r"([a-z0-9_]+)(?:@(\d+))?(?::([a-z,]+))?", spec)
+    if not m or m.group(1) not in VARIANTS:
+        raise ValueError(f"variant spec {spec!r}: expected NAME[@BATCH][:PARTS] with NAME in {sorted(VARIANTS)}")
+    name, b, parts = m.group(1), m.group(2), m.group(3)
+    parts = tuple(parts.split(",")) if parts else ("push", "plant", "hop")
+    bad = [x for x in parts if x not in ("push", "plant", "hop")]
+    if bad:
+        raise ValueError(f"variant spec {spec!r}: unknown parts {bad}; known: push, plant, hop")
+    tag = name + (f"_b{b}" if b else "") + ("" if m.group(3) is None else "_" + "_".join(parts))
+    return name, (int(b) if b else None), parts, tag
+
+
+def worker(spec: str, out: Path, quick: bool):
+    name, batch, parts, tag = parse_spec(spec)
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -239,7 +257,7 @@ def worker(name: str, out: Path, quick: bool):
     from skippy_jax.skippy import hop as H
     from skippy_jax.skippy import plant as SP
 
-    res = {"variant": name, "xla_flags": os.environ.get("XLA_FLAGS", ""), "unroll": VARIANTS[name][1],
+    res = {"variant": name, "spec": spec, "xla_flags": os.environ.get("XLA_FLAGS", ""), "unroll": VARIANTS[name][1],
            "device": str(jax.devices()[0].device_kind), "jax": jax.__version__,
            "dtype": "float32" if f32 else "float64", "step": step}
     p = sj.load("models/skippy2d.toml")
@@ -249,7 +267,7 @@ def worker(name: str, out: Path, quick: bool):
     ref = SC.reference_state(plant, p, SC.REFERENCE_Q10)
     prof = jnp.asarray(H.DEFAULT_PROFILE)
     d0 = ref.d
-    B = 2 if quick else 16384
+    B = 2 if quick else (batch or 16384)
     t_push = 0.02 if quick else H.DEFAULT_T_PUSH
     n_push = int(round(t_push / float(p.sim.dt)))
 
@@ -257,7 +275,7 @@ def worker(name: str, out: Path, quick: bool):
         res[k] = v
         print(name, k, json.dumps(v)[:400], flush=True)
 
-    only_hop = name == "hop_profile"
+    only_hop = name == "hop_profile" or "push" not in parts
     # one push, batch 1
     vz = lambda x: H.push_rollout(plant, p, x, d0, t_push, 0.0).vcom[1]  # noqa: E731
     if not only_hop:  # hop_profile measures the hop alone (nothing logged for the others)
@@ -265,12 +283,12 @@ def worker(name: str, out: Path, quick: bool):
         v, tr = _run(c, prof, repeats=3)
         log("push", {"steps": n_push, "compile_s": tc, "run_s": tr, "us_per_step": 1e6 * tr / n_push,
                      "v": float(v)})
-    if name in GRAD_FORWARD:  # the optimiser's gradient: forward mode (11 tangents vmapped)
+    if name in GRAD_FORWARD and not only_hop:  # the optimiser's gradient: forward mode (11 tangents vmapped)
         c, tc = _compile(jax.jacfwd(vz), prof)
         g, tr = _run(c, prof, repeats=3)
         log("grad_forward", {"compile_s": tc, "run_s": tr, "forward_passes": tr / res["push"]["run_s"],
                              "finite": bool(np.all(np.isfinite(np.asarray(g))))})
-    if name in ("profile", "planar_profile"):  # a short push (120 steps): the trace of every step of the whole one is large
+    if name in ("profile", "planar_profile") and not only_hop:  # a short push (120 steps): the trace of every step of the whole one is large
         t_s = 0.024
         n_s = int(round(t_s / float(p.sim.dt)))
         cs, _ = _compile(lambda x: H.push_rollout(plant, p, x, d0, t_s, 0.0).vcom[1], prof)
@@ -285,12 +303,12 @@ def worker(name: str, out: Path, quick: bool):
         return jax.lax.scan(lambda d, _: (SP.skippy_step(plant, p, d, s * ref.voltage), None), d0, None,
                             length=n_pl)[0].qpos
 
-    if not only_hop:
+    if name != "hop_profile" and "plant" in parts:
         c, tc = _compile(jax.vmap(plant_only), scales)
         q, tr = _run(c, scales)
         log("plant", {"batch": B, "steps": n_pl, "compile_s": tc, "run_s": tr, "steps_per_s": B * n_pl / tr,
                       "finite": bool(np.all(np.isfinite(np.asarray(q))))})
-    if name in ("profile", "planar_profile"):  # 50 steps of the same batch
+    if name in ("profile", "planar_profile") and "plant" in parts:  # 50 steps of the same batch
         n_s = 50
 
         def plant_short(s):
@@ -302,6 +320,9 @@ def worker(name: str, out: Path, quick: bool):
         log("plant_trace", _trace(cs, (scales,), out, "plant", n_s))
 
     # the whole hop at the hop's batch (the bench's: 2 s)
+    if "hop" not in parts:
+        (out / f"{tag}.json").write_text(json.dumps(res, indent=1))
+        return
     total = 1.0 if quick or name in ("profile", "hop_profile", "planar_profile") else 2.0  # HopConfig's shortest hop is 1 s
     cfg = H.HopConfig(t_total=total)
     n_hop = int(round(cfg.t_total / cfg.balance.control_dt)) * cfg.balance.substeps
@@ -313,7 +334,7 @@ def worker(name: str, out: Path, quick: bool):
                 "v_takeoff_mean": float(np.nanmean(np.asarray(vt)))})
     if name in ("profile", "hop_profile", "planar_profile"):  # the profile worker's hop is 1 s (a large trace)
         log("hop_trace", _trace(c, (scales,), out, "hop", n_hop))
-    (out / f"{name}.json").write_text(json.dumps(res, indent=1))
+    (out / f"{tag}.json").write_text(json.dumps(res, indent=1))
 
 
 def anchor(quick: bool) -> dict:
@@ -344,13 +365,14 @@ def summary(out: Path, anc: dict, names) -> str:
          "| variant | XLA flags / unroll | push compile (s) | push run (s) | us/step | plant steps/s | "
          "plant x C | hop compile (s) | hop run (s) | hop steps/s | hop x C |", "|" + " --- |" * 11]
     for n in names:
-        f = out / f"{n}.json"
+        f = out / f"{parse_spec(n)[3]}.json"
         if not f.exists():
             L.append(f"| {n} | failed (see log) |" + " |" * 9)
             continue
         r = json.loads(f.read_text())
         pu, pl, h = r.get("push", {}), r.get("plant", {}), r.get("hop", {})
-        L.append(f"| {n} ({r.get('dtype', 'float64')}, hop {h.get('t_total', 0):g} s) | {r['xla_flags'] or '-'} / {r['unroll']} | {pu.get('compile_s', 0):.1f} | "
+        bh = f", batch {h['batch']}" if h.get("batch", 16384) != 16384 else ""
+        L.append(f"| {n} ({r.get('dtype', 'float64')}, hop {h.get('t_total', 0):g} s{bh}) | {r['xla_flags'] or '-'} / {r['unroll']} | {pu.get('compile_s', 0):.1f} | "
                  f"{pu.get('run_s', 0):.3f} | {pu.get('us_per_step', 0):.0f} | {pl.get('steps_per_s', 0):.3g} | "
                  f"{pl.get('steps_per_s', 0) / c:.1f} | {h.get('compile_s', 0):.1f} | {h.get('run_s', 0):.2f} | "
                  f"{h.get('steps_per_s', 0):.3g} | {h.get('steps_per_s', 0) / c:.1f} |")
@@ -382,9 +404,11 @@ def main(argv=None):
     if a.worker:
         return worker(a.worker, out, a.quick)
     names = [n for n in a.variants.split(",") if n]
-    bad = [n for n in names if n not in VARIANTS]
-    if bad:
-        ap.error(f"--variants: unknown {bad}; known: {sorted(VARIANTS)}")
+    for n in names:
+        try:
+            parse_spec(n)
+        except ValueError as e:
+            ap.error(f"--variants: {e}")
     env0 = dict(os.environ)
     os.environ["JAX_PLATFORMS"] = "cpu"  # the driver leaves the GPU to the workers
     anc = anchor(a.quick)
@@ -392,14 +416,15 @@ def main(argv=None):
     (out / "anchor.json").write_text(json.dumps(anc, indent=1))
     for n in names:
         env = dict(env0)
-        env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " " + VARIANTS[n][0]).strip()
+        tag = parse_spec(n)[3]
+        env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " " + VARIANTS[parse_spec(n)[0]][0]).strip()
         t0 = time.perf_counter()
         try:
-            with open(out / f"{n}.log", "w") as logf:  # kept under --out: a call cut by its limit still returns it
+            with open(out / f"{tag}.log", "w") as logf:  # kept under --out: a call cut by its limit still returns it
                 r = subprocess.run([sys.executable, "-m", "experiments.gpu_profile", "--out", str(out), "--worker", n]
                                    + (["--quick"] if a.quick else []), env=env, timeout=a.timeout,
                                    stdout=logf, stderr=subprocess.STDOUT)
-            print((out / f"{n}.log").read_text()[-3000:], flush=True)
+            print((out / f"{tag}.log").read_text()[-3000:], flush=True)
             print(f"worker {n}: rc {r.returncode}, {time.perf_counter() - t0:.0f} s", flush=True)
         except subprocess.TimeoutExpired:
             print(f"worker {n}: timed out after {a.timeout:.0f} s", flush=True)
