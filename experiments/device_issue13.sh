@@ -3,7 +3,7 @@
 #   bash experiments/device_issue13.sh OUTDIR bench [SECONDS]  # the full `skippy bench`: the DP's
 #       ours_dp_mjx_planar and Skippy's *_planar cases beside their mjx.step cases and the anchors
 #   bash experiments/device_issue13.sh OUTDIR gp:SPEC,SPEC,... [SECONDS [PER_WORKER]]  # any variants, each
-#       NAME[@BATCH][:push,plant,hop] (experiments.gpu_profile.parse_spec), the limit shared evenly
+#       NAME[@BATCH][:push+plant+hop] (experiments.gpu_profile.parse_spec), the limit shared evenly
 #   bash experiments/device_issue13.sh OUTDIR gp7 [SECONDS]    # planar against elemental dots, nothing else
 #   bash experiments/device_issue13.sh OUTDIR gp6 [SECONDS]    # the shortest: planar + its gradient, elemental dots
 #   bash experiments/device_issue13.sh OUTDIR gp5 [SECONDS]    # planar vs elemental dots + forward-mode gradient only

@@ -224,14 +224,14 @@ def _trace(fn, args, out: Path, tag: str, steps: int) -> dict:
 
 
 def parse_spec(spec: str):
-    """``name[@batch][:part,part]``: a variant at another batch than the hop's 16384 (plant and hop),
+    """``name[@batch][:part+part]``: a variant at another batch than the hop's 16384 (plant and hop),
     measuring only some of ``push``, ``plant``, ``hop``. Returns (name, batch or None, parts, tag):
     ``tag`` names its files (``name_b65536_hop``)."""
-    m = re.fullmatch(r"([a-z0-9_]+)(?:@(\d+))?(?::([a-z,]+))?", spec)
+    m = re.fullmatch(r"([a-z0-9_]+)(?:@(\d+))?(?::([a-z+]+))?", spec)
     if not m or m.group(1) not in VARIANTS:
         raise ValueError(f"variant spec {spec!r}: expected NAME[@BATCH][:PARTS] with NAME in {sorted(VARIANTS)}")
     name, b, parts = m.group(1), m.group(2), m.group(3)
-    parts = tuple(parts.split(",")) if parts else ("push", "plant", "hop")
+    parts = tuple(parts.split("+")) if parts else ("push", "plant", "hop")
     bad = [x for x in parts if x not in ("push", "plant", "hop")]
     if bad:
         raise ValueError(f"variant spec {spec!r}: unknown parts {bad}; known: push, plant, hop")
