@@ -26,6 +26,7 @@ elif [ "${part#gp:}" != "$part" ]; then  # a list of variant specs
     specs=${part#gp:}; n=$(echo "$specs" | tr ',' '\n' | grep -c .)
     timeout "$limit" python3 -m experiments.gpu_profile --out "$out/r/gp" --variants "$specs" \
         --timeout ${4:-$(( (limit - 20) / n ))} > "$out/r/gp.log" 2>&1
+    rm -rf "$out"/r/gp/trace_*/ "$out"/r/gp/trace_hop*.json.gz  # a hop's raw trace (~15 MB) stays there: its summary is in the JSON
 elif [ "$part" = gp7 ]; then  # planar against elemental dots, nothing else
     timeout "$limit" python3 -m experiments.gpu_profile --out "$out/r/gp" --variants planar,planar_elemdot \
         --timeout $(( (limit - 10) / 2 )) > "$out/r/gp.log" 2>&1

@@ -31,6 +31,7 @@ import time
 from pathlib import Path
 
 ELEMDOT = 100000
+PROFILED = ("profile", "hop_profile", "planar_profile", "planar_oldtree_profile")  # variants that take traces
 GRAD_FORWARD = ("planar_profile", "planar_grad", "planar_elemdot_grad")  # variants that also time jax.jacfwd of the push
 CMDBUF = "FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL"
 VARIANTS = {
@@ -68,6 +69,11 @@ VARIANTS = {
     "planar_elemdot": (f"--xla_gpu_gemm_rewrite_size_threshold={ELEMDOT}", False),
     "planar_elemdot_f32": (f"--xla_gpu_gemm_rewrite_size_threshold={ELEMDOT}", False),
     "planar_elemdot_unroll": (f"--xla_gpu_gemm_rewrite_size_threshold={ELEMDOT}", True),
+    # the controllers' tree before its ancestry sums were adds (physics.planar._chain_sums): the
+    # baseline of that change, in the same call
+    "planar_oldtree": ("", False),
+    "planar_oldtree_profile": ("", False),
+    "planar_oldtree_f32": ("", False),
     "planar_grad": ("", False),  # planar + the forward-mode gradient of the push (no traces)
     "planar_elemdot_grad": (f"--xla_gpu_gemm_rewrite_size_threshold={ELEMDOT}", False),
     # the same products on cuBLAS instead of Triton
@@ -116,6 +122,68 @@ def _broadcast_sum_controller():
 
     PL.tree_H_C = tree_H_C
     dyn.reduce = BAL.reduce = reduce
+
+
+def _dense_ancestry_tree():
+    """The controllers' tree as before its ancestry sums became adds along the tree (``physics.planar._chain_sums``; the "before" of ``planar_oldtree``):
+    the sums over each body's ancestors as products with the 0/1 ancestry matrices, which XLA gives
+    GEMM kernels of their own under ``vmap`` on a GPU (the same mathematics; round-off differs)."""
+    import jax
+    import jax.numpy as jnp
+    from mujoco import mjx
+
+    from skippy_jax.dp import dynamics as DD
+    from skippy_jax.physics import planar as PL
+    from skippy_jax.skippy import info as SI
+    from skippy_jax.physics.planar import Structure, _body_forces, _crm, _inertias, frames, structure
+
+    def _tree_parts_dense(mx: mjx.Model, q, qd, st):
+        """What :func:`tree_H_C` and :func:`tree_reduced` share: the frames, the ancestry matrix A,
+        the bodies' spatial inertias Mi (body, 3, 3), their Jacobians J (body, joint, 3), their
+        twists V (body, 3) and their velocity-product and gravity accelerations a (body, 3)."""
+        st = structure(mx) if st is None else st
+        f = frames(mx, q, st)
+        dt = f.S.dtype
+        qd = jnp.asarray(qd, dt)
+        A = jnp.asarray(st.anc, dt)
+        Mi = _inertias(mx, f.com, dt)
+        J = A[:, :, None] * f.S[None, :, :]  # (body, joint, 3)
+        V = jnp.einsum("bjk,j->bk", J, qd)  # body twists
+        Sq = f.S * qd[:, None]
+        Vj = jnp.asarray(st.janc, dt) @ Sq  # the twist of the frame right after joint j
+        xi = _crm(Vj, Sq)  # S_j' qd_j: S_j moves with the frame before joint j (V x S = V_before x S)
+        g = mx.opt.gravity.astype(dt)
+        a0 = jnp.stack([jnp.zeros((), dt), -g[0], -g[2]])
+        return f, A, Mi, J, V, A @ xi + a0
+
+    def tree_reduced(mx: mjx.Model, q: jax.Array, qd: jax.Array, G: jax.Array, g: jax.Array,
+                     st: Structure | None = None):
+        """(H_G (k, k), C_G (k,)) = (G' H G, G' (C + H g)) of the planar tree (eqs. 6.4-6.5, 7.3-7.4)
+        without forming H.
+
+        The same as ``physics.balance.reduce(*tree_H_C(mx, q, qd), G, g)``, to round-off. H is
+        sum_b J_b' M_b J_b over the bodies, so G' H G = sum_b (J_b G)' M_b (J_b G): each body's
+        Jacobian is reduced to k columns first (for Skippy's tree, 10 joints to 3, about 6x fewer
+        products than the 10x10 H). Every product is written per body (the body a batch axis) and
+        summed after, so no matrix product is larger than 3x3 by 3xk. XLA emits products that small
+        as fused elementwise code, where the 10x10 H of :func:`tree_H_C` became a GEMM call of its
+        own under ``vmap`` on a GPU (README "GPU benchmarks").
+        """
+        f, A, Mi, J, V, a = _tree_parts_dense(mx, q, qd, st)
+        dt = f.S.dtype
+        G = jnp.asarray(G, dt)
+        g = jnp.asarray(g, dt)
+        JG = jnp.einsum("bjk,jc->bck", J, G)  # (body, k, 3): each body's twist per independent rate
+        MJG = jnp.einsum("bkl,bcl->bck", Mi, JG)
+        arm = mx.dof_armature.astype(dt)
+        HG = jnp.sum(jnp.einsum("bck,bdk->bcd", JG, MJG), 0) + jnp.einsum("jc,j,jd->cd", G, arm, G)
+        HG = 0.5 * (HG + HG.T)
+        a = a + jnp.einsum("bjk,j->bk", J, g)  # + J g: the H g term as the bodies' acceleration
+        CG = jnp.einsum("bck,bk->c", JG, _body_forces(Mi, V, a)) + G.T @ (arm * g)
+        return HG, CG
+
+    PL.tree_reduced = SI.tree_reduced = tree_reduced
+    assert DD.planar is PL
 
 
 def _unroll_inner_scans():
@@ -252,6 +320,8 @@ def worker(spec: str, out: Path, quick: bool):
         _unroll_inner_scans()
     if name == "planar_ctrl_bsum":
         _broadcast_sum_controller()
+    if "oldtree" in name:
+        _dense_ancestry_tree()
     import skippy_jax as sj
     from skippy_jax.skippy import control as SC
     from skippy_jax.skippy import hop as H
@@ -288,7 +358,7 @@ def worker(spec: str, out: Path, quick: bool):
         g, tr = _run(c, prof, repeats=3)
         log("grad_forward", {"compile_s": tc, "run_s": tr, "forward_passes": tr / res["push"]["run_s"],
                              "finite": bool(np.all(np.isfinite(np.asarray(g))))})
-    if name in ("profile", "planar_profile") and not only_hop:  # a short push (120 steps): the trace of every step of the whole one is large
+    if name in PROFILED and not only_hop:  # a short push (120 steps): the trace of every step of the whole one is large
         t_s = 0.024
         n_s = int(round(t_s / float(p.sim.dt)))
         cs, _ = _compile(lambda x: H.push_rollout(plant, p, x, d0, t_s, 0.0).vcom[1], prof)
@@ -308,7 +378,7 @@ def worker(spec: str, out: Path, quick: bool):
         q, tr = _run(c, scales)
         log("plant", {"batch": B, "steps": n_pl, "compile_s": tc, "run_s": tr, "steps_per_s": B * n_pl / tr,
                       "finite": bool(np.all(np.isfinite(np.asarray(q))))})
-    if name in ("profile", "planar_profile") and "plant" in parts:  # 50 steps of the same batch
+    if name in PROFILED and "plant" in parts:  # 50 steps of the same batch
         n_s = 50
 
         def plant_short(s):
@@ -323,7 +393,7 @@ def worker(spec: str, out: Path, quick: bool):
     if "hop" not in parts:
         (out / f"{tag}.json").write_text(json.dumps(res, indent=1))
         return
-    total = 1.0 if quick or name in ("profile", "hop_profile", "planar_profile") else 2.0  # HopConfig's shortest hop is 1 s
+    total = 1.0 if quick or name in PROFILED else 2.0  # HopConfig's shortest hop is 1 s
     cfg = H.HopConfig(t_total=total)
     n_hop = int(round(cfg.t_total / cfg.balance.control_dt)) * cfg.balance.substeps
     hop = jax.vmap(lambda s: H.hop_rollout(plant, tree, p, s * prof, config=cfg, ref=ref)[1].v_takeoff)
@@ -332,7 +402,7 @@ def worker(spec: str, out: Path, quick: bool):
     log("hop", {"batch": B, "t_total": total, "steps": n_hop, "compile_s": tc, "run_s": tr,
                 "steps_per_s": B * n_hop / tr, "hops_per_s": B / tr,
                 "v_takeoff_mean": float(np.nanmean(np.asarray(vt)))})
-    if name in ("profile", "hop_profile", "planar_profile"):  # the profile worker's hop is 1 s (a large trace)
+    if name in PROFILED:  # the profile worker's hop is 1 s (a large trace)
         log("hop_trace", _trace(c, (scales,), out, "hop", n_hop))
     (out / f"{tag}.json").write_text(json.dumps(res, indent=1))
 

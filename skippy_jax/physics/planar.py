@@ -182,31 +182,47 @@ def _inertias(mx: mjx.Model, com, dt):
 def tree_H_C(mx: mjx.Model, q: jax.Array, qd: jax.Array, st: Structure | None = None):
     """(H (n, n), C (n,)) of the planar tree at (q, qd): MJX's ``qM`` (with ``dof_armature``)
     and ``qfrc_bias`` (Coriolis, centrifugal and gravity) in closed form."""
-    f, A, Mi, J, V, a = _tree_parts(mx, q, qd, st)
+    st, f, Mi, V, a = _tree_parts(mx, q, qd, st)
+    A = jnp.asarray(st.anc, f.S.dtype)
+    J = A[:, :, None] * f.S[None, :, :]  # (body, joint, 3): each body's Jacobian
     H = jnp.einsum("bjk,bkl,bml->jm", J, Mi, J)
     H = 0.5 * (H + H.T) + jnp.diag(mx.dof_armature.astype(f.S.dtype))  # exactly symmetric, as MJX's qM
     C = jnp.sum(f.S * (A.T @ _body_forces(Mi, V, a)), -1)
     return H, C
 
 
+def _chain_sums(st: Structure, X):
+    """(``anc @ X``, ``janc @ X``) for X (joint, ...), by the tree's recursion: a body's sum is its
+    parent's plus its own joints', a joint's the same up to and including itself. Written as adds
+    of static slices (no products with the 0/1 ancestry matrices: under ``vmap`` on a GPU XLA gives
+    a constant matrix times a batched operand a GEMM kernel of its own, where these adds fuse
+    with their neighbours)."""
+    body, joint = [None] * len(st.parent), [None] * X.shape[0]
+    zero = jnp.zeros_like(X[0])
+    for i, par in enumerate(st.parent):  # MuJoCo numbers a parent before its children
+        acc = body[par - 1] if par else None
+        for j in st.joints[i]:
+            acc = X[j] if acc is None else acc + X[j]
+            joint[j] = acc
+        body[i] = zero if acc is None else acc
+    return jnp.stack(body), jnp.stack(joint)
+
+
 def _tree_parts(mx: mjx.Model, q, qd, st):
-    """What :func:`tree_H_C` and :func:`tree_reduced` share: the frames, the ancestry matrix A,
-    the bodies' spatial inertias Mi (body, 3, 3), their Jacobians J (body, joint, 3), their
-    twists V (body, 3) and their velocity-product and gravity accelerations a (body, 3)."""
+    """What :func:`tree_H_C` and :func:`tree_reduced` share: the structure, the frames, the
+    bodies' spatial inertias Mi (body, 3, 3), their twists V (body, 3) and their velocity-product
+    and gravity accelerations a (body, 3)."""
     st = structure(mx) if st is None else st
     f = frames(mx, q, st)
     dt = f.S.dtype
     qd = jnp.asarray(qd, dt)
-    A = jnp.asarray(st.anc, dt)
     Mi = _inertias(mx, f.com, dt)
-    J = A[:, :, None] * f.S[None, :, :]  # (body, joint, 3)
-    V = jnp.einsum("bjk,j->bk", J, qd)  # body twists
     Sq = f.S * qd[:, None]
-    Vj = jnp.asarray(st.janc, dt) @ Sq  # the twist of the frame right after joint j
+    V, Vj = _chain_sums(st, Sq)  # the bodies' twists; the twist of the frame right after joint j
     xi = _crm(Vj, Sq)  # S_j' qd_j: S_j moves with the frame before joint j (V x S = V_before x S)
     g = mx.opt.gravity.astype(dt)
     a0 = jnp.stack([jnp.zeros((), dt), -g[0], -g[2]])
-    return f, A, Mi, J, V, A @ xi + a0
+    return st, f, Mi, V, _chain_sums(st, xi)[0] + a0
 
 
 def _body_forces(Mi, V, a):
@@ -223,21 +239,23 @@ def tree_reduced(mx: mjx.Model, q: jax.Array, qd: jax.Array, G: jax.Array, g: ja
     sum_b J_b' M_b J_b over the bodies, so G' H G = sum_b (J_b G)' M_b (J_b G): each body's
     Jacobian is reduced to k columns first (for Skippy's tree, 10 joints to 3, about 6x fewer
     products than the 10x10 H). Every product is written per body (the body a batch axis) and
-    summed after, so no matrix product is larger than 3x3 by 3xk. XLA emits products that small
-    as fused elementwise code, where the 10x10 H of :func:`tree_H_C` became a GEMM call of its
-    own under ``vmap`` on a GPU (README "GPU benchmarks").
+    summed after, so no matrix product is larger than 3x3 by 3xk, and the sums over each body's
+    ancestors are adds along the tree (:func:`_chain_sums`), not products with the ancestry
+    matrix. XLA emits products that small as fused elementwise code, where the 10x10 H of
+    :func:`tree_H_C` became a GEMM call of its own under ``vmap`` on a GPU (README "GPU
+    benchmarks").
     """
-    f, A, Mi, J, V, a = _tree_parts(mx, q, qd, st)
+    st, f, Mi, V, a = _tree_parts(mx, q, qd, st)
     dt = f.S.dtype
     G = jnp.asarray(G, dt)
     g = jnp.asarray(g, dt)
-    JG = jnp.einsum("bjk,jc->bck", J, G)  # (body, k, 3): each body's twist per independent rate
+    JG = _chain_sums(st, G[:, :, None] * f.S[:, None, :])[0]  # (body, k, 3): each body's twist per independent rate
     MJG = jnp.einsum("bkl,bcl->bck", Mi, JG)
     arm = mx.dof_armature.astype(dt)
     HG = jnp.sum(jnp.einsum("bck,bdk->bcd", JG, MJG), 0) + jnp.einsum("jc,j,jd->cd", G, arm, G)
     HG = 0.5 * (HG + HG.T)
-    a = a + jnp.einsum("bjk,j->bk", J, g)  # + J g: the H g term as the bodies' acceleration
-    CG = jnp.einsum("bck,bk->c", JG, _body_forces(Mi, V, a)) + G.T @ (arm * g)
+    a = a + _chain_sums(st, f.S * g[:, None])[0]  # + J g: the H g term as the bodies' acceleration
+    CG = jnp.sum(JG * _body_forces(Mi, V, a)[:, None, :], (0, 2)) + G.T @ (arm * g)
     return HG, CG
 
 
