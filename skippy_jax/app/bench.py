@@ -384,6 +384,40 @@ def dp_group(sz: dict, log) -> dict:
 # --------------------------------------------------------------------------------------------
 
 
+def host_push_case(n_push: int, t_push: float, repeats: int) -> dict:
+    """One push (``push_rollout``, planar step, float64) built and run on the host's CPU device
+    (``jax.devices("cpu")``) in a GPU run: the latency case where the accelerator is not the
+    device for it. Compiled here, not ahead (the parallel compiles target the default device)."""
+    import skippy_jax as sj
+    from skippy_jax.skippy import control as SC
+    from skippy_jax.skippy import hop as H
+    from skippy_jax.skippy import plant as SP
+
+    cpu = jax.devices("cpu")[0]
+    with jax.default_device(cpu):
+        p = sj.load("models/skippy2d.toml")
+        p = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64), p)
+        plant = SP.build_skippy_plant(p, step="planar")
+        d0 = SC.reference_state(plant, p, SC.REFERENCE_Q10).d
+        x = jnp.asarray(H.DEFAULT_PROFILE)
+
+        def vz(x):
+            return H.push_rollout(plant, p, x, d0, t_push, 0.0).vcom[1]
+
+        t0 = time.perf_counter()
+        c = jax.jit(vz).lower(x).compile()
+        tc = time.perf_counter() - t0
+        v = jax.block_until_ready(c(x))
+        runs = []
+        for _ in range(max(1, repeats)):
+            t0 = time.perf_counter()
+            jax.block_until_ready(c(x))
+            runs.append(time.perf_counter() - t0)
+    return case("skippy", f"ours: one push (push_rollout, {n_push} steps, K = 11), planar step, on the host's CPU "
+                f"({host_cpu()})", batch=1, steps=n_push, dtype="float64", compile_s=tc, run_s=min(runs),
+                finite=_finite(v), device=str(list(v.devices())[0]))
+
+
 def skippy_group(sz: dict, log) -> tuple[dict, dict]:
     import skippy_jax as sj
     from skippy_jax._compat import mjx
@@ -465,6 +499,11 @@ def skippy_group(sz: dict, log) -> tuple[dict, dict]:
                                         steps=n_push, dtype="float64", compile_s=tc, run_s=trun, finite=_finite(v),
                                         flops_per_step=f_step)
         log("ours_push_forward" + sfx, out["ours_push_forward" + sfx])
+        if impl == "planar" and jax.default_backend() != "cpu" and not _COMPILER.planning:
+            # the same push on the accelerator host's CPU: a batch-1 push is a chain of 1200
+            # dependent steps, which a GPU runs as ~64 dependent kernel launches per step
+            out["ours_push_forward_host_cpu"] = host_push_case(n_push, t_push, R)
+            log("ours_push_forward_host_cpu", out["ours_push_forward_host_cpu"])
         g_rev, tc, trun = timed(jax.grad(vz), x, repeats=R)
         out["ours_grad_reverse" + sfx] = case("skippy", f"ours: d v / d profile, reverse mode (jax.grad, checkpointed){what}",
                                         batch=1, steps=n_push, dtype="float64", compile_s=tc, run_s=trun,
