@@ -80,3 +80,30 @@ def test_bench_rejects_unknown_group(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "skippy: error:" in err and "gpu" in err and "dp, skippy" in err
     assert not (tmp_path / "b").exists()
+
+
+def test_host_push_case_runs_on_the_cpu_device():
+    """The GPU runs' ``ours_push_forward_host_cpu`` (the planar push built and run on
+    ``jax.devices("cpu")``), here on the CPU: a 10-step push, finite, on the CPU device, its
+    step count what the case says. Its speed is the benchmark's business, not this test's."""
+    import jax
+
+    from skippy_jax.app import bench
+
+    with jax.enable_x64(True):
+        c = bench.host_push_case(10, 0.01, 1)
+    assert c["finite"] is True and c["steps"] == 10 and c["batch"] == 1 and c["dtype"] == "float64"
+    assert "cpu" in c["device"].lower() and c["run_s"] > 0.0
+
+
+def test_gpu_profile_variant_specs():
+    """experiments.gpu_profile's NAME[@BATCH][:parts] specs: the parsed batch, parts and file tag;
+    an unknown name or part raises, naming the spec (pure parsing, nothing compiled)."""
+    from experiments.gpu_profile import parse_spec
+
+    assert parse_spec("planar") == ("planar", None, ("push", "plant", "hop"), "planar")
+    assert parse_spec("planar_f32@65536:hop") == ("planar_f32", 65536, ("hop",), "planar_f32_b65536_hop")
+    assert parse_spec("planar:push+hop") == ("planar", None, ("push", "hop"), "planar_push_hop")
+    for bad in ("planarr", "planar:flight", "planar@x"):
+        with pytest.raises(ValueError, match="variant spec"):
+            parse_spec(bad)
