@@ -68,9 +68,10 @@ def main(argv=None):
     tree = SC.build_controller_tree(p)
     bc = SC.BalanceConfig.from_params(p, imu_latency=0.005,
                                       observer_delay=float(np.asarray(p.hop.observer_delay)))
-    fc = H.HopConfig.from_params(p)  # the model's foot placement (off with the main springs)
+    fc = H.HopConfig.from_params(p)  # the model's foot placement and flight brake (its *_main_springs with them)
     cfg = H.HopConfig(balance=bc, landing=a.landing, t_land=a.t_land, t_total=a.t_total,
-                      flight_gain=fc.flight_gain, flight_cx=fc.flight_cx)
+                      flight_gain=fc.flight_gain, flight_cx=fc.flight_cx,
+                      flight_brake_current=fc.flight_brake_current)
     std = np.full(mean.shape, a.std)
     if a.gains:
         mean = np.concatenate([mean, [float(v) for v in a.gains.split(",")]])
