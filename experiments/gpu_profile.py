@@ -74,6 +74,11 @@ VARIANTS = {
     "planar_oldtree": ("", False),
     "planar_oldtree_profile": ("", False),
     "planar_oldtree_f32": ("", False),
+    # the planar step's Jacobians and J-dot qd by forward mode (jax.jacfwd / jax.jvp of the points),
+    # as before skippy.planar._kinematics wrote them in closed form; with oldtree: the session's start
+    "planar_oldkin": ("", False),
+    "planar_oldtree_oldkin": ("", False),
+    "planar_oldtree_oldkin_f32": ("", False),
     "planar_grad": ("", False),  # planar + the forward-mode gradient of the push (no traces)
     "planar_elemdot_grad": (f"--xla_gpu_gemm_rewrite_size_threshold={ELEMDOT}", False),
     # the same products on cuBLAS instead of Triton
@@ -184,6 +189,25 @@ def _dense_ancestry_tree():
 
     PL.tree_reduced = SI.tree_reduced = tree_reduced
     assert DD.planar is PL
+
+
+def _forward_mode_kinematics():
+    """The planar step's points' Jacobians and velocity-product accelerations by forward mode, as
+    before ``skippy.planar._kinematics`` (the "before" of ``planar_oldkin``; equal to round-off)."""
+    import jax
+
+    from skippy_jax.skippy import planar as PS
+
+    def kinematics(plant, p, D, q, qd):
+        def pts(qq):
+            return PS._points(plant, p, D, qq)
+
+        com, th, sites = pts(q)
+        acc_c, _, acc_s = jax.jvp(lambda qq: jax.jvp(pts, (qq,), (qd,))[1], (q,), (qd,))[1]
+        Jc, Jt, Js = jax.jacfwd(pts)(q)
+        return com, th, sites, Jc, Jt, Js, acc_c, acc_s
+
+    PS._kinematics = kinematics
 
 
 def _unroll_inner_scans():
@@ -322,6 +346,8 @@ def worker(spec: str, out: Path, quick: bool):
         _broadcast_sum_controller()
     if "oldtree" in name:
         _dense_ancestry_tree()
+    if "oldkin" in name:
+        _forward_mode_kinematics()
     import skippy_jax as sj
     from skippy_jax.skippy import control as SC
     from skippy_jax.skippy import hop as H

@@ -24,6 +24,7 @@ import skippy_jax
 from skippy_jax.skippy import kinematics as K
 from skippy_jax.physics import motor as M
 from skippy_jax.skippy import plant as SP
+from skippy_jax.skippy import planar as PS
 from skippy_jax.physics import springs as S
 from skippy_jax._compat import mjx
 
@@ -421,7 +422,7 @@ def test_planar_step_equals_the_mjx_step_through_a_hop(plant, p, d_hold, rollout
     start (the 4-bar slams into its stretch stop: the q7 limit row). Both compute MJX's algorithm
     (the same constraint rows, warm start, Newton iteration and line search) in float64 with
     different kinematics code (3-D quaternion chains and MJX's Jacobians against planar closed
-    form and forward-mode derivatives), so they agree to round-off, amplified by the impacts:
+    form, Jacobians and J-dot qd included), so they agree to round-off, amplified by the impacts:
     tolerance 1e-9 m in qpos, 1e-6 m/s in qvel (measured ~1e-14 m and ~1e-11 m/s). The loop
     residuals, the largest qpos seen and the motor force agree as well."""
     z = plant.qpos["z"]
@@ -444,6 +445,32 @@ def test_planar_step_equals_the_mjx_step_through_a_hop(plant, p, d_hold, rollout
         np.testing.assert_allclose(np.asarray(dp_.actuator_force), np.asarray(dm.actuator_force), rtol=1e-6, atol=1e-6)
         print(f"planar against MJX: {np.max(np.abs(np.asarray(dp_.qpos - dm.qpos))):.1e} m, "
               f"{np.max(np.abs(np.asarray(dp_.qvel - dm.qvel))):.1e} m/s")
+
+
+@pytest.mark.parametrize("main", [False, True])
+def test_planar_kinematics_closed_form_equals_forward_mode(main):
+    """skippy.planar._kinematics (the points' Jacobians and J-dot qd down the tree in closed form)
+    against the forward-mode derivatives of the same points (``jax.jacfwd`` and the nested
+    ``jax.jvp`` of ``_points``, what the planar step used before), at random states of both builds
+    (rigid links; the main springs' rod, a slide on a slide). The positions and Jacobians are the
+    same arithmetic (measured: equal bit for bit); the accelerations sum the same terms in another
+    order: 1e-12 (measured ~4e-15 m/s^2 at rates of ~1 rad/s)."""
+    p = _load(main)
+    pl = SP.build_skippy_plant(p, step="planar")
+    D = SP._design(p)
+    pts = lambda qq: PS._points(pl, p, D, qq)  # noqa: E731
+    rng = np.random.default_rng(7)
+    nv = pl.mj.nv  # one dof per qpos entry (no free joint: the foot's x, z and angle are slides and a hinge)
+    for _ in range(2):  # any configuration of the open tree (the loops are constraint rows, not kinematics)
+        q = jnp.asarray(rng.uniform(-1.0, 1.0, nv))
+        qd = jnp.asarray(rng.standard_normal(nv))
+        com, th, sites = pts(q)
+        acc_c, _, acc_s = jax.jvp(lambda qq: jax.jvp(pts, (qq,), (qd,))[1], (q,), (qd,))[1]
+        Jc, Jt, Js = jax.jacfwd(pts)(q)
+        new = PS._kinematics(pl, p, D, q, qd)
+        for name, a, b in zip(("com", "th", "sites", "Jc", "Jt", "Js", "acc_c", "acc_s"),
+                              (com, th, sites, Jc, Jt, Js, acc_c, acc_s), new):
+            np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=0, atol=1e-12, err_msg=name)
 
 
 def test_planar_step_equals_one_mujoco_c_step(plant, p, d_hold, planar_rollout):

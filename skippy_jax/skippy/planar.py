@@ -25,8 +25,9 @@ What is the same as MJX (``iterations = 1`` as the product runs it, or more):
 * the Euler step (eulerdamp disabled in the MJCF).
 
 What is different: the kinematics are planar closed form (angles add, points are rotated 2-D
-offsets), the Jacobians and the velocity-product accelerations come from forward-mode derivatives
-of those points (``jax.jacfwd``, ``jax.jvp``), and the two 9x9 (10x10 with main springs) solves
+offsets), and so are the points' Jacobians and velocity-product accelerations (:func:`_kinematics`,
+down the tree; until 2026-12-22 the forward-mode derivatives ``jax.jacfwd`` and ``jax.jvp`` of the
+points, which it equals to round-off: 26 % fewer bytes and 1.5x faster on a CPU), and the two 9x9 (10x10 with main springs) solves
 are Cholesky factorisations unrolled into scalar operations, with no ``while`` loop, so that XLA
 fuses a step into fewer kernels on a GPU (measured: 64-80 kernels per step against MJX's 128-220,
 no host round trip; README "GPU benchmarks"). The rows' impedance, the solver and the Cholesky
@@ -81,6 +82,62 @@ def _perp(v):
     return jnp.stack([-v[..., 1], v[..., 0]], axis=-1)
 
 
+def _kinematics(plant, p, D, q, qd):
+    """The points of :func:`_points` with their Jacobians and velocity-product accelerations in
+    closed form: ``(com, th, sites, Jc (nb, 2, nv), Jt (nb, nv), Js (ns, 2, nv), acc_c (nb, 2),
+    acc_s (ns, 2))``, what ``jax.jacfwd(_points)`` and the nested ``jax.jvp`` (J-dot qd, qdd = 0)
+    give, without their tangents.
+
+    Down the tree (:data:`skippy.plant.FRAME_PARENT`, as :func:`skippy.plant.planar_frames`), with
+    ``perp(x) = (-x_z, x_x)`` the velocity of a unit CCW rotation at offset x: a body's angle
+    Jacobian is its parent's plus its hinge's unit column; an offset r fixed in the parent frame
+    adds ``perp(r) Jth_parent`` to the origin's Jacobian and ``-w_parent^2 r`` to its acceleration
+    (no angular acceleration when qdd = 0); a slide by s along the body's own x axis e adds
+    ``perp(e s) Jth + e (unit column)`` and ``-w^2 e s + 2 w s-dot perp(e)`` (the Coriolis term). A
+    point c fixed in body b: ``Jo_b + perp(R_b c) Jth_b`` and ``a_b - w_b^2 R_b c``. Tested
+    against the forward-mode derivatives of :func:`_points` (tests/test_skippy_plant.py)."""
+    from skippy_jax.skippy import plant as SP
+
+    dt = q.dtype
+    nv = q.shape[0]
+    nb = 8 if plant.main_springs else 7
+    pos, rot = D.pos.astype(dt), D.rot.astype(dt)
+    eye = jnp.eye(nv, dtype=dt)
+    zero2 = jnp.zeros(2, dt)
+    # per body: origin, angle, their Jacobians, angular rate, origin velocity-product acceleration
+    o, th, Jo, Jth, w, a = [q[0:2]], [q[2]], [eye[0:2]], [eye[2]], [qd[2]], [zero2]
+    R = [_rot(q[2])]
+    for i in range(1, nb):
+        j = SP.FRAME_PARENT[i]
+        r = R[j] @ pos[i]
+        oi, Joi, ai = o[j] + r, Jo[j] + _perp(r)[:, None] * Jth[j][None, :], a[j] - w[j] ** 2 * r
+        ti, Jti, wi = th[j] + rot[i], Jth[j], w[j]
+        if i in SP.FRAME_HINGE:
+            k = SP.FRAME_HINGE[i]
+            ti, Jti, wi = ti + q[k], Jti + eye[k], wi + qd[k]
+        Ri = _rot(ti)
+        if i in SP.FRAME_SLIDE:
+            k = SP.FRAME_SLIDE[i]
+            e = Ri[:, 0]  # the body's x axis in the world
+            sv = e * q[k]
+            oi = oi + sv
+            Joi = Joi + _perp(sv)[:, None] * Jti[None, :] + e[:, None] * eye[k][None, :]
+            ai = ai - wi ** 2 * sv + 2.0 * wi * qd[k] * _perp(e)
+        o.append(oi), th.append(ti), Jo.append(Joi), Jth.append(Jti), w.append(wi), a.append(ai), R.append(Ri)
+
+    def point(b, c):
+        rc = R[b] @ c.astype(dt)
+        return o[b] + rc, Jo[b] + _perp(rc)[:, None] * Jth[b][None, :], a[b] - w[b] ** 2 * rc
+
+    coms = [point(b, D.com[b]) for b in range(nb)]
+    names = sorted(plant.site, key=plant.site.get)  # MuJoCo's site order
+    body = {nm: SP._BODIES.index(b) for nm, (b, _) in SP.plant_sites(D, plant.main_springs).items()}
+    sites = [point(body[nm], D.sites[nm][1]) for nm in names]
+    st = lambda xs, k: jnp.stack([x[k] for x in xs])  # noqa: E731
+    return (st(coms, 0), jnp.stack(th), st(sites, 0), st(coms, 1), jnp.stack(Jth), st(sites, 1),
+            st(coms, 2), st(sites, 2))
+
+
 def _eq_connects(plant):
     """Site indices (in MuJoCo's site order) of the two connects (bar4, screw)."""
     s = plant.site
@@ -105,14 +162,8 @@ def planar_step(plant, p, d, voltage, nut_force=None):
     i10 = plant.dof["q10"]
     i7 = plant.dof["q7"]
 
-    # --- kinematics, Jacobians and velocity-product accelerations (forward mode)
-    def pts(qq):
-        return _points(plant, p, D, qq)
-
-    (com, th, sites), vel = jax.jvp(pts, (q,), (qd,))
-    acc = jax.jvp(lambda qq: jax.jvp(pts, (qq,), (qd,))[1], (q,), (qd,))[1]
-    Jc, Jt, Js = jax.jacfwd(pts)(q)  # (nb, 2, nv), (nb, nv), (ns, 2, nv)
-    acc_c, _, acc_s = acc
+    # --- kinematics, Jacobians and velocity-product accelerations (closed form)
+    com, th, sites, Jc, Jt, Js, acc_c, acc_s = _kinematics(plant, p, D, q, qd)
     nb = com.shape[0]
     mass, inertia = D.mass[:nb].astype(dt_), D.inertia[:nb].astype(dt_)
     o_foot = q[0:2]

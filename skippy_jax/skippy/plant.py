@@ -691,6 +691,13 @@ def _rot(t):
     return jnp.stack([jnp.stack([c, -s]), jnp.stack([s, c])])
 
 
+# the plant's planar tree (bodies in _BODIES' order; body 0, the foot, is free: qpos 0, 1 its
+# origin's x, z and 2 its angle): each body's parent, and the qpos address of its hinge or slide
+FRAME_PARENT = {1: 0, 2: 1, 3: 2, 4: 3, 5: 3, 6: 5, 7: 6}
+FRAME_HINGE = {1: 3, 2: 4, 3: 5, 4: 6, 5: 7}  # body -> qpos address of its hinge
+FRAME_SLIDE = {6: 8, 7: 9}  # body -> qpos address of its slide along its own x (nut q10, rod qs)
+
+
 def planar_frames(plant: SkippyPlant, p: Params, qpos):
     """World origins (nb, 2) and angles (nb,) of the plant's bodies (foot, leg, ..., [rod]) at
     ``qpos``: plain planar forward kinematics of the same numbers as the MJCF (cheap to compile,
@@ -701,17 +708,15 @@ def planar_frames(plant: SkippyPlant, p: Params, qpos):
     pos, rot = D.pos.astype(dt), D.rot.astype(dt)
     o = [qpos[0:2]]
     th = [qpos[2]]
-    parent = {1: 0, 2: 1, 3: 2, 4: 3, 5: 3, 6: 5, 7: 6}
-    hinge = {1: 3, 2: 4, 3: 5, 4: 6, 5: 7}  # body -> qpos address of its hinge
     nb = 8 if plant.main_springs else 7
     for i in range(1, nb):
-        j = parent[i]
+        j = FRAME_PARENT[i]
         oi = o[j] + _rot(th[j]) @ pos[i]
         ti = th[j] + rot[i]
-        if i in hinge:
-            ti = ti + qpos[hinge[i]]
+        if i in FRAME_HINGE:
+            ti = ti + qpos[FRAME_HINGE[i]]
         else:  # slides along the body's own x: nut (q10) on the rocker, rod (qs) on the nut
-            oi = oi + _rot(ti) @ jnp.stack([qpos[8 if i == 6 else 9], jnp.zeros((), dt)])
+            oi = oi + _rot(ti) @ jnp.stack([qpos[FRAME_SLIDE[i]], jnp.zeros((), dt)])
         o.append(oi)
         th.append(ti)
     return jnp.stack(o), jnp.stack(th)
