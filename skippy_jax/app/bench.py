@@ -55,11 +55,11 @@ SIZES = {
     False: dict(c_batch=4096, c_steps=1000, mjx_batch=65536, mjx_steps=500, dp_batch=65536, dp_duration=1.0,
                 sk_c_batch=4096, sk_c_steps=1000, sk_mjx_batch=4096, sk_mjx_steps=250, sk_repeats=1, bal_batch=4096,
                 bal_duration=0.5, hop_batch=16384, hop_total=2.0, hop_repeats=0, plant_steps=2000, t_push=None, repeats=1,
-                before=True),
+                before=True, hop_batch_big=65536),
     True: dict(c_batch=64, c_steps=200, mjx_batch=8, mjx_steps=50, dp_batch=8, dp_duration=0.05,
                sk_c_batch=16, sk_c_steps=200, sk_mjx_batch=2, sk_mjx_steps=20, sk_repeats=1, bal_batch=2,
                bal_duration=0.02, hop_batch=2, hop_total=1.0, hop_repeats=0, plant_steps=50, t_push=0.02, repeats=1,
-               before=False),
+               before=False, hop_batch_big=None),
 }
 
 
@@ -471,6 +471,17 @@ def skippy_group(sz: dict, log) -> tuple[dict, dict]:
                                       finite=_finite(res.v_takeoff), flops_per_step=f_step, flops_note="plant step only",
                                       hops_per_s=B / trun)
         log("ours_skippy_hop" + sfx, out["ours_skippy_hop" + sfx])
+        if impl == "planar" and sz["hop_batch_big"]:  # the same hops at a larger batch: how far from saturating the card
+            Bb = sz["hop_batch_big"]
+            sc_b = _sharded(1.0 + 0.01 * jnp.linspace(-1.0, 1.0, Bb))
+            res, tc, trun = timed(jax.vmap(lambda s: H.hop_rollout(plant, tree, p, s * prof, config=cfg, ref=ref)[1]),
+                                  sc_b, repeats=sz["hop_repeats"])
+            key = f"ours_skippy_hop_planar_b{Bb}"
+            out[key] = case("skippy", f"ours: whole hop (hop_rollout, {cfg.t_total:g} s){what}, batch {Bb}", batch=Bb,
+                            steps=n_hop * cfg.balance.substeps, dtype="float64", compile_s=tc, run_s=trun,
+                            finite=_finite(res.v_takeoff), flops_per_step=f_step, flops_note="plant step only",
+                            hops_per_s=Bb / trun)
+            log(key, out[key])
 
         # our plant step alone at the hop's batch, open loop: the plant's share of the hop
         n_pl = sz["plant_steps"]
