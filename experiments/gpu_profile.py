@@ -130,65 +130,21 @@ def _broadcast_sum_controller():
 
 
 def _dense_ancestry_tree():
-    """The controllers' tree as before its ancestry sums became adds along the tree (``physics.planar._chain_sums``; the "before" of ``planar_oldtree``):
-    the sums over each body's ancestors as products with the 0/1 ancestry matrices, which XLA gives
-    GEMM kernels of their own under ``vmap`` on a GPU (the same mathematics; round-off differs)."""
-    import jax
+    """The controllers' tree as before its ancestry sums became adds along the tree (the "before"
+    of ``planar_oldtree``): ``physics.planar._chain_sums`` as the products with the 0/1 ancestry
+    matrices it replaced (``anc @ X``, ``janc @ X``), which XLA gives GEMM kernels of their own
+    under ``vmap`` on a GPU (the same mathematics; round-off differs): 10 of the period's 12 GEMMs
+    before (C_G's last contraction stays the elementwise sum it is now; ``janc @ X`` where only
+    ``anc @ X`` is used is dropped by XLA)."""
     import jax.numpy as jnp
-    from mujoco import mjx
 
-    from skippy_jax.dp import dynamics as DD
     from skippy_jax.physics import planar as PL
-    from skippy_jax.skippy import info as SI
-    from skippy_jax.physics.planar import Structure, _body_forces, _crm, _inertias, frames, structure
 
-    def _tree_parts_dense(mx: mjx.Model, q, qd, st):
-        """What :func:`tree_H_C` and :func:`tree_reduced` share: the frames, the ancestry matrix A,
-        the bodies' spatial inertias Mi (body, 3, 3), their Jacobians J (body, joint, 3), their
-        twists V (body, 3) and their velocity-product and gravity accelerations a (body, 3)."""
-        st = structure(mx) if st is None else st
-        f = frames(mx, q, st)
-        dt = f.S.dtype
-        qd = jnp.asarray(qd, dt)
-        A = jnp.asarray(st.anc, dt)
-        Mi = _inertias(mx, f.com, dt)
-        J = A[:, :, None] * f.S[None, :, :]  # (body, joint, 3)
-        V = jnp.einsum("bjk,j->bk", J, qd)  # body twists
-        Sq = f.S * qd[:, None]
-        Vj = jnp.asarray(st.janc, dt) @ Sq  # the twist of the frame right after joint j
-        xi = _crm(Vj, Sq)  # S_j' qd_j: S_j moves with the frame before joint j (V x S = V_before x S)
-        g = mx.opt.gravity.astype(dt)
-        a0 = jnp.stack([jnp.zeros((), dt), -g[0], -g[2]])
-        return f, A, Mi, J, V, A @ xi + a0
+    def dense(st, X):
+        anc, janc = (jnp.asarray(m, X.dtype) for m in (st.anc, st.janc))
+        return jnp.tensordot(anc, X, 1), jnp.tensordot(janc, X, 1)
 
-    def tree_reduced(mx: mjx.Model, q: jax.Array, qd: jax.Array, G: jax.Array, g: jax.Array,
-                     st: Structure | None = None):
-        """(H_G (k, k), C_G (k,)) = (G' H G, G' (C + H g)) of the planar tree (eqs. 6.4-6.5, 7.3-7.4)
-        without forming H.
-
-        The same as ``physics.balance.reduce(*tree_H_C(mx, q, qd), G, g)``, to round-off. H is
-        sum_b J_b' M_b J_b over the bodies, so G' H G = sum_b (J_b G)' M_b (J_b G): each body's
-        Jacobian is reduced to k columns first (for Skippy's tree, 10 joints to 3, about 6x fewer
-        products than the 10x10 H). Every product is written per body (the body a batch axis) and
-        summed after, so no matrix product is larger than 3x3 by 3xk. XLA emits products that small
-        as fused elementwise code, where the 10x10 H of :func:`tree_H_C` became a GEMM call of its
-        own under ``vmap`` on a GPU (README "GPU benchmarks").
-        """
-        f, A, Mi, J, V, a = _tree_parts_dense(mx, q, qd, st)
-        dt = f.S.dtype
-        G = jnp.asarray(G, dt)
-        g = jnp.asarray(g, dt)
-        JG = jnp.einsum("bjk,jc->bck", J, G)  # (body, k, 3): each body's twist per independent rate
-        MJG = jnp.einsum("bkl,bcl->bck", Mi, JG)
-        arm = mx.dof_armature.astype(dt)
-        HG = jnp.sum(jnp.einsum("bck,bdk->bcd", JG, MJG), 0) + jnp.einsum("jc,j,jd->cd", G, arm, G)
-        HG = 0.5 * (HG + HG.T)
-        a = a + jnp.einsum("bjk,j->bk", J, g)  # + J g: the H g term as the bodies' acceleration
-        CG = jnp.einsum("bck,bk->c", JG, _body_forces(Mi, V, a)) + G.T @ (arm * g)
-        return HG, CG
-
-    PL.tree_reduced = SI.tree_reduced = tree_reduced
-    assert DD.planar is PL
+    PL._chain_sums = dense
 
 
 def _forward_mode_kinematics():
@@ -500,11 +456,10 @@ def main(argv=None):
     if a.worker:
         return worker(a.worker, out, a.quick)
     names = [n for n in a.variants.split(",") if n]
-    for n in names:
-        try:
-            parse_spec(n)
-        except ValueError as e:
-            ap.error(f"--variants: {e}")
+    try:
+        specs = {n: parse_spec(n) for n in names}
+    except ValueError as e:
+        ap.error(f"--variants: {e}")
     env0 = dict(os.environ)
     os.environ["JAX_PLATFORMS"] = "cpu"  # the driver leaves the GPU to the workers
     anc = anchor(a.quick)
@@ -512,8 +467,8 @@ def main(argv=None):
     (out / "anchor.json").write_text(json.dumps(anc, indent=1))
     for n in names:
         env = dict(env0)
-        tag = parse_spec(n)[3]
-        env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " " + VARIANTS[parse_spec(n)[0]][0]).strip()
+        name, _, _, tag = specs[n]
+        env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " " + VARIANTS[name][0]).strip()
         t0 = time.perf_counter()
         try:
             with open(out / f"{tag}.log", "w") as logf:  # kept under --out: a call cut by its limit still returns it

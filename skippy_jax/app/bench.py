@@ -464,23 +464,18 @@ def skippy_group(sz: dict, log) -> tuple[dict, dict]:
         prof = jnp.asarray(H.DEFAULT_PROFILE)
         scales = _sharded(1.0 + 0.01 * jnp.linspace(-1.0, 1.0, B))
         ref = SC.reference_state(plant, p, SC.REFERENCE_Q10)  # the start, as skippy simulate computes it
-        res, tc, trun = timed(jax.vmap(lambda s: H.hop_rollout(plant, tree, p, s * prof, config=cfg, ref=ref)[1]), scales,
-                              repeats=sz["hop_repeats"])
-        out["ours_skippy_hop" + sfx] = case("skippy", f"ours: whole hop (hop_rollout, {cfg.t_total:g} s){what}", batch=B,
-                                      steps=n_hop * cfg.balance.substeps, dtype="float64", compile_s=tc, run_s=trun,
-                                      finite=_finite(res.v_takeoff), flops_per_step=f_step, flops_note="plant step only",
-                                      hops_per_s=B / trun)
-        log("ours_skippy_hop" + sfx, out["ours_skippy_hop" + sfx])
+        hops = [(B, "ours_skippy_hop" + sfx, "")]
         if impl == "planar" and sz["hop_batch_big"]:  # the same hops at a larger batch: how far from saturating the card
             Bb = sz["hop_batch_big"]
-            sc_b = _sharded(1.0 + 0.01 * jnp.linspace(-1.0, 1.0, Bb))
+            hops.append((Bb, f"ours_skippy_hop_planar_b{Bb}", f", batch {Bb}"))
+        for Bh, key, note in hops:
+            sc_h = scales if Bh == B else _sharded(1.0 + 0.01 * jnp.linspace(-1.0, 1.0, Bh))
             res, tc, trun = timed(jax.vmap(lambda s: H.hop_rollout(plant, tree, p, s * prof, config=cfg, ref=ref)[1]),
-                                  sc_b, repeats=sz["hop_repeats"])
-            key = f"ours_skippy_hop_planar_b{Bb}"
-            out[key] = case("skippy", f"ours: whole hop (hop_rollout, {cfg.t_total:g} s){what}, batch {Bb}", batch=Bb,
+                                  sc_h, repeats=sz["hop_repeats"])
+            out[key] = case("skippy", f"ours: whole hop (hop_rollout, {cfg.t_total:g} s){what}{note}", batch=Bh,
                             steps=n_hop * cfg.balance.substeps, dtype="float64", compile_s=tc, run_s=trun,
                             finite=_finite(res.v_takeoff), flops_per_step=f_step, flops_note="plant step only",
-                            hops_per_s=Bb / trun)
+                            hops_per_s=Bh / trun)
             log(key, out[key])
 
         # our plant step alone at the hop's batch, open loop: the plant's share of the hop
