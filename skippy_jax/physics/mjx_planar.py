@@ -115,7 +115,8 @@ def solve(mx, M, J, aref, D, eqmask, qfrc_smooth, qacc_smooth, qacc_warm):
 
     def gradient(c):
         grad = c["Ma"] - qfrc_smooth - c["qfrc_c"]
-        H = M + (J.T * (D * c["active"])) @ J
+        JD = J * (D * c["active"])[:, None]  # (row, nv)
+        H = M + jnp.sum(JD[:, :, None] * J[:, None, :], 0)  # + J' D J as a sum (physics.planar.mv's note)
         H = (H + H.T) * 0.5
         return grad, chol_solve(H, grad)
 

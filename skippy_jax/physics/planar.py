@@ -97,6 +97,29 @@ def _rot(th):
     return jnp.stack([jnp.stack([c, -s], -1), jnp.stack([s, c], -1)], -2)
 
 
+# Small products written as multiplies and sums. Under ``vmap`` a product whose operands both
+# carry the batch (a dot_general with batch dimensions: a per-element 3x3 by 3xk, a rotation of a
+# per-element vector) is emitted by XLA on a GPU as a GEMM kernel of its own (~90 us each at batch
+# 16384 on an H100, a quarter of the hop's GPU time in bench/profile/run11); as elementwise
+# multiplies and a reduction it fuses with its neighbours. Same arithmetic, summation order aside.
+
+
+def mv(A, x):
+    """A (..., m, n) times x (..., n) -> (..., m)."""
+    return jnp.sum(A * x[..., None, :], -1)
+
+
+def mm(A, B):
+    """A (..., m, k) times B (..., k, n) -> (..., m, n)."""
+    return jnp.sum(A[..., :, :, None] * B[..., None, :, :], -2)
+
+
+def rotate(th, v):
+    """The rotation by th (CCW in x-z, as :func:`_rot`) applied to v (..., 2)."""
+    c, s = jnp.cos(th), jnp.sin(th)
+    return jnp.stack([c * v[..., 0] - s * v[..., 1], s * v[..., 0] + c * v[..., 1]], -1)
+
+
 def _perp(v):
     """e x v for the plane's normal e = -y: (x, z) -> (-z, x) (a CCW quarter turn)."""
     return jnp.stack([-v[..., 1], v[..., 0]], -1)
@@ -149,22 +172,22 @@ def frames(mx: mjx.Model, q: jax.Array, st: Structure | None = None) -> Frames:
     com = []
     for i, par in enumerate(st.parent):
         b = i + 1
-        on = o[par] + _rot(th[par]) @ pos[b]
+        on = o[par] + rotate(th[par], pos[b])
         tn = th[par] + rot[b]
         for j in st.joints[i]:
             if st.hinge[j]:
                 s = -jax_[j, 1]  # the rotation's sense about -y
-                c = on + _rot(tn) @ jpos[j]
+                c = on + rotate(tn, jpos[j])
                 S[j] = jnp.stack([s, s * c[1], -s * c[0]])
                 tn = tn + s * q[j]
-                on = c - _rot(tn) @ jpos[j]
+                on = c - rotate(tn, jpos[j])
             else:
-                a = _rot(tn) @ jax_[j, jnp.array([0, 2])]
+                a = rotate(tn, jax_[j, jnp.array([0, 2])])
                 S[j] = jnp.concatenate([jnp.zeros(1, dt), a])
                 on = on + a * q[j]
         o.append(on)
         th.append(tn)
-        com.append(on + _rot(tn) @ ipos[b])
+        com.append(on + rotate(tn, ipos[b]))
     return Frames(origin=jnp.stack(o[1:]), angle=jnp.stack(th[1:]), com=jnp.stack(com), S=jnp.stack(S))
 
 
@@ -227,7 +250,7 @@ def _tree_parts(mx: mjx.Model, q, qd, st):
 
 def _body_forces(Mi, V, a):
     """Each body's force for acceleration a and twist V: Mi a + V x* (Mi V)."""
-    return jnp.einsum("bkl,bl->bk", Mi, a) + _crf(V, jnp.einsum("bkl,bl->bk", Mi, V))
+    return mv(Mi, a) + _crf(V, mv(Mi, V))
 
 
 def tree_reduced(mx: mjx.Model, q: jax.Array, qd: jax.Array, G: jax.Array, g: jax.Array,
@@ -241,8 +264,8 @@ def tree_reduced(mx: mjx.Model, q: jax.Array, qd: jax.Array, G: jax.Array, g: ja
     products than the 10x10 H). Every product is written per body (the body a batch axis) and
     summed after, so no matrix product is larger than 3x3 by 3xk, and the sums over each body's
     ancestors are adds along the tree (:func:`_chain_sums`), not products with the ancestry
-    matrix. XLA emits products that small as fused elementwise code, where the 10x10 H of
-    :func:`tree_H_C` became a GEMM call of its own under ``vmap`` on a GPU (README "GPU
+    matrix. The per-body products are written as multiplies and sums (:func:`mv`): as batched
+    products XLA gave each a GEMM kernel of its own under ``vmap`` on a GPU (README "GPU
     benchmarks").
     """
     st, f, Mi, V, a = _tree_parts(mx, q, qd, st)
@@ -250,12 +273,13 @@ def tree_reduced(mx: mjx.Model, q: jax.Array, qd: jax.Array, G: jax.Array, g: ja
     G = jnp.asarray(G, dt)
     g = jnp.asarray(g, dt)
     JG = _chain_sums(st, G[:, :, None] * f.S[:, None, :])[0]  # (body, k, 3): each body's twist per independent rate
-    MJG = jnp.einsum("bkl,bcl->bck", Mi, JG)
+    MJG = jnp.sum(Mi[:, None, :, :] * JG[:, :, None, :], -1)  # (body, k, 3): Mi (JG)_c
     arm = mx.dof_armature.astype(dt)
-    HG = jnp.sum(jnp.einsum("bck,bdk->bcd", JG, MJG), 0) + jnp.einsum("jc,j,jd->cd", G, arm, G)
+    HG = (jnp.sum(JG[:, :, None, :] * MJG[:, None, :, :], (0, 3))
+          + jnp.sum(G[:, :, None] * (arm[:, None, None] * G[:, None, :]), 0))
     HG = 0.5 * (HG + HG.T)
     a = a + _chain_sums(st, f.S * g[:, None])[0]  # + J g: the H g term as the bodies' acceleration
-    CG = jnp.sum(JG * _body_forces(Mi, V, a)[:, None, :], (0, 2)) + G.T @ (arm * g)
+    CG = jnp.sum(JG * _body_forces(Mi, V, a)[:, None, :], (0, 2)) + jnp.sum(G * (arm * g)[:, None], 0)
     return HG, CG
 
 

@@ -50,6 +50,7 @@ import numpy as np
 
 from skippy_jax.physics import springs as sp
 from skippy_jax.physics.mjx_planar import _MINVAL, chol_solve, kbi, solve as _solve
+from skippy_jax.physics.planar import mv, rotate
 from mujoco.mjx._src import math as _mjmath
 
 __all__ = ["planar_step", "chol_solve", "kbi"]
@@ -68,12 +69,11 @@ def _points(plant, p, D, q):
 
     dt = q.dtype
     o, th = SP.planar_frames(plant, p, q)
-    R = jax.vmap(_rot)(th)
     nb = o.shape[0]
-    com = o + jnp.einsum("bij,bj->bi", R, D.com[:nb].astype(dt))
+    com = o + rotate(th, D.com[:nb].astype(dt))
     names = sorted(plant.site, key=plant.site.get)  # MuJoCo's site order
     body = {nm: SP._BODIES.index(b) for nm, (b, _) in SP.plant_sites(D, plant.main_springs).items()}
-    sites = jnp.stack([o[body[nm]] + R[body[nm]] @ D.sites[nm][1].astype(dt) for nm in names])
+    sites = jnp.stack([o[body[nm]] + rotate(th[body[nm]], D.sites[nm][1].astype(dt)) for nm in names])
     return com, th, sites
 
 
@@ -109,7 +109,7 @@ def _kinematics(plant, p, D, q, qd):
     R = [_rot(q[2])]
     for i in range(1, nb):
         j = SP.FRAME_PARENT[i]
-        r = R[j] @ pos[i]
+        r = mv(R[j], pos[i])
         oi, Joi, ai = o[j] + r, Jo[j] + _perp(r)[:, None] * Jth[j][None, :], a[j] - w[j] ** 2 * r
         ti, Jti, wi = th[j] + rot[i], Jth[j], w[j]
         if i in SP.FRAME_HINGE:
@@ -126,7 +126,7 @@ def _kinematics(plant, p, D, q, qd):
         o.append(oi), th.append(ti), Jo.append(Joi), Jth.append(Jti), w.append(wi), a.append(ai), R.append(Ri)
 
     def point(b, c):
-        rc = R[b] @ c.astype(dt)
+        rc = mv(R[b], c.astype(dt))
         return o[b] + rc, Jo[b] + _perp(rc)[:, None] * Jth[b][None, :], a[b] - w[b] ** 2 * rc
 
     coms = [point(b, D.com[b]) for b in range(nb)]
@@ -170,10 +170,12 @@ def planar_step(plant, p, d, voltage, nut_force=None):
 
     # --- smooth dynamics
     arm = jnp.zeros(nv, dt_).at[i10].set(mc.armature.astype(dt_))
-    M = (jnp.einsum("b,bin,bim->nm", mass, Jc, Jc) + jnp.einsum("b,bn,bm->nm", inertia, Jt, Jt)
-         + jnp.diag(arm))
+    # (sums of products, not einsums: a batched 9x9 product is a GEMM kernel of its own on a GPU;
+    # physics.planar.mv's note)
+    M = (jnp.sum(mass[:, None, None, None] * Jc[:, :, :, None] * Jc[:, :, None, :], (0, 1))
+         + jnp.sum(inertia[:, None, None] * Jt[:, :, None] * Jt[:, None, :], 0) + jnp.diag(arm))
     up = jnp.stack([jnp.zeros((), dt_), g])
-    bias = jnp.einsum("b,bin,bi->n", mass, Jc, acc_c + up)
+    bias = jnp.sum((mass[:, None] * (acc_c + up))[:, :, None] * Jc, (0, 1))
 
     # springs (the laws of plant.passive_forces)
     s8, s9 = plant.site["P8"], plant.site["P9"]

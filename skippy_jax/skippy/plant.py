@@ -145,6 +145,7 @@ from skippy_jax.physics.motor import screw_gear
 from skippy_jax.skippy.kinematics import hopper_gq_checked
 from skippy_jax.params import Params
 from skippy_jax.physics.balance import mass_center
+from skippy_jax.physics.planar import rotate
 from skippy_jax.skippy.model import EPS_ROG, loop_points, tree_geometry
 from skippy_jax._mjcf import num as _f, xz as _xyz  # MJCF numbers without float32 noise
 
@@ -711,12 +712,12 @@ def planar_frames(plant: SkippyPlant, p: Params, qpos):
     nb = 8 if plant.main_springs else 7
     for i in range(1, nb):
         j = FRAME_PARENT[i]
-        oi = o[j] + _rot(th[j]) @ pos[i]
+        oi = o[j] + rotate(th[j], pos[i])
         ti = th[j] + rot[i]
         if i in FRAME_HINGE:
             ti = ti + qpos[FRAME_HINGE[i]]
         else:  # slides along the body's own x: nut (q10) on the rocker, rod (qs) on the nut
-            oi = oi + _rot(ti) @ jnp.stack([qpos[FRAME_SLIDE[i]], jnp.zeros((), dt)])
+            oi = oi + qpos[FRAME_SLIDE[i]] * jnp.stack([jnp.cos(ti), jnp.sin(ti)])  # along the body's x
         o.append(oi)
         th.append(ti)
     return jnp.stack(o), jnp.stack(th)
@@ -730,7 +731,7 @@ def body_coms(plant: SkippyPlant, p: Params, qpos):
     o, th = planar_frames(plant, p, qpos)
     nb = o.shape[0]
     dt = qpos.dtype
-    c = o + jnp.einsum("bij,bj->bi", jax.vmap(_rot)(th), D.com[:nb].astype(dt))
+    c = o + rotate(th, D.com[:nb].astype(dt))
     return c, th, D.mass[:nb].astype(dt), D.inertia[:nb].astype(dt)
 
 
@@ -741,12 +742,12 @@ def potential_energy(plant: SkippyPlant, p: Params, qpos) -> jax.Array:
     dt = qpos.dtype
     o, th = planar_frames(plant, p, qpos)
     nb = o.shape[0]
-    com = o + jnp.einsum("bij,bj->bi", jax.vmap(_rot)(th), D.com[:nb].astype(dt))
+    com = o + rotate(th, D.com[:nb].astype(dt))
     U = jnp.asarray(p.sim.gravity, dt) * jnp.sum(D.mass[:nb].astype(dt) * com[:, 1])
     (b8, x8), (b9, x9) = D.sites["P8"], D.sites["P9"]
     i8, i9 = _BODIES.index(b8), _BODIES.index(b9)
-    P8 = o[i8] + _rot(th[i8]) @ x8.astype(dt)
-    P9 = o[i9] + _rot(th[i9]) @ x9.astype(dt)
+    P8 = o[i8] + rotate(th[i8], x8.astype(dt))
+    P9 = o[i9] + rotate(th[i9], x9.astype(dt))
     dl = P8 - P9
     U = U + sp.energy(ankle_spring(p), jnp.sqrt(dl @ dl))
     if plant.main_springs:
