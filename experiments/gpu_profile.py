@@ -205,8 +205,69 @@ def _run(c, *args, repeats=1):
     return out, best
 
 
-def trace_summary(log_dir: str, steps: int, top: int = 15) -> dict:
-    """The GPU side of a ``jax.profiler`` trace: kernels per step, busy fraction, the top kernels."""
+_FUSION = re.compile(r"^\s*(?:ROOT\s+)?%?([\w.\-]+) = [^\n]*?\b(?:fusion|custom-call)\([^\n]*?metadata=\{([^}]*)\}",
+                     re.M)
+
+
+def _stack_tables(hlo_text: str):
+    """The module's FileNames / FunctionNames / FileLocations / StackFrames tables (XLA's text
+    form names a source location by ``stack_frame_id``)."""
+    tab, cur = {"FileNames": {}, "FunctionNames": {}, "FileLocations": {}, "StackFrames": {}}, None
+    for line in hlo_text.splitlines():
+        if line in tab:
+            cur = line
+            continue
+        if cur and not line.strip():
+            if line == "" and tab[cur]:
+                cur = None
+            continue
+        if cur:
+            k, _, v = line.partition(" ")
+            if not k.isdigit():
+                cur = None
+                continue
+            tab[cur][int(k)] = v.strip().strip('"') if cur in ("FileNames", "FunctionNames") else dict(
+                (a, b) for a, b in re.findall(r"(\w+)=([^\s}]+)", v))
+    return tab
+
+
+def hlo_sources(hlo_text: str) -> dict:
+    """Each fusion (and custom call) of an optimised HLO module's text -> ``file:line (op)`` of the
+    JAX operation its metadata names (the fusion's root; the innermost frame in this package),
+    keyed by the name a kernel gets in a trace (``.`` as ``_``)."""
+    tab = _stack_tables(hlo_text)
+
+    def frame(fid):
+        first, seen = None, set()
+        while fid in tab["StackFrames"] and fid not in seen:
+            seen.add(fid)
+            fr = tab["StackFrames"][fid]
+            loc = tab["FileLocations"].get(int(fr["file_location_id"]), {})
+            fn = tab["FileNames"].get(int(loc.get("file_name_id", -1)), "?")
+            here = f"{fn.split('skippy_jax/')[-1]}:{loc.get('line', '?')} ({tab['FunctionNames'].get(int(loc.get('function_name_id', -1)), '?')})"
+            first = first or here
+            if "skippy_jax" in fn:
+                return here
+            parent = int(fr["parent_frame_id"])
+            if parent == fid:
+                break
+            fid = parent
+        return first or "?"
+
+    out = {}
+    for m in _FUSION.finditer(hlo_text):
+        meta = m.group(2)
+        sf = re.search(r"stack_frame_id=(\d+)", meta)
+        op = re.search(r'op_name="([^"]*)"', meta)
+        src = frame(int(sf.group(1))) if sf else "?"
+        out[m.group(1).replace(".", "_")] = f"{src} [{op.group(1).split('/')[-1] if op else '?'}]"
+    return out
+
+
+def trace_summary(log_dir: str, steps: int, top: int = 15, hlo_text: str | None = None) -> dict:
+    """The GPU side of a ``jax.profiler`` trace: kernels per step, busy fraction, the top kernels;
+    with the compiled module's HLO text also the top kernel instances and the source lines whose
+    kernels take the time (each kernel attributed to its fusion's root operation)."""
     fs = sorted(glob.glob(f"{log_dir}/plugins/profile/*/*.trace.json.gz"), key=os.path.getmtime)
     if not fs:
         return {"error": f"no trace under {log_dir}"}
@@ -243,7 +304,24 @@ def trace_summary(log_dir: str, steps: int, top: int = 15) -> dict:
         by[k][1] += e.get("dur", 0)
     tot = sum(v[1] for v in by.values()) or 1.0
     rows = sorted(by.items(), key=lambda kv: -kv[1][1])[:top]
-    return {"threads": sorted(set(threads.values())), "span_ms": (t1 - t0) / 1e3, "busy_fraction": busy / max(t1 - t0, 1e-9),
+    where = {}
+    if hlo_text:
+        src = hlo_sources(hlo_text)
+        inst = collections.defaultdict(lambda: [0, 0.0])
+        line = collections.defaultdict(lambda: [0, 0.0])
+        for e in kern:
+            n = e["name"].replace(".", "_")
+            inst[n][0] += 1
+            inst[n][1] += e.get("dur", 0)
+            s_ = src.get(n, "?").split(" [")[0]
+            line[s_][0] += 1
+            line[s_][1] += e.get("dur", 0)
+        where = {"instances": [{"kernel": k, "source": src.get(k, "?"), "per_step": v[0] / steps, "ms": v[1] / 1e3,
+                                "share": v[1] / tot} for k, v in sorted(inst.items(), key=lambda kv: -kv[1][1])[:30]],
+                 "by_source_line": [{"source": k, "kernels_per_step": v[0] / steps, "ms": v[1] / 1e3, "share": v[1] / tot}
+                                    for k, v in sorted(line.items(), key=lambda kv: -kv[1][1])[:30]],
+                 "attributed": sum(v[1] for k, v in line.items() if k != "?") / tot}
+    return {**where, "threads": sorted(set(threads.values())), "span_ms": (t1 - t0) / 1e3, "busy_fraction": busy / max(t1 - t0, 1e-9),
             "kernels": len(kern), "kernels_per_step": len(kern) / steps,
             "mean_kernel_us": sum(e.get("dur", 0) for e in kern) / max(len(kern), 1),
             "memcpy": len(memcpy), "memcpy_per_step": len(memcpy) / steps,
@@ -266,7 +344,8 @@ def _trace(fn, args, out: Path, tag: str, steps: int) -> dict:
     fs = sorted(glob.glob(f"{d}/plugins/profile/*/*.trace.json.gz"), key=os.path.getmtime)
     if fs:
         shutil.copy(fs[-1], out / f"trace_{tag}.json.gz")
-    r = trace_summary(str(d), steps)
+    hlo = fn.as_text() if hasattr(fn, "as_text") else None
+    r = trace_summary(str(d), steps, hlo_text=hlo)
     shutil.rmtree(d, ignore_errors=True)
     return {**r, "trace_s": t1 - t0, "parse_s": time.perf_counter() - t1}
 
@@ -424,10 +503,13 @@ def summary(out: Path, anc: dict, names) -> str:
         r = json.loads(f.read_text())
         pu, pl, h = r.get("push", {}), r.get("plant", {}), r.get("hop", {})
         bh = f", batch {h['batch']}" if h.get("batch", 16384) != 16384 else ""
-        L.append(f"| {n} ({r.get('dtype', 'float64')}, hop {h.get('t_total', 0):g} s{bh}) | {r['xla_flags'] or '-'} / {r['unroll']} | {pu.get('compile_s', 0):.1f} | "
-                 f"{pu.get('run_s', 0):.3f} | {pu.get('us_per_step', 0):.0f} | {pl.get('steps_per_s', 0):.3g} | "
-                 f"{pl.get('steps_per_s', 0) / c:.1f} | {h.get('compile_s', 0):.1f} | {h.get('run_s', 0):.2f} | "
-                 f"{h.get('steps_per_s', 0):.3g} | {h.get('steps_per_s', 0) / c:.1f} |")
+        def g(d, k, fmt, scale=1.0):  # blank where the part was not measured
+            return format(d[k] / scale, fmt) if k in d else ""
+
+        L.append(f"| {n} ({r.get('dtype', 'float64')}, hop {h.get('t_total', 0):g} s{bh}) | {r['xla_flags'] or '-'} / {r['unroll']} | "
+                 f"{g(pu, 'compile_s', '.1f')} | {g(pu, 'run_s', '.3f')} | {g(pu, 'us_per_step', '.0f')} | "
+                 f"{g(pl, 'steps_per_s', '.3g')} | {g(pl, 'steps_per_s', '.1f', c)} | {g(h, 'compile_s', '.1f')} | "
+                 f"{g(h, 'run_s', '.2f')} | {g(h, 'steps_per_s', '.3g')} | {g(h, 'steps_per_s', '.1f', c)} |")
         for k in ("push_trace", "plant_trace", "hop_trace"):
             if k in r:
                 t = r[k]
@@ -440,6 +522,11 @@ def summary(out: Path, anc: dict, names) -> str:
                       "| kernel | per step | ms | share |", "| --- | --- | --- | --- |"]
                 L += [f"| {x['kernel']} | {x['per_step']:.2f} | {x['ms']:.2f} | {100 * x['share']:.1f} % |"
                       for x in t["top"]]
+                if t.get("by_source_line"):
+                    L += ["", f"where it goes ({100 * t['attributed']:.0f} % of the kernel time attributed to a source line):", "",
+                          "| source line (fusion root) | kernels per step | ms | share |", "| --- | --- | --- | --- |"]
+                    L += [f"| {x['source']} | {x['kernels_per_step']:.2f} | {x['ms']:.2f} | {100 * x['share']:.1f} % |"
+                          for x in t["by_source_line"][:20]]
     return "\n".join(L) + "\n"
 
 
