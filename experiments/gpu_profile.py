@@ -83,7 +83,15 @@ VARIANTS = {
     "planar_elemdot_grad": (f"--xla_gpu_gemm_rewrite_size_threshold={ELEMDOT}", False),
     # the same products on cuBLAS instead of Triton
     "planar_cublas": ("--xla_gpu_enable_triton_gemm=false", False),
+    # physics.mjx_planar.BARRIERS (where the planar step materialises its intermediates on a GPU):
+    # none (the step as at d8c342c), the kinematics only, the solver's inputs only
+    "planar_nobar": ("", False),
+    "planar_barkin": ("", False),
+    "planar_barsolver": ("", False),
+    "planar_barchol": ("", False),
 }
+BARRIER_SETS = {"planar_nobar": (), "planar_barkin": ("kinematics",), "planar_barsolver": ("solver",),
+                "planar_barchol": ("cholesky",)}
 
 
 def _broadcast_sum_controller():
@@ -383,12 +391,18 @@ def worker(spec: str, out: Path, quick: bool):
         _dense_ancestry_tree()
     if "oldkin" in name:
         _forward_mode_kinematics()
+    if name in BARRIER_SETS:
+        import skippy_jax.physics.mjx_planar as MP
+
+        MP.BARRIERS = frozenset(BARRIER_SETS[name])
     import skippy_jax as sj
     from skippy_jax.skippy import control as SC
     from skippy_jax.skippy import hop as H
     from skippy_jax.skippy import plant as SP
 
-    res = {"variant": name, "spec": spec, "xla_flags": os.environ.get("XLA_FLAGS", ""), "unroll": VARIANTS[name][1],
+    import skippy_jax.physics.mjx_planar as MP
+
+    res = {"variant": name, "spec": spec, "barriers": sorted(MP.BARRIERS), "xla_flags": os.environ.get("XLA_FLAGS", ""), "unroll": VARIANTS[name][1],
            "device": str(jax.devices()[0].device_kind), "jax": jax.__version__,
            "dtype": "float32" if f32 else "float64", "step": step}
     p = sj.load("models/skippy2d.toml")

@@ -34,6 +34,23 @@ _MINVAL = mujoco.mjMINVAL
 _MINIMP, _MAXIMP = mujoco.mjMINIMP, mujoco.mjMAXIMP
 
 
+# Where the planar steps materialise intermediate results (``jax.lax.optimization_barrier``):
+# "kinematics" (the points and Jacobians before the mass matrix and the rows), "solver" (the
+# solver's inputs), "cholesky" (the factor and the forward solve of :func:`chol_solve`). On a GPU
+# XLA otherwise fuses the producers into consumers with many outputs and recomputes them per
+# output element (README "GPU benchmarks"); on a CPU the barriers cost time and are left out.
+# Read at trace time.
+BARRIERS: frozenset = frozenset({"kinematics", "solver", "cholesky"})
+
+
+def barrier(kind: str, x):
+    """``x`` materialised on a GPU when ``kind`` is in :data:`BARRIERS`; unchanged on a CPU
+    (chosen where the program is lowered: ``jax.lax.platform_dependent``)."""
+    if kind not in BARRIERS:
+        return x
+    return jax.lax.platform_dependent(x, cpu=lambda y: y, default=jax.lax.optimization_barrier)
+
+
 def kbi(solref, solimp, pos, dt):
     """Stiffness, damping and impedance of a constraint row (MJX's ``constraint._kbi``, REFSAFE
     on: the time constant at least 2 dt)."""
@@ -61,7 +78,9 @@ def kbi(solref, solimp, pos, dt):
 def chol_solve(A, b):
     """x = A^-1 b for a small symmetric positive definite A (n, n), b (n,): the Cholesky
     factorisation and the two triangular solves unrolled into scalar operations (n static), so
-    that under ``vmap`` they are elementwise over the batch and fuse (no batched LAPACK call)."""
+    that under ``vmap`` they are elementwise over the batch and fuse (no batched LAPACK call). The
+    factor and the forward solve are materialised (``optimization_barrier``) before the next
+    stage reads them."""
     n = A.shape[-1]
     a = [[A[i, j] for j in range(n)] for i in range(n)]
     L = [[None] * n for _ in range(n)]
@@ -78,12 +97,16 @@ def chol_solve(A, b):
             for k in range(j):
                 s = s - L[i][k] * L[j][k]
             L[i][j] = s * inv[j]
+    # the factor materialised before the solves (README "GPU benchmarks": fused into the solves'
+    # output on a GPU, each of the n results recomputed the whole factorisation)
+    L, inv = barrier("cholesky", (L, inv))
     y = [None] * n
     for i in range(n):
         s = b[i]
         for k in range(i):
             s = s - L[i][k] * y[k]
         y[i] = s * inv[i]
+    y = barrier("cholesky", y)
     x = [None] * n
     for i in reversed(range(n)):
         s = y[i]
@@ -98,6 +121,10 @@ def solve(mx, M, J, aref, D, eqmask, qfrc_smooth, qacc_smooth, qacc_warm):
     Newton steps each with MJX's zoom line search. Returns (qacc, qfrc_constraint)."""
     opt = mx.opt
     iters, ls_iters = int(opt.iterations), int(opt.ls_iterations)
+    # the inputs materialised: on a GPU XLA fused their producers (the kinematics) into the
+    # solver's kernels and recomputed them there, once per output element (README "GPU benchmarks")
+    M, J, aref, D, qfrc_smooth, qacc_smooth, qacc_warm = barrier(
+        "solver", (M, J, aref, D, qfrc_smooth, qacc_smooth, qacc_warm))
     tol, ls_tol = opt.tolerance, opt.ls_tolerance
     trace_m = jnp.maximum(_MINVAL, jnp.trace(M))
     eps = jnp.finfo(M.dtype).eps

@@ -49,7 +49,7 @@ import mujoco
 import numpy as np
 
 from skippy_jax.physics import springs as sp
-from skippy_jax.physics.mjx_planar import _MINVAL, chol_solve, kbi, solve as _solve
+from skippy_jax.physics.mjx_planar import _MINVAL, barrier as _barrier, chol_solve, kbi, solve as _solve
 from skippy_jax.physics.planar import mv, rotate
 from mujoco.mjx._src import math as _mjmath
 
@@ -163,7 +163,9 @@ def planar_step(plant, p, d, voltage, nut_force=None):
     i7 = plant.dof["q7"]
 
     # --- kinematics, Jacobians and velocity-product accelerations (closed form)
-    com, th, sites, Jc, Jt, Js, acc_c, acc_s = _kinematics(plant, p, D, q, qd)
+    # materialised (optimization_barrier): on a GPU XLA fused the kinematics into each product
+    # below and recomputed them per output element (README "GPU benchmarks")
+    com, th, sites, Jc, Jt, Js, acc_c, acc_s = _barrier("kinematics", _kinematics(plant, p, D, q, qd))
     nb = com.shape[0]
     mass, inertia = D.mass[:nb].astype(dt_), D.inertia[:nb].astype(dt_)
     o_foot = q[0:2]
