@@ -39,8 +39,10 @@ _MINIMP, _MAXIMP = mujoco.mjMINIMP, mujoco.mjMAXIMP
 # solver's inputs), "cholesky" (the factor and the forward solve of :func:`chol_solve`). On a GPU
 # XLA otherwise fuses the producers into consumers with many outputs and recomputes them per
 # output element (README "GPU benchmarks"); on a CPU the barriers cost time and are left out.
-# Read at trace time.
-BARRIERS: frozenset = frozenset({"kinematics", "solver", "cholesky"})
+# Read at trace time. Measured on one H100 in one call (bench/profile/run13): the Cholesky
+# barriers alone gave the fastest push (0.155 s, against 0.170 s without barriers) and the hop
+# 2.88e7 steps/s, where the kinematics barrier slowed both (0.188 s, 2.21e7): the default.
+BARRIERS: frozenset = frozenset({"cholesky"})
 
 
 def barrier(kind: str, x):
