@@ -8,7 +8,11 @@
 #       Calls used (2026-12-22): gp:planar_grad,planar_elemdot_grad (the elemental dot emitter, the
 #       push's forward-mode gradient); gp:planar:push+hop,planar_cmdbuf,planar@65536:hop,... (command
 #       buffers, the batch, float32); prepared: gp:planar_oldtree:hop,planar:hop,planar_profile:hop
-#       (the controllers' ancestry sums before / after, and the hop's trace)
+#       (the controllers' ancestry sums before / after, and the hop's trace); fifteenth session:
+#       gp:planar_oldtree_oldkin:push+hop,planar:push+hop (run10), gp:planar_profile:hop (run11),
+#       gp:planar:push+plant+hop,planar_profile:hop then the same with `git checkout 84bd910 --
+#       skippy_jax` (run12), gp:planar,planar_nobar,planar_barkin,planar_barsolver,planar_barchol
+#       (run13, physics.mjx_planar.BARRIERS)
 #   bash experiments/device_issue13.sh OUTDIR profile [SECONDS]  # the traces: planar_profile,
 #       planar_f32 (push, plant and hop traces; the raw .json.gz of the push and the plant returned)
 # (after the device-wheels install prefix, carrying .whl). Every log goes under OUTDIR, so a call cut

@@ -107,3 +107,26 @@ def test_gpu_profile_variant_specs():
     for bad in ("planarr", "planar:flight", "planar@x"):
         with pytest.raises(ValueError, match="variant spec"):
             parse_spec(bad)
+
+
+def test_hlo_sources_names_the_package_line():
+    """experiments.gpu_profile.hlo_sources (a trace's kernels -> source lines) on a module compiled
+    here: every fusion of a jitted physics.planar.rotate is attributed to rotate's own lines in
+    physics/planar.py (read from the module's stack-frame tables), keyed as a trace names kernels."""
+    import inspect
+
+    import jax
+    import jax.numpy as jnp
+
+    from experiments.gpu_profile import hlo_sources
+    from skippy_jax.physics import planar as PL
+
+    c = jax.jit(PL.rotate).lower(jnp.ones(8), jnp.ones((8, 2))).compile()
+    src = hlo_sources(c.as_text())
+    lines, first = inspect.getsourcelines(PL.rotate)
+    assert src, "no fusion found"
+    for name, where in src.items():
+        assert "." not in name
+        f, _, rest = where.partition(":")
+        assert f == "physics/planar.py" and "(rotate)" in rest, where
+        assert first <= int(rest.split()[0]) < first + len(lines), where

@@ -83,3 +83,17 @@ def test_structure_refuses_what_is_not_a_planar_chain():
         '<mujoco><worldbody><body><joint type="ball"/><geom size=".1" mass="1"/></body></worldbody></mujoco>')
     with pytest.raises(ValueError, match="hinges or slides"):
         PL.structure(mjx.put_model(m))
+
+
+def test_small_products_equal_numpy():
+    """physics.planar.mv / mm / rotate (the per-element products written as multiplies and sums, so
+    that XLA on a GPU does not give each a GEMM kernel) against numpy's matmul and an explicit
+    rotation matrix, on batched random operands in float64: the same sums in another order, so
+    1e-14 (a few ulps of operands of order 1)."""
+    rng = np.random.default_rng(3)
+    A, B, x = rng.normal(size=(5, 3, 4)), rng.normal(size=(5, 4, 2)), rng.normal(size=(5, 4))
+    th, v = rng.normal(size=7), rng.normal(size=(7, 2))
+    np.testing.assert_allclose(PL.mv(jnp.asarray(A), jnp.asarray(x)), np.einsum("bij,bj->bi", A, x), atol=1e-14)
+    np.testing.assert_allclose(PL.mm(jnp.asarray(A), jnp.asarray(B)), A @ B, atol=1e-14)
+    R = np.stack([np.stack([np.cos(th), -np.sin(th)], -1), np.stack([np.sin(th), np.cos(th)], -1)], -2)
+    np.testing.assert_allclose(PL.rotate(jnp.asarray(th), jnp.asarray(v)), np.einsum("bij,bj->bi", R, v), atol=1e-14)
