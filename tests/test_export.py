@@ -68,7 +68,11 @@ def test_make_test_passes(trees, name):
         # imu_calibration: skippy_calib.c's closed form (the model's CoM over the toe) against
         # skippy.hop.settled_imu_correction (Newton on the whole law's settled observer, float64)
         expected |= {"hopper_gq qn", "hopper_gq qdn", "hopper_gq G", "hopper_gq g", "hop_voltage", "hop_phase phase",
-                     "imu_calibration dq4", "imu_calibration tree CoM"}
+                     "imu_calibration dq4", "imu_calibration tree CoM",
+                     # skippy_law.c (per-body CoM Jacobians times G) against skippy.control.control_law
+                     # (physics.planar.tree_reduced's spatial recursion): two formulations of H_G, C_G
+                     "control_law nut force", "control_law q10 acceleration", "control_law L and its derivatives",
+                     "control_law D and Tc"}
     else:  # the beyond part of issue 10: the DP balance law against dp.control.control_law
         expected |= {"dp_control tau", "dp_control qdd"}
     found = {m.group(1).strip() for m in re.finditer(r"^(\w[\w _]*?)\s+\d+ values", log, re.M)}

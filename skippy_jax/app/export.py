@@ -62,7 +62,7 @@ __all__ = ["export", "c_float", "Constant", "design_constants", "hop_phase_refer
 
 FIRMWARE_DIR = Path(__file__).resolve().parent / "firmware"
 _COMMON_C = ("skippy_filters",)
-_SKIPPY_C = ("skippy_kin", "skippy_hop", "skippy_calib", "skippy_ff")
+_SKIPPY_C = ("skippy_kin", "skippy_hop", "skippy_calib", "skippy_ff", "skippy_law")
 _DP_C = ("skippy_dp",)
 _MARK = "skippy_design.json"  # an earlier export: the one kind of existing --out replaced
 
@@ -501,6 +501,8 @@ def _tree_export(p) -> tuple[list[Constant], dict]:
     if m.njnt != nb or not np.array_equal(jb, np.arange(1, nb + 1)) or np.any(np.asarray(m.jnt_pos) != 0.0):
         raise ParamError(f"{p.source}: the controller's tree is not one joint per body at the body's origin: "
                          "skippy_calib.c cannot compose it")
+    if np.any(np.asarray(m.dof_armature) != 0.0):
+        raise ParamError(f"{p.source}: the controller's tree has joint armature: skippy_law.c leaves it out")
     hinge = np.asarray(m.jnt_type) == mujoco.mjtJoint.mjJNT_HINGE
     src = "skippy_jax.skippy.model.skippy_tree_model(skippy.control.controller_params(model))"
     quat = np.asarray(m.body_quat)[1:]
@@ -511,6 +513,8 @@ def _tree_export(p) -> tuple[list[Constant], dict]:
                             "each body's rotation in its parent, CCW in x-z (about -y)"),
         "SKIPPY_TREE_IPOS": ([float(x) for r in m.body_ipos[1:] for x in (r[0], r[2])], "m", "each body's CoM (x, z) in its frame"),
         "SKIPPY_TREE_MASS": ([float(x) for x in m.body_mass[1:]], "kg", "each body's mass (the controller's model)"),
+        "SKIPPY_TREE_INERTIA": ([float(x) for x in m.body_inertia[1:, 1]], "kg m^2",
+                                "each body's moment of inertia about its CoM (y: the plane's normal)"),
         "SKIPPY_TREE_HINGE": ([float(-a[1]) if h else 0.0 for a, h in zip(m.jnt_axis, hinge)], "",
                               "each body's joint: a hinge's sense about -y (+-1), 0: a slide"),
         "SKIPPY_TREE_AXIS": ([float(x) if not h else 0.0 for a, h in zip(m.jnt_axis, hinge) for x in (a[0], a[2])], "",
@@ -665,6 +669,43 @@ def _golden_imu_calibration(p, ctx):
     dq, com = (np.asarray(x) for x in jax.jit(jax.vmap(one))(jnp.asarray(q4r), jnp.asarray(q5), jnp.asarray(q10)))
     cols = ["q4_read", "q5", "q10", "dq4", "com_x", "com_y"]
     return cols, np.column_stack([q4r, q5, q10, dq, com])
+
+
+def _golden_control_law(p, ctx):
+    """skippy.control.control_law (the balance law of Sec. 7.4 as the controller calls it, with the
+    ankle's measured rate) at random standing and balancing states: q4 +-0.15 rad around the
+    balanced foot angle, q10 over the nut's travel 5 mm inside the loops' range, the ankle over
+    its standing range, rates up to 1 rad/s and 0.1 m/s, inputs +-10 mm from q10, CoM biases
+    +-5 mm."""
+    import jax
+    import jax.numpy as jnp
+
+    from skippy_jax.skippy import control as SC
+    from skippy_jax.skippy.model import balanced_q
+
+    rng = np.random.default_rng(12)
+    n = 300
+    lo, hi = ctx.q10_lo, ctx.q10_hi
+    q10 = _f32(rng.uniform(max(lo + 5e-3, _num(p.kine.q10_min)), min(hi - 5e-3, _num(p.kine.q10_max)), n))
+    q5 = _f32(rng.uniform(0.05, 0.35, n))
+    pc = SC.controller_params(p)
+    tree = SC.build_controller_tree(p)
+    mx = SC.apply_controller_params(tree, p)
+    q4b = np.asarray(jax.jit(jax.vmap(lambda a, b: balanced_q(mx, pc.kine, b, a, pc.contact.radius)[3]))(
+        jnp.asarray(q5), jnp.asarray(q10)))
+    q4 = _f32(q4b + rng.uniform(-0.15, 0.15, n))
+    q4d, q10d, q5d = _f32(rng.uniform(-1.0, 1.0, n)), _f32(rng.uniform(-0.1, 0.1, n)), _f32(rng.uniform(-1.0, 1.0, n))
+    u = _f32(q10 + rng.uniform(-0.01, 0.01, n))
+    bias = _f32(rng.uniform(-0.005, 0.005, n))
+
+    def one(a4, a10, a5, d4, d10, d5, uu, bb):
+        return SC.control_law(tree, pc, jnp.stack([a4, a10]), jnp.stack([d4, d10]), a5, uu, cx_bias=bb, q5d=d5, mx=mx)
+
+    o = jax.jit(jax.vmap(one))(*(jnp.asarray(x) for x in (q4, q10, q5, q4d, q10d, q5d, u, bias)))
+    cols = ["q4", "q10", "q5", "q4d", "q10d", "q5d", "u", "cx_bias",
+            "force", "qdd", "L", "Ld", "Ldd", "Lddd", "cx", "D", "Tc", "valid"]
+    outs = [np.asarray(getattr(o, k), np.float64) for k in ("force", "qdd", "L", "Ld", "Ldd", "Lddd", "cx", "D", "Tc", "valid")]
+    return cols, np.column_stack([q4, q10, q5, q4d, q10d, q5d, u, bias] + outs)
 
 
 def _golden_hop_voltage(p, ctx):
@@ -918,6 +959,7 @@ def export(model, out, overrides: dict | None = None) -> dict:
         golden["hop_phase"] = (_golden_hop_phase(p, ctx), 6)
         golden["imu_calibration"] = (_golden_imu_calibration(p, ctx), 3)
         golden["spring_ff"] = (_golden_spring_ff(p, ctx), 5)
+        golden["control_law"] = (_golden_control_law(p, ctx), 8)
     else:
         golden["dp_control"] = (_golden_dp_control(ctx), 6)
     for name, ((cols, data), _) in golden.items():

@@ -95,7 +95,12 @@ int skippy_q10_valid(float q10)
 int skippy_hopper_gq(const float q[10], const float qd[10], float qn[10], float qdn[10],
                      float G[10][5], float g[10])
 {
-    const float rtoe = SKIPPY_KIN_RTOE;
+    return skippy_hopper_gq_r(q, qd, SKIPPY_KIN_RTOE, qn, qdn, G, g);
+}
+
+int skippy_hopper_gq_r(const float q[10], const float qd[10], float rtoe, float qn[10], float qdn[10],
+                       float G[10][5], float g[10])
+{
     const int valid = skippy_q10_valid(q[9]);
     /* an invalid q10 is replaced by the middle of the valid range (finite outputs) */
     const float q10 = valid ? q[9] : 0.5f * (SKIPPY_KINE_Q10_VALID_LO + SKIPPY_KINE_Q10_VALID_HI);

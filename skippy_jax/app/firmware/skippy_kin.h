@@ -34,6 +34,11 @@ int skippy_q10_valid(float q10);
 int skippy_hopper_gq(const float q[10], const float qd[10], float qn[10], float qdn[10],
                      float G[10][5], float g[10]);
 
+/* The same with the toe radius rtoe (m) given: the balance law's model uses the controller's
+ * radius, SKIPPY_TREE_RTOE (max(contact.radius, R_MIN)), skippy_law.c. */
+int skippy_hopper_gq_r(const float q[10], const float qd[10], float rtoe, float qn[10], float qdn[10],
+                       float G[10][5], float g[10]);
+
 #ifdef __cplusplus
 }
 #endif

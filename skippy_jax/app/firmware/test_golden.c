@@ -23,6 +23,7 @@
 #include "skippy_ff.h"
 #include "skippy_hop.h"
 #include "skippy_kin.h"
+#include "skippy_law.h"
 #endif
 
 #define MAX_COLS 128
@@ -91,6 +92,19 @@
  * also dw's relative tolerance. */
 #define FF_F_ATOL (4.0 * FLT_EPS32 * SKIPPY_CTRL_SPRING_FF_T / SKIPPY_SIM_CONTROL_DT * 1000.0)
 #define FF_K_RTOL (1.5 * SKIPPY_CTRL_SPRING_K_TABLE_ERR + 1e-6)
+/* Skippy's balance law: H_G and C_G are sums over 10 bodies of products of float32 Jacobians times
+ * hopper6gq's G, whose relative error reaches a few 1e-4 towards the ends of the loops' range
+ * (KIN_G_RTOL); they enter H_G, C_G, D and the gains linearly, so the outputs get the same relative
+ * tolerance (3e-4; D and Tc measured at ~7e-6, the rows lie 5 mm inside the range). Absolute
+ * floors for outputs near 0: the nut force of 4.22 is a sum of terms up to H22 q10'' ~ 236 kg x
+ * 227 m/s^2 = 5e4 N, whose float32 rounding is ~1e-5 of that (0.5 N); q10'' (m/s^2) a difference of
+ * terms ~1e3 (1e-2); L and its derivatives ~1e-3 of the momentum unit; c_x as the tree's CoM
+ * (CALIB_COM_ATOL). */
+#define LAW_RTOL 3e-4
+#define LAW_ATOL_F 0.5
+#define LAW_ATOL_QDD 1e-2
+#define LAW_ATOL_L 1e-3
+#define LAW_ATOL_CX CALIB_COM_ATOL
 #endif
 #ifdef SKIPPY_KIND_DOUBLE_PENDULUM
 /* DP balance law: H_G, C_G in closed form against MJX's (float64). D = H01 H12 - H11 H02 is a
@@ -435,6 +449,44 @@ static int test_hop_phase(void)
 }
 #endif
 
+#ifdef SKIPPY_KIND_SKIPPY2D
+static int test_control_law(void)
+{
+    csv_t c;
+    check_t kf, kq, kl, kc, kd, kv;
+    double v[MAX_COLS];
+    skippy_law_out_t o;
+    float y[2], yd[2];
+    if (csv_open(&c, "control_law")) return 1;
+    check_init(&kv, "control_law loops closed");
+    check_init(&kf, "control_law nut force");
+    check_init(&kq, "control_law q10 acceleration");
+    check_init(&kl, "control_law L and its derivatives");
+    check_init(&kc, "control_law c_x");
+    check_init(&kd, "control_law D and Tc");
+    /* q4, q10, q5, q4d, q10d, q5d, u, cx_bias | force, qdd, L, Ld, Ldd, Lddd, cx, D, Tc, valid */
+    while (csv_row(&c, v)) {
+        y[0] = (float)v[0];
+        y[1] = (float)v[1];
+        yd[0] = (float)v[3];
+        yd[1] = (float)v[4];
+        skippy_control_law(y, yd, (float)v[2], (float)v[5], (float)v[6], (float)v[7], &o);
+        check(&kv, o.valid ? 1.0 : 0.0, v[17], 0.0, 0.0);
+        check(&kf, o.force, v[8], LAW_ATOL_F, LAW_RTOL);
+        check(&kq, o.qdd, v[9], LAW_ATOL_QDD, LAW_RTOL);
+        check(&kl, o.L, v[10], LAW_ATOL_L, LAW_RTOL);
+        check(&kl, o.Ld, v[11], LAW_ATOL_L, LAW_RTOL);
+        check(&kl, o.Ldd, v[12], LAW_ATOL_L, LAW_RTOL);
+        check(&kl, o.Lddd, v[13], LAW_ATOL_L, LAW_RTOL);
+        check(&kc, o.cx, v[14], LAW_ATOL_CX, 0.0);
+        check(&kd, o.D, v[15], 0.0, LAW_RTOL);
+        check(&kd, o.Tc, v[16], 0.0, LAW_RTOL);
+    }
+    fclose(c.f);
+    return report(&kv) | report(&kf) | report(&kq) | report(&kl) | report(&kc) | report(&kd);
+}
+#endif
+
 #ifdef SKIPPY_KIND_DOUBLE_PENDULUM
 static int test_dp_control(void)
 {
@@ -483,6 +535,7 @@ int main(void)
     bad |= test_hop_phase();
     bad |= test_imu_calibration();
     bad |= test_spring_ff();
+    bad |= test_control_law();
 #endif
 #ifdef SKIPPY_KIND_DOUBLE_PENDULUM
     bad |= test_dp_control();
