@@ -223,6 +223,35 @@ def test_settled_start_is_where_the_observer_converges(balanced_run, plant, tree
     assert abs(cxo_imu - cxo) > 5e-3  # the IMU's offset moves the estimate (~0.58 m x 17.5 mrad)
 
 
+def test_settled_observer_holds_its_estimate_past_the_observer_delay(plant, tree, p, ref):
+    """A settled start, at rest at the reference state with a 5 mm CoM-estimate offset, under the
+    hop's config (the observer held for ``observer_delay`` = 0.3 s after the start): the estimate
+    stays at its settled value through the hold and after it, where the observer's low-pass takes
+    over (at rest its input is the fixed point itself). Until 2026-12-22 the low-pass started at 0
+    while the estimate started settled: at 0.3 s the estimate dropped by the whole offset (4.06 ->
+    0 mm) and relearned it over ~1 s, in every hop and every landing's restart. Tolerance 1e-7 m: at
+    rest the only change is the low-pass's round-off over 400 periods (an error is mm-sized)."""
+    from skippy_jax.skippy import hop as H
+
+    cfg = H.HopConfig.from_params(p).balance
+    assert cfg.observer_delay == pytest.approx(0.3)
+    ctrl = SC.balance_controller(tree, cfg)
+    mxc = SC.apply_controller_params(tree, p)
+    meas = SC.measure(plant, p, ref.d)
+
+    @jax.jit
+    def run():
+        s0 = ctrl.init(p, meas, Q10, mx=mxc, settled=True, cx_offset=OFFSET)
+        _, cxo = jax.lax.scan(lambda s, _: (lambda r: (r[0], r[1].cxo))(ctrl.update(s, p, meas, Q10, OFFSET, mx=mxc)),
+                              s0, None, length=400)
+        return s0.cxo, cxo
+
+    cxo0, cxo = run()
+    cxo = np.asarray(cxo)
+    assert abs(float(cxo0)) > 4e-3  # the offset is in the settled estimate
+    assert np.max(np.abs(cxo - float(cxo0))) < 1e-7, (float(cxo0), cxo[295:305])
+
+
 def test_imu_calibration_recovers_the_imu_offset(plant, tree, p, ref):
     """HopConfig.imu_calibration (:func:`skippy.hop.settled_imu_correction`): standing balanced at
     the reference state, the correction the firmware computes from the IMU's reading is the IMU's

@@ -574,7 +574,7 @@ def balance_controller(mx_tree: mjx.Model, config: BalanceConfig = BalanceConfig
         v0 = bumpless_velocity_command(p, out.force, meas.nutd)
         dt = meas.q4.dtype
         return ControllerState(delay=dl.init(pack(meas)),
-                               observer=obs.init(out.L), cxo=jnp.asarray(cxo0, dt),
+                               observer=obs.init(out.L, cxo0), cxo=jnp.asarray(cxo0, dt),
                                integ=M.IntegratorState(qd_cmd=v0.astype(dt)),
                                age=jnp.zeros((), dt), F_prev=jnp.asarray(out.force, dt))
 
