@@ -72,7 +72,10 @@ def test_make_test_passes(trees, name):
                      # skippy_law.c (per-body CoM Jacobians times G) against skippy.control.control_law
                      # (physics.planar.tree_reduced's spatial recursion): two formulations of H_G, C_G
                      "control_law nut force", "control_law q10 acceleration", "control_law L and its derivatives",
-                     "control_law D and Tc"}
+                     "control_law D and Tc",
+                     # skippy_balance.c: the controller's period (delay line, aligned law, observer, prediction,
+                     # integrator, restart, feed-forward) against balance_controller's init and update
+                     "balance motor speed command", "balance CoM observer", "balance nut force"}
     else:  # the beyond part of issue 10: the DP balance law against dp.control.control_law
         expected |= {"dp_control tau", "dp_control qdd"}
     found = {m.group(1).strip() for m in re.finditer(r"^(\w[\w _]*?)\s+\d+ values", log, re.M)}

@@ -62,7 +62,7 @@ __all__ = ["export", "c_float", "Constant", "design_constants", "hop_phase_refer
 
 FIRMWARE_DIR = Path(__file__).resolve().parent / "firmware"
 _COMMON_C = ("skippy_filters",)
-_SKIPPY_C = ("skippy_kin", "skippy_hop", "skippy_calib", "skippy_ff", "skippy_law")
+_SKIPPY_C = ("skippy_kin", "skippy_hop", "skippy_calib", "skippy_ff", "skippy_law", "skippy_balance")
 _DP_C = ("skippy_dp",)
 _MARK = "skippy_design.json"  # an earlier export: the one kind of existing --out replaced
 
@@ -585,6 +585,106 @@ def _spring_ff_export(p, ctx) -> tuple[list[Constant], dict]:
     return C, arrays
 
 
+def _balance_export(p, ctx) -> list[Constant]:
+    """skippy_balance.c's constants: the hop's balance controller (ctx.cfg.balance, i.e.
+    HopConfig.from_params(model).balance). Raises for an option skippy_balance.c does not implement."""
+    from skippy_jax.physics import motor as M
+    from skippy_jax.signals import filters as F
+    from skippy_jax.skippy import control as SC
+
+    bc = ctx.cfg.balance
+    want = {"latency_on": "torso", "q10_source": "hip", "observer": True, "observer_aligned": True, "ankle_rate": True}
+    bad = {k: getattr(bc, k) for k, v in want.items() if getattr(bc, k) != v}
+    if bad or bc.imu_predict not in ("none", "momentum"):
+        raise ParamError(f"{p.source}: the hop's balance controller has options skippy_balance.c does not implement: "
+                         f"{bad or {'imu_predict': bc.imu_predict}} (it implements {want}, imu_predict none or momentum)")
+    n = SC._n_delay(bc)
+    h = bc.control_dt
+    src = "skippy_jax.skippy.control.balance_controller (skippy.hop.HopConfig.from_params(model).balance)"
+    fmax = 0.0
+    if bool(np.asarray(p.springs.main_enabled)):  # the restart's force bound with the main springs
+        fmax = 0.9 * _num(M.screw_gear(p.motor.lead)) * _num(p.motor.efficiency) * _num(p.motor.kt) * _num(p.motor.current_limit)
+    a = float(np.exp(-h / bc.observer_T))
+    age, n_obs = 0.0, 0  # the observer's hold in periods: the controller's age is the float64 sum of h
+    while age < bc.observer_delay:
+        age, n_obs = age + h, n_obs + 1
+    return [Constant("SKIPPY_CTRL_BAL_DELAY_N", n, "periods", src, f"the IMU's latency {bc.imu_latency:g} s in controller periods"),
+            Constant("SKIPPY_CTRL_BAL_TAU", n * h, "s", src, "the latency the delay line applies"),
+            Constant("SKIPPY_CTRL_BAL_PREDICT", int(bc.imu_predict == "momentum"), "", src,
+                     "1: the foot's angle and rate carried over the latency by the angular momentum (imu_predict)"),
+            Constant("SKIPPY_CTRL_BAL_PREDICT_AFTER", bc.imu_predict_after, "s", src, "the prediction ramps in after this long"),
+            Constant("SKIPPY_CTRL_BAL_PREDICT_RAMP", bc.imu_predict_ramp, "s", src, "over this long"),
+            Constant("SKIPPY_CTRL_BAL_OBS_A", a, "", "skippy_jax.signals.filters.low_pass_coefficients(control_dt, observer_T, 'zoh')",
+                     "the CoM observer's low-pass: y = A y + B x_prev"),
+            Constant("SKIPPY_CTRL_BAL_OBS_B", float(-np.expm1(-h / bc.observer_T)), "",
+                     "skippy_jax.signals.filters.low_pass_coefficients(control_dt, observer_T, 'zoh')", "1 - A"),
+            Constant("SKIPPY_CTRL_BAL_OBS_DELAY", bc.observer_delay, "s", src,
+                     "the CoM observer held this long after each (re)start"),
+            Constant("SKIPPY_CTRL_BAL_OBS_N", n_obs, "periods", src,
+                     "the CoM observer held for this many periods after each (re)start (OBS_DELAY)"),
+            Constant("SKIPPY_CTRL_BAL_RESTART_FMAX", fmax, "N", src,
+                     "the restart's bumpless force bound, 0.9 G eta kt I_max with the main springs (0: none)")]
+
+
+def _golden_balance(p, ctx):
+    """balance_controller's init (settled, a 4 mm CoM offset) and update (the hop's config) on
+    scripted sensors around the balanced standing state: sines on the foot, ankle, hip and nut, a
+    50-period flight (inactive) and the landing's restart at period 500, 1200 periods: the IMU delay
+    line, the time-aligned law and the observer, the prediction ramping in, the integrator and its
+    restart, the spring feed-forward."""
+    import jax
+    import jax.numpy as jnp
+
+    from skippy_jax.skippy import control as SC
+    from skippy_jax.skippy.kinematics import hopper_gq_checked
+    from skippy_jax.skippy.model import balanced_q
+
+    pc = SC.controller_params(p)
+    tree = SC.build_controller_tree(p)
+    mx = SC.apply_controller_params(tree, p)
+    ctrl = SC.balance_controller(tree, ctx.cfg.balance)
+    n, h = 1200, ctx.cfg.balance.control_dt
+    t = np.arange(n) * h
+    q10r, q5r = 0.048, 0.2
+    qb = np.asarray(balanced_q(mx, pc.kine, jnp.asarray(q10r), jnp.asarray(q5r), pc.contact.radius))
+    qb = np.asarray(hopper_gq_checked(jnp.asarray(qb), jnp.zeros(10), pc.kine, pc.contact.radius)[0])
+    w = 2 * np.pi * np.array([1.3, 2.1, 1.7, 0.9])
+    amp = np.array([0.01, 0.005, 0.01, 0.003])
+    base = np.array([qb[3], q5r, qb[5] + qb[6], q10r])
+    pos = base + amp * np.sin(np.outer(t, w))
+    vel = amp * w * np.cos(np.outer(t, w))
+    sl = 0.9 * _num(p.springs.main_L_R) + 1e-3 * np.sin(2 * np.pi * 1.1 * t)  # the main springs' length (m)
+    ins = _f32(np.column_stack([pos[:, 0], pos[:, 1], pos[:, 2], vel[:, 0], vel[:, 1], vel[:, 2], pos[:, 3], vel[:, 3],
+                                1.01 * vel[:, 3], sl, q10r + 0.002 * np.sin(2 * np.pi * 0.5 * t), np.full(n, 0.004)]))
+    active = np.ones(n)
+    active[450:500] = 0.0
+    restart = np.zeros(n)
+    restart[500] = 1.0
+    springs = bool(np.asarray(p.springs.main_enabled))
+    z = jnp.zeros((), jnp.float64)
+
+    def meas(r):
+        return SC.Measurement(q4=r[0], q5=r[1], q10=r[6], q67=r[2], q4d=r[3], q5d=r[4], q67d=r[5], q10d=r[7],
+                              q10_hip=r[6], q10d_hip=r[7], nut=r[6], nutd=r[8], toe_z=z,
+                              spring_length=r[9] if springs else None)
+
+    def run(X, act, rst):
+        s0 = ctrl.init(p, meas(X[0]), X[0, 10], mx=mx, settled=True, cx_offset=X[0, 11])
+
+        def period(s, x):
+            r, a, b = x
+            s, st = ctrl.update(s, p, meas(r), r[10], cx_offset=r[11], active=a > 0.5, restart=b > 0.5, mx=mx)
+            return s, jnp.stack([st.w_cmd, st.cxo, st.out.force, jnp.where(jnp.isfinite(st.out.qdd), st.out.qdd, 0.0),
+                                 st.out.valid.astype(jnp.float64)])
+
+        return jax.lax.scan(period, s0, (X, act, rst))[1]
+
+    out = np.asarray(jax.jit(run)(jnp.asarray(ins, jnp.float64), jnp.asarray(active), jnp.asarray(restart)))
+    cols = ["q4", "q5", "q67", "q4d", "q5d", "q67d", "q10_hip", "q10d_hip", "nutd", "spring_length", "u", "cx_offset",
+            "active", "restart", "w_cmd", "cxo", "force", "qdd", "valid"]
+    return cols, np.column_stack([ins, active, restart, out])
+
+
 def _golden_spring_ff(p, ctx):
     """skippy_spring_ff_step against skippy.control.spring_feedforward (the balance controller's
     own step, in a lax.scan with the controller's age update), on scripted signals: 1.2 s of a
@@ -947,7 +1047,7 @@ def export(model, out, overrides: dict | None = None) -> dict:
     if p.kind == "skippy2d":
         tc, ta = _tree_export(p)
         fc, fa = _spring_ff_export(p, ctx)
-        consts, arrays = consts + tc + fc, {**arrays, **ta, **fa}
+        consts, arrays = consts + tc + fc + _balance_export(p, ctx), {**arrays, **ta, **fa}
     names = [c.name for c in consts] + list(arrays)
     if len(set(names)) != len(names):
         dup = sorted({n for n in names if names.count(n) > 1})
@@ -960,6 +1060,7 @@ def export(model, out, overrides: dict | None = None) -> dict:
         golden["imu_calibration"] = (_golden_imu_calibration(p, ctx), 3)
         golden["spring_ff"] = (_golden_spring_ff(p, ctx), 5)
         golden["control_law"] = (_golden_control_law(p, ctx), 8)
+        golden["balance"] = (_golden_balance(p, ctx), 14)
     else:
         golden["dp_control"] = (_golden_dp_control(ctx), 6)
     for name, ((cols, data), _) in golden.items():

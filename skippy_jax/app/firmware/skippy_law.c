@@ -147,6 +147,10 @@ void skippy_control_law(const float y[2], const float yd[2], float q5, float q5d
         out->force = HX21 * q4dd + HX22 * out->qdd + CG[2];
     }
     out->cx = cx;
+    out->m = m;
+    out->c4 = HX11;
+    out->c10 = HX12;
+    out->c5 = h51;
     out->D = D;
     out->Tc = Tc;
     out->valid = rc == 0;

@@ -33,6 +33,8 @@ typedef struct {
     float cx;    /* m: c_x the law used (from the contact point, with cx_bias) */
     float D;     /* D of 6.23 (0: unable to balance) */
     float Tc;    /* s: toppling time constant at this configuration */
+    float m;     /* kg: the controller's model's mass */
+    float c4, c10, c5; /* L's coefficients of q4', q10', q5' (7.5): the latency compensation's */
     int valid;   /* 1 when the loops close at q10 (skippy_hopper_gq returned 0) */
 } skippy_law_out_t;
 

@@ -24,6 +24,7 @@
 #include "skippy_hop.h"
 #include "skippy_kin.h"
 #include "skippy_law.h"
+#include "skippy_balance.h"
 #endif
 
 #define MAX_COLS 128
@@ -105,6 +106,15 @@
 #define LAW_ATOL_QDD 1e-2
 #define LAW_ATOL_L 1e-3
 #define LAW_ATOL_CX CALIB_COM_ATOL
+/* The balance controller's period (1200 scripted periods with a flight and a restart): the law's
+ * outputs as above; the motor-speed command G qd integrates qd += qdd h, whose float32 rounding
+ * (~eps |qd|, |qd| <= 1 m/s) accumulates over the periods: at most n eps |qd| G = 1200 x 1.2e-7 x
+ * 0.5 m/s x 1571 rad/m = 0.11 rad/s (random signs keep it near sqrt(n) of that); the CoM observer
+ * averages the law's c_x error (7.5e-7 m in the law's rows) over its 1 s time constant. The
+ * periods' integer counts (the observer's hold) are exact. */
+#define BAL_RTOL LAW_RTOL
+#define BAL_ATOL_W 0.1
+#define BAL_ATOL_CXO 2e-6
 #endif
 #ifdef SKIPPY_KIND_DOUBLE_PENDULUM
 /* DP balance law: H_G, C_G in closed form against MJX's (float64). D = H01 H12 - H11 H02 is a
@@ -487,6 +497,51 @@ static int test_control_law(void)
 }
 #endif
 
+#ifdef SKIPPY_KIND_SKIPPY2D
+static int test_balance(void)
+{
+    csv_t c;
+    check_t kw, ko, kf, kq, kv;
+    double v[MAX_COLS];
+    skippy_balance_t s;
+    skippy_balance_out_t o;
+    skippy_meas_t m;
+    int first = 1;
+    if (csv_open(&c, "balance")) return 1;
+    check_init(&kv, "balance loops closed");
+    check_init(&kw, "balance motor speed command");
+    check_init(&ko, "balance CoM observer");
+    check_init(&kf, "balance nut force");
+    check_init(&kq, "balance q10 acceleration");
+    /* q4, q5, q67, q4d, q5d, q67d, q10_hip, q10d_hip, nutd, spring_length, u, cx_offset, active, restart
+     * | w_cmd, cxo, force, qdd, valid; the controller initialised (settled) at the first row */
+    while (csv_row(&c, v)) {
+        m.q4 = (float)v[0];
+        m.q5 = (float)v[1];
+        m.q67 = (float)v[2];
+        m.q4d = (float)v[3];
+        m.q5d = (float)v[4];
+        m.q67d = (float)v[5];
+        m.q10_hip = (float)v[6];
+        m.q10d_hip = (float)v[7];
+        m.nutd = (float)v[8];
+        m.spring_length = (float)v[9];
+        if (first) {
+            skippy_balance_init(&s, &m, (float)v[10], 0.0f, 1, (float)v[11]);
+            first = 0;
+        }
+        skippy_balance_step(&s, &m, (float)v[10], (float)v[11], v[12] > 0.5, v[13] > 0.5, &o);
+        check(&kv, o.valid ? 1.0 : 0.0, v[18], 0.0, 0.0);
+        check(&kw, o.w_cmd, v[14], BAL_ATOL_W, BAL_RTOL);
+        check(&ko, o.cxo, v[15], BAL_ATOL_CXO, 0.0);
+        check(&kf, o.force, v[16], LAW_ATOL_F, BAL_RTOL);
+        check(&kq, o.qdd, v[17], LAW_ATOL_QDD, BAL_RTOL);
+    }
+    fclose(c.f);
+    return report(&kv) | report(&kw) | report(&ko) | report(&kf) | report(&kq);
+}
+#endif
+
 #ifdef SKIPPY_KIND_DOUBLE_PENDULUM
 static int test_dp_control(void)
 {
@@ -536,6 +591,7 @@ int main(void)
     bad |= test_imu_calibration();
     bad |= test_spring_ff();
     bad |= test_control_law();
+    bad |= test_balance();
 #endif
 #ifdef SKIPPY_KIND_DOUBLE_PENDULUM
     bad |= test_dp_control();
