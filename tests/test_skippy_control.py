@@ -36,6 +36,7 @@ import skippy_jax
 from skippy_jax.skippy import control as SC
 from skippy_jax.skippy import plant as SP
 from skippy_jax.physics import springs as S
+from skippy_jax.physics.planar import rotate
 from skippy_jax.skippy.kinematics import hopper_gq_checked
 from skippy_jax.skippy.model import skippy_H_C
 
@@ -418,8 +419,8 @@ def _ankle_stiffness(plant, p, qpos):
 
     def U(q5):
         o, th = SP.planar_frames(plant, p, qpos.at[3].set(q5))
-        P8 = o[i8] + SP._rot(th[i8]) @ x8
-        P9 = o[i9] + SP._rot(th[i9]) @ x9
+        P8 = o[i8] + rotate(th[i8], x8)
+        P9 = o[i9] + rotate(th[i9], x9)
         return S.energy(SP.ankle_spring(p), jnp.linalg.norm(P8 - P9))
 
     return float(jax.jit(jax.grad(jax.grad(U)))(qpos[3]))

@@ -730,6 +730,28 @@ def _golden_spring_ff(p, ctx):
     return cols, np.column_stack([F, L, active, restart, Lk, Fs, dws, ks])
 
 
+def _standing_states(p, ctx, rng, n):
+    """The golden rows' standing states: n draws of q10 over the nut's travel 5 mm inside the
+    loops' range and of the ankle over 0.05-0.35 rad (float32), the controller's model there
+    (controller params, tree, tree with the values applied) and the balanced foot angle at each
+    (:func:`skippy_jax.skippy.model.balanced_q`). Returns (q10, q5, q4b, pc, tree, mx)."""
+    import jax
+    import jax.numpy as jnp
+
+    from skippy_jax.skippy import control as SC
+    from skippy_jax.skippy.model import balanced_q
+
+    lo, hi = ctx.q10_lo, ctx.q10_hi
+    q10 = _f32(rng.uniform(max(lo + 5e-3, _num(p.kine.q10_min)), min(hi - 5e-3, _num(p.kine.q10_max)), n))
+    q5 = _f32(rng.uniform(0.05, 0.35, n))
+    pc = SC.controller_params(p)
+    tree = SC.build_controller_tree(p)
+    mx = SC.apply_controller_params(tree, p)
+    q4b = np.asarray(jax.jit(jax.vmap(lambda a, b: balanced_q(mx, pc.kine, b, a, pc.contact.radius)[3]))(
+        jnp.asarray(q5), jnp.asarray(q10)))
+    return q10, q5, q4b, pc, tree, mx
+
+
 def _golden_imu_calibration(p, ctx):
     """skippy_imu_calibration against HopConfig.imu_calibration's own route
     (skippy.hop.settled_imu_correction: Newton on the settled CoM observer's fixed point of the
@@ -742,19 +764,13 @@ def _golden_imu_calibration(p, ctx):
     from skippy_jax.skippy import control as SC
     from skippy_jax.skippy import hop as H
     from skippy_jax.skippy.kinematics import hopper_gq_checked
-    from skippy_jax.skippy.model import balanced_q, tree_com
+    from skippy_jax.skippy.model import tree_com
 
     rng = np.random.default_rng(11)
     n = 120
-    lo, hi = ctx.q10_lo, ctx.q10_hi
-    q10 = _f32(rng.uniform(max(lo + 5e-3, _num(p.kine.q10_min)), min(hi - 5e-3, _num(p.kine.q10_max)), n))
-    q5 = _f32(rng.uniform(0.05, 0.35, n))
-    pc = SC.controller_params(p)
-    tree = SC.build_controller_tree(p)
-    mx = SC.apply_controller_params(tree, p)
+    q10, q5, q4b, pc, tree, mx = _standing_states(p, ctx, rng, n)
     ctrl = SC.balance_controller(tree, SC.BalanceConfig(imu_latency=0.0, observer=True))
     rtoe = pc.contact.radius
-    q4b = np.asarray(jax.jit(jax.vmap(lambda a, b: balanced_q(mx, pc.kine, b, a, rtoe)[3]))(jnp.asarray(q5), jnp.asarray(q10)))
     q4r = _f32(q4b + rng.uniform(-0.06, 0.06, n))
     z = jnp.zeros((), jnp.float64)
 
@@ -781,18 +797,10 @@ def _golden_control_law(p, ctx):
     import jax.numpy as jnp
 
     from skippy_jax.skippy import control as SC
-    from skippy_jax.skippy.model import balanced_q
 
     rng = np.random.default_rng(12)
     n = 300
-    lo, hi = ctx.q10_lo, ctx.q10_hi
-    q10 = _f32(rng.uniform(max(lo + 5e-3, _num(p.kine.q10_min)), min(hi - 5e-3, _num(p.kine.q10_max)), n))
-    q5 = _f32(rng.uniform(0.05, 0.35, n))
-    pc = SC.controller_params(p)
-    tree = SC.build_controller_tree(p)
-    mx = SC.apply_controller_params(tree, p)
-    q4b = np.asarray(jax.jit(jax.vmap(lambda a, b: balanced_q(mx, pc.kine, b, a, pc.contact.radius)[3]))(
-        jnp.asarray(q5), jnp.asarray(q10)))
+    q10, q5, q4b, pc, tree, mx = _standing_states(p, ctx, rng, n)
     q4 = _f32(q4b + rng.uniform(-0.15, 0.15, n))
     q4d, q10d, q5d = _f32(rng.uniform(-1.0, 1.0, n)), _f32(rng.uniform(-0.1, 0.1, n)), _f32(rng.uniform(-1.0, 1.0, n))
     u = _f32(q10 + rng.uniform(-0.01, 0.01, n))

@@ -322,8 +322,7 @@ def dp_step(mj: mujoco.MjModel, mx, d, ground: int, foot: int | None):
         f = PL.frames(mx, q, st)
         b = int(mj.geom_bodyid[foot])
         xz = jnp.array([0, 2])
-        R = PL._rot(f.angle[b - 1])
-        centre = f.origin[b - 1] + R @ mx.geom_pos[foot][xz].astype(dt_)
+        centre = f.origin[b - 1] + PL.rotate(f.angle[b - 1], mx.geom_pos[foot][xz].astype(dt_))
         n3 = _mjmath.quat_to_mat(mx.geom_quat[ground].astype(dt_))[:, 2]
         n2 = n3[xz]
         r = mx.geom_size[foot, 0].astype(dt_)

@@ -59,7 +59,7 @@ def full_state(p: Params, y, yd):
 
 def _point(f: planar.Frames, body, xy):
     """The world (x, z) of the point ``xy`` (body frame x, z) of tree body id ``body``."""
-    return f.origin[body - 1] + planar._rot(f.angle[body - 1]) @ jnp.stack([xy[0], xy[1]])
+    return f.origin[body - 1] + planar.rotate(f.angle[body - 1], jnp.stack([xy[0], xy[1]]))
 
 
 def ankle_length(mx, p: Params, q):

@@ -50,15 +50,10 @@ import numpy as np
 
 from skippy_jax.physics import springs as sp
 from skippy_jax.physics.mjx_planar import _MINVAL, barrier as _barrier, chol_solve, kbi, solve as _solve
-from skippy_jax.physics.planar import mv, rotate
+from skippy_jax.physics.planar import _rot, mv, rotate
 from mujoco.mjx._src import math as _mjmath
 
 __all__ = ["planar_step", "chol_solve", "kbi"]
-
-
-def _rot(t):
-    c, s = jnp.cos(t), jnp.sin(t)
-    return jnp.stack([jnp.stack([c, -s]), jnp.stack([s, c])])
 
 
 def _points(plant, p, D, q):

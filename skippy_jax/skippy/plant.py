@@ -687,11 +687,6 @@ class Equilibrium(NamedTuple):
     valid: jax.Array  # bool: q10 inside the range where both loops close
 
 
-def _rot(t):
-    c, s = jnp.cos(t), jnp.sin(t)
-    return jnp.stack([jnp.stack([c, -s]), jnp.stack([s, c])])
-
-
 # the plant's planar tree (bodies in _BODIES' order; body 0, the foot, is free: qpos 0, 1 its
 # origin's x, z and 2 its angle): each body's parent, and the qpos address of its hinge or slide
 FRAME_PARENT = {1: 0, 2: 1, 3: 2, 4: 3, 5: 3, 6: 5, 7: 6}

@@ -12,6 +12,7 @@
  */
 #include "skippy_dp.h"
 #include "skippy_design.h"
+#include "skippy_filters.h"
 
 #include <math.h>
 
@@ -41,7 +42,7 @@ void skippy_dp_control(const float y[2], const float yd[2], float u, float cx_of
     const float a2x = -w1 * w1 * jx - w12 * w12 * b2x, a2z = -w1 * w1 * jz - w12 * w12 * b2z;
     const float e1[3] = {0.0f, 1.0f, 0.0f}, e12[3] = {0.0f, 1.0f, 1.0f};
     float H[3][3], CG[3], HX01, HX02, HX11, HX12, HX21, HX22, D, Y1, Y2, Tc, hmg, cx;
-    float l1, l23, l4, a0, a1, a2, a3, kdd, kd, kL, kq, Lddd, b0, b1, b2, q1dd, q2dd;
+    float k[4], Lddd, b0, b1, b2, q1dd, q2dd;
     int i, j;
     for (i = 0; i < 3; ++i) {
         for (j = 0; j < 3; ++j) {
@@ -70,19 +71,8 @@ void skippy_dp_control(const float y[2], const float yd[2], float u, float cx_of
     out->L = HX11 * yd[0] + HX12 * yd[1];
     out->Ld = -m * G_ * (cx + SKIPPY_CTRL_DP_CONTACT_R * y[0] * cosf(SKIPPY_CTRL_DP_CONTACT_ALPHA));
     out->Ldd = -G_ * (HX01 * yd[0] + HX02 * yd[1]);
-    /* pole placement (4.17-4.18) */
-    l1 = -1.0f / Tc;
-    l23 = SKIPPY_CTRL_LAMBDA23;
-    l4 = SKIPPY_CTRL_LAMBDA4;
-    a0 = l1 * l23 * l23 * l4;
-    a1 = -(l1 * l23 * l23 + l1 * l23 * l4 + l1 * l23 * l4 + l23 * l23 * l4);
-    a2 = l1 * l23 + l1 * l23 + l1 * l4 + l23 * l23 + l23 * l4 + l23 * l4;
-    a3 = -(l1 + l23 + l23 + l4);
-    kdd = -a3;
-    kd = -a2 + a0 * Y2 / Y1;
-    kL = -a1;
-    kq = -a0 / Y1;
-    Lddd = kdd * out->Ldd + kd * out->Ld + kL * out->L + kq * (y[1] - u); /* 4.16 / 6.24 */
+    skippy_law_gains(Tc, Y1, Y2, SKIPPY_CTRL_LAMBDA23, SKIPPY_CTRL_LAMBDA4, k); /* 4.17-4.18 */
+    Lddd = k[0] * out->Ldd + k[1] * out->Ld + k[2] * out->L + k[3] * (y[1] - u); /* 4.16 / 6.24 */
     /* 6.27: [0 HX01 HX02; 0 HX11 HX12; -1 HX21 HX22] [tau; q1dd; q2dd] = b */
     b0 = -Lddd / G_ - CG[0];
     b1 = -CG[1];

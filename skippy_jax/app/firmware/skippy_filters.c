@@ -79,3 +79,16 @@ float skippy_table_lerp(const float *y, int n, float x)
     w = x - (float)i;
     return (1.0f - w) * y[i] + w * y[i + 1];
 }
+
+void skippy_law_gains(float Tc, float Y1, float Y2, float l23, float l4, float k[4])
+{
+    const float l1 = -1.0f / Tc;
+    const float a0 = l1 * l23 * l23 * l4;
+    const float a1 = -(l1 * l23 * l23 + l1 * l23 * l4 + l1 * l23 * l4 + l23 * l23 * l4);
+    const float a2 = l1 * l23 + l1 * l23 + l1 * l4 + l23 * l23 + l23 * l4 + l23 * l4;
+    const float a3 = -(l1 + l23 + l23 + l4);
+    k[0] = -a3;
+    k[1] = -a2 + a0 * Y2 / Y1;
+    k[2] = -a1;
+    k[3] = -a0 / Y1;
+}

@@ -75,6 +75,11 @@ float skippy_leaning_input(float qf, float dqf, float ddqf);
  * table (skippy_ff.c). */
 float skippy_table_lerp(const float *y, int n, float x);
 
+/* The balance law's pole-placement gains (4.17-4.18) k = (kdd, kd, kL, kq) of 4.16 for lambda1 =
+ * -1/Tc, lambda2 = lambda3 = l23, lambda4 = l4 and the configuration's Y1, Y2 (6.22): the double
+ * pendulums' law (skippy_dp.c) and Skippy's (skippy_law.c). */
+void skippy_law_gains(float Tc, float Y1, float Y2, float l23, float l4, float k[4]);
+
 #ifdef __cplusplus
 }
 #endif

@@ -8,6 +8,7 @@
 #include <math.h>
 
 #include "skippy_design.h"
+#include "skippy_filters.h"
 #include "skippy_calib.h"
 #include "skippy_kin.h"
 #include "skippy_law.h"
@@ -26,7 +27,7 @@ void skippy_control_law(const float y[2], const float yd[2], float q5, float q5d
     float Jox[NB + 1][10], Joz[NB + 1][10], Jth[NB + 1][10];
     float HG[NK][NK] = {{0}}, CG[NK] = {0}, m = 0.0f;
     float HX01, HX02, HX11, HX12, HX21, HX22, D, Y1, Y2, hmg, Tc, cx, h50, h51;
-    float l1, l23, l4, a0, a1, a2, a3, kdd, kd, kL, kq, b0, b1;
+    float kg[4], b0, b1;
     int b, j, i, k, rc;
 
     /* the configuration (controller_q) made consistent, then G and g at it (control_law evaluates
@@ -125,19 +126,8 @@ void skippy_control_law(const float y[2], const float yd[2], float q5, float q5d
     out->L = HX11 * yd[0] + HX12 * yd[1] + h51 * q5d;                    /* 7.5 */
     out->Ld = -m * grav * cx;                                             /* 7.6 */
     out->Ldd = -grav * (HX01 * yd[0] + HX02 * yd[1]) - grav * h50 * q5d; /* 4.10 */
-    /* pole placement (4.17-4.18) */
-    l1 = -1.0f / Tc;
-    l23 = SKIPPY_CONTROL_LAMBDA23;
-    l4 = SKIPPY_CONTROL_LAMBDA4;
-    a0 = l1 * l23 * l23 * l4;
-    a1 = -(l1 * l23 * l23 + l1 * l23 * l4 + l1 * l23 * l4 + l23 * l23 * l4);
-    a2 = l1 * l23 + l1 * l23 + l1 * l4 + l23 * l23 + l23 * l4 + l23 * l4;
-    a3 = -(l1 + l23 + l23 + l4);
-    kdd = -a3;
-    kd = -a2 + a0 * Y2 / Y1;
-    kL = -a1;
-    kq = -a0 / Y1;
-    out->Lddd = kdd * out->Ldd + kd * out->Ld + kL * out->L + kq * (y[1] - u); /* 4.16 */
+    skippy_law_gains(Tc, Y1, Y2, SKIPPY_CONTROL_LAMBDA23, SKIPPY_CONTROL_LAMBDA4, kg); /* 4.17-4.18 */
+    out->Lddd = kg[0] * out->Ldd + kg[1] * out->Ld + kg[2] * out->L + kg[3] * (y[1] - u); /* 4.16 */
     /* 4.22: [0 HX01 HX02; 0 HX11 HX12; -1 HX21 HX22] [F; q4''; q10''] = [-Lddd/g - C0; -C1; -C2] */
     b0 = -out->Lddd / grav - CG[0];
     b1 = -CG[1];
