@@ -31,7 +31,7 @@ import time
 from pathlib import Path
 
 ELEMDOT = 100000
-PROFILED = ("profile", "hop_profile", "planar_profile", "planar_oldtree_profile")  # variants that take traces
+PROFILED = ("profile", "hop_profile", "planar_profile", "planar_oldtree_profile", "planar_lsunroll_profile")  # variants that take traces
 GRAD_FORWARD = ("planar_profile", "planar_grad", "planar_elemdot_grad")  # variants that also time jax.jacfwd of the push
 CMDBUF = "FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL"
 VARIANTS = {
@@ -89,6 +89,11 @@ VARIANTS = {
     "planar_barkin": ("", False),
     "planar_barsolver": ("", False),
     "planar_barchol": ("", False),
+    # physics.mjx_planar.LINESEARCH = "unrolled": the line search's points without a reduction each
+    # (the equality rows' quadratic summed once, the inequality rows added one by one)
+    "planar_lsunroll": ("", False),
+    "planar_lsunroll_f32": ("", False),
+    "planar_lsunroll_profile": ("", False),
 }
 BARRIER_SETS = {"planar_nobar": (), "planar_barkin": ("kinematics",), "planar_barsolver": ("solver",),
                 "planar_barchol": ("cholesky",)}
@@ -395,6 +400,10 @@ def worker(spec: str, out: Path, quick: bool):
         import skippy_jax.physics.mjx_planar as MP
 
         MP.BARRIERS = frozenset(BARRIER_SETS[name])
+    if "lsunroll" in name:
+        import skippy_jax.physics.mjx_planar as MP
+
+        MP.LINESEARCH = "unrolled"
     import skippy_jax as sj
     from skippy_jax.skippy import control as SC
     from skippy_jax.skippy import hop as H
@@ -402,7 +411,7 @@ def worker(spec: str, out: Path, quick: bool):
 
     import skippy_jax.physics.mjx_planar as MP
 
-    res = {"variant": name, "spec": spec, "barriers": sorted(MP.BARRIERS), "xla_flags": os.environ.get("XLA_FLAGS", ""), "unroll": VARIANTS[name][1],
+    res = {"variant": name, "spec": spec, "barriers": sorted(MP.BARRIERS), "linesearch": MP.LINESEARCH, "xla_flags": os.environ.get("XLA_FLAGS", ""), "unroll": VARIANTS[name][1],
            "device": str(jax.devices()[0].device_kind), "jax": jax.__version__,
            "dtype": "float32" if f32 else "float64", "step": step}
     p = sj.load("models/skippy2d.toml")

@@ -447,6 +447,57 @@ def test_planar_step_equals_the_mjx_step_through_a_hop(plant, p, d_hold, rollout
               f"{np.max(np.abs(np.asarray(dp_.qvel - dm.qvel))):.1e} m/s")
 
 
+def test_planar_linesearch_unrolled_equals_reduce(p, d_hold, planar_rollout):
+    """The solver's line search with its rows' quadratic summed one row at a time
+    (``physics.mjx_planar.LINESEARCH = "unrolled"``, the GPU's form) against one reduction per
+    point (MJX's form, the CPU's), through the same open-loop hop as above (the push, the flight,
+    the touchdown, the landing) and the 4-bar's stretch stop: the same terms summed in another
+    order, so round-off amplified by the impacts, tolerance 1e-9 m and 1e-6 m/s as against MJX
+    (measured ~1e-15 m). The two forms trace to different programs (fewer reductions unrolled)."""
+    from skippy_jax.physics import mjx_planar as MP
+
+    pl = SP.build_skippy_plant(p, step="planar")
+
+    @jax.jit
+    def run(p, d, V, n):  # _rollout's loop on planar_step itself: skippy_step's jit would reuse its "reduce" trace
+        def body(_, c):
+            d, r, qmax = c
+            d = PS.planar_step(pl, p, d, V)
+            return d, jnp.maximum(r, SP.loop_residual(pl, d)), jnp.maximum(qmax, d.qpos)
+
+        return jax.lax.fori_loop(0, n, body, (d, jnp.zeros(2, d.qpos.dtype), d.qpos))
+
+    unrolled = lambda p, d, V, n: run(p, d, jnp.asarray(V, d.qpos.dtype), jnp.asarray(n))  # noqa: E731
+    old = MP.LINESEARCH
+    try:
+        MP.LINESEARCH = "unrolled"
+        a = unrolled(p, d_hold, 24.0, 600)
+        runs_u = (a, unrolled(p, a[0], 0.0, 2600), unrolled(p, d_hold, 24.0, 1400))
+    finally:
+        MP.LINESEARCH = old
+    a = planar_rollout(p, d_hold, 24.0, 600)
+    runs_r = (a, planar_rollout(p, a[0], 0.0, 2600), planar_rollout(p, d_hold, 24.0, 1400))
+    for (du, ru, qu), (dr, rr, qr) in zip(runs_u, runs_r):
+        np.testing.assert_allclose(np.asarray(du.qpos), np.asarray(dr.qpos), rtol=0, atol=1e-9)
+        np.testing.assert_allclose(np.asarray(du.qvel), np.asarray(dr.qvel), rtol=0, atol=1e-6)
+        np.testing.assert_allclose(np.asarray(qu), np.asarray(qr), rtol=0, atol=1e-9)
+        print(f"line search unrolled against reduce: {np.max(np.abs(np.asarray(du.qpos - dr.qpos))):.1e} m")
+    d1 = runs_r[0][0]
+    MP.LINESEARCH = "unrolled"
+    try:
+        j_u = str(jax.make_jaxpr(lambda d: PS.planar_step(pl, p, d, 1.0))(d1))
+    finally:
+        MP.LINESEARCH = old
+    j_r = str(jax.make_jaxpr(lambda d: PS.planar_step(pl, p, d, 1.0))(d1))
+    assert j_u.count("reduce_sum") < j_r.count("reduce_sum")
+    with pytest.raises(ValueError, match="LINESEARCH = 'fast'"):
+        MP.LINESEARCH = "fast"
+        try:
+            MP.solve(None, *([None] * 4), np.zeros(1, bool), None, None, None)
+        finally:
+            MP.LINESEARCH = old
+
+
 @pytest.mark.parametrize("main", [False, True])
 def test_planar_kinematics_closed_form_equals_forward_mode(main):
     """skippy.planar._kinematics (the points' Jacobians and J-dot qd down the tree in closed form)

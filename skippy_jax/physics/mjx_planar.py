@@ -44,6 +44,14 @@ _MINIMP, _MAXIMP = mujoco.mjMINIMP, mujoco.mjMAXIMP
 # 2.88e7 steps/s, where the kinematics barrier slowed both (0.188 s, 2.21e7): the default.
 BARRIERS: frozenset = frozenset({"cholesky"})
 
+# How :func:`solve`'s line search evaluates a point's cost: "reduce" (the rows' quadratic summed
+# by one reduction per point, as MJX does), "unrolled" (the equality rows' part summed once per
+# line search, the inequality rows' added one by one: no reduction kernel per point, so that on a
+# GPU XLA can fuse an iteration's three points and their selects) or "auto" ("unrolled" on a GPU,
+# "reduce" on a CPU, chosen where the program is lowered: row sums as adds made the CPU step 2.8x
+# slower in the fourteenth session). Read at trace time.
+LINESEARCH: str = "reduce"
+
 
 def barrier(kind: str, x):
     """``x`` materialised on a GPU when ``kind`` is in :data:`BARRIERS`; unchanged on a CPU
@@ -120,7 +128,12 @@ def chol_solve(A, b):
 
 def solve(mx, M, J, aref, D, eqmask, qfrc_smooth, qacc_smooth, qacc_warm):
     """MJX's Newton solver (pyramidal cone, no friction loss): warm start, ``opt.iterations``
-    Newton steps each with MJX's zoom line search. Returns (qacc, qfrc_constraint)."""
+    Newton steps each with MJX's zoom line search. ``eqmask`` (the equality rows) is static: a
+    numpy bool array. Returns (qacc, qfrc_constraint)."""
+    eqmask = np.asarray(eqmask, bool)
+    if LINESEARCH not in ("reduce", "unrolled", "auto"):
+        raise ValueError(f"physics.mjx_planar.LINESEARCH = {LINESEARCH!r}: must be 'reduce', 'unrolled' or 'auto'")
+    ineq = [int(i) for i in np.nonzero(~eqmask)[0]]
     opt = mx.opt
     iters, ls_iters = int(opt.iterations), int(opt.ls_iterations)
     # the inputs materialised: on a GPU XLA fused their producers (the kinematics) into the
@@ -157,7 +170,7 @@ def solve(mx, M, J, aref, D, eqmask, qfrc_smooth, qacc_smooth, qacc_warm):
     search = -mgrad
     prev_cost = jnp.asarray(jnp.inf, M.dtype)
 
-    def linesearch(c, search):
+    def _linesearch(c, search, unrolled):
         smag = jnp.linalg.norm(search) * trace_m
         gtol = tol * ls_tol * smag
         mv = M @ search
@@ -166,10 +179,27 @@ def solve(mx, M, J, aref, D, eqmask, qfrc_smooth, qacc_smooth, qacc_warm):
                         0.5 * jnp.dot(search, mv)])
         quad = (jnp.stack([0.5 * c["Jaref"] * c["Jaref"], jv * c["Jaref"], 0.5 * jv * jv]) * D).T
 
-        def point(alpha):
+        def point_reduce(alpha):
             x = c["Jaref"] + alpha * jv
             act = (x < 0) | eqmask
             qt = qg + jnp.sum(quad * act[:, None], axis=0)
+            return qt
+
+        # the unrolled form: the equality rows (always active) summed once, the others added one
+        # by one as scalars (the same terms; the sum's order differs, round-off only)
+        q_eq = qg + jnp.sum(quad * jnp.asarray(eqmask, quad.dtype)[:, None], axis=0)
+        q_rows = [[quad[i, k] for k in range(3)] for i in ineq]
+        ja, jvs = [c["Jaref"][i] for i in ineq], [jv[i] for i in ineq]
+
+        def point_unrolled(alpha):
+            qt = [q_eq[0], q_eq[1], q_eq[2]]
+            for r, a0, v in zip(q_rows, ja, jvs):
+                on = (a0 + alpha * v) < 0
+                qt = [t + jnp.where(on, rk, 0.0) for t, rk in zip(qt, r)]
+            return qt
+
+        def point(alpha):
+            qt = point_unrolled(alpha) if unrolled else point_reduce(alpha)
             cost = alpha * alpha * qt[2] + alpha * qt[1] + qt[0]
             d0 = 2 * alpha * qt[2] + qt[1]
             d1 = 2 * qt[2] + (qt[2] == 0) * _MINVAL
@@ -233,8 +263,16 @@ def solve(mx, M, J, aref, D, eqmask, qfrc_smooth, qacc_smooth, qacc_warm):
             go = go & cond(lo, hi, swap, it + 1)
 
         improved = (lo[1] < p0[1]) | (hi[1] < p0[1])
-        alpha = jnp.where(lo[1] < hi[1], lo[0], hi[0])
-        return c["qacc"] + improved * search * alpha
+        alpha = jnp.where(lo[1] < hi[1], lo[0], hi[0]) * improved
+        if unrolled:  # one scalar per element: materialised, or the (nv,) update below recomputes the search per dof
+            alpha = jax.lax.optimization_barrier(alpha)
+        return c["qacc"] + search * alpha
+
+    def linesearch(c, search):
+        if LINESEARCH != "auto":
+            return _linesearch(c, search, LINESEARCH == "unrolled")
+        return jax.lax.platform_dependent(c, search, cpu=lambda c, s: _linesearch(c, s, False),
+                                          default=lambda c, s: _linesearch(c, s, True))
 
     go = jnp.asarray(True)
     for k in range(iters):  # MJX: one unconditional iteration, or its while loop's gate
@@ -342,7 +380,7 @@ def dp_step(mj: mujoco.MjModel, mx, d, ground: int, foot: int | None):
         rr = jnp.maximum(iw * (1 - imp) / imp, _MINVAL)
         aref = -bb * (J @ qd) - kk * imp * dist * active
         D = jnp.broadcast_to(1 / rr, (4,)).astype(dt_)
-    eqmask = jnp.zeros(J.shape[0], bool)
+    eqmask = np.zeros(J.shape[0], bool)  # static (solve splits the rows by it)
     qacc, qfrc_c = solve(mx, M, J, aref.astype(dt_), D, eqmask, qfrc_smooth, qacc_smooth,
                          d.qacc_warmstart.astype(dt_))
     qvel = qd + qacc * h

@@ -254,7 +254,7 @@ def planar_step(plant, p, d, voltage, nut_force=None):
     aref = jnp.concatenate(arefs).astype(dt_)
     Dv = jnp.concatenate(Ds).astype(dt_)
     nefc = J.shape[0]
-    eqmask = jnp.arange(nefc) < ne
+    eqmask = np.arange(nefc) < ne  # static (solve splits the rows by it)
 
     qacc, qfrc_c = _solve(mx, M, J, aref, Dv, eqmask, qfrc_smooth, qacc_smooth, d.qacc_warmstart)
 
