@@ -94,6 +94,10 @@ VARIANTS = {
     "planar_lsunroll": ("", False),
     "planar_lsunroll_f32": ("", False),
     "planar_lsunroll_profile": ("", False),
+    # the same with each line-search iteration materialised (BARRIERS + "linesearch"): the unrolled
+    # push compiled in 63 s against 10 s on an H100 host (run15), its iterations fused into one
+    "planar_lsbar": ("", False),
+    "planar_lsbar_f32": ("", False),
 }
 BARRIER_SETS = {"planar_nobar": (), "planar_barkin": ("kinematics",), "planar_barsolver": ("solver",),
                 "planar_barchol": ("cholesky",)}
@@ -400,10 +404,12 @@ def worker(spec: str, out: Path, quick: bool):
         import skippy_jax.physics.mjx_planar as MP
 
         MP.BARRIERS = frozenset(BARRIER_SETS[name])
-    if "lsunroll" in name:
+    if "lsunroll" in name or "lsbar" in name:
         import skippy_jax.physics.mjx_planar as MP
 
         MP.LINESEARCH = "unrolled"
+        if "lsbar" in name:
+            MP.BARRIERS = MP.BARRIERS | {"linesearch"}
     import skippy_jax as sj
     from skippy_jax.skippy import control as SC
     from skippy_jax.skippy import hop as H

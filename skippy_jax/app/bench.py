@@ -55,11 +55,11 @@ SIZES = {
     False: dict(c_batch=4096, c_steps=1000, mjx_batch=65536, mjx_steps=500, dp_batch=65536, dp_duration=1.0,
                 sk_c_batch=4096, sk_c_steps=1000, sk_mjx_batch=4096, sk_mjx_steps=250, sk_repeats=1, bal_batch=4096,
                 bal_duration=0.5, hop_batch=16384, hop_total=2.0, hop_repeats=0, plant_steps=2000, t_push=None, repeats=1,
-                before=True, hop_batch_big=65536),
+                before=True, hop_batch_big=65536, f32=True),
     True: dict(c_batch=64, c_steps=200, mjx_batch=8, mjx_steps=50, dp_batch=8, dp_duration=0.05,
                sk_c_batch=16, sk_c_steps=200, sk_mjx_batch=2, sk_mjx_steps=20, sk_repeats=1, bal_batch=2,
                bal_duration=0.02, hop_batch=2, hop_total=1.0, hop_repeats=0, plant_steps=50, t_push=0.02, repeats=1,
-               before=False, hop_batch_big=None),
+               before=False, hop_batch_big=None, f32=False),
 }
 
 
@@ -418,6 +418,49 @@ def host_push_case(n_push: int, t_push: float, repeats: int) -> dict:
                 finite=_finite(v), device=str(list(v.devices())[0]))
 
 
+def _f32_cases(sz: dict, log, out: dict, vt64, v64: float) -> None:
+    """The whole planar hop and one planar push in float32 (called with ``jax_enable_x64`` off):
+    the same batch, profile scalings and configuration as their float64 cases, with the drift of
+    the take-off velocities against them (``max_rel_diff_vs_float64``: the largest over the hops)."""
+    import skippy_jax as sj
+    from skippy_jax.skippy import control as SC
+    from skippy_jax.skippy import hop as H
+    from skippy_jax.skippy import plant as SP
+
+    p = sj.load("models/skippy2d.toml")
+    p = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32), p)
+    plant = SP.build_skippy_plant(p, step="planar")
+    tree = SC.build_controller_tree(p)
+    ref = SC.reference_state(plant, p, SC.REFERENCE_Q10)
+    f_step = flops(lambda d: SP.skippy_step(plant, p, d, ref.voltage), ref.d)
+    cfg = H.HopConfig(t_total=sz["hop_total"])
+    n_hop = int(round(cfg.t_total / cfg.balance.control_dt))
+    B = sz["hop_batch"]
+    prof = jnp.asarray(H.DEFAULT_PROFILE, jnp.float32)
+    scales = _sharded(1.0 + 0.01 * jnp.linspace(-1.0, 1.0, B, dtype=jnp.float32))
+    res, tc, trun = timed(jax.vmap(lambda s: H.hop_rollout(plant, tree, p, s * prof, config=cfg, ref=ref)[1]),
+                          scales, repeats=sz["hop_repeats"])
+    c = case("skippy", f"ours: whole hop (hop_rollout, {cfg.t_total:g} s), planar step, float32", batch=B,
+             steps=n_hop * cfg.balance.substeps, dtype="float32", compile_s=tc, run_s=trun,
+             finite=_finite(res.v_takeoff), flops_per_step=f_step, flops_note="plant step only", hops_per_s=B / trun)
+    if not _COMPILER.planning:
+        vt = np.asarray(res.v_takeoff, np.float64)
+        c["max_rel_diff_vs_float64"] = float(np.max(np.abs(vt - vt64) / np.abs(vt64)))
+        c["v_takeoff_mean"], c["v_takeoff_mean_float64"] = float(vt.mean()), float(vt64.mean())
+    out["ours_skippy_hop_planar_f32"] = c
+    log("ours_skippy_hop_planar_f32", c)
+    t_push = H.DEFAULT_T_PUSH if sz["t_push"] is None else sz["t_push"]
+    n_push = int(round(t_push / float(p.sim.dt)))
+    d0 = ref.d
+    v, tc, trun = timed(lambda x: H.push_rollout(plant, p, x, d0, t_push, 0.0).vcom[1], prof, repeats=sz["sk_repeats"])
+    c = case("skippy", f"ours: one push (push_rollout, {n_push} steps, K = 11), planar step, float32", batch=1,
+             steps=n_push, dtype="float32", compile_s=tc, run_s=trun, finite=_finite(v), flops_per_step=f_step)
+    if not _COMPILER.planning:
+        c["max_rel_diff_vs_float64"] = float(abs(float(np.asarray(v)) - v64) / abs(v64))
+    out["ours_push_forward_planar_f32"] = c
+    log("ours_push_forward_planar_f32", c)
+
+
 def skippy_group(sz: dict, log) -> tuple[dict, dict]:
     import skippy_jax as sj
     from skippy_jax._compat import mjx
@@ -477,6 +520,8 @@ def skippy_group(sz: dict, log) -> tuple[dict, dict]:
                             finite=_finite(res.v_takeoff), flops_per_step=f_step, flops_note="plant step only",
                             hops_per_s=Bh / trun)
             log(key, out[key])
+            if key == "ours_skippy_hop_planar":
+                vt64 = np.asarray(res.v_takeoff)
 
         # our plant step alone at the hop's batch, open loop: the plant's share of the hop
         n_pl = sz["plant_steps"]
@@ -538,6 +583,11 @@ def skippy_group(sz: dict, log) -> tuple[dict, dict]:
         scale = float(np.max(np.abs(g_fd))) or 1.0
         out["ours_grad_forward" + sfx]["max_rel_diff_vs_reverse"] = float(np.max(np.abs(g_fwd - g_rev)) / scale)
         out["ours_grad_fd" + sfx]["max_rel_diff_vs_reverse"] = float(np.max(np.abs(g_fd - g_rev)) / scale)
+        if impl == "planar":
+            v64 = float(np.asarray(v))
+    if sz["f32"]:  # the planar hop and push in float32 (DESIGN: float32 for rollouts), drift against float64
+        with jax.enable_x64(False):
+            _f32_cases(sz, log, out, vt64, v64)
     plant, f_step = plant_mjx, f_steps["mjx"]
     # balance: one vmapped call over CoM-estimate offsets
     bc = SC.BalanceConfig(imu_latency=0.005, observer=True)

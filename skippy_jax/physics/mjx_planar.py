@@ -36,7 +36,8 @@ _MINIMP, _MAXIMP = mujoco.mjMINIMP, mujoco.mjMAXIMP
 
 # Where the planar steps materialise intermediate results (``jax.lax.optimization_barrier``):
 # "kinematics" (the points and Jacobians before the mass matrix and the rows), "solver" (the
-# solver's inputs), "cholesky" (the factor and the forward solve of :func:`chol_solve`). On a GPU
+# solver's inputs), "cholesky" (the factor and the forward solve of :func:`chol_solve`),
+# "linesearch" (each iteration's bracket, with LINESEARCH "unrolled" or "auto"). On a GPU
 # XLA otherwise fuses the producers into consumers with many outputs and recomputes them per
 # output element (README "GPU benchmarks"); on a CPU the barriers cost time and are left out.
 # Read at trace time. Measured on one H100 in one call (bench/profile/run13): the Cholesky
@@ -47,10 +48,13 @@ BARRIERS: frozenset = frozenset({"cholesky"})
 # How :func:`solve`'s line search evaluates a point's cost: "reduce" (the rows' quadratic summed
 # by one reduction per point, as MJX does), "unrolled" (the equality rows' part summed once per
 # line search, the inequality rows' added one by one: no reduction kernel per point, so that on a
-# GPU XLA can fuse an iteration's three points and their selects) or "auto" ("unrolled" on a GPU,
-# "reduce" on a CPU, chosen where the program is lowered: row sums as adds made the CPU step 2.8x
-# slower in the fourteenth session). Read at trace time.
-LINESEARCH: str = "reduce"
+# GPU XLA can fuse an iteration's three points and their selects) or "auto" (the default:
+# "unrolled" on a GPU, "reduce" on a CPU, chosen where the program is lowered). Read at trace time.
+# Measured on one H100 in one call (bench/profile/run15, MuJoCo C 2.17e6 steps/s): the push 0.160
+# -> 0.112 s, the hop 2.88e7 -> 3.57e7 steps/s, but the push's compile 10 -> 63 s and the hop's
+# 21.5 -> 29.5 s; on the 2-core CPU "unrolled" is slower (the push 84 -> 91 ms, its forward-mode
+# gradient 465 -> 673 ms), hence "reduce" there.
+LINESEARCH: str = "auto"
 
 
 def barrier(kind: str, x):
@@ -261,6 +265,8 @@ def solve(mx, M, J, aref, D, eqmask, qfrc_smooth, qacc_smooth, qacc_warm):
             nswap = nswap & ~done
             lo, hi, swap = sel(go, nlo, lo), sel(go, nhi, hi), jnp.where(go, nswap, swap)
             go = go & cond(lo, hi, swap, it + 1)
+            if unrolled:  # each iteration its own fusion (BARRIERS "linesearch"): a smaller program for XLA
+                lo, hi, swap, go = barrier("linesearch", (lo, hi, swap, go))
 
         improved = (lo[1] < p0[1]) | (hi[1] < p0[1])
         alpha = jnp.where(lo[1] < hi[1], lo[0], hi[0]) * improved
