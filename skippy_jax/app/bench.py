@@ -438,17 +438,22 @@ def _f32_cases(sz: dict, log, out: dict, vt64, v64: float) -> None:
     B = sz["hop_batch"]
     prof = jnp.asarray(H.DEFAULT_PROFILE, jnp.float32)
     scales = _sharded(1.0 + 0.01 * jnp.linspace(-1.0, 1.0, B, dtype=jnp.float32))
-    res, tc, trun = timed(jax.vmap(lambda s: H.hop_rollout(plant, tree, p, s * prof, config=cfg, ref=ref)[1]),
-                          scales, repeats=sz["hop_repeats"])
-    c = case("skippy", f"ours: whole hop (hop_rollout, {cfg.t_total:g} s), planar step, float32", batch=B,
-             steps=n_hop * cfg.balance.substeps, dtype="float32", compile_s=tc, run_s=trun,
-             finite=_finite(res.v_takeoff), flops_per_step=f_step, flops_note="plant step only", hops_per_s=B / trun)
-    if not _COMPILER.planning:
-        vt = np.asarray(res.v_takeoff, np.float64)
-        c["max_rel_diff_vs_float64"] = float(np.max(np.abs(vt - vt64) / np.abs(vt64)))
-        c["v_takeoff_mean"], c["v_takeoff_mean_float64"] = float(vt.mean()), float(vt64.mean())
-    out["ours_skippy_hop_planar_f32"] = c
-    log("ours_skippy_hop_planar_f32", c)
+    # at the hop's batch (the drift against its float64 hops) and at twice it (float32 at batch 32768
+    # ran 1.94x the rate of batch 8192 on an H100: bench/profile/run17)
+    for Bh, key in ((B, "ours_skippy_hop_planar_f32"), (2 * B, f"ours_skippy_hop_planar_f32_b{2 * B}")):
+        sc_h = scales if Bh == B else _sharded(1.0 + 0.01 * jnp.linspace(-1.0, 1.0, Bh, dtype=jnp.float32))
+        res, tc, trun = timed(jax.vmap(lambda s: H.hop_rollout(plant, tree, p, s * prof, config=cfg, ref=ref)[1]),
+                              sc_h, repeats=sz["hop_repeats"])
+        c = case("skippy", f"ours: whole hop (hop_rollout, {cfg.t_total:g} s), planar step, float32"
+                 + ("" if Bh == B else f", batch {Bh}"), batch=Bh, steps=n_hop * cfg.balance.substeps,
+                 dtype="float32", compile_s=tc, run_s=trun, finite=_finite(res.v_takeoff), flops_per_step=f_step,
+                 flops_note="plant step only", hops_per_s=Bh / trun)
+        if not _COMPILER.planning and Bh == B:
+            vt = np.asarray(res.v_takeoff, np.float64)
+            c["max_rel_diff_vs_float64"] = float(np.max(np.abs(vt - vt64) / np.abs(vt64)))
+            c["v_takeoff_mean"], c["v_takeoff_mean_float64"] = float(vt.mean()), float(vt64.mean())
+        out[key] = c
+        log(key, c)
     t_push = H.DEFAULT_T_PUSH if sz["t_push"] is None else sz["t_push"]
     n_push = int(round(t_push / float(p.sim.dt)))
     d0 = ref.d
