@@ -60,9 +60,15 @@ LINESEARCH: str = "auto"
 def barrier(kind: str, x):
     """``x`` materialised on a GPU when ``kind`` is in :data:`BARRIERS`; unchanged on a CPU
     (chosen where the program is lowered: ``jax.lax.platform_dependent``)."""
-    if kind not in BARRIERS:
+    if kind not in BARRIERS or _cpu_only():
         return x
     return jax.lax.platform_dependent(x, cpu=lambda y: y, default=jax.lax.optimization_barrier)
+
+
+def _cpu_only() -> bool:
+    """No accelerator here: the CPU forms are chosen while tracing (``platform_dependent`` would
+    trace both forms, and the tests' compiles pay for the second)."""
+    return jax.default_backend() == "cpu"
 
 
 def kbi(solref, solimp, pos, dt):
@@ -275,7 +281,7 @@ def solve(mx, M, J, aref, D, eqmask, qfrc_smooth, qacc_smooth, qacc_warm):
         return c["qacc"] + search * alpha
 
     def linesearch(c, search):
-        if LINESEARCH != "auto":
+        if LINESEARCH != "auto" or _cpu_only():
             return _linesearch(c, search, LINESEARCH == "unrolled")
         return jax.lax.platform_dependent(c, search, cpu=lambda c, s: _linesearch(c, s, False),
                                           default=lambda c, s: _linesearch(c, s, True))
