@@ -13,6 +13,7 @@ import json
 import math
 import os
 
+import numpy as np
 import pytest
 
 from skippy_jax.app import cli
@@ -130,3 +131,39 @@ def test_hlo_sources_names_the_package_line():
         f, _, rest = where.partition(":")
         assert f == "physics/planar.py" and "(rotate)" in rest, where
         assert first <= int(rest.split()[0]) < first + len(lines), where
+
+
+def test_float32_push_stays_within_1e_4_of_float64():
+    """The float32 rows of the GPU bench (DESIGN: float32 for rollouts) rest on float32 holding the
+    physics: the whole default push (``push_rollout``, planar step, 1200 steps at 0.2 ms, the
+    profile's 11 samples) in float32 against float64, the take-off CoM velocity. Float32's
+    round-off (eps 1.2e-7) accumulated over 1200 contact steps: measured 3.4e-6 relative on an
+    H100 (run16) and ~1e-5 on this CPU earlier; tolerance 1e-4. Also that float32 stays float32
+    (no constant promotes the push to float64)."""
+    import jax
+    import jax.numpy as jnp
+
+    import skippy_jax as sj
+    from skippy_jax.skippy import control as SC
+    from skippy_jax.skippy import hop as H
+    from skippy_jax.skippy import plant as SP
+
+    out = {}
+    with jax.enable_x64(True):  # the start: the float64 static equilibrium, rounded for float32
+        p64 = sj.load("models/skippy2d.toml")
+        ref = SC.reference_state(SP.build_skippy_plant(p64, step="planar"), p64, SC.REFERENCE_Q10).d
+        ref = jax.tree_util.tree_map(np.asarray, ref)
+    for dt, x64 in ((jnp.float32, False), (jnp.float64, True)):
+        with jax.enable_x64(x64):
+            p = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dt), p64)
+            plant = SP.build_skippy_plant(p, step="planar")
+            d0 = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dt) if np.issubdtype(x.dtype, np.floating)
+                                        else jnp.asarray(x), ref)
+            prof = jnp.asarray(H.DEFAULT_PROFILE, dt)
+            v = jax.jit(lambda x: H.push_rollout(plant, p, x, d0, H.DEFAULT_T_PUSH, 0.0).vcom[1])(prof)
+            out[dt] = v
+    assert out[jnp.float32].dtype == jnp.float32
+    v32, v64 = float(out[jnp.float32]), float(out[jnp.float64])
+    assert abs(v64 - 1.0) < 0.05
+    assert abs(v32 - v64) / abs(v64) < 1e-4, (v32, v64)
+    print(f"float32 push vz {v32:.7f} against float64 {v64:.7f} m/s: {abs(v32 - v64) / v64:.1e} relative")
