@@ -12,7 +12,12 @@
 #       gp:planar_oldtree_oldkin:push+hop,planar:push+hop (run10), gp:planar_profile:hop (run11),
 #       gp:planar:push+plant+hop,planar_profile:hop then the same with `git checkout 84bd910 --
 #       skippy_jax` (run12), gp:planar,planar_nobar,planar_barkin,planar_barsolver,planar_barchol
-#       (run13, physics.mjx_planar.BARRIERS)
+#       (run13, physics.mjx_planar.BARRIERS); sixteenth session: bench at 8ae9e98 (run14),
+#       gp:planar:push+hop,planar_lsunroll:push+hop,planar_f32:push+hop,planar_lsunroll_f32:push+hop
+#       575 138 (run15, physics.mjx_planar.LINESEARCH), bench 578 at b18b964 (run16),
+#       gp:planar_f32@8192:hop,planar_f32@32768:hop,planar_lsbar:push+hop 390 125 (run17);
+#       prepared: gp:planar:push+hop,planar_lsbar:push+hop,planar_lsbar_f32@32768:hop (lsbar as
+#       the default or not) and the bench again (its float32 hop at batch 32768)
 #   bash experiments/device_issue13.sh OUTDIR profile [SECONDS]  # the traces: planar_profile,
 #       planar_f32 (push, plant and hop traces; the raw .json.gz of the push and the plant returned)
 # (after the device-wheels install prefix, carrying .whl). Every log goes under OUTDIR, so a call cut

@@ -49,7 +49,8 @@ BARRIERS: frozenset = frozenset({"cholesky"})
 # by one reduction per point, as MJX does), "unrolled" (the equality rows' part summed once per
 # line search, the inequality rows' added one by one: no reduction kernel per point, so that on a
 # GPU XLA can fuse an iteration's three points and their selects) or "auto" (the default:
-# "unrolled" on a GPU, "reduce" on a CPU, chosen where the program is lowered). Read at trace time.
+# "unrolled" on a GPU, "reduce" on a CPU, chosen where the program is lowered, or while tracing on
+# a machine without an accelerator). Read at trace time.
 # Measured on one H100 in one call (bench/profile/run15, MuJoCo C 2.17e6 steps/s): the push 0.160
 # -> 0.112 s, the hop 2.88e7 -> 3.57e7 steps/s, but the push's compile 10 -> 63 s and the hop's
 # 21.5 -> 29.5 s; on the 2-core CPU "unrolled" is slower (the push 84 -> 91 ms, its forward-mode
@@ -59,7 +60,8 @@ LINESEARCH: str = "auto"
 
 def barrier(kind: str, x):
     """``x`` materialised on a GPU when ``kind`` is in :data:`BARRIERS`; unchanged on a CPU
-    (chosen where the program is lowered: ``jax.lax.platform_dependent``)."""
+    (chosen where the program is lowered, ``jax.lax.platform_dependent``, or while tracing on a
+    machine without an accelerator)."""
     if kind not in BARRIERS or _cpu_only():
         return x
     return jax.lax.platform_dependent(x, cpu=lambda y: y, default=jax.lax.optimization_barrier)
