@@ -498,6 +498,28 @@ def test_planar_linesearch_unrolled_equals_reduce(p, d_hold, planar_rollout):
             MP.LINESEARCH = old
 
 
+def test_planar_step_forms_follow_the_target_platform(p, d_hold, monkeypatch):
+    """The planar step's GPU forms (the Cholesky barriers, the unrolled line search) are chosen
+    while tracing by ``physics.mjx_planar.target_platform``: with the default backend a GPU (faked
+    here: only the traced program is inspected, nothing runs) the jaxpr holds the barriers and
+    fewer reductions; inside ``jax.default_device(cpu)`` (the bench's host-CPU push) and on this
+    CPU machine, the CPU forms: no barrier, MJX's reductions."""
+    from skippy_jax.physics import mjx_planar as MP
+
+    pl = SP.build_skippy_plant(p, step="planar")
+    trace = lambda: str(jax.make_jaxpr(lambda d: PS.planar_step(pl, p, d, 1.0))(d_hold))  # noqa: E731
+    cpu = trace()
+    monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+    assert MP.target_platform() == "gpu"
+    gpu = trace()
+    with jax.default_device(jax.devices("cpu")[0]):
+        assert MP.target_platform() == "cpu"
+        cpu_ctx = trace()
+    assert "optimization_barrier" in gpu and "optimization_barrier" not in cpu
+    assert gpu.count("reduce_sum") < cpu.count("reduce_sum")
+    assert cpu_ctx == cpu
+
+
 @pytest.mark.parametrize("main", [False, True])
 def test_planar_kinematics_closed_form_equals_forward_mode(main):
     """skippy.planar._kinematics (the points' Jacobians and J-dot qd down the tree in closed form)

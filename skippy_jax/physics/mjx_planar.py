@@ -39,7 +39,8 @@ _MINIMP, _MAXIMP = mujoco.mjMINIMP, mujoco.mjMAXIMP
 # solver's inputs), "cholesky" (the factor and the forward solve of :func:`chol_solve`),
 # "linesearch" (each iteration's bracket, with LINESEARCH "unrolled" or "auto"). On a GPU
 # XLA otherwise fuses the producers into consumers with many outputs and recomputes them per
-# output element (README "GPU benchmarks"); on a CPU the barriers cost time and are left out.
+# output element (README "GPU benchmarks"); on a CPU the barriers cost time and are left out
+# (:func:`target_platform`).
 # Read at trace time. Measured on one H100 in one call (bench/profile/run13): the Cholesky
 # barriers alone gave the fastest push (0.155 s, against 0.170 s without barriers) and the hop
 # 2.88e7 steps/s, where the kinematics barrier slowed both (0.188 s, 2.21e7): the default.
@@ -49,8 +50,7 @@ BARRIERS: frozenset = frozenset({"cholesky"})
 # by one reduction per point, as MJX does), "unrolled" (the equality rows' part summed once per
 # line search, the inequality rows' added one by one: no reduction kernel per point, so that on a
 # GPU XLA can fuse an iteration's three points and their selects) or "auto" (the default:
-# "unrolled" on a GPU, "reduce" on a CPU, chosen where the program is lowered, or while tracing on
-# a machine without an accelerator). Read at trace time.
+# "unrolled" on a GPU, "reduce" on a CPU: :func:`target_platform`). Read at trace time.
 # Measured on one H100 in one call (bench/profile/run15, MuJoCo C 2.17e6 steps/s): the push 0.160
 # -> 0.112 s, the hop 2.88e7 -> 3.57e7 steps/s, but the push's compile 10 -> 63 s and the hop's
 # 21.5 -> 29.5 s; on the 2-core CPU "unrolled" is slower (the push 84 -> 91 ms, its forward-mode
@@ -60,17 +60,25 @@ LINESEARCH: str = "auto"
 
 def barrier(kind: str, x):
     """``x`` materialised on a GPU when ``kind`` is in :data:`BARRIERS`; unchanged on a CPU
-    (chosen where the program is lowered, ``jax.lax.platform_dependent``, or while tracing on a
-    machine without an accelerator)."""
-    if kind not in BARRIERS or _cpu_only():
+    (:func:`target_platform`, chosen while tracing)."""
+    if kind not in BARRIERS or target_platform() == "cpu":
         return x
-    return jax.lax.platform_dependent(x, cpu=lambda y: y, default=jax.lax.optimization_barrier)
+    return jax.lax.optimization_barrier(x)
 
 
-def _cpu_only() -> bool:
-    """No accelerator here: the CPU forms are chosen while tracing (``platform_dependent`` would
-    trace both forms, and the tests' compiles pay for the second)."""
-    return jax.default_backend() == "cpu"
+def target_platform() -> str:
+    """The platform a program traced now is for: the default device's (``jax.default_device``,
+    as ``skippy bench`` places its host-CPU push) or else the default backend's. The GPU and CPU
+    forms of the planar steps (:data:`BARRIERS`, :data:`LINESEARCH`) are chosen by it while
+    tracing: ``jax.lax.platform_dependent`` would trace and lower both forms into every program
+    (measured on the 2-core CPU, the 1 s planar hop: trace 5.5 -> 4.8 s, lowering 1.1 -> 0.8 s,
+    XLA compile 16.7 -> 15.5 s; the test suite 12.1 -> 10.3 min). A program jitted onto CPU
+    arrays on a GPU machine outside ``jax.default_device`` gets the GPU forms: the same values to
+    round-off, only slower there."""
+    d = jax.config.jax_default_device
+    if d is not None:
+        return d if isinstance(d, str) else d.platform
+    return jax.default_backend()
 
 
 def kbi(solref, solimp, pos, dt):
@@ -282,11 +290,8 @@ def solve(mx, M, J, aref, D, eqmask, qfrc_smooth, qacc_smooth, qacc_warm):
             alpha = jax.lax.optimization_barrier(alpha)
         return c["qacc"] + search * alpha
 
-    def linesearch(c, search):
-        if LINESEARCH != "auto" or _cpu_only():
-            return _linesearch(c, search, LINESEARCH == "unrolled")
-        return jax.lax.platform_dependent(c, search, cpu=lambda c, s: _linesearch(c, s, False),
-                                          default=lambda c, s: _linesearch(c, s, True))
+    unrolled = LINESEARCH == "unrolled" or (LINESEARCH == "auto" and target_platform() != "cpu")
+    linesearch = lambda c, search: _linesearch(c, search, unrolled)  # noqa: E731
 
     go = jnp.asarray(True)
     for k in range(iters):  # MJX: one unconditional iteration, or its while loop's gate
