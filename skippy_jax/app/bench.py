@@ -418,6 +418,26 @@ def host_push_case(n_push: int, t_push: float, repeats: int) -> dict:
                 finite=_finite(v), device=str(list(v.devices())[0]))
 
 
+def _scales(B: int, dtype=None):
+    """The hops' batch: B profile scalings 1 +- 1 %, over all local devices."""
+    return _sharded(1.0 + 0.01 * jnp.linspace(-1.0, 1.0, B, dtype=dtype))
+
+
+def _hop_case(plant, tree, p, prof, cfg, ref, scales, what: str, dtype: str, f_step, repeats: int):
+    """One whole-hop case: ``hop_rollout`` vmapped over the profile scalings ``scales``. Returns
+    (the hops' metrics, the case)."""
+    from skippy_jax.skippy import hop as H
+
+    B = scales.shape[0]
+    n_hop = int(round(cfg.t_total / cfg.balance.control_dt))
+    res, tc, trun = timed(jax.vmap(lambda s: H.hop_rollout(plant, tree, p, s * prof, config=cfg, ref=ref)[1]),
+                          scales, repeats=repeats)
+    return res, case("skippy", f"ours: whole hop (hop_rollout, {cfg.t_total:g} s){what}", batch=B,
+                     steps=n_hop * cfg.balance.substeps, dtype=dtype, compile_s=tc, run_s=trun,
+                     finite=_finite(res.v_takeoff), flops_per_step=f_step, flops_note="plant step only",
+                     hops_per_s=B / trun)
+
+
 def _f32_cases(sz: dict, log, out: dict, vt64, v64: float) -> None:
     """The whole planar hop and one planar push in float32 (called with ``jax_enable_x64`` off):
     the same batch, profile scalings and configuration as their float64 cases, with the drift of
@@ -434,20 +454,14 @@ def _f32_cases(sz: dict, log, out: dict, vt64, v64: float) -> None:
     ref = SC.reference_state(plant, p, SC.REFERENCE_Q10)
     f_step = flops(lambda d: SP.skippy_step(plant, p, d, ref.voltage), ref.d)
     cfg = H.HopConfig(t_total=sz["hop_total"])
-    n_hop = int(round(cfg.t_total / cfg.balance.control_dt))
     B = sz["hop_batch"]
     prof = jnp.asarray(H.DEFAULT_PROFILE, jnp.float32)
-    scales = _sharded(1.0 + 0.01 * jnp.linspace(-1.0, 1.0, B, dtype=jnp.float32))
     # at the hop's batch (the drift against its float64 hops) and at twice it (float32 at batch 32768
     # ran 1.94x the rate of batch 8192 on an H100: bench/profile/run17)
     for Bh, key in ((B, "ours_skippy_hop_planar_f32"), (2 * B, f"ours_skippy_hop_planar_f32_b{2 * B}")):
-        sc_h = scales if Bh == B else _sharded(1.0 + 0.01 * jnp.linspace(-1.0, 1.0, Bh, dtype=jnp.float32))
-        res, tc, trun = timed(jax.vmap(lambda s: H.hop_rollout(plant, tree, p, s * prof, config=cfg, ref=ref)[1]),
-                              sc_h, repeats=sz["hop_repeats"])
-        c = case("skippy", f"ours: whole hop (hop_rollout, {cfg.t_total:g} s), planar step, float32"
-                 + ("" if Bh == B else f", batch {Bh}"), batch=Bh, steps=n_hop * cfg.balance.substeps,
-                 dtype="float32", compile_s=tc, run_s=trun, finite=_finite(res.v_takeoff), flops_per_step=f_step,
-                 flops_note="plant step only", hops_per_s=Bh / trun)
+        res, c = _hop_case(plant, tree, p, prof, cfg, ref, _scales(Bh, jnp.float32),
+                           ", planar step, float32" + ("" if Bh == B else f", batch {Bh}"), "float32", f_step,
+                           sz["hop_repeats"])
         if not _COMPILER.planning and Bh == B:
             vt = np.asarray(res.v_takeoff, np.float64)
             c["max_rel_diff_vs_float64"] = float(np.max(np.abs(vt - vt64) / np.abs(vt64)))
@@ -507,23 +521,17 @@ def skippy_group(sz: dict, log) -> tuple[dict, dict]:
         f_step = f_steps[impl] = flops(lambda d: SP.skippy_step(plant, p, d, ref.voltage), ref.d)
         # the whole hop, batched over profile scalings +-1 %
         cfg = H.HopConfig(t_total=sz["hop_total"])
-        n_hop = int(round(cfg.t_total / cfg.balance.control_dt))
         B = sz["hop_batch"]
         prof = jnp.asarray(H.DEFAULT_PROFILE)
-        scales = _sharded(1.0 + 0.01 * jnp.linspace(-1.0, 1.0, B))
+        scales = _scales(B)
         ref = SC.reference_state(plant, p, SC.REFERENCE_Q10)  # the start, as skippy simulate computes it
         hops = [(B, "ours_skippy_hop" + sfx, "")]
         if impl == "planar" and sz["hop_batch_big"]:  # the same hops at a larger batch: how far from saturating the card
             Bb = sz["hop_batch_big"]
             hops.append((Bb, f"ours_skippy_hop_planar_b{Bb}", f", batch {Bb}"))
         for Bh, key, note in hops:
-            sc_h = scales if Bh == B else _sharded(1.0 + 0.01 * jnp.linspace(-1.0, 1.0, Bh))
-            res, tc, trun = timed(jax.vmap(lambda s: H.hop_rollout(plant, tree, p, s * prof, config=cfg, ref=ref)[1]),
-                                  sc_h, repeats=sz["hop_repeats"])
-            out[key] = case("skippy", f"ours: whole hop (hop_rollout, {cfg.t_total:g} s){what}{note}", batch=Bh,
-                            steps=n_hop * cfg.balance.substeps, dtype="float64", compile_s=tc, run_s=trun,
-                            finite=_finite(res.v_takeoff), flops_per_step=f_step, flops_note="plant step only",
-                            hops_per_s=Bh / trun)
+            res, out[key] = _hop_case(plant, tree, p, prof, cfg, ref, scales if Bh == B else _scales(Bh),
+                                      what + note, "float64", f_step, sz["hop_repeats"])
             log(key, out[key])
             if key == "ours_skippy_hop_planar":
                 vt64 = np.asarray(res.v_takeoff)

@@ -207,9 +207,10 @@ def solve(mx, M, J, aref, D, eqmask, qfrc_smooth, qacc_smooth, qacc_warm):
 
         # the unrolled form: the equality rows (always active) summed once, the others added one
         # by one as scalars (the same terms; the sum's order differs, round-off only)
-        q_eq = qg + jnp.sum(quad * jnp.asarray(eqmask, quad.dtype)[:, None], axis=0)
-        q_rows = [[quad[i, k] for k in range(3)] for i in ineq]
-        ja, jvs = [c["Jaref"][i] for i in ineq], [jv[i] for i in ineq]
+        if unrolled:
+            q_eq = qg + jnp.sum(quad * jnp.asarray(eqmask, quad.dtype)[:, None], axis=0)
+            q_rows = [[quad[i, k] for k in range(3)] for i in ineq]
+            ja, jvs = [c["Jaref"][i] for i in ineq], [jv[i] for i in ineq]
 
         def point_unrolled(alpha):
             qt = [q_eq[0], q_eq[1], q_eq[2]]

@@ -41,7 +41,7 @@ void skippy_dp_control(const float y[2], const float yd[2], float u, float cx_of
     const float a1x = -w1 * w1 * b1x, a1z = -w1 * w1 * b1z;
     const float a2x = -w1 * w1 * jx - w12 * w12 * b2x, a2z = -w1 * w1 * jz - w12 * w12 * b2z;
     const float e1[3] = {0.0f, 1.0f, 0.0f}, e12[3] = {0.0f, 1.0f, 1.0f};
-    float H[3][3], CG[3], HX01, HX02, HX11, HX12, HX21, HX22, D, Y1, Y2, Tc, hmg, cx;
+    float H[3][3], CG[3], HX01, HX02, HX11, HX12, HX21, HX22, D, Tc, cx;
     float k[4], Lddd, b0, b1, b2, q1dd, q2dd;
     int i, j;
     for (i = 0; i < 3; ++i) {
@@ -58,11 +58,6 @@ void skippy_dp_control(const float y[2], const float yd[2], float u, float cx_of
     HX12 = H[1][2];
     HX21 = H[2][1];
     HX22 = H[2][2];
-    D = HX01 * HX12 - HX11 * HX02;
-    Y1 = HX01 / D;
-    Y2 = HX11 / (G_ * D);
-    hmg = -HX01 * G_;
-    Tc = sqrtf(HX11 / (hmg > 1e-12f ? hmg : 1e-12f));
     /* the world CoM's x (q0 = 0) */
     {
         const float ox = -r * sa - r * y[0] * ca; /* o_x with q0 = 0, q_r = -r q1 */
@@ -71,7 +66,7 @@ void skippy_dp_control(const float y[2], const float yd[2], float u, float cx_of
     out->L = HX11 * yd[0] + HX12 * yd[1];
     out->Ld = -m * G_ * (cx + SKIPPY_CTRL_DP_CONTACT_R * y[0] * cosf(SKIPPY_CTRL_DP_CONTACT_ALPHA));
     out->Ldd = -G_ * (HX01 * yd[0] + HX02 * yd[1]);
-    skippy_law_gains(Tc, Y1, Y2, SKIPPY_CTRL_LAMBDA23, SKIPPY_CTRL_LAMBDA4, k); /* 4.17-4.18 */
+    skippy_law_gains(HX01, HX02, HX11, HX12, G_, SKIPPY_CTRL_LAMBDA23, SKIPPY_CTRL_LAMBDA4, k, &D, &Tc); /* 6.22, 4.17-4.18 */
     Lddd = k[0] * out->Ldd + k[1] * out->Ld + k[2] * out->L + k[3] * (y[1] - u); /* 4.16 / 6.24 */
     /* 6.27: [0 HX01 HX02; 0 HX11 HX12; -1 HX21 HX22] [tau; q1dd; q2dd] = b */
     b0 = -Lddd / G_ - CG[0];

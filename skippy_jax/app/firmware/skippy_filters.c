@@ -2,6 +2,8 @@
 #include "skippy_filters.h"
 #include "skippy_design.h"
 
+#include <math.h>
+
 void skippy_butter_init(skippy_butter_t *f, float x0)
 {
     f->z1 = SKIPPY_CTRL_BW_ZI1 * x0;
@@ -80,9 +82,15 @@ float skippy_table_lerp(const float *y, int n, float x)
     return (1.0f - w) * y[i] + w * y[i + 1];
 }
 
-void skippy_law_gains(float Tc, float Y1, float Y2, float l23, float l4, float k[4])
+void skippy_law_gains(float HX01, float HX02, float HX11, float HX12, float g, float l23, float l4, float k[4],
+                      float *D, float *Tc)
 {
-    const float l1 = -1.0f / Tc;
+    const float d = HX01 * HX12 - HX11 * HX02;
+    const float Y1 = HX01 / d;
+    const float Y2 = HX11 / (g * d);
+    const float hmg = -HX01 * g;
+    const float tc = sqrtf(HX11 / (hmg > 1e-12f ? hmg : 1e-12f));
+    const float l1 = -1.0f / tc;
     const float a0 = l1 * l23 * l23 * l4;
     const float a1 = -(l1 * l23 * l23 + l1 * l23 * l4 + l1 * l23 * l4 + l23 * l23 * l4);
     const float a2 = l1 * l23 + l1 * l23 + l1 * l4 + l23 * l23 + l23 * l4 + l23 * l4;
@@ -91,4 +99,6 @@ void skippy_law_gains(float Tc, float Y1, float Y2, float l23, float l4, float k
     k[1] = -a2 + a0 * Y2 / Y1;
     k[2] = -a1;
     k[3] = -a0 / Y1;
+    *D = d;
+    *Tc = tc;
 }

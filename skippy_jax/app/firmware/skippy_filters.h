@@ -75,10 +75,13 @@ float skippy_leaning_input(float qf, float dqf, float ddqf);
  * table (skippy_ff.c). */
 float skippy_table_lerp(const float *y, int n, float x);
 
-/* The balance law's pole-placement gains (4.17-4.18) k = (kdd, kd, kL, kq) of 4.16 for lambda1 =
- * -1/Tc, lambda2 = lambda3 = l23, lambda4 = l4 and the configuration's Y1, Y2 (6.22): the double
+/* The balance law's model and pole-placement gains from the contact matrix H_X (6.18) entries
+ * HX01, HX02, HX11, HX12 and gravity g: D = HX01 HX12 - HX11 HX02, Y1 = HX01 / D, Y2 = HX11 / (g D)
+ * (6.22), Tc = sqrt(HX11 / (-HX01 g)), and k = (kdd, kd, kL, kq) of 4.16 for lambda1 = -1/Tc,
+ * lambda2 = lambda3 = l23, lambda4 = l4 (4.17-4.18); D and Tc are returned too. The double
  * pendulums' law (skippy_dp.c) and Skippy's (skippy_law.c). */
-void skippy_law_gains(float Tc, float Y1, float Y2, float l23, float l4, float k[4]);
+void skippy_law_gains(float HX01, float HX02, float HX11, float HX12, float g, float l23, float l4, float k[4],
+                      float *D, float *Tc);
 
 #ifdef __cplusplus
 }

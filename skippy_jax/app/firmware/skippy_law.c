@@ -26,7 +26,7 @@ void skippy_control_law(const float y[2], const float yd[2], float q5, float q5d
     float ox[NB + 1], oz[NB + 1], th[NB + 1], w[NB + 1], ax[NB + 1], az[NB + 1];
     float Jox[NB + 1][10], Joz[NB + 1][10], Jth[NB + 1][10];
     float HG[NK][NK] = {{0}}, CG[NK] = {0}, m = 0.0f;
-    float HX01, HX02, HX11, HX12, HX21, HX22, D, Y1, Y2, hmg, Tc, cx, h50, h51;
+    float HX01, HX02, HX11, HX12, HX21, HX22, D, Tc, cx, h50, h51;
     float kg[4], b0, b1;
     int b, j, i, k, rc;
 
@@ -117,16 +117,11 @@ void skippy_control_law(const float y[2], const float yd[2], float q5, float q5d
     HX22 = HG[2][2];
     h50 = HG[0][3];
     h51 = HG[1][3];
-    D = HX01 * HX12 - HX11 * HX02;
-    Y1 = HX01 / D;
-    Y2 = HX11 / (grav * D);
-    hmg = -HX01 * grav;
-    Tc = sqrtf(HX11 / (hmg > 1e-12f ? hmg : 1e-12f));
     cx = com[0] - (qn[0] + qn[2]) + cx_bias; /* q1 + q3: the rolling contact point (6.8) */
     out->L = HX11 * yd[0] + HX12 * yd[1] + h51 * q5d;                    /* 7.5 */
     out->Ld = -m * grav * cx;                                             /* 7.6 */
     out->Ldd = -grav * (HX01 * yd[0] + HX02 * yd[1]) - grav * h50 * q5d; /* 4.10 */
-    skippy_law_gains(Tc, Y1, Y2, SKIPPY_CONTROL_LAMBDA23, SKIPPY_CONTROL_LAMBDA4, kg); /* 4.17-4.18 */
+    skippy_law_gains(HX01, HX02, HX11, HX12, grav, SKIPPY_CONTROL_LAMBDA23, SKIPPY_CONTROL_LAMBDA4, kg, &D, &Tc); /* 6.22, 4.17-4.18 */
     out->Lddd = kg[0] * out->Ldd + kg[1] * out->Ld + kg[2] * out->L + kg[3] * (y[1] - u); /* 4.16 */
     /* 4.22: [0 HX01 HX02; 0 HX11 HX12; -1 HX21 HX22] [F; q4''; q10''] = [-Lddd/g - C0; -C1; -C2] */
     b0 = -out->Lddd / grav - CG[0];
