@@ -98,6 +98,15 @@ VARIANTS = {
     # push compiled in 63 s against 10 s on an H100 host (run15), its iterations fused into one
     "planar_lsbar": ("", False),
     "planar_lsbar_f32": ("", False),
+    # the hop's compile (<= 20 s; run15: 21.5 s with MJX's line search): LINESEARCH "reduce" now that
+    # the GPU forms are chosen while tracing, and XLA's GPU compile options on the default step: LLVM
+    # modules compiled in parallel on the host's threads, no autotuning, LLVM's cheaper passes
+    "planar_reduce": ("", False),
+    "planar_llvmpar": ("--xla_gpu_enable_llvm_module_compilation_parallelism=true", False),
+    "planar_llvmpar16": ("--xla_gpu_enable_llvm_module_compilation_parallelism=true "
+                         "--xla_gpu_force_compilation_parallelism=16", False),
+    "planar_at0": ("--xla_gpu_autotune_level=0", False),
+    "planar_cheapllvm": ("--xla_llvm_disable_expensive_passes=true", False),
 }
 BARRIER_SETS = {"planar_nobar": (), "planar_barkin": ("kinematics",), "planar_barsolver": ("solver",),
                 "planar_barchol": ("cholesky",)}
@@ -201,12 +210,21 @@ def _unroll_inner_scans():
     jax.lax.scan = patched
 
 
+SPLIT: dict = {}
+
+
 def _compile(fn, *args):
     import jax
 
     t0 = time.perf_counter()
-    c = jax.jit(fn).lower(*args).compile()
-    return c, time.perf_counter() - t0
+    tr = jax.jit(fn).trace(*args)
+    t1 = time.perf_counter()
+    lo = tr.lower()
+    t2 = time.perf_counter()
+    c = lo.compile()
+    t3 = time.perf_counter()
+    SPLIT.update(trace_s=t1 - t0, lower_s=t2 - t1, xla_s=t3 - t2)  # the last compile's parts
+    return c, t3 - t0
 
 
 def _run(c, *args, repeats=1):
@@ -404,6 +422,10 @@ def worker(spec: str, out: Path, quick: bool):
         import skippy_jax.physics.mjx_planar as MP
 
         MP.BARRIERS = frozenset(BARRIER_SETS[name])
+    if name == "planar_reduce":
+        import skippy_jax.physics.mjx_planar as MP
+
+        MP.LINESEARCH = "reduce"
     if "lsunroll" in name or "lsbar" in name:
         import skippy_jax.physics.mjx_planar as MP
 
@@ -441,7 +463,7 @@ def worker(spec: str, out: Path, quick: bool):
     if not only_hop:  # hop_profile measures the hop alone (nothing logged for the others)
         c, tc = _compile(vz, prof)
         v, tr = _run(c, prof, repeats=3)
-        log("push", {"steps": n_push, "compile_s": tc, "run_s": tr, "us_per_step": 1e6 * tr / n_push,
+        log("push", {"steps": n_push, "compile_s": tc, **SPLIT, "run_s": tr, "us_per_step": 1e6 * tr / n_push,
                      "v": float(v)})
     if name in GRAD_FORWARD and not only_hop:  # the optimiser's gradient: forward mode (11 tangents vmapped)
         c, tc = _compile(jax.jacfwd(vz), prof)
@@ -489,7 +511,7 @@ def worker(spec: str, out: Path, quick: bool):
     hop = jax.vmap(lambda s: H.hop_rollout(plant, tree, p, s * prof, config=cfg, ref=ref)[1].v_takeoff)
     c, tc = _compile(hop, scales)
     vt, tr = _run(c, scales, repeats=0)
-    log("hop", {"batch": B, "t_total": total, "steps": n_hop, "compile_s": tc, "run_s": tr,
+    log("hop", {"batch": B, "t_total": total, "steps": n_hop, "compile_s": tc, **SPLIT, "run_s": tr,
                 "steps_per_s": B * n_hop / tr, "hops_per_s": B / tr,
                 "v_takeoff_mean": float(np.nanmean(np.asarray(vt)))})
     if name in PROFILED:  # the profile worker's hop is 1 s (a large trace)
