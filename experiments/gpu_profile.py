@@ -107,9 +107,33 @@ VARIANTS = {
                          "--xla_gpu_force_compilation_parallelism=16", False),
     "planar_at0": ("--xla_gpu_autotune_level=0", False),
     "planar_cheapllvm": ("--xla_llvm_disable_expensive_passes=true", False),
+    # the IMU calibration's three Newton steps unrolled in Python, as before they were a fori_loop
+    # (three copies of the controller's settled start and its derivative: 60 % of the hop's jaxpr)
+    "planar_newton3": ("", False),
 }
 BARRIER_SETS = {"planar_nobar": (), "planar_barkin": ("kinematics",), "planar_barsolver": ("solver",),
                 "planar_barchol": ("cholesky",)}
+
+
+def _unrolled_newton():
+    """Patch ``skippy.hop.settled_imu_correction`` with its Newton steps unrolled in Python (the
+    baseline of the fori_loop, in the same call)."""
+    import jax
+    import jax.numpy as jnp
+
+    from skippy_jax.skippy import hop as H
+
+    def settled_imu_correction(ctrl, pc, seen, q_ref, mx, cx_offset=0.0, iterations=3):
+        def cxo(dq):
+            return ctrl.init(pc, seen._replace(q4=seen.q4 - dq), q_ref, mx=mx, settled=True, cx_offset=cx_offset).cxo
+
+        dq = jnp.zeros((), seen.q4.dtype)
+        for _ in range(iterations):
+            c, dc = jax.jvp(cxo, (dq,), (jnp.ones_like(dq),))
+            dq = dq - c / dc
+        return dq
+
+    H.settled_imu_correction = settled_imu_correction
 
 
 def _broadcast_sum_controller():
@@ -422,6 +446,8 @@ def worker(spec: str, out: Path, quick: bool):
         import skippy_jax.physics.mjx_planar as MP
 
         MP.BARRIERS = frozenset(BARRIER_SETS[name])
+    if name == "planar_newton3":
+        _unrolled_newton()
     if name == "planar_reduce":
         import skippy_jax.physics.mjx_planar as MP
 

@@ -481,11 +481,13 @@ def settled_imu_correction(ctrl, pc: Params, seen, q_ref, mx, cx_offset=0.0, ite
     def cxo(dq):
         return ctrl.init(pc, seen._replace(q4=seen.q4 - dq), q_ref, mx=mx, settled=True, cx_offset=cx_offset).cxo
 
-    dq = jnp.zeros((), seen.q4.dtype)
-    for _ in range(iterations):
+    def newton(_, dq):
         c, dc = jax.jvp(cxo, (dq,), (jnp.ones_like(dq),))
-        dq = dq - c / dc
-    return dq
+        return dq - c / dc
+
+    # a loop, not unrolled: the program holds one copy of the controller's settled start and its
+    # derivative (unrolled, the three were 60 % of the whole hop's operations and of its compile)
+    return jax.lax.fori_loop(0, iterations, newton, jnp.zeros((), seen.q4.dtype))
 
 
 def skippy_loop(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *, u=None,
