@@ -23,6 +23,7 @@ CASE_KEYS = {"group", "what", "batch", "steps", "dtype", "compile_s", "run_s", "
 DP_CASES = {"mujoco_c_dp", "mjx_dp_default", "mjx_dp_iter1", "ours_dp_ideal", "ours_dp_mjx"}  # --quick
 SKIPPY_CASES = {"mujoco_c_skippy", "mjx_skippy_iter1", "mjx_skippy_default", "ours_skippy_hop", "ours_skippy_plant",
                 "ours_skippy_balance", "ours_push_forward", "ours_grad_reverse", "ours_grad_forward", "ours_grad_fd"}
+SKIPPY_CASES |= {"ours_skippy_hop_planar_compile_alone"}  # the hop's first-call compile, nothing else compiling
 SKIPPY_CASES |= {k + "_planar" for k in ("ours_skippy_hop", "ours_skippy_plant", "ours_push_forward", "ours_grad_reverse",
                                          "ours_grad_forward", "ours_grad_fd")}  # the same cases on the planar step
 

@@ -288,6 +288,22 @@ def test_imu_calibration_recovers_the_imu_offset(plant, tree, p, ref):
     assert abs(got[2][2]) > 5e-3  # uncorrected, the 17.5 mrad offset moves the fixed point by ~10 mm
 
 
+def test_imu_calibration_program_does_not_grow_with_its_newton_steps(plant, tree, p, ref):
+    """The calibration's Newton steps are a loop in the program, not copies: the traced
+    ``settled_imu_correction`` has as many equations at 1, 3 and 6 steps (unrolled in Python, each
+    step added a whole settled start and its derivative, 13.5k equations: 60 % of the whole hop's
+    jaxpr). Only traced, nothing compiled; the values are the test above's."""
+    from skippy_jax.app.bench import _count_eqns
+    from skippy_jax.skippy import hop as H
+
+    ctrl = SC.balance_controller(tree, CONFIG)
+    mxc = SC.apply_controller_params(tree, p)
+    meas = SC.measure(plant, p, ref.d)
+    n = [_count_eqns(jax.make_jaxpr(lambda o, k=k: H.settled_imu_correction(
+        ctrl, p, meas._replace(q4=meas.q4 + o), Q10, mxc, iterations=k))(0.0).jaxpr) for k in (1, 3, 6)]
+    assert n[0] == n[1] == n[2], n
+
+
 def test_latency_compensation_balances_as_without_latency(plant, tree, p, ref):
     """``BalanceConfig(imu_predict="momentum")`` (the model's ``control.imu_latency_compensation``)
     against the loop with no IMU latency at all: a 5 mm q10 command step at 0.6 s (after the

@@ -480,6 +480,54 @@ def _f32_cases(sz: dict, log, out: dict, vt64, v64: float) -> None:
     log("ours_push_forward_planar_f32", c)
 
 
+def hop_compile_alone(sz: dict) -> dict:
+    """The whole planar hop's first-call compile as a user meets it: in this process's main thread
+    with nothing else compiling (``skippy bench`` runs it before its parallel compiles), the same
+    program as ``ours_skippy_hop_planar`` (float64, the hop's batch and duration). Its parts:
+    ``trace_s`` (JAX tracing), ``lower_s`` (to StableHLO), ``xla_s`` (XLA's compile); apart from
+    it ``setup_s``, the plant's build and the reference state (``reference_state``: the static
+    equilibrium's Newton solve, its own small compiles, which a caller does once per design)."""
+    import skippy_jax as sj
+    from skippy_jax.skippy import control as SC
+    from skippy_jax.skippy import hop as H
+    from skippy_jax.skippy import plant as SP
+
+    t0 = time.perf_counter()
+    p = sj.load("models/skippy2d.toml")
+    p = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64), p)
+    plant = SP.build_skippy_plant(p, step="planar")
+    tree = SC.build_controller_tree(p)
+    ref = jax.block_until_ready(SC.reference_state(plant, p, SC.REFERENCE_Q10))
+    t_setup = time.perf_counter() - t0
+    cfg = H.HopConfig(t_total=sz["hop_total"])
+    prof = jnp.asarray(H.DEFAULT_PROFILE)
+    scales = _scales(sz["hop_batch"])
+    f = jax.vmap(lambda s: H.hop_rollout(plant, tree, p, s * prof, config=cfg, ref=ref)[1])
+    t0 = time.perf_counter()
+    traced = jax.jit(f).trace(scales)
+    t1 = time.perf_counter()
+    lowered = traced.lower()
+    t2 = time.perf_counter()
+    compiled = lowered.compile()
+    t3 = time.perf_counter()
+    res = jax.block_until_ready(compiled(scales))  # its first call (the run's time)
+    t4 = time.perf_counter()
+    return case("skippy", f"ours: whole hop (hop_rollout, {cfg.t_total:g} s), planar step, float64: its "
+                "first-call compile alone (nothing else compiling), then its first call",
+                batch=scales.shape[0], steps=int(round(cfg.t_total / cfg.balance.control_dt)) * cfg.balance.substeps,
+                dtype="float64", compile_s=t3 - t0, run_s=t4 - t3, finite=_finite(res.v_takeoff),
+                trace_s=t1 - t0, lower_s=t2 - t1, xla_s=t3 - t2, setup_s=t_setup,
+                jaxpr_eqns=_count_eqns(traced.jaxpr.jaxpr))
+
+
+def _count_eqns(jaxpr) -> int:
+    """The equations of ``jaxpr`` and of every jaxpr inside it (each call of a jitted function
+    counted where it is called: XLA inlines them)."""
+    from jax.extend.core import jaxprs_in_params
+
+    return sum(1 + sum(_count_eqns(j) for j in jaxprs_in_params(e.params)) for e in jaxpr.eqns)
+
+
 def skippy_group(sz: dict, log) -> tuple[dict, dict]:
     import skippy_jax as sj
     from skippy_jax._compat import mjx
@@ -770,6 +818,13 @@ def run_bench(out: str | Path = "bench", quick: bool = False, groups=GROUPS, log
 
     from concurrent.futures import ThreadPoolExecutor
 
+    if "skippy" in groups:  # the hop's compile as a user's first call meets it: before anything else
+        with jax.enable_x64(True):
+            c = hop_compile_alone(sz)
+        c["compile_parallel"] = False
+        res["cases"]["ours_skippy_hop_planar_compile_alone"] = c
+        show("ours_skippy_hop_planar_compile_alone", c)
+        _write(finish(copy.deepcopy(res)), out, name)
     if parallel is None:  # compiles ahead in parallel where there are cores to spare
         parallel = host_threads() > 2 and not quick
     if parallel:  # every compile ahead, in parallel (see _Compiler)
