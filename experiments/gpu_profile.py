@@ -534,9 +534,12 @@ def worker(spec: str, out: Path, quick: bool):
     total = 1.0 if quick or name in PROFILED else 2.0  # HopConfig's shortest hop is 1 s
     cfg = H.HopConfig(t_total=total)
     n_hop = int(round(cfg.t_total / cfg.balance.control_dt)) * cfg.balance.substeps
-    hop = jax.vmap(lambda s: H.hop_rollout(plant, tree, p, s * prof, config=cfg, ref=ref)[1].v_takeoff)
+    # every metric, as skippy bench's hop cases and `skippy hop` return them (until 2026-12-24 the
+    # take-off velocity alone, which let XLA drop the trajectory's other outputs: a smaller program)
+    hop = jax.vmap(lambda s: H.hop_rollout(plant, tree, p, s * prof, config=cfg, ref=ref)[1])
     c, tc = _compile(hop, scales)
-    vt, tr = _run(c, scales, repeats=0)
+    m, tr = _run(c, scales, repeats=0)
+    vt = m.v_takeoff
     log("hop", {"batch": B, "t_total": total, "steps": n_hop, "compile_s": tc, **SPLIT, "run_s": tr,
                 "steps_per_s": B * n_hop / tr, "hops_per_s": B / tr,
                 "v_takeoff_mean": float(np.nanmean(np.asarray(vt)))})
