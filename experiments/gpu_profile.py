@@ -99,12 +99,12 @@ VARIANTS = {
     "planar_lsbar": ("", False),
     "planar_lsbar_f32": ("", False),
     # the hop's compile (<= 20 s; run15: 21.5 s with MJX's line search): LINESEARCH "reduce" now that
-    # the GPU forms are chosen while tracing, and XLA's GPU compile options on the default step: LLVM
-    # modules compiled in parallel on the host's threads, no autotuning, LLVM's cheaper passes
+    # the GPU forms are chosen while tracing, and XLA's GPU compile options on the default step: no
+    # autotuning, LLVM's cheaper passes. (--xla_gpu_enable_llvm_module_compilation_parallelism, in
+    # the local CPU jaxlib's flag list, is rejected by the device's jaxlib 0.11.2 CUDA: run18.)
+    # A hop-only worker needs ~120 s on these hosts: ~30 s of setup (the plant, the reference
+    # state), ~36 s of compile, ~5 s of run (run18's 72 s cut all of them before they logged).
     "planar_reduce": ("", False),
-    "planar_llvmpar": ("--xla_gpu_enable_llvm_module_compilation_parallelism=true", False),
-    "planar_llvmpar16": ("--xla_gpu_enable_llvm_module_compilation_parallelism=true "
-                         "--xla_gpu_force_compilation_parallelism=16", False),
     "planar_at0": ("--xla_gpu_autotune_level=0", False),
     "planar_cheapllvm": ("--xla_llvm_disable_expensive_passes=true", False),
     # the IMU calibration's three Newton steps unrolled in Python, as before they were a fori_loop
