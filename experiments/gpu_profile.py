@@ -107,8 +107,8 @@ VARIANTS = {
     "planar_reduce": ("", False),
     "planar_at0": ("--xla_gpu_autotune_level=0", False),
     "planar_cheapllvm": ("--xla_llvm_disable_expensive_passes=true", False),
-    # the IMU calibration's three Newton steps unrolled in Python, as before they were a fori_loop
-    # (three copies of the controller's settled start and its derivative: 60 % of the hop's jaxpr)
+    # the IMU calibration's three Newton steps unrolled in Python and the settled start once more,
+    # as before they were one fori_loop (the 1 s hop's jaxpr 66.8k equations against 32.2k)
     "planar_newton3": ("", False),
 }
 BARRIER_SETS = {"planar_nobar": (), "planar_barkin": ("kinematics",), "planar_barsolver": ("solver",),
@@ -116,24 +116,25 @@ BARRIER_SETS = {"planar_nobar": (), "planar_barkin": ("kinematics",), "planar_ba
 
 
 def _unrolled_newton():
-    """Patch ``skippy.hop.settled_imu_correction`` with its Newton steps unrolled in Python (the
-    baseline of the fori_loop, in the same call)."""
+    """Patch ``skippy.hop.settled_imu_calibration`` with the form before 2026-12-24: the Newton
+    steps unrolled in Python, then the settled start evaluated once more at the result (the
+    baseline of the loop, in the same call)."""
     import jax
     import jax.numpy as jnp
 
     from skippy_jax.skippy import hop as H
 
-    def settled_imu_correction(ctrl, pc, seen, q_ref, mx, cx_offset=0.0, iterations=3):
-        def cxo(dq):
-            return ctrl.init(pc, seen._replace(q4=seen.q4 - dq), q_ref, mx=mx, settled=True, cx_offset=cx_offset).cxo
+    def settled_imu_calibration(ctrl, pc, seen, q_ref, mx, cx_offset=0.0, iterations=3):
+        def start(dq):
+            return ctrl.init(pc, seen._replace(q4=seen.q4 - dq), q_ref, mx=mx, settled=True, cx_offset=cx_offset)
 
         dq = jnp.zeros((), seen.q4.dtype)
         for _ in range(iterations):
-            c, dc = jax.jvp(cxo, (dq,), (jnp.ones_like(dq),))
+            c, dc = jax.jvp(lambda d: start(d).cxo, (dq,), (jnp.ones_like(dq),))
             dq = dq - c / dc
-        return dq
+        return dq, start(dq)
 
-    H.settled_imu_correction = settled_imu_correction
+    H.settled_imu_calibration = settled_imu_calibration
 
 
 def _broadcast_sum_controller():

@@ -469,25 +469,37 @@ def phase_after_period(config: HopConfig, ps: PhaseState, out: PhaseOut, toe_z_m
     return ps._replace(flying=ps.flying | (~out.before & (toe_z_max > config.lift_height)))
 
 
+def settled_imu_calibration(ctrl, pc: Params, seen, q_ref, mx, cx_offset=0.0, iterations: int = 3):
+    """The IMU calibration of :attr:`HopConfig.imu_calibration`: (dq4 rad, the controller's settled
+    start at the corrected reading). dq4 is the correction such that the balance controller
+    ``ctrl`` (:func:`skippy.control.balance_controller`), at rest at the measurement ``seen`` with
+    ``seen.q4 - dq4``, puts the CoM of its model ``pc`` (with the estimate offset ``cx_offset``)
+    over the toe: the settled observer's fixed point at the corrected reading is 0. Newton's method
+    on that fixed point (``init(settled=True)``'s c_xo) as a function of the reading, its
+    derivative by ``jax.jvp`` (about the CoM's height: c_x = h sin(...)), ``iterations`` steps
+    (each the fixed point's error times ~1e-3: the map is nearly linear over the thesis's
+    17.5 mrad). Traced.
+
+    One loop of ``iterations + 1`` evaluations of the settled start (``jax.lax.fori_loop``): the
+    last evaluates it at the final dq4 and takes no step, so the state the hop starts from is the
+    loop's, and the program holds one copy of the settled start and its derivative (unrolled in
+    Python, each Newton step added one: 60 % of the whole hop's jaxpr, plus the start's own)."""
+    def start(dq):
+        return ctrl.init(pc, seen._replace(q4=seen.q4 - dq), q_ref, mx=mx, settled=True, cx_offset=cx_offset)
+
+    def newton(i, c):
+        dq, _ = c
+        s, ds = jax.jvp(start, (dq,), (jnp.ones_like(dq),))
+        return jnp.where(i < iterations, dq - s.cxo / ds.cxo, dq), s
+
+    dq0 = jnp.zeros((), seen.q4.dtype)
+    s0 = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), jax.eval_shape(start, dq0))
+    return jax.lax.fori_loop(0, iterations + 1, newton, (dq0, s0))
+
+
 def settled_imu_correction(ctrl, pc: Params, seen, q_ref, mx, cx_offset=0.0, iterations: int = 3):
-    """The IMU calibration of :attr:`HopConfig.imu_calibration` (rad): the correction dq4 such that
-    the balance controller ``ctrl`` (:func:`skippy.control.balance_controller`), at rest at the
-    measurement ``seen`` with ``seen.q4 - dq4``, puts the CoM of its model ``pc`` (with the estimate
-    offset ``cx_offset``) over the toe: the settled observer's fixed point at the corrected reading
-    is 0. Newton's method on that fixed point (``init(settled=True)``'s c_xo) as a function of the
-    reading, its derivative by ``jax.jvp`` (about the CoM's height: c_x = h sin(...)),
-    ``iterations`` steps (each the fixed point's error times ~1e-3: the map is nearly linear over
-    the thesis's 17.5 mrad). Traced."""
-    def cxo(dq):
-        return ctrl.init(pc, seen._replace(q4=seen.q4 - dq), q_ref, mx=mx, settled=True, cx_offset=cx_offset).cxo
-
-    def newton(_, dq):
-        c, dc = jax.jvp(cxo, (dq,), (jnp.ones_like(dq),))
-        return dq - c / dc
-
-    # a loop, not unrolled: the program holds one copy of the controller's settled start and its
-    # derivative (unrolled, the three were 60 % of the whole hop's operations and of its compile)
-    return jax.lax.fori_loop(0, iterations, newton, jnp.zeros((), seen.q4.dtype))
+    """The correction dq4 (rad) of :func:`settled_imu_calibration`, alone."""
+    return settled_imu_calibration(ctrl, pc, seen, q_ref, mx, cx_offset, iterations)[0]
 
 
 def skippy_loop(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *, u=None,
@@ -552,10 +564,10 @@ def skippy_loop(plant: SP.SkippyPlant, mx_tree: mjx.Model, p: Params, profile, *
         # standing before the hop: the controller starts from what the sensors give at rest (the
         # IMU's constant offset; noise and drift start at 0) with the observer at its fixed point
         seen0 = meas0 if faults is None else meas0._replace(q4=meas0.q4 + faults.imu_offset)
-        if calibrate:
-            dq4 = settled_imu_correction(ctrl, pc_, seen0, q_ref, mxc, cx_offset)
-            seen0 = seen0._replace(q4=seen0.q4 - dq4)
-        s0 = ctrl.init(pc_, seen0, q_ref, mx=mxc, settled=True, cx_offset=cx_offset)
+        if calibrate:  # the start at the corrected reading comes from the calibration's loop
+            dq4, s0 = settled_imu_calibration(ctrl, pc_, seen0, q_ref, mxc, cx_offset)
+        else:
+            s0 = ctrl.init(pc_, seen0, q_ref, mx=mxc, settled=True, cx_offset=cx_offset)
     else:
         s0 = ctrl.init(pc_, meas0, q_ref, mx=mxc)
     l23 = pc_.control.lambda23
