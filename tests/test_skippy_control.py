@@ -140,6 +140,27 @@ def test_law_places_the_poles_on_its_own_model(p, tree, eq):
     np.testing.assert_allclose(ev, np.sort([-1 / Tc, -4.5, -4.5, -6.0]), atol=1e-3)
 
 
+def test_controller_model_from_the_law_s_own_loops_equals_solving_them_again(p, tree):
+    """``control_law`` hands the controller model the loops' G and velocity-product terms g it
+    solved for its consistent (q, qd) (``skippy_controller_model(..., gq=...)``) instead of
+    solving the loops again. Compared against solving them again (``gq=None``): every output (H_G,
+    C_G, mass, CoM, balance quantities) at 12 random states (q4 +-0.1 rad, q10 30-70 mm, q5
+    +-0.05 rad, rates up to ~1 rad/s and 0.1 m/s). Tolerance 1e-11 relative: solving again adds
+    the Baumgarte terms (q_n - q) / T^2 with T = 0.02 s of two equal solutions, round-off times
+    2500 (1.9e-13 seen)."""
+    pc = SC.controller_params(p)
+    model = jax.jit(lambda y, yd, q5: (lambda q, qd, G, g, _: (
+        skippy_jax.skippy.info.skippy_controller_model(tree, pc, q, qd, gq=(G, g)),
+        skippy_jax.skippy.info.skippy_controller_model(tree, pc, q, qd)))(*SC._controller_gq(pc, y, yd, q5)))
+    rng = np.random.default_rng(7)
+    Y = np.stack([rng.uniform(-0.1, 0.1, 12), rng.uniform(0.03, 0.07, 12)], 1)
+    YD = rng.normal(size=(12, 2)) * [1.0, 0.1]
+    Q5 = rng.uniform(-0.05, 0.05, 12)
+    a, b = jax.vmap(model)(jnp.asarray(Y), jnp.asarray(YD), jnp.asarray(Q5))
+    for la, lb in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+        np.testing.assert_allclose(np.asarray(la), np.asarray(lb), rtol=1e-11, atol=1e-11 * np.max(np.abs(lb)))
+
+
 def test_com_observer_closed_form():
     """7.9 on synthetic signals: c_x = A sin(w t), L = (m g A / w) cos(w t) (so L' = -m g c_x
     exactly) and c_x_hat = c_x + offset. The input c_x_hat + (dL/dt)/(m g) is then the offset up
@@ -290,9 +311,10 @@ def test_imu_calibration_recovers_the_imu_offset(plant, tree, p, ref):
 
 def test_imu_calibration_program_does_not_grow_with_its_newton_steps(plant, tree, p, ref):
     """The calibration's Newton steps are a loop in the program, not copies: the traced
-    ``settled_imu_correction`` has as many equations at 1, 3 and 6 steps (unrolled in Python, each
-    step added a whole settled start and its derivative, 13.5k equations: 60 % of the whole hop's
-    jaxpr). Only traced, nothing compiled; the values are the test above's."""
+    ``settled_imu_correction`` has as many equations at 1, 3 and 6 steps (unrolled in Python, as
+    before 2026-12-24, each step added a whole settled start and its derivative: 13.5k equations
+    then, 60 % of the whole hop's jaxpr). Only traced, nothing compiled; the values are the test
+    above's."""
     from skippy_jax.app.bench import _count_eqns
     from skippy_jax.skippy import hop as H
 

@@ -231,12 +231,12 @@ def _chain_sums(st: Structure, X):
     return jnp.stack(body), jnp.stack(joint)
 
 
-def _tree_parts(mx: mjx.Model, q, qd, st):
-    """What :func:`tree_H_C` and :func:`tree_reduced` share: the structure, the frames, the
-    bodies' spatial inertias Mi (body, 3, 3), their twists V (body, 3) and their velocity-product
-    and gravity accelerations a (body, 3)."""
+def _tree_parts(mx: mjx.Model, q, qd, st, f=None):
+    """What :func:`tree_H_C` and :func:`tree_reduced` share: the structure, the frames (``f``
+    when the caller computed them at ``q``), the bodies' spatial inertias Mi (body, 3, 3), their
+    twists V (body, 3) and their velocity-product and gravity accelerations a (body, 3)."""
     st = structure(mx) if st is None else st
-    f = frames(mx, q, st)
+    f = frames(mx, q, st) if f is None else f
     dt = f.S.dtype
     qd = jnp.asarray(qd, dt)
     Mi = _inertias(mx, f.com, dt)
@@ -254,7 +254,7 @@ def _body_forces(Mi, V, a):
 
 
 def tree_reduced(mx: mjx.Model, q: jax.Array, qd: jax.Array, G: jax.Array, g: jax.Array,
-                 st: Structure | None = None):
+                 st: Structure | None = None, f: Frames | None = None):
     """(H_G (k, k), C_G (k,)) = (G' H G, G' (C + H g)) of the planar tree (eqs. 6.4-6.5, 7.3-7.4)
     without forming H.
 
@@ -266,9 +266,10 @@ def tree_reduced(mx: mjx.Model, q: jax.Array, qd: jax.Array, G: jax.Array, g: ja
     ancestors are adds along the tree (:func:`_chain_sums`), not products with the ancestry
     matrix. The per-body products are written as multiplies and sums (:func:`mv`): as batched
     products XLA gave each a GEMM kernel of its own under ``vmap`` on a GPU (README "GPU
-    benchmarks").
+    benchmarks"). ``f``: :func:`frames` at ``q`` when the caller has them (shared with
+    :func:`tree_com`).
     """
-    st, f, Mi, V, a = _tree_parts(mx, q, qd, st)
+    st, f, Mi, V, a = _tree_parts(mx, q, qd, st, f)
     dt = f.S.dtype
     G = jnp.asarray(G, dt)
     g = jnp.asarray(g, dt)
@@ -283,8 +284,9 @@ def tree_reduced(mx: mjx.Model, q: jax.Array, qd: jax.Array, G: jax.Array, g: ja
     return HG, CG
 
 
-def tree_com(mx: mjx.Model, q: jax.Array, st: Structure | None = None) -> jax.Array:
-    """The tree's CoM (x, z) in the world frame (m) at ``q``."""
-    f = frames(mx, q, st)
+def tree_com(mx: mjx.Model, q: jax.Array, st: Structure | None = None, f: Frames | None = None) -> jax.Array:
+    """The tree's CoM (x, z) in the world frame (m) at ``q`` (from ``f``, :func:`frames` at ``q``,
+    when given)."""
+    f = frames(mx, q, st) if f is None else f
     m = mx.body_mass[1:].astype(f.com.dtype)
     return jnp.sum(m[:, None] * f.com, 0) / jnp.sum(m)

@@ -80,7 +80,7 @@ from skippy_jax.physics import motor as M
 from skippy_jax.skippy import plant as SP
 from skippy_jax.physics import springs as sp
 from skippy_jax.physics.balance import gains, mass_center, solve_law
-from skippy_jax.skippy.kinematics import hopper_gq_checked
+from skippy_jax.skippy.kinematics import hopper_gq_checked, hopper_gq_solved
 from skippy_jax.params import Params
 from skippy_jax.skippy.info import apply_tree_params, skippy_controller_model
 from skippy_jax.skippy.info import REFERENCE_Q10  # m: models/skippy2d.toml hop.q10_ref as shipped
@@ -363,12 +363,18 @@ def controller_q(pc: Params, y, yd, q5):
 
     q1 = q2 = 0 (the controller's frame is at the contact point), q5' = 0 (ankle rigid, eq. 7.1);
     the dependents from :func:`hopper_gq_checked`. Returns (q, qd, valid)."""
+    q, qd, _, _, valid = _controller_gq(pc, y, yd, q5)
+    return q, qd, valid
+
+
+def _controller_gq(pc: Params, y, yd, q5):
+    """:func:`controller_q` with the loops' G and velocity-product terms g at (q, qd):
+    (q, qd, G, g, valid) (:func:`~skippy_jax.skippy.kinematics.hopper_gq_solved`)."""
     dt = jnp.result_type(y, float)
     z = jnp.zeros(10, dt)
     q = z.at[3].set(y[0]).at[4].set(q5).at[9].set(y[1])
     qd = z.at[3].set(yd[0]).at[9].set(yd[1])
-    q, qd, _, _, valid = hopper_gq_checked(q, qd, pc.kine, pc.contact.radius)
-    return q, qd, valid
+    return hopper_gq_solved(q, qd, pc.kine, pc.contact.radius)
 
 
 class SkippyControlOutput(NamedTuple):
@@ -404,8 +410,8 @@ def control_law(mx_tree: mjx.Model, pc: Params, y, yd, q5, u, *, cx_bias=0.0,
     ``control.lambda23``), lambda4 = ``lam4`` (default ``control.lambda4``).
     """
     g = pc.sim.gravity
-    q, qd, valid = controller_q(pc, y, yd, q5)
-    cm = skippy_controller_model(mx_tree, pc, q, qd, mx=mx)
+    q, qd, G, gq, valid = _controller_gq(pc, y, yd, q5)
+    cm = skippy_controller_model(mx_tree, pc, q, qd, mx=mx, gq=(G, gq))
     HX, CG, m, bal = cm.bal.HX, cm.CG, cm.m, cm.bal
     x_contact = q[0] + q[2]  # q1 + q3 = -rtoe q4: the rolling contact point (6.8)
     cx_hat = cm.com[0] - x_contact + cx_bias

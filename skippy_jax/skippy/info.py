@@ -19,6 +19,7 @@ import numpy as np
 from skippy_jax.physics import balance as dyn
 from skippy_jax.skippy.kinematics import hopper_gq
 from skippy_jax.params import Params, shipped_section
+from skippy_jax.physics import planar as PL
 from skippy_jax.physics.planar import tree_reduced
 from skippy_jax.skippy.model import (BODIES, balanced_q, loop_points, skippy_tree_model, tree_com,
                                      tree_geometry)
@@ -96,27 +97,34 @@ def apply_tree_params(mx, p: Params):
 
 
 @jax.jit
-def skippy_controller_model(mx_tree, p: Params, q, qd, *, mx=None) -> SkippyControllerModel:
+def skippy_controller_model(mx_tree, p: Params, q, qd, *, mx=None, gq=None) -> SkippyControllerModel:
     """H_G, C_G and the balance quantities at a full (10,) configuration (made consistent first).
 
     ``mx_tree``: the static tree (a structure: its numbers are not used); its values come from
     ``p`` (:func:`apply_tree_params`, traced). ``mx`` may be passed when the caller already applied
     the parameters (once per rollout, outside the scan), as
-    :func:`skippy_jax.dp.dynamics.dp_controller_model` does.
+    :func:`skippy_jax.dp.dynamics.dp_controller_model` does. ``gq``: (G, g) of
+    :func:`~skippy_jax.skippy.kinematics.hopper_gq_solved` when the caller's (q, qd) came from it
+    (consistent: the loops are not solved again; the values are those of solving them again).
     """
     if mx is None:
         mx = apply_tree_params(mx_tree, p)
     rtoe = p.contact.radius
-    q, qd, G, g = hopper_gq(q, qd, p.kine, rtoe=rtoe)
+    if gq is None:
+        q, qd, G, g = hopper_gq(q, qd, p.kine, rtoe=rtoe)
+    else:
+        G, g = gq
     Gc = G[:, jnp.array([0, 2, 4])]  # G's columns are the independents (1, 2, 4, 5, 10)
     # G' H G and G' (C + H g) with the q5 column (p_x and L change by Gc' H G5 per unit q5', rows
     # as HG's q1, q4) as a fourth: one reduction, without the 10x10 H (physics.planar.tree_reduced)
-    HG4, CG4 = tree_reduced(mx, q, qd, jnp.concatenate([Gc, G[:, 3:4]], 1), g)
+    # the tree's frames once, for the reduction and the CoM
+    f = PL.frames(mx, q)
+    HG4, CG4 = tree_reduced(mx, q, qd, jnp.concatenate([Gc, G[:, 3:4]], 1), g, f=f)
     HG, CG = HG4[:3, :3], CG4[:3]
     m = jnp.sum(mx.body_mass)
     HX = dyn.contact_matrix(HG, m, rtoe, jnp.zeros_like(rtoe))
     h5 = HG4[0:2, 3]
-    return SkippyControllerModel(HG=HG, CG=CG, m=m, com=tree_com(mx, q),
+    return SkippyControllerModel(HG=HG, CG=CG, m=m, com=PL.tree_com(mx, q, f=f),
                                  bal=dyn.balance_quantities(HX, m, p.sim.gravity), h5=h5)
 
 

@@ -44,7 +44,7 @@ import jax.numpy as jnp
 import numpy as np
 
 __all__ = [
-    "TSTAB", "INDEPENDENT", "r3pkin_angle", "r3pkin_side", "hopper_gq", "hopper_gq_checked",
+    "TSTAB", "INDEPENDENT", "r3pkin_angle", "r3pkin_side", "hopper_gq", "hopper_gq_checked", "hopper_gq_solved",
     "check_q10", "q10_valid_range", "q10_is_valid", "q10_from_B", "q10_fold", "q10_stretch",
     "hip_angle", "q10_at_hip", "HipLimits", "hip_limits",
 ]
@@ -244,6 +244,18 @@ def hopper_gq_checked(q, qd, kine, rtoe=None):
     others enter the Baumgarte terms. An invalid q10 (``valid`` False) is replaced by the middle of
     :func:`q10_valid_range` in the computation (outputs finite; qn[9] keeps the given value).
     """
+    qn, qdn, G, g, valid = hopper_gq_solved(q, qd, kine, rtoe)
+    qo, qdo = jnp.asarray(q, qn.dtype), jnp.asarray(qd, qn.dtype)
+    # Stabilisation terms
+    gs = g + (qdn - qdo) * 2.0 / TSTAB + (qn - qo) / TSTAB**2
+    return qn, qdn, G, gs, valid
+
+
+def hopper_gq_solved(q, qd, kine, rtoe=None):
+    """:func:`hopper_gq_checked` without the Baumgarte terms: ``(qn, qdn, G, g, valid)``, g (10,)
+    the velocity-product terms alone. At a consistent (qn, qdn) the Baumgarte terms vanish, so
+    ``hopper_gq_checked(qn, qdn)`` gives this G and gs = g (the loops recomputed from the same
+    independents): a caller holding this call's outputs needs no second call."""
     k = kine
     dt = _float(q, qd, k.d56)
     qo = jnp.asarray(q, dt)
@@ -297,10 +309,7 @@ def hopper_gq_checked(q, qd, kine, rtoe=None):
          .at[2, 2].set(-rtoe)
          .at[5, 4].set(G6).at[6, 4].set(G7).at[7, 4].set(G8).at[8, 4].set(G9))
     g = jnp.zeros(10, dt).at[5].set(g6).at[6].set(g7).at[7].set(g8).at[8].set(g9)
-
-    # Stabilisation terms
-    gs = g + (qdn - qdo) * 2.0 / TSTAB + (qn - qo) / TSTAB**2
-    return qn, qdn, G, gs, valid
+    return qn, qdn, G, g, valid
 
 
 def hopper_gq(q, qd, kine, rtoe=None):
