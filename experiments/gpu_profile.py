@@ -110,6 +110,10 @@ VARIANTS = {
     # the IMU calibration's three Newton steps unrolled in Python and the settled start once more,
     # as before they were one fori_loop (the 1 s hop's jaxpr 66.8k equations against 32.2k)
     "planar_newton3": ("", False),
+    # the line search's 8 iterations as one fori_loop copy (physics.mjx_planar.LINESEARCH_LOOP):
+    # the same hop to 0.0 m on the CPU, its XLA compile there unchanged (20.3 / 20.9 s against 17.3 /
+    # 20.9 s); on the GPU not measured
+    "planar_lsloop": ("", False),
 }
 BARRIER_SETS = {"planar_nobar": (), "planar_barkin": ("kinematics",), "planar_barsolver": ("solver",),
                 "planar_barchol": ("cholesky",)}
@@ -449,6 +453,10 @@ def worker(spec: str, out: Path, quick: bool):
         MP.BARRIERS = frozenset(BARRIER_SETS[name])
     if name == "planar_newton3":
         _unrolled_newton()
+    if name == "planar_lsloop":
+        import skippy_jax.physics.mjx_planar as MP
+
+        MP.LINESEARCH_LOOP = True
     if name == "planar_reduce":
         import skippy_jax.physics.mjx_planar as MP
 

@@ -57,6 +57,13 @@ BARRIERS: frozenset = frozenset({"cholesky"})
 # gradient 465 -> 673 ms), hence "reduce" there.
 LINESEARCH: str = "auto"
 
+# The line search's ls_iterations bracket updates: False (the default) writes them out, one copy
+# per iteration as MJX's gated fixed loop; True runs one copy in a ``jax.lax.fori_loop`` (the same
+# operations and gates; a smaller program for XLA, whose fusions copy each iteration's selections
+# into its consumers: experiments.hop_hlo_size). Read at trace time. An experiment, not measured
+# on a GPU (README, seventeenth session).
+LINESEARCH_LOOP: bool = False
+
 
 def barrier(kind: str, x):
     """``x`` materialised on a GPU when ``kind`` is in :data:`BARRIERS`; unchanged on a CPU
@@ -250,7 +257,8 @@ def solve(mx, M, J, aref, D, eqmask, qfrc_smooth, qacc_smooth, qacc_warm):
             return ((x < y) & (y < 0)) | ((x > y) & (y > 0))
 
         go = cond(lo, hi, swap, it)
-        for it in range(ls_iters):  # MJX's _while_loop_scan: a gated fixed loop
+
+        def iteration(it, lo, hi, swap, go):
             lo_next = point(lo[0] - lo[2] / lo[3])
             hi_next = point(hi[0] - hi[2] / hi[3])
             mid = point(0.5 * (lo[0] + hi[0]))
@@ -284,6 +292,13 @@ def solve(mx, M, J, aref, D, eqmask, qfrc_smooth, qacc_smooth, qacc_warm):
             go = go & cond(lo, hi, swap, it + 1)
             if unrolled:  # each iteration its own fusion (BARRIERS "linesearch"): a smaller program for XLA
                 lo, hi, swap, go = barrier("linesearch", (lo, hi, swap, go))
+            return lo, hi, swap, go
+
+        if LINESEARCH_LOOP:  # one copy of the iteration (the gate as in the written-out form)
+            lo, hi, swap, go = jax.lax.fori_loop(0, ls_iters, lambda i, c_: iteration(i, *c_), (lo, hi, swap, go))
+        else:
+            for it in range(ls_iters):  # MJX's _while_loop_scan: a gated fixed loop
+                lo, hi, swap, go = iteration(it, lo, hi, swap, go)
 
         improved = (lo[1] < p0[1]) | (hi[1] < p0[1])
         alpha = jnp.where(lo[1] < hi[1], lo[0], hi[0]) * improved
