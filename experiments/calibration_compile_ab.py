@@ -13,30 +13,19 @@ morning), ``unrolled_sep`` (the steps unrolled in Python, the start again: befor
 from __future__ import annotations
 
 import sys
-import time
 
 
 def main(argv=None) -> None:
     argv = sys.argv[1:] if argv is None else argv
     rounds, mode = int(argv[0]), argv[1]
-    if mode not in ("const", "traced"):
-        raise SystemExit(f"mode {mode!r}: const or traced")
     import jax
     import jax.numpy as jnp
 
-    jax.config.update("jax_enable_x64", True)
-    import skippy_jax as sj
+    from experiments.hop_compile_once import compile_split, hop_fn, setup
     from skippy_jax.app.bench import _count_eqns
-    from skippy_jax.skippy import control as SC
     from skippy_jax.skippy import hop as H
-    from skippy_jax.skippy import plant as SP
 
-    p = sj.load("models/skippy2d.toml")
-    plant = SP.build_skippy_plant(p, step="planar")
-    tree = SC.build_controller_tree(p)
-    ref = SC.reference_state(plant, p, SC.REFERENCE_Q10)
-    prof = jnp.asarray(H.DEFAULT_PROFILE)
-    cfg = H.HopConfig(t_total=1.0)
+    hop = setup()
 
     def start_of(ctrl, pc, seen, q_ref, mx, cx_offset, dq):
         return ctrl.init(pc, seen._replace(q4=seen.q4 - dq), q_ref, mx=mx, settled=True, cx_offset=cx_offset)
@@ -63,23 +52,12 @@ def main(argv=None) -> None:
         for _ in range(rounds):
             for name, fn in forms.items():
                 H.settled_imu_calibration = fn
-                if mode == "traced":
-                    f = lambda s, pp: jax.vmap(  # noqa: E731
-                        lambda s_: H.hop_rollout(plant, tree, pp, s_ * prof, config=cfg, ref=ref)[1])(s)
-                    args = (jnp.ones(2), p)
-                else:
-                    f = jax.vmap(lambda s: H.hop_rollout(plant, tree, p, s * prof, config=cfg, ref=ref)[1])
-                    args = (jnp.ones(2),)
-                t0 = time.perf_counter()
-                tr = jax.jit(f).trace(*args)
-                t1 = time.perf_counter()
-                lo = tr.lower()
-                t2 = time.perf_counter()
-                c = lo.compile()
-                t3 = time.perf_counter()
+                f, args = hop_fn(hop, mode)
+                tr, _, c, t = compile_split(f, *args)
                 m = c(*args)
-                print(mode, name, f"eqns {_count_eqns(tr.jaxpr.jaxpr)} trace {t1 - t0:.2f} lower {t2 - t1:.2f} "
-                      f"xla {t3 - t2:.2f} v_takeoff {float(m.v_takeoff[0]):.15f}", flush=True)
+                print(mode, name, f"eqns {_count_eqns(tr.jaxpr.jaxpr)} trace {t['trace_s']:.2f} "
+                      f"lower {t['lower_s']:.2f} xla {t['xla_s']:.2f} v_takeoff {float(m.v_takeoff[0]):.15f}",
+                      flush=True)
     finally:
         H.settled_imu_calibration = forms["loop_start"]
 

@@ -8,7 +8,6 @@ import re
 import sys
 
 import jax
-import jax.numpy as jnp
 
 
 def computations(text: str) -> dict:
@@ -25,20 +24,10 @@ def computations(text: str) -> dict:
 
 
 def main(n_fusions: int = 6) -> None:
-    jax.config.update("jax_enable_x64", True)
-    import skippy_jax as sj
-    from skippy_jax.skippy import control as SC
-    from skippy_jax.skippy import hop as H
-    from skippy_jax.skippy import plant as SP
+    from experiments.hop_compile_once import hop_fn, setup
 
-    p = sj.load("models/skippy2d.toml")
-    plant = SP.build_skippy_plant(p, step="planar")
-    tree = SC.build_controller_tree(p)
-    ref = SC.reference_state(plant, p, SC.REFERENCE_Q10)
-    prof = jnp.asarray(H.DEFAULT_PROFILE)
-    cfg = H.HopConfig(t_total=1.0)
-    f = jax.vmap(lambda s: H.hop_rollout(plant, tree, p, s * prof, config=cfg, ref=ref)[1])
-    lo = jax.jit(f).lower(jnp.ones(2))
+    f, args = hop_fn(setup(), "const")
+    lo = jax.jit(f).lower(*args)
     pre = lo.as_text(dialect="hlo")
     post = lo.compile().as_text()
     for name, t in (("pre-optimisation HLO", pre), ("optimised HLO", post)):

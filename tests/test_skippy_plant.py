@@ -498,6 +498,33 @@ def test_planar_linesearch_unrolled_equals_reduce(p, d_hold, planar_rollout):
             MP.LINESEARCH = old
 
 
+def test_planar_linesearch_loop_equals_written_out(p, d_hold, planar_rollout):
+    """``physics.mjx_planar.LINESEARCH_LOOP = True`` (the line search's 8 iterations as one
+    ``fori_loop`` copy, an experiment) against the default written-out iterations, through the
+    600-step push of the test above: the same operations and gates in the same order, so equal to
+    round-off (tolerances 1e-12 m, 1e-9 m/s; seen 0). The loop form's program holds one more scan
+    (a fori_loop of static length) than the written-out one."""
+    from skippy_jax.physics import mjx_planar as MP
+
+    pl = SP.build_skippy_plant(p, step="planar")
+
+    @jax.jit
+    def run(p, d, V):  # planar_step itself in a fresh jit: skippy_step's jit keeps its first trace
+        return jax.lax.fori_loop(0, 600, lambda _, d: PS.planar_step(pl, p, d, V), d)
+
+    try:
+        MP.LINESEARCH_LOOP = True
+        d_loop = run(p, d_hold, jnp.asarray(24.0, d_hold.qpos.dtype))
+        j_loop = str(jax.make_jaxpr(lambda d: PS.planar_step(pl, p, d, 1.0))(d_hold))
+    finally:
+        MP.LINESEARCH_LOOP = False
+    d_ref = planar_rollout(p, d_hold, 24.0, 600)[0]
+    j_ref = str(jax.make_jaxpr(lambda d: PS.planar_step(pl, p, d, 1.0))(d_hold))
+    np.testing.assert_allclose(np.asarray(d_loop.qpos), np.asarray(d_ref.qpos), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(d_loop.qvel), np.asarray(d_ref.qvel), rtol=0, atol=1e-9)
+    assert j_loop.count("scan[") > j_ref.count("scan[")  # a fori_loop of static length traces to a scan
+
+
 def test_planar_step_forms_follow_the_target_platform(p, d_hold, monkeypatch):
     """The planar step's GPU forms (the Cholesky barriers, the unrolled line search) are chosen
     while tracing by ``physics.mjx_planar.target_platform``: with the default backend a GPU (faked

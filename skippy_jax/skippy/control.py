@@ -80,7 +80,7 @@ from skippy_jax.physics import motor as M
 from skippy_jax.skippy import plant as SP
 from skippy_jax.physics import springs as sp
 from skippy_jax.physics.balance import gains, mass_center, solve_law
-from skippy_jax.skippy.kinematics import hopper_gq_checked, hopper_gq_solved
+from skippy_jax.skippy.kinematics import hopper_gq_solved
 from skippy_jax.params import Params
 from skippy_jax.skippy.info import apply_tree_params, skippy_controller_model
 from skippy_jax.skippy.info import REFERENCE_Q10  # m: models/skippy2d.toml hop.q10_ref as shipped

@@ -21,8 +21,7 @@ from skippy_jax.skippy.kinematics import hopper_gq
 from skippy_jax.params import Params, shipped_section
 from skippy_jax.physics import planar as PL
 from skippy_jax.physics.planar import tree_reduced
-from skippy_jax.skippy.model import (BODIES, balanced_q, loop_points, skippy_tree_model, tree_com,
-                                     tree_geometry)
+from skippy_jax.skippy.model import BODIES, balanced_q, loop_points, skippy_tree_model, tree_geometry
 from skippy_jax._compat import mjx
 
 # m, the leg-angle command of the Sec. 7.4 experiment: models/skippy2d.toml hop.q10_ref as shipped
