@@ -111,8 +111,8 @@ VARIANTS = {
     # as before they were one fori_loop (the 1 s hop's jaxpr 66.8k equations against 32.2k)
     "planar_newton3": ("", False),
     # the line search's 8 iterations as one fori_loop copy (physics.mjx_planar.LINESEARCH_LOOP):
-    # the same hop to 0.0 m on the CPU, its XLA compile there unchanged (20.3 / 20.9 s against 17.3 /
-    # 20.9 s); on the GPU not measured
+    # the same hop to 0.0 m on the CPU, its XLA compile there 25 % shorter (18.2 / 18.7 s against
+    # 25.7 / 23.9 s: experiments.linesearch_loop_ab); on the GPU not measured
     "planar_lsloop": ("", False),
 }
 BARRIER_SETS = {"planar_nobar": (), "planar_barkin": ("kinematics",), "planar_barsolver": ("solver",),
