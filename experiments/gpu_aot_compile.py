@@ -41,10 +41,11 @@ VARIANTS = {
     "lsloop": {"LINESEARCH_LOOP": True},
     "lsloop2": {"LINESEARCH_LOOP": True, "LINESEARCH_LOOP_UNROLL": 2},
     "lsloop4": {"LINESEARCH_LOOP": True, "LINESEARCH_LOOP_UNROLL": 4},
-    "onepiece": {"BARRIERS": frozenset({"cholesky"})},  # the line search one fusion (the default before 2026-12-25)
-    "lsbar": {"BARRIERS": frozenset({"cholesky", "linesearch"}), "LINESEARCH_BARRIER_EVERY": 1},
-    "lsbar4": {"BARRIERS": frozenset({"cholesky", "linesearch"}), "LINESEARCH_BARRIER_EVERY": 4},
-    "lsbar2": {"BARRIERS": frozenset({"cholesky", "linesearch"}), "LINESEARCH_BARRIER_EVERY": 2},  # = default
+    "written": {"LINESEARCH_LOOP": False},  # written out in every program (the default on the morning of 2026-12-25)
+    "onepiece": {"BARRIERS": frozenset({"cholesky"}), "LINESEARCH_LOOP": False},  # the line search one fusion (the default before 2026-12-25)
+    "lsbar": {"LINESEARCH_LOOP": False, "BARRIERS": frozenset({"cholesky", "linesearch"}), "LINESEARCH_BARRIER_EVERY": 1},
+    "lsbar4": {"LINESEARCH_LOOP": False, "BARRIERS": frozenset({"cholesky", "linesearch"}), "LINESEARCH_BARRIER_EVERY": 4},
+    "lsbar2": {"LINESEARCH_LOOP": False, "BARRIERS": frozenset({"cholesky", "linesearch"}), "LINESEARCH_BARRIER_EVERY": 2},  # = written
     "reduce": {"LINESEARCH": "reduce"},
     "lsloop_reduce": {"LINESEARCH_LOOP": True, "LINESEARCH": "reduce"},
 }

@@ -110,10 +110,12 @@ VARIANTS = {
     # the IMU calibration's three Newton steps unrolled in Python and the settled start once more,
     # as before they were one fori_loop (the 1 s hop's jaxpr 66.8k equations against 32.2k)
     "planar_newton3": ("", False),
-    # the line search's 8 iterations as one fori_loop copy (physics.mjx_planar.LINESEARCH_LOOP):
-    # the same hop to 0.0 m on the CPU, its XLA compile there 25 % shorter (18.2 / 18.7 s against
-    # 25.7 / 23.9 s: experiments.linesearch_loop_ab); on the GPU not measured
+    # the line search's 8 iterations as one fori_loop copy in every program, the push's too
+    # (physics.mjx_planar.LINESEARCH_LOOP = True; run20 on an H200: the hop's compile 23.1 -> 19.7 s,
+    # the push 0.122 -> 0.165 s; since then the default for the batched programs only)
     "planar_lsloop": ("", False),
+    # written out in every program, the hop's too (LINESEARCH_LOOP = False: run20's planar)
+    "planar_written": ("", False),
     # the written-out line search in one fusion (BARRIERS = {"cholesky"}): the default before
     # 2026-12-25, the in-call baseline of the line search's barriers
     "planar_onepiece": ("", False),
@@ -519,9 +521,15 @@ def worker(spec: str, out: Path, quick: bool):
         import skippy_jax.physics.mjx_planar as MP
 
         MP.BARRIERS = MP.BARRIERS - {"linesearch"}
+        MP.LINESEARCH_LOOP = False
+    if name == "planar_written":  # the line search written out in every program (run20's planar)
+        import skippy_jax.physics.mjx_planar as MP
+
+        MP.LINESEARCH_LOOP = False
     if "lsunroll" in name or "lsbar" in name:
         import skippy_jax.physics.mjx_planar as MP
 
+        MP.LINESEARCH_LOOP = False
         MP.LINESEARCH = "unrolled"
         if "lsbar" in name:
             MP.BARRIERS = MP.BARRIERS | {"linesearch"}

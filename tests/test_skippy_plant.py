@@ -500,7 +500,8 @@ def test_planar_linesearch_unrolled_equals_reduce(p, d_hold, planar_rollout):
 
 def test_planar_linesearch_loop_equals_written_out(p, d_hold, planar_rollout):
     """``physics.mjx_planar.LINESEARCH_LOOP = True`` (the line search's 8 iterations as one
-    ``fori_loop`` copy, an experiment) against the default written-out iterations, through the
+    ``fori_loop`` copy, the GPU's form for the batched programs) against the written-out
+    iterations (the CPU's, and the GPU's for one trajectory), through the
     600-step push of the test above: the same operations and gates in the same order, so equal to
     round-off (tolerances 1e-12 m, 1e-9 m/s; seen 0). The loop form's program holds one more scan
     (a fori_loop of static length) than the written-out one."""
@@ -512,12 +513,13 @@ def test_planar_linesearch_loop_equals_written_out(p, d_hold, planar_rollout):
     def run(p, d, V):  # planar_step itself in a fresh jit: skippy_step's jit keeps its first trace
         return jax.lax.fori_loop(0, 600, lambda _, d: PS.planar_step(pl, p, d, V), d)
 
+    old = MP.LINESEARCH_LOOP
     try:
         MP.LINESEARCH_LOOP = True
         d_loop = run(p, d_hold, jnp.asarray(24.0, d_hold.qpos.dtype))
         j_loop = str(jax.make_jaxpr(lambda d: PS.planar_step(pl, p, d, 1.0))(d_hold))
     finally:
-        MP.LINESEARCH_LOOP = False
+        MP.LINESEARCH_LOOP = old
     d_ref = planar_rollout(p, d_hold, 24.0, 600)[0]
     j_ref = str(jax.make_jaxpr(lambda d: PS.planar_step(pl, p, d, 1.0))(d_hold))
     np.testing.assert_allclose(np.asarray(d_loop.qpos), np.asarray(d_ref.qpos), rtol=0, atol=1e-12)
@@ -552,6 +554,20 @@ def test_planar_step_forms_follow_the_target_platform(p, d_hold, monkeypatch):
     assert trace().count("optimization_barrier") == nbar + 4
     monkeypatch.setattr(MP, "BARRIERS", MP.BARRIERS - {"linesearch"})
     assert trace().count("optimization_barrier") == nbar - 3
+    monkeypatch.setattr(MP, "BARRIERS", MP.BARRIERS | {"linesearch"})
+    monkeypatch.setattr(MP, "LINESEARCH_BARRIER_EVERY", 2)
+    # skippy_step picks the line search's form per program on a GPU: a loop (one scan more than
+    # planar_step's written-out trace) unless latency_bound (one trajectory: the written-out GPU
+    # form, the same jaxpr as planar_step's); on a CPU written out either way. Its Python function
+    # is traced (skippy_step's jit keeps the first trace of each static-argument set).
+    step = SP.skippy_step.__wrapped__
+    traced = lambda **kw: str(jax.make_jaxpr(lambda d: step(pl, p, d, 1.0, **kw))(d_hold))  # noqa: E731
+    assert traced(latency_bound=True) == gpu
+    assert traced().count("scan[") == gpu.count("scan[") + 1
+    monkeypatch.setattr(MP, "LINESEARCH_LOOP", False)
+    assert traced() == gpu
+    monkeypatch.setattr(jax, "default_backend", lambda: "cpu")
+    assert traced() == cpu and traced(latency_bound=True) == cpu
 
 
 @pytest.mark.parametrize("main", [False, True])

@@ -163,7 +163,7 @@ def push_features(plant: SP.SkippyPlant, p: Params, profile, d0, t_push: float, 
             ipen = ipen + jnp.where(on, jnp.maximum(0.0, jnp.abs(i) - m.current_limit) ** 2 * dt, 0.0)
             imax = jnp.maximum(imax, jnp.where(on, jnp.abs(i), 0.0))
             energy = energy + jnp.where(on, V * i * dt, 0.0)
-            d2 = SP.skippy_step(plant, p, d, V)
+            d2 = SP.skippy_step(plant, p, d, V, latency_bound=True)
             work = work + jnp.where(on, d2.qfrc_actuator[j10] * d2.qvel[j10] * dt, 0.0)
             return (d2, ipen, imax, energy, work), None
 

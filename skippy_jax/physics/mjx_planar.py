@@ -22,6 +22,9 @@ Both are chosen with ``sim.plant_step = "planar"`` and equal ``mjx.step`` to rou
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -62,12 +65,38 @@ BARRIERS: frozenset = frozenset({"cholesky", "linesearch"})
 # gradient 465 -> 673 ms), hence "reduce" there.
 LINESEARCH: str = "auto"
 
-# The line search's ls_iterations bracket updates: False (the default) writes them out, one copy
-# per iteration as MJX's gated fixed loop; True runs one copy in a ``jax.lax.fori_loop`` (the same
-# operations and gates; a smaller program for XLA, whose fusions copy each iteration's selections
-# into its consumers: experiments.hop_hlo_size). Read at trace time. An experiment, not measured
-# on a GPU (README, seventeenth session).
-LINESEARCH_LOOP: bool = False
+# The line search's ls_iterations bracket updates: written out (one copy per iteration, as MJX's
+# gated fixed loop) or one copy in a ``jax.lax.fori_loop`` (the same operations and gates, so the
+# same values: tests; a smaller program for XLA, whose fusions copy each iteration's selections
+# into their consumers). True / False force one form; None (the default) leaves the choice to the
+# program being traced (:func:`linesearch_loop`, which :func:`skippy_jax.skippy.plant.skippy_step`
+# enters: the loop on a GPU for the batched, throughput-bound programs, written out for a program
+# of one trajectory, ``latency_bound``), else written out. Read at trace time.
+# Measured on one H200 in one call (bench/profile/run20, experiments.gpu_profile, the 2 s hop at
+# batch 16384, float64): the loop compiled the hop in 19.7 s against 23.1 s written out (XLA 14.9
+# against 20.2 s) at 3.38e7 against 3.48e7 steps/s, but ran the 1200-step push 0.165 s against
+# 0.122 s: hence the per-program choice.
+LINESEARCH_LOOP: bool | None = None
+
+_LOOP_CHOICE: contextvars.ContextVar = contextvars.ContextVar("skippy_linesearch_loop", default=False)
+
+
+@contextlib.contextmanager
+def linesearch_loop(loop: bool):
+    """While tracing inside this block (this thread's context), :func:`solve`'s line search is a
+    ``fori_loop`` (``loop`` True) or written out, unless :data:`LINESEARCH_LOOP` forces one. The
+    choice must reach the jit cache key of whatever is traced inside (``skippy_step`` takes it as a
+    static argument), or a cached trace of the other form is reused."""
+    token = _LOOP_CHOICE.set(bool(loop))
+    try:
+        yield
+    finally:
+        _LOOP_CHOICE.reset(token)
+
+
+def _use_loop() -> bool:
+    return bool(LINESEARCH_LOOP) if LINESEARCH_LOOP is not None else _LOOP_CHOICE.get()
+
 
 # With LINESEARCH_LOOP: the iterations written out in each pass of the loop (``fori_loop``'s
 # ``unroll``; 8 passes of 1 by default). Read at trace time.
@@ -173,6 +202,7 @@ def solve(mx, M, J, aref, D, eqmask, qfrc_smooth, qacc_smooth, qacc_warm):
     Newton steps each with MJX's zoom line search. ``eqmask`` (the equality rows) is static: a
     numpy bool array. Returns (qacc, qfrc_constraint)."""
     eqmask = np.asarray(eqmask, bool)
+    use_loop = _use_loop()
     if LINESEARCH not in ("reduce", "unrolled", "auto"):
         raise ValueError(f"physics.mjx_planar.LINESEARCH = {LINESEARCH!r}: must be 'reduce', 'unrolled' or 'auto'")
     ineq = [int(i) for i in np.nonzero(~eqmask)[0]]
@@ -237,7 +267,7 @@ def solve(mx, M, J, aref, D, eqmask, qfrc_smooth, qacc_smooth, qacc_warm):
             q_eq = qg + jnp.sum(quad * jnp.asarray(eqmask, quad.dtype)[:, None], axis=0)
             # written out: sliced once; as a loop: sliced in its body, so that the loop carries the
             # three arrays (each slice taken outside became a loop input, a kernel of its own)
-            rows_once = None if LINESEARCH_LOOP else row_terms()
+            rows_once = None if use_loop else row_terms()
 
         def point_unrolled(alpha):
             q_rows, ja, jvs = rows_once if rows_once is not None else row_terms()
@@ -314,11 +344,11 @@ def solve(mx, M, J, aref, D, eqmask, qfrc_smooth, qacc_smooth, qacc_warm):
             # BARRIERS "linesearch": the bracket materialised every LINESEARCH_BARRIER_EVERY
             # iterations (not after the last, whose alpha is materialised below), so that XLA's
             # GPU fusion builds pieces of the line search instead of one kernel of all of it
-            if unrolled and (LINESEARCH_LOOP or ((it + 1) % LINESEARCH_BARRIER_EVERY == 0 and it + 1 < ls_iters)):
+            if unrolled and (use_loop or ((it + 1) % LINESEARCH_BARRIER_EVERY == 0 and it + 1 < ls_iters)):
                 lo, hi, swap, go = barrier("linesearch", (lo, hi, swap, go))
             return lo, hi, swap, go
 
-        if LINESEARCH_LOOP:  # one copy of the iteration (the gate as in the written-out form)
+        if use_loop:  # one copy of the iteration (the gate as in the written-out form)
             lo, hi, swap, go = jax.lax.fori_loop(0, ls_iters, lambda i, c_: iteration(i, *c_), (lo, hi, swap, go),
                                                  unroll=LINESEARCH_LOOP_UNROLL)
         else:

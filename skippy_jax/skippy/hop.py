@@ -755,7 +755,7 @@ def push_rollout(plant: SP.SkippyPlant, p: Params, profile, d0: mjx.Data, t_push
 
         def one(c, t):
             d, depth = c
-            d = SP.skippy_step(plant, p, d, profile_voltage(profile, t_push, t).astype(dtype))
+            d = SP.skippy_step(plant, p, d, profile_voltage(profile, t_push, t).astype(dtype), latency_bound=True)
             return (d, jnp.minimum(depth, -SC.measure(plant, p, d).toe_z)), None
 
         return jax.lax.scan(one, (d, depth), tc)[0], None
@@ -819,7 +819,7 @@ def takeoff_features(plant: SP.SkippyPlant, p: Params, profile, d0: mjx.Data, t_
 
     def chunk(d, tc):
         def one(d, t):
-            return SP.skippy_step(plant, p, d, profile_voltage(profile, t_push, t).astype(dtype)), None
+            return SP.skippy_step(plant, p, d, profile_voltage(profile, t_push, t).astype(dtype), latency_bound=True), None
 
         d = jax.lax.scan(one, d, tc)[0]
         _, vc, _ = plant_momentum(plant, p, d.qpos, d.qvel)

@@ -600,8 +600,9 @@ def _connect_jdotv(plant: SkippyPlant, mx: mjx.Model, d: mjx.Data) -> mjx.Data:
     return d.tree_replace({"_impl.efc_aref": aref})
 
 
-@functools.partial(jax.jit, static_argnums=0)
-def skippy_step(plant: SkippyPlant, p: Params, d: mjx.Data, voltage, nut_force=None) -> mjx.Data:
+@functools.partial(jax.jit, static_argnums=0, static_argnames=("latency_bound",))
+def skippy_step(plant: SkippyPlant, p: Params, d: mjx.Data, voltage, nut_force=None, *,
+                latency_bound: bool = False) -> mjx.Data:
     """One physics step of ``p.sim.dt``: main-motor voltage (V) to ``ctrl``, springs to
     ``qfrc_applied``, forward dynamics, integration. MJX's ``step`` with one stage inserted.
 
@@ -612,12 +613,17 @@ def skippy_step(plant: SkippyPlant, p: Params, d: mjx.Data, voltage, nut_force=N
     ``nut_force`` (N, traced; None: none) is added on the nut's dof q10 (the motor's extra
     friction of :func:`skippy_jax.signals.faults.friction_profile` through the screw).
     With a plant built with ``step="planar"`` the step is :func:`skippy_jax.skippy.planar.planar_step`
-    (the same result to round-off).
+    (the same result to round-off). ``latency_bound`` (static) says the step is traced into a
+    program of one trajectory (the pushes of the gradient path): on a GPU its solver's line search
+    is then written out, otherwise a loop (:func:`skippy_jax.physics.mjx_planar.linesearch_loop`,
+    the same values); on a CPU both are written out.
     """
     if plant.step == "planar":
+        from skippy_jax.physics import mjx_planar as MP
         from skippy_jax.skippy.planar import planar_step
 
-        return planar_step(plant, p, d, voltage, nut_force)
+        with MP.linesearch_loop(not latency_bound and MP.target_platform() != "cpu"):
+            return planar_step(plant, p, d, voltage, nut_force)
     mx = plant_model(plant, p)
     d = d.replace(ctrl=jnp.reshape(voltage, (1,)).astype(d.ctrl.dtype))
     d = mjx.fwd_position(mx, d)  # kinematics, CoM, inertia, contact, constraint rows
