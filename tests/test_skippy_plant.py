@@ -559,9 +559,10 @@ def test_planar_step_forms_follow_the_target_platform(p, d_hold, monkeypatch):
     # skippy_step picks the line search's form per program on a GPU: a loop (one scan more than
     # planar_step's written-out trace) unless latency_bound (one trajectory: the written-out GPU
     # form, the same jaxpr as planar_step's); on a CPU written out either way. Its Python function
-    # is traced (skippy_step's jit keeps the first trace of each static-argument set).
-    step = SP.skippy_step.__wrapped__
-    traced = lambda **kw: str(jax.make_jaxpr(lambda d: step(pl, p, d, 1.0, **kw))(d_hold))  # noqa: E731
+    # is traced (its jit keeps the first trace of each static-argument set).
+    inner = SP._skippy_step.__wrapped__
+    monkeypatch.setattr(SP, "_skippy_step", lambda *a: inner(*a))
+    traced = lambda **kw: str(jax.make_jaxpr(lambda d: SP.skippy_step(pl, p, d, 1.0, **kw))(d_hold))  # noqa: E731
     assert traced(latency_bound=True) == gpu
     assert traced().count("scan[") == gpu.count("scan[") + 1
     monkeypatch.setattr(MP, "LINESEARCH_LOOP", False)

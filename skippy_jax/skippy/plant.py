@@ -600,7 +600,6 @@ def _connect_jdotv(plant: SkippyPlant, mx: mjx.Model, d: mjx.Data) -> mjx.Data:
     return d.tree_replace({"_impl.efc_aref": aref})
 
 
-@functools.partial(jax.jit, static_argnums=0, static_argnames=("latency_bound",))
 def skippy_step(plant: SkippyPlant, p: Params, d: mjx.Data, voltage, nut_force=None, *,
                 latency_bound: bool = False) -> mjx.Data:
     """One physics step of ``p.sim.dt``: main-motor voltage (V) to ``ctrl``, springs to
@@ -618,11 +617,23 @@ def skippy_step(plant: SkippyPlant, p: Params, d: mjx.Data, voltage, nut_force=N
     is then written out, otherwise a loop (:func:`skippy_jax.physics.mjx_planar.linesearch_loop`,
     the same values); on a CPU both are written out.
     """
+    loop = False
+    if plant.step == "planar":
+        from skippy_jax.physics import mjx_planar as MP
+
+        loop = not latency_bound and MP.target_platform() != "cpu"
+    return _skippy_step(plant, p, d, voltage, nut_force, loop)
+
+
+@functools.partial(jax.jit, static_argnums=(0, 5))
+def _skippy_step(plant: SkippyPlant, p: Params, d: mjx.Data, voltage, nut_force, loop: bool) -> mjx.Data:
+    """:func:`skippy_step`, jitted with the line search's form (``loop``) static: one trace per
+    form actually used (on a CPU one, whatever ``latency_bound`` says)."""
     if plant.step == "planar":
         from skippy_jax.physics import mjx_planar as MP
         from skippy_jax.skippy.planar import planar_step
 
-        with MP.linesearch_loop(not latency_bound and MP.target_platform() != "cpu"):
+        with MP.linesearch_loop(loop):
             return planar_step(plant, p, d, voltage, nut_force)
     mx = plant_model(plant, p)
     d = d.replace(ctrl=jnp.reshape(voltage, (1,)).astype(d.ctrl.dtype))
