@@ -75,7 +75,9 @@ LINESEARCH: str = "auto"
 # Measured on one H200 in one call (bench/profile/run20, experiments.gpu_profile, the 2 s hop at
 # batch 16384, float64): the loop compiled the hop in 19.7 s against 23.1 s written out (XLA 14.9
 # against 20.2 s) at 3.38e7 against 3.48e7 steps/s, but ran the 1200-step push 0.165 s against
-# 0.122 s: hence the per-program choice.
+# 0.122 s: hence the per-program choice. On one H100 in one call (run21), the choice against the
+# line search written out in both: the push 0.124 / 0.123 s, the hop's compile 18.9 / 30.2 s, its
+# rate 3.24e7 / 3.33e7 steps/s.
 LINESEARCH_LOOP: bool | None = None
 
 _LOOP_CHOICE: contextvars.ContextVar = contextvars.ContextVar("skippy_linesearch_loop", default=False)
