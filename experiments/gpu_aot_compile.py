@@ -47,6 +47,10 @@ VARIANTS = {
     "lsbar4": {"LINESEARCH_LOOP": False, "BARRIERS": frozenset({"cholesky", "linesearch"}), "LINESEARCH_BARRIER_EVERY": 4},
     "lsbar2": {"LINESEARCH_LOOP": False, "BARRIERS": frozenset({"cholesky", "linesearch"}), "LINESEARCH_BARRIER_EVERY": 2},  # = written
     "reduce": {"LINESEARCH": "reduce"},
+    # the controller's tree frames materialised (BARRIERS "frames": skippy.info.skippy_controller_model):
+    # the hop's FP64 instructions a control period's own kernels 207.7k -> 81.7k an element, for 3
+    # more kernels (58 -> 61: experiments.ptx_work); not yet run on a card
+    "frames": {"BARRIERS": frozenset({"cholesky", "linesearch", "frames"})},
     "lsloop_reduce": {"LINESEARCH_LOOP": True, "LINESEARCH": "reduce"},
 }
 

@@ -116,6 +116,11 @@ VARIANTS = {
     "planar_lsloop": ("", False),
     # written out in every program, the hop's too (LINESEARCH_LOOP = False: run20's planar)
     "planar_written": ("", False),
+    # the controller's tree frames materialised (physics.mjx_planar.BARRIERS + "frames"): on XLA's
+    # deviceless H100 compile the control period's own kernels issue 61 % fewer FP64 instructions
+    # (recomputed rotations), for 3 more kernels a period (experiments.ptx_work)
+    "planar_frames": ("", False),
+    "planar_frames_f32": ("", False),
     # the written-out line search in one fusion (BARRIERS = {"cholesky"}): the default before
     # 2026-12-25, the in-call baseline of the line search's barriers
     "planar_onepiece": ("", False),
@@ -522,6 +527,10 @@ def worker(spec: str, out: Path, quick: bool):
 
         MP.BARRIERS = MP.BARRIERS - {"linesearch"}
         MP.LINESEARCH_LOOP = False
+    if "planar_frames" in name:
+        import skippy_jax.physics.mjx_planar as MP
+
+        MP.BARRIERS = MP.BARRIERS | {"frames"}
     if name == "planar_written":  # the line search written out in every program (run20's planar)
         import skippy_jax.physics.mjx_planar as MP
 

@@ -541,3 +541,26 @@ def test_balance_config_refuses_bad_feedforward_times(tree, kw, words):
     with pytest.raises(ValueError) as e:
         SC.balance_controller(tree, SC.BalanceConfig(**kw))
     assert words in str(e.value) and ">= 0" in str(e.value), str(e.value)
+
+
+def test_controller_frames_barrier_only_where_asked(p, tree, monkeypatch):
+    """``physics.mjx_planar.BARRIERS`` "frames" (an option for the GPU: the controller model's
+    tree frames materialised, so that XLA does not recompute their rotations in each thread of
+    the products that read them) puts one ``optimization_barrier`` into the controller model's
+    trace on a GPU (faked here: only the traced program is inspected) and none by default or on a
+    CPU. A barrier is the identity, so the values cannot change; what this checks is where it is."""
+    from skippy_jax.physics import mjx_planar as MP
+
+    pc = SC.controller_params(p)
+    q, qd = jnp.asarray(skippy_jax.skippy.model.balanced_q(tree, pc.kine, jnp.asarray(0.048), 0.0, pc.contact.radius)), jnp.zeros(10)
+    model = skippy_jax.skippy.info.skippy_controller_model.__wrapped__  # traced afresh (its jit keeps its first trace)
+    trace = lambda: str(jax.make_jaxpr(lambda q, qd: model(tree, pc, q, qd))(q, qd))  # noqa: E731
+    cpu = trace()
+    monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+    gpu = trace()
+    monkeypatch.setattr(MP, "BARRIERS", MP.BARRIERS | {"frames"})
+    gpu_frames = trace()
+    assert "optimization_barrier" not in cpu
+    assert gpu.count("optimization_barrier") + 1 == gpu_frames.count("optimization_barrier")
+    monkeypatch.setattr(jax, "default_backend", lambda: "cpu")
+    assert trace() == cpu

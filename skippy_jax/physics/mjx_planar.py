@@ -40,7 +40,10 @@ _MINIMP, _MAXIMP = mujoco.mjMINIMP, mujoco.mjMAXIMP
 # Where the planar steps materialise intermediate results (``jax.lax.optimization_barrier``):
 # "kinematics" (the points and Jacobians before the mass matrix and the rows), "solver" (the
 # solver's inputs), "cholesky" (the factor and the forward solve of :func:`chol_solve`),
-# "linesearch" (each iteration's bracket, with LINESEARCH "unrolled" or "auto"). On a GPU
+# "linesearch" (each iteration's bracket, with LINESEARCH "unrolled" or "auto"), "frames" (the
+# Skippy controller model's tree frames, :func:`skippy_jax.skippy.info.skippy_controller_model`;
+# not in the default: on XLA's deviceless H100 compile it cuts the control period's FP64
+# instructions by 61 % for 3 more kernels, experiments.ptx_work, not yet run on a card). On a GPU
 # XLA otherwise fuses the producers into consumers with many outputs and recomputes them per
 # output element (README "GPU benchmarks"); on a CPU the barriers cost time and are left out
 # (:func:`target_platform`).

@@ -19,6 +19,7 @@ import numpy as np
 from skippy_jax.physics import balance as dyn
 from skippy_jax.skippy.kinematics import hopper_gq
 from skippy_jax.params import Params, shipped_section
+from skippy_jax.physics import mjx_planar as MP
 from skippy_jax.physics import planar as PL
 from skippy_jax.physics.planar import tree_reduced
 from skippy_jax.skippy.model import BODIES, balanced_q, loop_points, skippy_tree_model, tree_geometry
@@ -117,7 +118,7 @@ def skippy_controller_model(mx_tree, p: Params, q, qd, *, mx=None, gq=None) -> S
     # G' H G and G' (C + H g) with the q5 column (p_x and L change by Gc' H G5 per unit q5', rows
     # as HG's q1, q4) as a fourth: one reduction, without the 10x10 H (physics.planar.tree_reduced)
     # the tree's frames once, for the reduction and the CoM
-    f = PL.frames(mx, q)
+    f = MP.barrier("frames", PL.frames(mx, q))  # materialised on a GPU (physics.mjx_planar.BARRIERS)
     HG4, CG4 = tree_reduced(mx, q, qd, jnp.concatenate([Gc, G[:, 3:4]], 1), g, f=f)
     HG, CG = HG4[:3, :3], CG4[:3]
     m = jnp.sum(mx.body_mass)
