@@ -51,6 +51,10 @@ VARIANTS = {
     # the hop's FP64 instructions a control period's own kernels 207.7k -> 81.7k an element, for 3
     # more kernels (58 -> 61: experiments.ptx_work); not yet run on a card
     "frames": {"BARRIERS": frozenset({"cholesky", "linesearch", "frames"})},
+    # with the plant step's kinematics materialised too (BARRIERS "kinematics", off since run13, where
+    # it slowed the hop 2.88e7 -> 2.21e7 steps/s on an H100): the substep's FP64 instructions
+    # 82.9k -> 153.4k an element, its kernels 49 -> 56 (experiments.ptx_work)
+    "frames_kin": {"BARRIERS": frozenset({"cholesky", "linesearch", "frames", "kinematics"})},
     "lsloop_reduce": {"LINESEARCH_LOOP": True, "LINESEARCH": "reduce"},
 }
 
