@@ -23,7 +23,12 @@
 #       gp:planar:push+hop,planar_onepiece:push+hop,planar_stacked:push+hop,planar_lsloop:push+hop
 #       600 145 (the line search's barriers every 2 iterations, the default since 2026-12-25,
 #       against one fusion; the kernel-friendly planar forms against the stacked ones; the loop),
-#       then the bench at HEAD (bench 575)
+#       then the bench at HEAD (bench 575); nineteenth session: that gp call 580 140 (run20, an H200:
+#       planar_onepiece cut at 140 s after its 76.7 s push compile), gp:planar:push+hop,
+#       planar_written:push+hop 230 100 (run21, an H100: the line search's form per program);
+#       ~900 s of refused starts left no time for the bench. Prepared: bench 575 at HEAD, then
+#       gp:planar:hop,planar_frames:hop,planar_f32:hop,planar_frames_f32:hop 560 135 (the
+#       controller's frames barrier, BARRIERS "frames", against the default, float64 and float32)
 #   bash experiments/device_issue13.sh OUTDIR profile [SECONDS]  # the traces: planar_profile,
 #       planar_f32 (push, plant and hop traces; the raw .json.gz of the push and the plant returned)
 # (after the device-wheels install prefix, carrying .whl). Every log goes under OUTDIR, so a call cut
