@@ -17,6 +17,7 @@ the card's limit."""
 from __future__ import annotations
 
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -53,6 +54,9 @@ def ptx_f64(ptx_dir: str) -> dict[str, int]:
 def ptxas_info(ptx_dir: str) -> dict[str, tuple[int, int, int]]:
     """{kernel: (registers, spill stores, spill loads) bytes} from ``ptxas -v -arch=sm_90a``."""
     info = {}
+    if shutil.which("ptxas") is None:
+        print("ptx_work: no ptxas on PATH (CUDA's); registers and spills left out", file=sys.stderr)
+        return info
     for f in sorted(Path(ptx_dir).glob("*.ptx")):
         r = subprocess.run(["ptxas", "-arch=sm_90a", "-v", str(f), "-o", "/dev/null"], capture_output=True, text=True)
         for m in re.finditer(r"Compiling entry function '(\S+)'.*?(\d+) bytes spill stores, (\d+) bytes spill loads"
