@@ -64,31 +64,18 @@ def loop_kernels(hlo: str) -> str:
     launching K kernels (fusions, custom calls, copies) of its own, ``N*[...]`` a ``while`` loop
     run N times (``known_trip_count``) inside it. The innermost loop holding the plant step gives
     its kernels per step (the push: ``240*[3 1200*[K ...]]``, 5 steps a chunk)."""
-    import re
+    from experiments.hlo_bytes import _KERNEL, entry, loops, parse
 
-    comps, name = {}, None
-    for line in hlo.splitlines():
-        m = re.match(r"^(?:ENTRY )?%?([\w.\-]+) .*\{$", line)
-        if m and not line.startswith(" "):
-            name = m.group(1)
-            comps[name] = []  # a computation's instructions, by its name
-        elif name and line.startswith("  "):
-            comps[name].append(line)
+    comps = parse(hlo)
 
     def tree(c: str) -> str:
         lines = comps.get(c, [])
-        # an instruction's shape may be a tuple (a multi-output fusion): match up to the opcode
-        k = sum(1 for line in lines if re.match(r"\s*(ROOT )?%\S+ = .*? (fusion|custom-call|copy|copy-start)\(", line))
-        inner = []
-        for line in lines:
-            m = re.search(r" while\(.*body=%?([\w.\-]+)", line)
-            if m:
-                t = re.search(r'"known_trip_count":\{"n":"(\d+)"', line)
-                inner.append(f"{t.group(1) if t else '?'}*{tree(m.group(1))}")
+        # an instruction's shape may be a tuple (a multi-output fusion): _KERNEL matches up to the opcode
+        k = sum(1 for line in lines[1:] if _KERNEL.match(line))
+        inner = [f"{'?' if n is None else n}*{tree(b)}" for n, b in loops(lines)]
         return f"[{k}{' ' if inner else ''}{' '.join(inner)}]"
 
-    entry = re.search(r"^ENTRY %?([\w.\-]+) ", hlo, re.M).group(1)
-    return tree(entry)
+    return tree(entry(hlo))
 
 
 def gpu_device():

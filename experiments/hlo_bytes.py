@@ -26,15 +26,20 @@ _KERNEL = re.compile(r"\s*(?:ROOT )?%(\S+) = (.*?) (fusion|custom-call|copy|copy
 _DEF = re.compile(r"\s*(?:ROOT )?%(\S+) = (.*?) [\w\-]+\(")
 
 
-def shape_bytes(shape: str) -> int:
-    """Bytes of an HLO shape's arrays (a tuple: all of its elements)."""
-    total = 0
+def _arrays(shape: str) -> list[tuple[str, int]]:
+    """(element type, element count) of each array of an HLO shape (a tuple: all of them)."""
+    out = []
     for dt, dims in _ARRAY.findall(shape):
         n = 1
         for d in filter(None, dims.split(",")):
             n *= int(d)
-        total += n * _BYTES[dt]
-    return total
+        out.append((dt, n))
+    return out
+
+
+def shape_bytes(shape: str) -> int:
+    """Bytes of an HLO shape's arrays (a tuple: all of its elements)."""
+    return sum(n * _BYTES[dt] for dt, n in _arrays(shape))
 
 
 def parse(hlo: str) -> dict:
@@ -55,13 +60,24 @@ _FREE = ("parameter", "constant", "tuple", "get-tuple-element", "bitcast")
 
 def elements(shape: str) -> int:
     """Elements of an HLO shape's largest array."""
-    best = 0
-    for _, dims in _ARRAY.findall(shape):
-        n = 1
-        for d in filter(None, dims.split(",")):
-            n *= int(d)
-        best = max(best, n)
-    return best
+    return max((n for _, n in _arrays(shape)), default=0)
+
+
+def loops(lines: list[str]) -> list[tuple[int | None, str]]:
+    """(known trip count, None when XLA gives none; body computation) of each ``while`` in one
+    computation's instructions."""
+    out = []
+    for line in lines:
+        m = re.search(r" while\(.*body=%?([\w.\-]+)", line)
+        if m:
+            t = re.search(r'"known_trip_count":\{"n":"(\d+)"', line)
+            out.append((int(t.group(1)) if t else None, m.group(1)))
+    return out
+
+
+def entry(hlo: str) -> str:
+    """The name of an HLO module's entry computation."""
+    return re.search(r"^ENTRY %?([\w.\-]+) ", hlo, re.M).group(1)
 
 
 def threads(line: str, shapes: dict) -> int:
@@ -105,9 +121,9 @@ def shapes_of(lines: list[str]) -> dict:
     return shapes
 
 
-def kernels(lines: list[str], comps: dict | None = None) -> list[tuple[str, int]]:
-    """(name, bytes) of each kernel in one computation: result plus operands (with ``comps``,
-    (name, bytes, work): :func:`work`)."""
+def kernels(lines: list[str], comps: dict) -> list[tuple[str, int, int]]:
+    """(name, bytes, work) of each kernel in one computation: bytes of its result plus operands,
+    :func:`work`."""
     shapes = shapes_of(lines)
     out = []
     for line in lines[1:]:
@@ -124,7 +140,7 @@ def kernels(lines: list[str], comps: dict | None = None) -> list[tuple[str, int]
             b = 2 * sum(sizes)
         else:
             b = res + sum(sizes)
-        out.append((k.group(1), b) if comps is None else (k.group(1), b, work(comps, line, shapes)))
+        out.append((k.group(1), b, work(comps, line, shapes)))
     return out
 
 
@@ -139,14 +155,10 @@ def tree(comps: dict, c: str, batch: int, depth: int = 0, rows=None) -> tuple[in
     print(f"{'  ' * depth}{c}: {len(ks)} kernels, {own / 1e6:.3f} MB a run ({own / batch / 1e3:.1f} kB, "
           f"{ops / batch:.0f} fused ops an element)")
     rows.append((depth, c, ks))
-    for line in comps[c]:
-        m = re.search(r" while\(.*body=%?([\w.\-]+)", line)
-        if m:
-            t = re.search(r'"known_trip_count":\{"n":"(\d+)"', line)
-            n = int(t.group(1)) if t else 1
-            print(f"{'  ' * depth}  {n} x")
-            b, _ = tree(comps, m.group(1), batch, depth + 1, rows)
-            inner += n * b
+    for n, body in loops(comps[c]):
+        print(f"{'  ' * depth}  {n or '?'} x")
+        b, _ = tree(comps, body, batch, depth + 1, rows)
+        inner += (n or 1) * b  # an unknown trip count counted once
     return own + inner, rows
 
 
@@ -155,10 +167,9 @@ def main(argv=None) -> None:
     hlo = Path(argv[0]).read_text()
     batch = int(argv[1]) if len(argv) > 1 else 16384
     comps = parse(hlo)
-    entry = re.search(r"^ENTRY %?([\w.\-]+) ", hlo, re.M).group(1)
-    total, rows = tree(comps, entry, batch)
+    total, rows = tree(comps, entry(hlo), batch)
     print(f"whole program: {total / 1e9:.2f} GB ({total / batch / 1e6:.2f} MB an element)")
-    for depth, c, ks in rows[-2:] if len(rows) > 1 else rows:  # the two innermost bodies
+    for depth, c, ks in rows[-2:]:  # the last two bodies walked: for the hop, its two innermost loops
         print(f"{c}: the 8 heaviest of its {len(ks)} kernels by bytes, then by fused ops (an element):")
         for name, b, w in sorted(ks, key=lambda x: -x[1])[:8]:
             print(f"  {b / batch / 1e3:8.2f} kB {w / batch:8.0f} ops  {name}")

@@ -87,15 +87,11 @@ def main(argv=None) -> None:
               f">= {total / FP64_PER_S * 1e6:.1f} us a run at the FP64 peak")
         for n, name, inf in sorted(rows, key=lambda r: -r[0])[:5]:
             print(f"{'  ' * depth}    {n / batch:8.0f}  {name}  (registers, spill stores, loads: {inf})")
-        for line in comps[c]:
-            m = re.search(r" while\(.*body=%?([\w.\-]+)", line)
-            if m:
-                t = re.search(r'"known_trip_count":\{"n":"(\d+)"', line)
-                total += (int(t.group(1)) if t else 1) * body(m.group(1), depth + 1)
+        for n, b in hb.loops(comps[c]):
+            total += (n or 1) * body(b, depth + 1)  # an unknown trip count counted once
         return total
 
-    entry = re.search(r"^ENTRY %?([\w.\-]+) ", hlo, re.M).group(1)
-    total = body(entry, 0)
+    total = body(hb.entry(hlo), 0)
     print(f"whole program: {total:.3e} FP64 instructions, >= {total / FP64_PER_S:.3f} s at the FP64 peak "
           f"({total / batch:.3e} an element)")
     spills = {k: v for k, v in info.items() if v[1] or v[2]}

@@ -140,6 +140,7 @@ from skippy_jax._compat import mjx
 from mujoco.mjx._src import solver as _solver
 from mujoco.mjx._src import support as _support
 from skippy_jax.dp.model import R_MIN
+from skippy_jax.physics import mjx_planar as MP
 from skippy_jax.physics import springs as sp
 from skippy_jax.physics.motor import screw_gear
 from skippy_jax.skippy.kinematics import hopper_gq_checked
@@ -617,11 +618,7 @@ def skippy_step(plant: SkippyPlant, p: Params, d: mjx.Data, voltage, nut_force=N
     is then written out, otherwise a loop (:func:`skippy_jax.physics.mjx_planar.linesearch_loop`,
     the same values); on a CPU both are written out.
     """
-    loop = False
-    if plant.step == "planar":
-        from skippy_jax.physics import mjx_planar as MP
-
-        loop = not latency_bound and MP.target_platform() != "cpu"
+    loop = plant.step == "planar" and not latency_bound and MP.target_platform() != "cpu"
     return _skippy_step(plant, p, d, voltage, nut_force, loop)
 
 
@@ -630,7 +627,6 @@ def _skippy_step(plant: SkippyPlant, p: Params, d: mjx.Data, voltage, nut_force,
     """:func:`skippy_step`, jitted with the line search's form (``loop``) static: one trace per
     form actually used (on a CPU one, whatever ``latency_bound`` says)."""
     if plant.step == "planar":
-        from skippy_jax.physics import mjx_planar as MP
         from skippy_jax.skippy.planar import planar_step
 
         with MP.linesearch_loop(loop):
