@@ -168,3 +168,46 @@ def test_float32_push_stays_within_1e_4_of_float64():
     assert abs(v64 - 1.0) < 0.05
     assert abs(v32 - v64) / abs(v64) < 1e-4, (v32, v64)
     print(f"float32 push vz {v32:.7f} against float64 {v64:.7f} m/s: {abs(v32 - v64) / v64:.1e} relative")
+
+
+def test_bench_merges_the_other_groups_earlier_run(tmp_path):
+    """``merge_earlier``: a run of one group keeps the other group's cases from the same device's
+    earlier file (the two groups measured in two calls, each under the device's per-call limit),
+    and only then: another device's file, a --quick file for a full run, or a file without the
+    per-group ``runs`` stamp contributes nothing. The kept group's ratio stays against its own
+    anchor (``finish`` on the merged result: 4e6 / 2e6 = 2 exactly), the re-run group's cases are
+    not carried over. Pure dictionaries, nothing compiled."""
+    from skippy_jax.app import bench
+
+    dev = {"name": "gpu-x-16t", "peak_flops": {"float32": None, "float64": None}, "device_kind": "X", "backend": "gpu",
+           "host_cpu": "Y", "host_threads": 16, "jax": "0", "mujoco": "0"}
+
+    def c(group, sps):
+        return bench.case(group, "w", batch=1, steps=1, dtype="float64", compile_s=0.0, run_s=1.0, finite=True) | {
+            "steps_per_s": sps}
+
+    earlier = {"device": dev, "quick": False, "groups": ["dp", "skippy"], "complete": True,
+               "runs": {"dp": {"utc": "t0", "complete": True}, "skippy": {"utc": "t0", "complete": True}},
+               "cases": {"mujoco_c_dp": c("dp", 1e6), "ours_dp_ideal": c("dp", 9e6),
+                         "mujoco_c_skippy": c("skippy", 2e6), "ours_skippy_hop_planar": c("skippy", 4e6)},
+               "hop_breakdown": {"stage": {"flops": 1.0, "bytes": 1.0}}}
+    path = tmp_path / "gpu-x-16t.json"
+    path.write_text(json.dumps(earlier))
+    now = {"device": dev, "quick": False, "groups": ["dp"], "complete": False, "cases": {},
+           "runs": {"dp": {"utc": "t1", "complete": False}}}
+    m = bench.merge_earlier(now, path)
+    assert set(m["cases"]) == {"mujoco_c_skippy", "ours_skippy_hop_planar"}  # dp is re-measured, not kept
+    assert m["runs"] == {"skippy": {"utc": "t0", "complete": True}, "dp": {"utc": "t1", "complete": False}}
+    assert m["groups"] == ["dp", "skippy"] and m["hop_breakdown"] == earlier["hop_breakdown"]
+    assert now["cases"] == {}  # the argument is not modified
+    m["cases"]["mujoco_c_dp"] = c("dp", 5e5)
+    fin = bench.finish(m)
+    assert fin["cases"]["ours_skippy_hop_planar"]["x_mujoco_c"] == 2.0 and fin["cases"]["mujoco_c_dp"]["x_mujoco_c"] == 1.0
+    assert "Group skippy measured t0" in bench.markdown(fin)
+    for bad in ({**earlier, "device": {**dev, "name": "other"}}, {**earlier, "quick": True},
+                {k: v for k, v in earlier.items() if k != "runs"}):
+        path.write_text(json.dumps(bad))
+        assert bench.merge_earlier(now, path) is now
+    path.write_text("{not json")
+    assert bench.merge_earlier(now, path) is now
+    assert bench.merge_earlier(now, tmp_path / "missing.json") is now

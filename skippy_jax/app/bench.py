@@ -735,6 +735,36 @@ def finish(res: dict) -> dict:
     return res
 
 
+def merge_earlier(res: dict, path: Path) -> dict:
+    """``res`` (a run of some groups, not yet measured) with the cases of the *other* groups kept
+    from the earlier file at ``path`` for the same device, so the two groups can be measured in two
+    calls (each under a per-call time limit) and still land in one ``<device>.json``. Every ratio
+    stays within one run: a case's anchor is its own group's, and a group's cases come from one run
+    (``runs[group]``: when, and whether it finished). An unreadable file, another device's or
+    another mode's (``--quick``), or one without ``runs`` (written before groups were stamped)
+    contributes nothing."""
+    try:
+        old = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return res
+    if (old.get("device", {}).get("name") != res["device"]["name"] or old.get("quick") != res["quick"]
+            or not isinstance(old.get("runs"), dict)):
+        return res
+    keep = [g for g in old["runs"] if g in GROUPS and g not in res["groups"]]
+    if not keep:
+        return res
+    res = copy.deepcopy(res)
+    res["cases"] = {k: c for k, c in old.get("cases", {}).items() if c.get("group") in keep}
+    res["runs"] = {**{g: old["runs"][g] for g in keep}, **res["runs"]}
+    res["groups"] = [g for g in GROUPS if g in res["runs"]]
+    if "skippy" in keep and old.get("hop_breakdown"):
+        res["hop_breakdown"] = old["hop_breakdown"]
+    for k in ("compile_all_s",):
+        if k in old:
+            res.setdefault("earlier", {})[k] = old[k]
+    return res
+
+
 def _g(x, fmt="{:.3g}"):
     return "" if x is None else fmt.format(x)
 
@@ -749,11 +779,15 @@ def markdown(res: dict) -> str:
                 "where it was warm." if dv.get("compilation_cache") else "")
              + " Peak used for the FLOP share: "
              + (f"FP32 {pk['float32'] / 1e12:g} TFLOP/s, FP64 {pk['float64'] / 1e12:g} TFLOP/s (datasheet, "
-                "non-tensor)." if pk.get("float32") else "none known for this device."), "",
+                "non-tensor)." if pk.get("float32") else "none known for this device."),
+             *([""] + [f"Group {g} measured {r['utc']}{'' if r['complete'] else ' (cut short: incomplete)'}; its "
+                       "ratios are to its own anchor of that run." for g, r in res.get("runs", {}).items()]
+               if len(res.get("runs", {})) > 1 else []), "",
              "| case | what | dtype | batch | steps | compile (s) | run (s) | steps/s | x MuJoCo C | "
              "forward passes | FLOP/step | share of peak | finite |",
              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
-    for name, c in res["cases"].items():
+    order = sorted(res["cases"].items(), key=lambda kc: GROUPS.index(kc[1]["group"]))  # dp, skippy, however merged
+    for name, c in order:
         lines.append(f"| {name} | {c['what']} | {c['dtype']} | {c['batch']} | {c['steps']} | "
                      f"{c['compile_s']:.1f} | {c['run_s']:.3g} | {c['steps_per_s']:.3g} | {_g(c['x_mujoco_c'])} | "
                      f"{_g(c.get('forward_passes'))} | {_g(c['flops_per_step'], '{:.3g}')} | "
@@ -795,9 +829,11 @@ def run_bench(out: str | Path = "bench", quick: bool = False, groups=GROUPS, log
         raise ParamError(f"--groups {','.join(groups)}: {', '.join(bad)} unknown; valid: {', '.join(GROUPS)}")
     show = log or (lambda key, c: print(json.dumps({"case": key, **c}), flush=True))
     sz = SIZES[bool(quick)]
-    res = {"device": device_info(), "quick": bool(quick), "groups": list(groups), "complete": False, "cases": {}}
+    res = {"device": device_info(), "quick": bool(quick), "groups": list(groups), "complete": False, "cases": {},
+           "runs": {g: {"utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "complete": False} for g in groups}}
     out = Path(out)
     name = res["device"]["name"] + ("-quick" if quick else "")
+    res = merge_earlier(res, out / f"{name}.json")
 
     def log_(key, c):
         if _COMPILER.planning:
@@ -847,6 +883,8 @@ def run_bench(out: str | Path = "bench", quick: bool = False, groups=GROUPS, log
             _COMPILER.pool.shutdown(wait=False)
         _COMPILER.__init__()
     res["complete"] = True
+    for g in groups:
+        res["runs"][g]["complete"] = True
     finish(res)
     res["files"] = _write(res, out, name)
     return res
