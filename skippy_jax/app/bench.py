@@ -563,7 +563,10 @@ def skippy_group(sz: dict, log) -> tuple[dict, dict]:
     # "mjx" (mjx.step) and "planar" (skippy.planar: the same model and solver in closed planar form)
     plant_mjx = plant
     f_steps = {}
-    for impl, sfx in (("mjx", ""), ("planar", "_planar")):
+    # the planar step first and then its float32 cases: their compiles are the run's longest (the
+    # reverse-mode push 204 s, the float32 hop at 32768 120 s in run19's parallel pass), so with
+    # every compile planned ahead (_Compiler) they start first and the pass ends sooner
+    for impl, sfx in (("planar", "_planar"), ("mjx", "")):
         plant = plant_mjx if impl == "mjx" else SP.build_skippy_plant(p, step="planar")
         what = "" if impl == "mjx" else ", planar step"
         f_step = f_steps[impl] = flops(lambda d: SP.skippy_step(plant, p, d, ref.voltage), ref.d)
@@ -644,11 +647,9 @@ def skippy_group(sz: dict, log) -> tuple[dict, dict]:
         scale = float(np.max(np.abs(g_fd))) or 1.0
         out["ours_grad_forward" + sfx]["max_rel_diff_vs_reverse"] = float(np.max(np.abs(g_fwd - g_rev)) / scale)
         out["ours_grad_fd" + sfx]["max_rel_diff_vs_reverse"] = float(np.max(np.abs(g_fd - g_rev)) / scale)
-        if impl == "planar":
-            v64 = float(np.asarray(v))
-    if sz["f32"]:  # the planar hop and push in float32 (DESIGN: float32 for rollouts), drift against float64
-        with jax.enable_x64(False):
-            _f32_cases(sz, log, out, vt64, v64)
+        if impl == "planar" and sz["f32"]:  # the planar hop and push in float32 (DESIGN: float32 for rollouts), drift against float64
+            with jax.enable_x64(False):
+                _f32_cases(sz, log, out, vt64, float(np.asarray(v)))
     plant, f_step = plant_mjx, f_steps["mjx"]
     # balance: one vmapped call over CoM-estimate offsets
     bc = SC.BalanceConfig(imu_latency=0.005, observer=True)
