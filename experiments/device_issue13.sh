@@ -31,7 +31,10 @@
 #       planar_written:push+hop 230 100 (run21, an H100: the line search's form per program);
 #       ~900 s of refused starts left no time for the bench. Prepared: bench 575 at HEAD, then
 #       gp:planar:hop,planar_frames:hop,planar_f32:hop,planar_frames_f32:hop 560 135 (the
-#       controller's frames barrier, BARRIERS "frames", against the default, float64 and float32)
+#       controller's frames barrier, BARRIERS "frames", against the default, float64 and float32);
+#       twentieth session: bench 575 started once and was taken back mid-run (nothing returned),
+#       ~1000 s of refused starts. Prepared: bench:skippy 575, commit bench/<device>.json, bench:dp
+#       300, then gp:planar:hop,planar_frames:hop 300 135
 #   bash experiments/device_issue13.sh OUTDIR profile [SECONDS]  # the traces: planar_profile,
 #       planar_f32 (push, plant and hop traces; the raw .json.gz of the push and the plant returned)
 # (after the device-wheels install prefix, carrying .whl). Every log goes under OUTDIR, so a call cut
