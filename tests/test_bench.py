@@ -54,8 +54,22 @@ def _check(res, md, names, anchor):
 
 def test_bench_quick_dp_group(tmp_path):
     """The dp group: MuJoCo C and generic MJX on the rolling DP's plant MJCF, then our closed
-    loops (ideal plant with the closed-form H and C, MJX plant) in float32, the product's dtype."""
+    loops (ideal plant with the closed-form H and C, MJX plant) in float32, the product's dtype;
+    written beside the skippy group an earlier call left in the same file."""
+    from skippy_jax.app import bench
+
+    # a skippy group of an earlier call on this device (cut short), which this dp run must keep
+    # beside its own cases (merge_earlier through run_bench; the merge's cases: the test below)
+    name = bench.device_info()["name"] + "-quick"
+    kept = bench.case("skippy", "earlier", batch=1, steps=1, dtype="float64", compile_s=0.0, run_s=1.0, finite=True)
+    (tmp_path / f"{name}.json").write_text(json.dumps(
+        {"device": bench.device_info(), "quick": True, "groups": ["skippy"], "complete": False,
+         "runs": {"skippy": {"utc": "t0", "complete": False}}, "cases": {"mujoco_c_skippy": kept}}))
     res, md = _run(tmp_path, "dp")
+    assert res["cases"].pop("mujoco_c_skippy")["what"] == "earlier" and res["groups"] == ["dp", "skippy"]
+    assert res["runs"]["skippy"] == {"utc": "t0", "complete": False} and res["runs"]["dp"]["complete"] is True
+    assert res["complete"] is False  # the kept group was cut short, and the file says so
+    assert "Group skippy measured t0 (cut short: incomplete)" in md
     cases = _check(res, md, DP_CASES, "mujoco_c_dp")
     for k in ("ours_dp_ideal", "ours_dp_mjx", "mjx_dp_iter1"):
         assert cases[k]["dtype"] == "float32" and cases[k]["flops_per_step"] > 0

@@ -760,9 +760,6 @@ def merge_earlier(res: dict, path: Path) -> dict:
     res["groups"] = [g for g in GROUPS if g in res["runs"]]
     if "skippy" in keep and old.get("hop_breakdown"):
         res["hop_breakdown"] = old["hop_breakdown"]
-    for k in ("compile_all_s",):
-        if k in old:
-            res.setdefault("earlier", {})[k] = old[k]
     return res
 
 
@@ -876,6 +873,8 @@ def run_bench(out: str | Path = "bench", quick: bool = False, groups=GROUPS, log
         for fut, _ in _COMPILER.futures:
             fut.result()
         res["compile_all_s"] = time.perf_counter() - t0
+        for g in groups:  # this run's; a kept group's own stays in its runs entry
+            res["runs"][g]["compile_all_s"] = res["compile_all_s"]
         print(json.dumps({"compiled": len(_COMPILER.futures), "compile_all_s": res["compile_all_s"]}), flush=True)
     try:
         groups_pass()
@@ -883,9 +882,9 @@ def run_bench(out: str | Path = "bench", quick: bool = False, groups=GROUPS, log
         if _COMPILER.pool is not None:
             _COMPILER.pool.shutdown(wait=False)
         _COMPILER.__init__()
-    res["complete"] = True
     for g in groups:
         res["runs"][g]["complete"] = True
+    res["complete"] = all(r["complete"] for r in res["runs"].values())  # a kept group may have been cut short
     finish(res)
     res["files"] = _write(res, out, name)
     return res

@@ -543,7 +543,10 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"skippy: error: {where + ': ' if where else ''}{message}\n")
 
 
-_SELF_STAGED = ("export", "optimise")  # app/export.py and optimise/run.py stage their own --out
+# app/export.py and optimise/run.py stage their own --out; app/bench.py writes each file atomically
+# after every case (a run cut by a time limit keeps what it measured) beside the earlier run of the
+# other group that it keeps (bench.merge_earlier reads it from --out)
+_SELF_STAGED = ("export", "optimise", "bench")
 
 
 def _shown(args) -> str:
