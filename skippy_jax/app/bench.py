@@ -1,7 +1,9 @@
 """``skippy bench``: the product's throughput beside its anchors, measured in the same run.
 
 Speed targets live here, never in timed tests. Two groups, each with its own anchors on the same
-MJCF, run in one process so every ratio is between numbers of the same machine and the same run:
+MJCF, measured in one run (one process) so that every ratio is between numbers of the same machine
+and the same run; a run of one group keeps the other group's cases from an earlier run on the same
+device (:func:`merge_earlier`), each group still against its own anchor:
 
 * ``dp`` (float32, as the product runs the double pendulums): the rolling DP plant MJCF
   (``dp.model.plant_xml``) stepped open loop by MuJoCo C (``mujoco.rollout`` on all host
