@@ -49,8 +49,10 @@ VARIANTS = {
     "reduce": {"LINESEARCH": "reduce"},
     # the controller's tree frames materialised (BARRIERS "frames": skippy.info.skippy_controller_model):
     # the hop's FP64 instructions a control period's own kernels 207.7k -> 81.7k an element, for 3
-    # more kernels (58 -> 61: experiments.ptx_work); not yet run on a card
+    # more kernels (58 -> 61: experiments.ptx_work); on a card (run23, an H200) the float64 hop
+    # 3.39e7 -> 3.60e7 steps/s, float32 4.93e7 -> 6.60e7: the default since then ("noframes" before)
     "frames": {"BARRIERS": frozenset({"cholesky", "linesearch", "frames"})},
+    "noframes": {"BARRIERS": frozenset({"cholesky", "linesearch"})},
     # with the plant step's kinematics materialised too (BARRIERS "kinematics", off since run13, where
     # it slowed the hop 2.88e7 -> 2.21e7 steps/s on an H100): the substep's FP64 instructions
     # 82.9k -> 153.4k an element, its kernels 49 -> 56 (experiments.ptx_work)

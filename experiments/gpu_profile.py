@@ -121,6 +121,10 @@ VARIANTS = {
     # (recomputed rotations), for 3 more kernels a period (experiments.ptx_work)
     "planar_frames": ("", False),
     "planar_frames_f32": ("", False),
+    # without it (the default before run23, where frames raised the hop 3.39e7 -> 3.60e7 float64,
+    # 4.93e7 -> 6.60e7 float32, one H200): the in-call baseline since "frames" is the default
+    "planar_noframes": ("", False),
+    "planar_noframes_f32": ("", False),
     # the written-out line search in one fusion (BARRIERS = {"cholesky"}): the default before
     # 2026-12-25, the in-call baseline of the line search's barriers
     "planar_onepiece": ("", False),
@@ -531,6 +535,10 @@ def worker(spec: str, out: Path, quick: bool):
         import skippy_jax.physics.mjx_planar as MP
 
         MP.BARRIERS = MP.BARRIERS | {"frames"}
+    if "planar_noframes" in name:
+        import skippy_jax.physics.mjx_planar as MP
+
+        MP.BARRIERS = MP.BARRIERS - {"frames"}
     if name == "planar_written":  # the line search written out in every program (run20's planar)
         import skippy_jax.physics.mjx_planar as MP
 

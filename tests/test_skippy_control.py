@@ -544,11 +544,12 @@ def test_balance_config_refuses_bad_feedforward_times(tree, kw, words):
 
 
 def test_controller_frames_barrier_only_where_asked(p, tree, monkeypatch):
-    """``physics.mjx_planar.BARRIERS`` "frames" (an option for the GPU: the controller model's
-    tree frames materialised, so that XLA does not recompute their rotations in each thread of
-    the products that read them) puts one ``optimization_barrier`` into the controller model's
-    trace on a GPU (faked here: only the traced program is inspected) and none by default or on a
-    CPU. A barrier is the identity, so the values cannot change; what this checks is where it is."""
+    """``physics.mjx_planar.BARRIERS`` "frames" (on the GPU by default since run23: the controller
+    model's tree frames materialised, so that XLA does not recompute their rotations in each
+    thread of the products that read them) puts one ``optimization_barrier`` into the controller
+    model's trace on a GPU (faked here: only the traced program is inspected), none without
+    "frames" and none on a CPU. A barrier is the identity, so the values cannot change; what
+    this checks is where it is."""
     from skippy_jax.physics import mjx_planar as MP
 
     pc = SC.controller_params(p)
@@ -557,9 +558,10 @@ def test_controller_frames_barrier_only_where_asked(p, tree, monkeypatch):
     trace = lambda: str(jax.make_jaxpr(lambda q, qd: model(tree, pc, q, qd))(q, qd))  # noqa: E731
     cpu = trace()
     monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
-    gpu = trace()
-    monkeypatch.setattr(MP, "BARRIERS", MP.BARRIERS | {"frames"})
+    assert "frames" in MP.BARRIERS  # the default
     gpu_frames = trace()
+    monkeypatch.setattr(MP, "BARRIERS", MP.BARRIERS - {"frames"})
+    gpu = trace()
     assert "optimization_barrier" not in cpu
     assert gpu.count("optimization_barrier") + 1 == gpu_frames.count("optimization_barrier")
     monkeypatch.setattr(jax, "default_backend", lambda: "cpu")
