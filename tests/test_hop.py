@@ -131,7 +131,11 @@ def test_default_hop_takes_off_at_1m_s_rises_5cm_lands_and_rebalances(hop_run):
     * the servo within the battery throughout (measured 21.6 V at most, in flight: the foot
       placement's bound, 90 % of the battery; 16.2 V without the placement);
     * the loops stay closed (< 1e-4 m) through the push and the landing."""
-    tr, m = hop_run
+    _check_default_hop(*hop_run)
+
+
+def _check_default_hop(tr, m):
+    """The default hop's checks (the test above's doc), on one hop's (trajectory, metrics)."""
     v_to, v_lo = float(m.v_takeoff), float(m.vz_liftoff)
     assert abs(v_to - 1.0) < 0.05, v_to
     assert abs(v_lo - 1.0) < 0.05, v_lo
@@ -152,6 +156,46 @@ def test_default_hop_takes_off_at_1m_s_rises_5cm_lands_and_rebalances(hop_run):
           f"final cx {float(m.final_cx) * 1e3:.2f} mm, q10 {float(m.final_q10) * 1e3:.2f} mm, "
           f"bounce after landing {float(m.max_toe_after_landing) * 100:.1f} cm, "
           f"max residual {float(m.max_residual):.1e} m, max |V| commanded {float(m.max_abs_voltage_cmd):.1f} V (applied {float(m.max_abs_voltage):.1f} V)")
+
+
+def test_float32_planar_hop_passes_the_default_hop_checks(hop_run):
+    """The GPU bench's float32 hop (``skippy bench``'s ``ours_skippy_hop_planar_f32``: the planar
+    step, the whole model in float32, ``jax_enable_x64`` off; the issue allows float32 "where it
+    holds the fidelity tests") passes every check of the default hop above over the whole 6 s
+    (take-off, apex, flight, landing, re-balance, battery, loops), and its metrics against the
+    float64 ``mjx.step`` hop of ``hop_run``: the take-off velocity (the push's end) within 1e-4
+    relative (float32's round-off over the push's 1200 contact steps: 3.4e-6 for the push alone,
+    ``test_float32_push_stays_within_1e_4_of_float64``, plus the planar step against mjx.step,
+    equal to ~1e-9 in float64, tests/test_skippy_plant.py), the lift-off velocity within 1e-3
+    (an event located on the 1 ms control grid: a period's shift moves it by g x 1 ms ~ 1e-2
+    m/s at worst; measured: see the output), the measured apex within 1 mm, the touchdown within
+    2 control periods. The start is the float64 static equilibrium rounded to float32, as in the
+    push test (float32's own Newton solve stops at its round-off)."""
+    p64 = skippy_jax.load("models/skippy2d.toml")
+    ref64 = SC.reference_state(SP.build_skippy_plant(p64, step="planar"), p64, SC.REFERENCE_Q10)
+    ref64 = jax.tree_util.tree_map(np.asarray, ref64)
+    with jax.enable_x64(False):
+        p32 = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32), p64)
+        plant32 = SP.build_skippy_plant(p32, step="planar")
+        tree32 = SC.build_controller_tree(p32)
+        ref32 = jax.tree_util.tree_map(
+            lambda x: jnp.asarray(x, jnp.float32) if np.issubdtype(np.asarray(x).dtype, np.floating) else jnp.asarray(x), ref64)
+        f = jax.jit(lambda prof, ref: H.hop_rollout(plant32, tree32, p32, prof, config=H.HopConfig(), ref=ref))
+        tr, m = f(jnp.asarray(H.DEFAULT_PROFILE, jnp.float32), ref32)
+        tr, m = jax.tree_util.tree_map(np.asarray, (tr, m))
+    assert m.v_takeoff.dtype == np.float32 and tr.com.dtype == np.float32  # float32 throughout
+    _check_default_hop(tr, m)
+    _, m64 = hop_run
+    rel = abs(float(m.v_takeoff) - float(m64.v_takeoff)) / float(m64.v_takeoff)
+    d_lo = abs(float(m.vz_liftoff) - float(m64.vz_liftoff))
+    assert rel < 1e-4, (float(m.v_takeoff), float(m64.v_takeoff))
+    assert d_lo < 1e-3, (float(m.vz_liftoff), float(m64.vz_liftoff))
+    assert abs(float(m.apex_measured) - float(m64.apex_measured)) < 1e-3
+    assert abs(float(m.t_touchdown) - float(m64.t_touchdown)) < 2.5e-3
+    print(f"\nfloat32 planar hop against float64 mjx.step: v_takeoff {float(m.v_takeoff):.7f} / "
+          f"{float(m64.v_takeoff):.7f} m/s ({rel:.1e} relative), lift-off vz {float(m.vz_liftoff):.5f} / "
+          f"{float(m64.vz_liftoff):.5f}, apex {float(m.apex_measured) * 1e3:.2f} / {float(m64.apex_measured) * 1e3:.2f} mm, "
+          f"touchdown {float(m.t_touchdown):.4f} / {float(m64.t_touchdown):.4f} s")
 
 
 def test_landing_yield_is_what_removes_the_bounce(hop_runs, p):
