@@ -58,6 +58,10 @@ VARIANTS = {
     # 82.9k -> 153.4k an element, its kernels 49 -> 56 (experiments.ptx_work)
     "frames_kin": {"BARRIERS": frozenset({"cholesky", "linesearch", "frames", "kinematics"})},
     "lsloop_reduce": {"LINESEARCH_LOOP": True, "LINESEARCH": "reduce"},
+    # the hop without its IMU calibration (HopConfig.imu_calibration = False: the settled start
+    # read as the IMU gives it): what the calibration's loop (the controller and its jvp,
+    # unbatched, 17 % of the optimised HLO and the largest kernel's PTX) costs the compile
+    "nocalib": {"HopConfig": {"imu_calibration": False}},
 }
 
 
@@ -105,8 +109,12 @@ def one(variant: str, program: str, batch: int, t_total: float) -> None:
     from skippy_jax.skippy import plant as SP
 
     dev = gpu_device()
+    hop_kw = {}
     for k, v in VARIANTS[variant].items():
-        setattr(MP, k, v)
+        if k == "HopConfig":  # the hop's options (not physics.mjx_planar's flags)
+            hop_kw = v
+        else:
+            setattr(MP, k, v)
     if not dp:
         p = sj.load("models/skippy2d.toml")
         p = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64), p)
@@ -117,7 +125,7 @@ def one(variant: str, program: str, batch: int, t_total: float) -> None:
     MP.target_platform = lambda: "cuda"  # trace the GPU forms from here on, as on the card
     s = jax.sharding.SingleDeviceSharding(dev)
     if program == "hop":
-        cfg = H.HopConfig(t_total=t_total)
+        cfg = H.HopConfig(t_total=t_total, **hop_kw)
         f = jax.vmap(lambda x: H.hop_rollout(plant, tree, p, x * prof, config=cfg, ref=ref)[1])
         args = (jax.ShapeDtypeStruct((batch,), jnp.float64, sharding=s),)
     elif program == "push":
