@@ -50,7 +50,8 @@ VARIANTS = {
     # the controller's tree frames materialised (BARRIERS "frames": skippy.info.skippy_controller_model):
     # the hop's FP64 instructions a control period's own kernels 207.7k -> 81.7k an element, for 3
     # more kernels (58 -> 61: experiments.ptx_work); on a card (run23, an H200) the float64 hop
-    # 3.39e7 -> 3.60e7 steps/s, float32 4.93e7 -> 6.60e7: the default since then ("noframes" before)
+    # 3.39e7 -> 3.60e7 steps/s, float32 4.93e7 -> 6.60e7: the default since then, so "frames" now
+    # equals "default" ("noframes" is the form before)
     "frames": {"BARRIERS": frozenset({"cholesky", "linesearch", "frames"})},
     "noframes": {"BARRIERS": frozenset({"cholesky", "linesearch"})},
     # with the plant step's kinematics materialised too (BARRIERS "kinematics", off since run13, where

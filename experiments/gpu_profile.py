@@ -119,6 +119,7 @@ VARIANTS = {
     # the controller's tree frames materialised (physics.mjx_planar.BARRIERS + "frames"): on XLA's
     # deviceless H100 compile the control period's own kernels issue 61 % fewer FP64 instructions
     # (recomputed rotations), for 3 more kernels a period (experiments.ptx_work)
+    # (the default since run23: these two now equal planar / planar_f32, kept to rerun run23)
     "planar_frames": ("", False),
     "planar_frames_f32": ("", False),
     # without it (the default before run23, where frames raised the hop 3.39e7 -> 3.60e7 float64,

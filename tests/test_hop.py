@@ -45,7 +45,14 @@ def tree(p):
 
 
 @pytest.fixture(scope="module")
-def hop_runs(plant, tree, p):
+def ref(plant, p):
+    """The hops' start (the static equilibrium), in its own compiled function: nothing here
+    differentiates it."""
+    return SC.reference_state(plant, p, SC.REFERENCE_Q10)
+
+
+@pytest.fixture(scope="module")
+def hop_runs(plant, tree, p, ref):
     """The default hop (touchdown re-engagement, the landing phase with the default gains) and,
     in the same vmapped call (one compile), the same hop with the landing gains at 0: the servo
     then holds the nut still through the 0.2 s landing phase instead of yielding; and the default
@@ -53,8 +60,6 @@ def hop_runs(plant, tree, p):
     landing search, optimise.hop.search_landing, runs it): the first element, at the config's
     0.2 s, is the default hop that the tests below hold to its measured numbers."""
     cfg = H.HopConfig()  # touchdown re-engagement, the default profile's t_push, 6 s
-    # the start (the static equilibrium) in its own compiled function: nothing here differentiates
-    ref = SC.reference_state(plant, p, SC.REFERENCE_Q10)
     f = jax.jit(jax.vmap(lambda ky, kd, tl, ref: H.hop_rollout(plant, tree, p, jnp.asarray(H.DEFAULT_PROFILE),
                                                                config=cfg, yield_gain=ky, yield_damping=kd,
                                                                t_land=tl, ref=ref),
@@ -158,7 +163,7 @@ def _check_default_hop(tr, m):
           f"max residual {float(m.max_residual):.1e} m, max |V| commanded {float(m.max_abs_voltage_cmd):.1f} V (applied {float(m.max_abs_voltage):.1f} V)")
 
 
-def test_float32_planar_hop_passes_the_default_hop_checks(hop_run):
+def test_float32_planar_hop_passes_the_default_hop_checks(hop_run, p, ref):
     """The GPU bench's float32 hop (``skippy bench``'s ``ours_skippy_hop_planar_f32``: the planar
     step, the whole model in float32, ``jax_enable_x64`` off; the issue allows float32 "where it
     holds the fidelity tests") passes every check of the default hop above over the whole 6 s
@@ -166,16 +171,15 @@ def test_float32_planar_hop_passes_the_default_hop_checks(hop_run):
     float64 ``mjx.step`` hop of ``hop_run``: the take-off velocity (the push's end) within 1e-4
     relative (float32's round-off over the push's 1200 contact steps: 3.4e-6 for the push alone,
     ``test_float32_push_stays_within_1e_4_of_float64``, plus the planar step against mjx.step,
-    equal to ~1e-9 in float64, tests/test_skippy_plant.py), the lift-off velocity within 1e-3
+    within 1e-9 m in float64, tests/test_skippy_plant.py), the lift-off velocity within 1e-3
     (an event located on the 1 ms control grid: a period's shift moves it by g x 1 ms ~ 1e-2
     m/s at worst; measured: see the output), the measured apex within 1 mm, the touchdown within
-    2 control periods. The start is the float64 static equilibrium rounded to float32, as in the
-    push test (float32's own Newton solve stops at its round-off)."""
-    p64 = skippy_jax.load("models/skippy2d.toml")
-    ref64 = SC.reference_state(SP.build_skippy_plant(p64, step="planar"), p64, SC.REFERENCE_Q10)
-    ref64 = jax.tree_util.tree_map(np.asarray, ref64)
+    2 control periods. The start is the float64 hop's own (the ``ref`` fixture: the static
+    equilibrium) rounded to float32, as in the push test (float32's own Newton solve stops at its
+    round-off)."""
+    ref64 = jax.tree_util.tree_map(np.asarray, ref)
     with jax.enable_x64(False):
-        p32 = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32), p64)
+        p32 = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float32), p)
         plant32 = SP.build_skippy_plant(p32, step="planar")
         tree32 = SC.build_controller_tree(p32)
         ref32 = jax.tree_util.tree_map(

@@ -55,7 +55,7 @@ _MINIMP, _MAXIMP = mujoco.mjMINIMP, mujoco.mjMAXIMP
 # for 3 more kernels a hop substep (44 -> 47) and 12 more a push step (28 -> 40) (deviceless, on
 # the 2-core CPU: experiments.gpu_aot_compile); not yet run on a card. The written-out line search was one
 # fusion of 2657 instructions, and XLA's priority fusion took 24.5 s of the hop's 45 s to build it.
-# Since 2026-12-25 (twentieth session) also "frames" (skippy.info.skippy_controller_model's tree
+# Since 2026-12-25 (twenty-first session) also "frames" (skippy.info.skippy_controller_model's tree
 # frames materialised): on one NVIDIA H200 in one call (bench/profile/run23, the bench's hop,
 # planar, batch 16384) the float64 hop 3.39e7 -> 3.60e7 steps/s and the float32 hop 4.93e7 ->
 # 6.60e7, the same take-off velocities; the compile the same (22.0 / 22.1 s).
