@@ -47,6 +47,10 @@ export PYTHONUNBUFFERED=1
 if [ "$part" = bench ] || [ "${part#bench:}" != "$part" ]; then  # bench or bench:GROUPS (one group a call, merged)
     groups=dp,skippy; [ "$part" != bench ] && groups=${part#bench:}
     [ -d bench ] && mkdir -p "$out/r/bench" && cp bench/*.json "$out/r/bench/" 2>/dev/null  # the other group's earlier run, merged
+    # the CLI's parallel GPU compile (skippy_jax.app.xla): off if this XLA refuses the flag (an
+    # unknown XLA_FLAGS entry aborts the process)
+    XLA_FLAGS="--xla_gpu_force_compilation_parallelism=2" python3 -c "import jax; print(jax.jit(lambda x: x + 1)(1.0), jax.devices())" \
+        > "$out/r/flagcheck.log" 2>&1 || { export SKIPPY_XLA_GPU_PARALLEL=0; echo "flag refused: parallel compile off" >> "$out/r/flagcheck.log"; }
     timeout "$limit" python3 -m skippy_jax.app.cli bench --groups "$groups" --out "$out/r/bench" > "$out/r/bench.log" 2>&1
     echo "bench rc=$?" >> "$out/r/bench.log"
 elif [ "${part#gp:}" != "$part" ]; then  # a list of variant specs

@@ -106,6 +106,9 @@ VARIANTS = {
     # state), ~36 s of compile, ~5 s of run (run18's 72 s cut all of them before they logged).
     "planar_reduce": ("", False),
     "planar_at0": ("--xla_gpu_autotune_level=0", False),
+    # XLA's kernels compiled on 16 threads (skippy_jax.app.xla, the CLI's default since the
+    # twenty-second session; deviceless on 2 cores: XLA 19.3 -> 15.5 s with 2 threads)
+    "planar_cpar": ("--xla_gpu_force_compilation_parallelism=16", False),
     "planar_cheapllvm": ("--xla_llvm_disable_expensive_passes=true", False),
     # the IMU calibration's three Newton steps unrolled in Python and the settled start once more,
     # as before they were one fori_loop (the 1 s hop's jaxpr 66.8k equations against 32.2k)
