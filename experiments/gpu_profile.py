@@ -127,6 +127,11 @@ VARIANTS = {
     "planar_frames_f32": ("", False),
     # without it (the default before run23, where frames raised the hop 3.39e7 -> 3.60e7 float64,
     # 4.93e7 -> 6.60e7 float32, one H200): the in-call baseline since "frames" is the default
+    # the plant's mass matrix materialised as its 45 distinct entries (BARRIERS "mass":
+    # physics.mjx_planar.symmetric_barrier; deviceless a substep's FP64 instructions 82.9k -> 59.6k
+    # an element, the whole hop 1.654e13 -> 1.272e13, the same 49 kernels a substep)
+    "planar_mass": ("", False),
+    "planar_mass_f32": ("", False),
     "planar_noframes": ("", False),
     "planar_noframes_f32": ("", False),
     # the written-out line search in one fusion (BARRIERS = {"cholesky"}): the default before
@@ -543,6 +548,10 @@ def worker(spec: str, out: Path, quick: bool):
         import skippy_jax.physics.mjx_planar as MP
 
         MP.BARRIERS = MP.BARRIERS - {"frames"}
+    if "planar_mass" in name:  # the plant's mass matrix materialised packed (BARRIERS "mass")
+        import skippy_jax.physics.mjx_planar as MP
+
+        MP.BARRIERS = MP.BARRIERS | {"mass"}
     if name == "planar_written":  # the line search written out in every program (run20's planar)
         import skippy_jax.physics.mjx_planar as MP
 

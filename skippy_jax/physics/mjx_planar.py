@@ -126,6 +126,22 @@ def barrier(kind: str, x):
     return jax.lax.optimization_barrier(x)
 
 
+def symmetric_barrier(kind: str, A):
+    """A symmetric (n, n) ``A`` materialised on a GPU as its n (n + 1) / 2 lower-triangle entries
+    (then read back into (n, n) by a constant index map) when ``kind`` is in :data:`BARRIERS`;
+    unchanged otherwise (:func:`barrier`). On a GPU XLA computes a fused ``A`` once per output
+    entry, recomputing its producers in each: the packed form computes each distinct entry once."""
+    if kind not in BARRIERS or target_platform() == "cpu":
+        return A
+    n = A.shape[-1]
+    rows, cols = np.tril_indices(n)
+    packed = jax.lax.optimization_barrier(A[rows, cols])
+    index = np.zeros((n, n), int)
+    index[rows, cols] = np.arange(rows.size)
+    index[cols, rows] = np.arange(rows.size)
+    return packed[index]
+
+
 def target_platform() -> str:
     """The platform a program traced now is for: the default device's (``jax.default_device``,
     as ``skippy bench`` places its host-CPU push) or else the default backend's. The GPU and CPU

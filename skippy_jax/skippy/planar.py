@@ -49,7 +49,8 @@ import mujoco
 import numpy as np
 
 from skippy_jax.physics import springs as sp
-from skippy_jax.physics.mjx_planar import _MINVAL, barrier as _barrier, chol_solve, kbi, solve as _solve
+from skippy_jax.physics.mjx_planar import (_MINVAL, barrier as _barrier, chol_solve, kbi, solve as _solve,
+                                           symmetric_barrier as _symmetric_barrier)
 from skippy_jax.physics.planar import _perp, _rot, mv, rotate, set_entries
 from mujoco.mjx._src import math as _mjmath
 
@@ -166,6 +167,7 @@ def planar_step(plant, p, d, voltage, nut_force=None):
     # physics.planar.mv's note)
     M = (jnp.sum(mass[:, None, None, None] * Jc[:, :, :, None] * Jc[:, :, None, :], (0, 1))
          + jnp.sum(inertia[:, None, None] * Jt[:, :, None] * Jt[:, None, :], 0) + jnp.diag(arm))
+    M = _symmetric_barrier("mass", M)
     up = jnp.stack([jnp.zeros((), dt_), g])
     bias = jnp.sum((mass[:, None] * (acc_c + up))[:, :, None] * Jc, (0, 1))
 
