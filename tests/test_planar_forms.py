@@ -111,3 +111,35 @@ def test_plant_step_and_loop_solution_hold_no_scatter():
     assert "scatter" not in str(jax.make_jaxpr(lambda d: PS.planar_step(pl, p, d, 1.0))(d))
     z = jnp.zeros(10)
     assert "scatter" not in str(jax.make_jaxpr(lambda q: K.hopper_gq(q, z, p.kine))(z.at[9].set(0.048)))
+
+
+def test_packed_mass_matrix_only_where_asked(rng, monkeypatch):
+    """``physics.mjx_planar.symmetric_barrier`` (BARRIERS "mass": the planar step's mass matrix
+    materialised as its 45 distinct entries on a GPU, the fused 9x9 recomputed the Jacobians in
+    each of its 81 entries' threads). Its values: an exactly symmetric matrix comes back bit for
+    bit, any matrix as its lower triangle mirrored (the only entries the Cholesky factor reads;
+    M's two triangles differ by one rounding of m Jc_i Jc_j against m Jc_j Jc_i). Where it is: one
+    more ``optimization_barrier`` in the planar step's trace on a faked GPU with "mass", the same
+    trace as before without it or on a CPU (the GPU's speed is measured by the bench, not here)."""
+    from skippy_jax.physics import mjx_planar as MP
+
+    a = rng.normal(size=(9, 9))
+    sym = a + a.T
+    monkeypatch.setattr(MP, "BARRIERS", MP.BARRIERS | {"mass"})
+    monkeypatch.setattr(MP, "target_platform", lambda: "cuda")
+    np.testing.assert_array_equal(np.asarray(MP.symmetric_barrier("mass", jnp.asarray(sym))), sym)
+    low = np.tril(a) + np.tril(a, -1).T
+    np.testing.assert_array_equal(np.asarray(MP.symmetric_barrier("mass", jnp.asarray(a))), low)
+    p = skippy_jax.load("models/skippy2d.toml")
+    pl = SP.build_skippy_plant(p, step="planar")
+    d = SP.skippy_init(pl, p, 0.048)
+    trace = lambda: str(jax.make_jaxpr(lambda d: PS.planar_step(pl, p, d, 1.0))(d))  # noqa: E731
+    gpu_mass = trace()
+    monkeypatch.setattr(MP, "BARRIERS", MP.BARRIERS - {"mass"})
+    gpu = trace()
+    assert gpu.count("optimization_barrier") + 1 == gpu_mass.count("optimization_barrier")
+    monkeypatch.setattr(MP, "BARRIERS", MP.BARRIERS | {"mass"})
+    monkeypatch.setattr(MP, "target_platform", lambda: "cpu")
+    cpu = trace()
+    assert "optimization_barrier" not in cpu
+    np.testing.assert_array_equal(np.asarray(MP.symmetric_barrier("mass", jnp.asarray(a))), a)
