@@ -57,6 +57,9 @@ VARIANTS = {
     # the plant's mass matrix materialised as its 45 distinct entries (BARRIERS "mass":
     # physics.mjx_planar.symmetric_barrier), against the fused 81 recomputing the Jacobians each
     "mass": {"BARRIERS": frozenset({"cholesky", "linesearch", "frames", "mass"})},
+    # and the solver's inputs (M, J, aref, D, ...) materialised too (BARRIERS "solver", off since
+    # run13): deviceless a substep 59.6k -> 161.8k FP64 instructions an element, 49 -> 65 kernels
+    "mass_solver": {"BARRIERS": frozenset({"cholesky", "linesearch", "frames", "mass", "solver"})},
     # with the plant step's kinematics materialised too (BARRIERS "kinematics", off since run13, where
     # it slowed the hop 2.88e7 -> 2.21e7 steps/s on an H100): the substep's FP64 instructions
     # 82.9k -> 153.4k an element, its kernels 49 -> 56 (experiments.ptx_work)
