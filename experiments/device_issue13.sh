@@ -34,7 +34,11 @@
 #       controller's frames barrier, BARRIERS "frames", against the default, float64 and float32);
 #       twentieth session: bench 575 started once and was taken back mid-run (nothing returned),
 #       ~1000 s of refused starts. Prepared: bench:skippy 575, commit bench/<device>.json, bench:dp
-#       300, then gp:planar:hop,planar_frames:hop 300 135
+#       300, then gp:planar:hop,planar_frames:hop 300 135; twenty-second session (an H100 at last, after
+#       ~1000 s of refused starts): gp:planar:push+hop,planar_mass:push+hop,planar_cpar:hop,planar_f32:hop,
+#       planar_mass_f32:hop 520 130 (run24: the packed mass matrix slower, the parallel compile flag
+#       no change), bench:skippy 530 (run25, 354 s), bench:dp 150 (75 s), merged by hand into
+#       bench/<device>.json (each call's copy held the other group's older H100 run)
 #   bash experiments/device_issue13.sh OUTDIR profile [SECONDS]  # the traces: planar_profile,
 #       planar_f32 (push, plant and hop traces; the raw .json.gz of the push and the plant returned)
 # (after the device-wheels install prefix, carrying .whl). Every log goes under OUTDIR, so a call cut
@@ -47,10 +51,6 @@ export PYTHONUNBUFFERED=1
 if [ "$part" = bench ] || [ "${part#bench:}" != "$part" ]; then  # bench or bench:GROUPS (one group a call, merged)
     groups=dp,skippy; [ "$part" != bench ] && groups=${part#bench:}
     [ -d bench ] && mkdir -p "$out/r/bench" && cp bench/*.json "$out/r/bench/" 2>/dev/null  # the other group's earlier run, merged
-    # the CLI's parallel GPU compile (skippy_jax.app.xla): off if this XLA refuses the flag (an
-    # unknown XLA_FLAGS entry aborts the process)
-    XLA_FLAGS="--xla_gpu_force_compilation_parallelism=2" python3 -c "import jax; print(jax.jit(lambda x: x + 1)(1.0), jax.devices())" \
-        > "$out/r/flagcheck.log" 2>&1 || { export SKIPPY_XLA_GPU_PARALLEL=0; echo "flag refused: parallel compile off" >> "$out/r/flagcheck.log"; }
     timeout "$limit" python3 -m skippy_jax.app.cli bench --groups "$groups" --out "$out/r/bench" > "$out/r/bench.log" 2>&1
     echo "bench rc=$?" >> "$out/r/bench.log"
 elif [ "${part#gp:}" != "$part" ]; then  # a list of variant specs

@@ -106,8 +106,8 @@ VARIANTS = {
     # state), ~36 s of compile, ~5 s of run (run18's 72 s cut all of them before they logged).
     "planar_reduce": ("", False),
     "planar_at0": ("--xla_gpu_autotune_level=0", False),
-    # XLA's kernels compiled on 16 threads (skippy_jax.app.xla, the CLI's default since the
-    # twenty-second session; deviceless on 2 cores: XLA 19.3 -> 15.5 s with 2 threads)
+    # XLA's kernels compiled on 16 threads (deviceless on 2 cores: XLA 19.3 -> 15.5 s with 2
+    # threads; on run24's H100 host the same 12.7 s hop compile, XLA 9.8 / 9.5 s: not kept)
     "planar_cpar": ("--xla_gpu_force_compilation_parallelism=16", False),
     "planar_cheapllvm": ("--xla_llvm_disable_expensive_passes=true", False),
     # the IMU calibration's three Newton steps unrolled in Python and the settled start once more,
@@ -129,7 +129,8 @@ VARIANTS = {
     # 4.93e7 -> 6.60e7 float32, one H200): the in-call baseline since "frames" is the default
     # the plant's mass matrix materialised as its 45 distinct entries (BARRIERS "mass":
     # physics.mjx_planar.symmetric_barrier; deviceless a substep's FP64 instructions 82.9k -> 59.6k
-    # an element, the whole hop 1.654e13 -> 1.272e13, the same 49 kernels a substep)
+    # an element, the whole hop 1.654e13 -> 1.272e13, the same 49 kernels a substep); on run24's
+    # H100 slower all the same: float64 3.46e7 -> 3.22e7 steps/s, float32 6.41e7 -> 4.82e7
     "planar_mass": ("", False),
     "planar_mass_f32": ("", False),
     "planar_noframes": ("", False),

@@ -225,23 +225,3 @@ def test_bench_merges_the_other_groups_earlier_run(tmp_path):
     path.write_text("{not json")
     assert bench.merge_earlier(now, path) is now
     assert bench.merge_earlier(now, tmp_path / "missing.json") is now
-
-
-def test_cli_asks_xla_for_a_parallel_gpu_compile_unless_told_otherwise():
-    """skippy_jax.app.xla.parallel_gpu_compile on a plain dict (no process environment touched):
-    the flag is added with the host's thread count, a caller's own setting of it stands, other
-    flags are kept, and SKIPPY_XLA_GPU_PARALLEL=0 leaves XLA_FLAGS alone. Exact comparisons: it is
-    string handling."""
-    from skippy_jax.app import xla
-
-    n = xla.host_threads()
-    assert n >= 1
-    env = {}
-    assert xla.parallel_gpu_compile(env) == f"{xla.FLAG}={n}" == env["XLA_FLAGS"]
-    env = {"XLA_FLAGS": "--xla_gpu_autotune_level=0"}
-    assert xla.parallel_gpu_compile(env) == f"--xla_gpu_autotune_level=0 {xla.FLAG}={n}"
-    env = {"XLA_FLAGS": f"{xla.FLAG}=3"}
-    assert xla.parallel_gpu_compile(env) == f"{xla.FLAG}=3"
-    env = {xla.OPT_OUT: "0"}
-    assert xla.parallel_gpu_compile(env) == "" and "XLA_FLAGS" not in env
-    assert xla.parallel_gpu_compile(dict(env, XLA_FLAGS="--a")) == "--a"

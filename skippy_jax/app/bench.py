@@ -46,8 +46,6 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from skippy_jax.app.xla import host_threads
-
 # Datasheet peaks (FLOP/s, non-tensor-core) by device kind: NVIDIA H100 SXM5 67 TFLOP/s FP32,
 # 34 TFLOP/s FP64 (the H200 has the same GH100 SMs and clocks); None where unknown (CPUs).
 PEAKS = {"H100": {"float32": 67e12, "float64": 34e12}, "H200": {"float32": 67e12, "float64": 34e12}}
@@ -83,6 +81,13 @@ def host_cpu() -> str:
     return platform.processor() or platform.machine()
 
 
+def host_threads() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:
+        return os.cpu_count() or 1
+
+
 def device_info() -> dict:
     d = jax.devices()
     kind = str(d[0].device_kind)
@@ -94,7 +99,7 @@ def device_info() -> dict:
             "peak_flops": peak,
             # a warm persistent compilation cache turns compile_s into cache-load times
             "compilation_cache": jax.config.jax_compilation_cache_dir or None,
-            # the compile times' options (skippy_jax.app.xla: the CLI's parallel GPU compile)
+            # the XLA options the compile and run times were measured under
             "xla_flags": os.environ.get("XLA_FLAGS", "")}
 
 

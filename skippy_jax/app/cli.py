@@ -555,9 +555,6 @@ def _shown(args) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from skippy_jax.app import xla
-
-    xla.parallel_gpu_compile()  # before JAX starts a backend (skippy_jax.app.xla)
     try:
         args = build_parser().parse_args(argv)
     except SystemExit as e:  # a usage error (printed by _Parser.error) or --help

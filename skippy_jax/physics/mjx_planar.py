@@ -130,7 +130,10 @@ def symmetric_barrier(kind: str, A):
     """A symmetric (n, n) ``A`` materialised on a GPU as its n (n + 1) / 2 lower-triangle entries
     (then read back into (n, n) by a constant index map) when ``kind`` is in :data:`BARRIERS`;
     unchanged otherwise (:func:`barrier`). On a GPU XLA computes a fused ``A`` once per output
-    entry, recomputing its producers in each: the packed form computes each distinct entry once."""
+    entry, recomputing its producers in each: the packed form computes each distinct entry once.
+    Not in the default :data:`BARRIERS`: for the planar Skippy step's mass matrix it took 28 % of a
+    substep's FP64 instructions away (XLA's deviceless H100 compile) and yet ran the hop slower on
+    an H100 (run24: float64 3.46e7 -> 3.22e7 steps/s, float32 6.41e7 -> 4.82e7)."""
     if kind not in BARRIERS or target_platform() == "cpu":
         return A
     n = A.shape[-1]
