@@ -119,8 +119,9 @@ def test_packed_mass_matrix_only_where_asked(rng, monkeypatch):
     each of its 81 entries' threads). Its values: an exactly symmetric matrix comes back bit for
     bit, any matrix as its lower triangle mirrored (the only entries the Cholesky factor reads;
     M's two triangles differ by one rounding of m Jc_i Jc_j against m Jc_j Jc_i). Where it is: one
-    more ``optimization_barrier`` in the planar step's trace on a faked GPU with "mass", the same
-    trace as before without it or on a CPU (the GPU's speed is measured by the bench, not here)."""
+    more ``optimization_barrier`` in the planar step's trace on a faked GPU with "mass" than
+    without it, none on a CPU, where it returns its input (the GPU's speed is the bench's, not
+    a test's: run24 measured it slower, so it is off by default)."""
     from skippy_jax.physics import mjx_planar as MP
 
     a = rng.normal(size=(9, 9))
