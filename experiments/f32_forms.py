@@ -1,7 +1,8 @@
 """The float32 hop's take-off against float64 on this CPU, with the CPU's or the GPU's forms of the
 planar step (``physics.mjx_planar.target_platform`` made to answer "cuda": the unrolled line
-search, the barriers, which are the identity on a CPU): how much of a card's float32 drift is
-float32's own round-off in the program's form, and not the card. As ``skippy bench`` runs it: the
+search and the GPU's barriers, which then go into the CPU's program too and change how XLA fuses
+it, so its rounding): how much of a card's float32 drift is float32's own round-off in the
+program's form, and not the card. As ``skippy bench`` runs it: the
 whole model in float32 with its own float32 ``reference_state``, the 2 s hop, the profile scaled by
 0.99, 1.00, 1.01.
 

@@ -127,14 +127,14 @@ VARIANTS = {
     "planar_frames_f32": ("", False),
     # without it (the default before run23, where frames raised the hop 3.39e7 -> 3.60e7 float64,
     # 4.93e7 -> 6.60e7 float32, one H200): the in-call baseline since "frames" is the default
+    "planar_noframes": ("", False),
+    "planar_noframes_f32": ("", False),
     # the plant's mass matrix materialised as its 45 distinct entries (BARRIERS "mass":
     # physics.mjx_planar.symmetric_barrier; deviceless a substep's FP64 instructions 82.9k -> 59.6k
     # an element, the whole hop 1.654e13 -> 1.272e13, the same 49 kernels a substep); on run24's
     # H100 slower all the same: float64 3.46e7 -> 3.22e7 steps/s, float32 6.41e7 -> 4.82e7
     "planar_mass": ("", False),
     "planar_mass_f32": ("", False),
-    "planar_noframes": ("", False),
-    "planar_noframes_f32": ("", False),
     # the written-out line search in one fusion (BARRIERS = {"cholesky"}): the default before
     # 2026-12-25, the in-call baseline of the line search's barriers
     "planar_onepiece": ("", False),

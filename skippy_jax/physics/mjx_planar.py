@@ -121,9 +121,14 @@ LINESEARCH_BARRIER_EVERY: int = 2
 def barrier(kind: str, x):
     """``x`` materialised on a GPU when ``kind`` is in :data:`BARRIERS`; unchanged on a CPU
     (:func:`target_platform`, chosen while tracing)."""
-    if kind not in BARRIERS or target_platform() == "cpu":
+    if not _barrier_on(kind):
         return x
     return jax.lax.optimization_barrier(x)
+
+
+def _barrier_on(kind: str) -> bool:
+    """Whether a barrier of ``kind`` goes into the program traced now (:func:`barrier`)."""
+    return kind in BARRIERS and target_platform() != "cpu"
 
 
 def symmetric_barrier(kind: str, A):
@@ -134,7 +139,7 @@ def symmetric_barrier(kind: str, A):
     Not in the default :data:`BARRIERS`: for the planar Skippy step's mass matrix it took 28 % of a
     substep's FP64 instructions away (XLA's deviceless H100 compile) and yet ran the hop slower on
     an H100 (run24: float64 3.46e7 -> 3.22e7 steps/s, float32 6.41e7 -> 4.82e7)."""
-    if kind not in BARRIERS or target_platform() == "cpu":
+    if not _barrier_on(kind):
         return A
     n = A.shape[-1]
     rows, cols = np.tril_indices(n)
